@@ -1,0 +1,303 @@
+"""The nonlinear F-16 of the ``jsbsim`` package, trimmed and flown by elevator alone.
+
+The model comes from the installed wheel (``load_model("f16")``); no XML is copied here.
+
+Pitch channel
+    ``direct`` (default): ``fcs/fbw-override = 1`` bypasses the fly-by-wire law, so the stick
+    (``elevator-cmd-norm + pitch-trim-cmd-norm``, clipped by the model to ``[-1, 0.44]``)
+    drives the elevator actuator (0.3 s for full travel) directly. Full scale is 0.436 rad
+    (:data:`ELEVATOR_FULL_SCALE_DEG`), so an elevator deviation of ``d`` degrees is a stick
+    deviation of ``d / 24.98``. This is the surface control the thesis LTI models describe.
+
+    ``fbw``: the F-16's g/pitch-rate command law stays in the loop and the same stick
+    deviation is a demand to the law, not a surface position.
+
+    In both modes the command is clipped to the stick range before it reaches JSBSim, and
+    :attr:`JSBSimF16.elevator_cmd_deg` reports what was actually commanded.
+
+Lateral hold
+    ``fcs/fbw-override`` bypasses the roll-rate law too. Left alone, the trimmed aircraft
+    rolls off into a spiral dive (bank 26 deg at 60 s at 900 ft/s, 20 000 ft, and ground
+    contact before 100 s). A wings-leveller, ``aileron = -k_phi phi - k_p p`` (rad, rad/s) on
+    ``fcs/aileron-cmd-norm``, evaluated every integration step, keeps the task longitudinal as
+    in the thesis. The throttle is held at its trim value.
+
+Validity
+    ``step`` checks the state after every agent step and returns a
+    :class:`~aircraft.errors.Divergence` for a non-finite state, ground contact, or an angle of
+    attack outside the aerodynamic tables (-10 deg to 45 deg); it never raises.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import jsbsim
+import numpy as np
+
+from aircraft.base import StepResult
+from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
+from aircraft.state import TrimCondition, TrimPoint
+
+__all__ = ["ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode", "STICK_LIMITS"]
+
+#: Elevator travel at full stick: the model's 0.436 rad, in degrees.
+ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
+#: The model's stick clip (+9 g / -4 g): nose-up -1, nose-down +0.44.
+STICK_LIMITS = (-1.0, 0.44)
+#: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
+ALPHA_TABLE_DEG = (-10.0, 45.0)
+
+PitchMode = Literal["direct", "fbw"]
+
+
+@dataclass(frozen=True)
+class LateralHold:
+    """Wings-leveller gains; ``enabled=False`` leaves the lateral axis free.
+
+    Args:
+        enabled: apply the hold.
+        k_phi: aileron command per radian of bank.
+        k_p: aileron command per rad/s of roll rate.
+    """
+
+    enabled: bool = True
+    k_phi: float = 2.0
+    k_p: float = 0.5
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Silence JSBSim's C++ trim chatter, which bypasses Python's ``sys.stdout``."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+@dataclass(frozen=True)
+class _TrimControls:
+    point: TrimPoint
+    pitch_trim_norm: float
+    throttle_cmd: float
+
+
+class JSBSimF16:
+    """One JSBSim F-16 behind the :class:`~aircraft.base.Aircraft` interface.
+
+    Args:
+        condition: trim condition; trimmed once and cached until it changes.
+        dt: agent step in seconds; must be a whole number of integration steps.
+        rate_hz: JSBSim integration rate (default 120 Hz, the model's own).
+        pitch_mode: ``"direct"`` (fbw-override) or ``"fbw"`` (the flight-control law).
+        lateral_hold: wings-leveller settings.
+
+    Raises:
+        TrimFailureError: JSBSim cannot trim at ``condition``.
+        ValueError: ``dt`` or ``rate_hz`` is not usable.
+    """
+
+    backend = "jsbsim"
+    batch_size = 1
+
+    def __init__(
+        self,
+        condition: TrimCondition,
+        dt: float = 0.2,
+        rate_hz: float = 120.0,
+        pitch_mode: PitchMode = "direct",
+        lateral_hold: LateralHold | None = None,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"integration rate rate_hz={rate_hz!r}: expected a value > 0 Hz")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"time step dt={dt!r}: expected a finite value > 0 seconds")
+        substeps = round(dt * rate_hz)
+        if substeps < 1 or abs(substeps - dt * rate_hz) > 1e-9 * max(1.0, dt * rate_hz):
+            raise ValueError(
+                f"time step dt={dt!r} s is not a whole number of {rate_hz:g} Hz integration "
+                f"steps (dt * rate_hz = {dt * rate_hz:g})"
+            )
+        if pitch_mode not in ("direct", "fbw"):
+            raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
+        self.dt = float(dt)
+        self.rate_hz = float(rate_hz)
+        self.substeps = int(substeps)
+        self.pitch_mode: PitchMode = pitch_mode
+        self.lateral_hold = lateral_hold or LateralHold()
+        jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
+        self.fdm = jsbsim.FGFDMExec(None)
+        self.fdm.set_debug_level(0)
+        if not self.fdm.load_model("f16"):
+            raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
+        self.fdm.set_dt(1.0 / self.rate_hz)
+        self.fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
+        self.fdm["propulsion/set-running"] = -1
+        nodes = self.fdm.get_property_manager()
+        node = nodes.get_node
+        self._state_nodes = tuple(
+            node(name) for name in (
+                "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
+                "velocities/q-rad_sec", "position/h-sl-ft",
+            )
+        )
+        self._agl = node("position/h-agl-ft")
+        self._phi = node("attitude/phi-rad")
+        self._p = node("velocities/p-rad_sec")
+        self._aileron_cmd = node("fcs/aileron-cmd-norm")
+        self._elevator_cmd = node("fcs/elevator-cmd-norm")
+        self._controls: _TrimControls | None = None
+        self._x = np.zeros((1, 5))
+        self._t = 0.0
+        self._divergence: Divergence | None = None
+        self.elevator_cmd_deg = 0.0
+        self.set_condition(condition)
+
+    # ------------------------------------------------------------------ trim
+    @property
+    def trim(self) -> TrimPoint:
+        """The cached trim point of the current condition."""
+        assert self._controls is not None
+        return self._controls.point
+
+    def set_condition(self, condition: TrimCondition) -> TrimPoint:
+        """Trim at ``condition`` unless it is already the cached one."""
+        if self._controls is None or self._controls.point.condition != condition:
+            self._controls = self._trim(condition)
+            self.reset()
+        return self._controls.point
+
+    def _trim(self, condition: TrimCondition) -> _TrimControls:
+        fdm = self.fdm
+        for name, value in (
+            ("ic/vt-fps", condition.vt_fps), ("ic/h-sl-ft", condition.h_ft),
+            ("ic/gamma-deg", 0.0), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
+            ("ic/p-rad_sec", 0.0), ("ic/q-rad_sec", 0.0), ("ic/r-rad_sec", 0.0),
+            ("fcs/elevator-cmd-norm", 0.0), ("fcs/aileron-cmd-norm", 0.0),
+        ):
+            fdm[name] = value
+        fdm.run_ic()
+        try:
+            with _quiet_stdout():
+                fdm["simulation/do_simple_trim"] = 1
+        except jsbsim.TrimFailureError as exc:
+            raise TrimFailureError(
+                f"JSBSim cannot trim the F-16 at {condition} ({self.pitch_mode} pitch mode): "
+                "expected a straight-and-level condition inside the flight envelope"
+            ) from exc
+        alpha = fdm["aero/alpha-rad"]
+        if not math.isfinite(alpha) or not (
+            math.radians(ALPHA_TABLE_DEG[0]) < alpha < math.radians(ALPHA_TABLE_DEG[1])
+        ):
+            raise TrimFailureError(
+                f"JSBSim trim at {condition} gave alpha={math.degrees(alpha):.2f} deg: expected "
+                f"a value inside the aerodynamic tables {ALPHA_TABLE_DEG} deg"
+            )
+        point = TrimPoint(
+            condition=condition,
+            alpha_rad=alpha,
+            theta_rad=fdm["attitude/theta-rad"],
+            elevator_deg=fdm["fcs/elevator-pos-deg"],
+            throttle=fdm["fcs/throttle-cmd-norm"],
+        )
+        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
+
+    # --------------------------------------------------------------- episode
+    def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
+        """Re-initialise at ``trim + deviation`` without re-trimming.
+
+        Args:
+            deviation: ``(5,)`` or ``(1, 5)`` deviation state (zeros by default).
+            seed: seeds both JSBSim generators (``simulation/randomseed`` and
+                ``atmosphere/randomseed``).
+        """
+        assert self._controls is not None
+        dev = np.zeros(5) if deviation is None else np.asarray(deviation, float).reshape(-1)
+        if dev.shape != (5,):
+            raise ValueError(f"deviation has shape {np.shape(deviation)}: expected (5,) or (1, 5)")
+        fdm, controls = self.fdm, self._controls
+        if seed is not None:
+            fdm["simulation/randomseed"] = int(seed) % 2**31
+            fdm["atmosphere/randomseed"] = int(seed) % 2**31
+        vt, alpha, theta, q, h = controls.point.state + dev
+        for name, value in (
+            ("ic/vt-fps", vt), ("ic/alpha-rad", alpha), ("ic/theta-rad", theta),
+            ("ic/q-rad_sec", q), ("ic/h-sl-ft", h), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
+            ("ic/p-rad_sec", 0.0), ("ic/r-rad_sec", 0.0), ("ic/psi-true-rad", 0.0),
+            ("fcs/pitch-trim-cmd-norm", controls.pitch_trim_norm),
+            ("fcs/throttle-cmd-norm", controls.throttle_cmd),
+            ("fcs/elevator-cmd-norm", 0.0), ("fcs/aileron-cmd-norm", 0.0),
+            ("fcs/rudder-cmd-norm", 0.0),
+        ):
+            fdm[name] = value
+        fdm.run_ic()
+        self._t = 0.0
+        self._divergence = None
+        self.elevator_cmd_deg = 0.0
+        self._x = self._read_state()
+        return self._x.copy()
+
+    def step(self, elevator_deg: np.ndarray | float) -> StepResult:
+        """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface)."""
+        if self._divergence is not None:
+            return StepResult(self._x.copy(), self._divergence)
+        assert self._controls is not None
+        trim_stick = self._controls.pitch_trim_norm
+        stick = trim_stick + float(np.reshape(elevator_deg, -1)[0]) / ELEVATOR_FULL_SCALE_DEG
+        stick = min(max(stick, STICK_LIMITS[0]), STICK_LIMITS[1])
+        self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
+        self._elevator_cmd.set_double_value(stick - trim_stick)
+        run = self.fdm.run
+        hold = self.lateral_hold
+        if hold.enabled:
+            k_phi, k_p = hold.k_phi, hold.k_p
+            phi, p, aileron = self._phi, self._p, self._aileron_cmd
+            for _ in range(self.substeps):
+                bank, roll_rate = phi.get_double_value(), p.get_double_value()
+                aileron.set_double_value(-k_phi * bank - k_p * roll_rate)
+                run()
+        else:
+            for _ in range(self.substeps):
+                run()
+        self._t += self.dt
+        state = self._read_state()
+        self._divergence = self._check(state)
+        if self._divergence is None:
+            self._x = state
+        return StepResult(self._x.copy(), self._divergence)
+
+    @property
+    def bank_deg(self) -> float:
+        """Current bank angle, for checking the lateral hold."""
+        return math.degrees(self._phi.get_double_value())
+
+    def _read_state(self) -> np.ndarray:
+        assert self._controls is not None
+        absolute = np.array([n.get_double_value() for n in self._state_nodes])
+        return (absolute - self._controls.point.state)[None, :]
+
+    def _check(self, state: np.ndarray) -> Divergence | None:
+        absolute = state[0] + self.trim.state
+        if not np.all(np.isfinite(absolute)):
+            return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute.tolist()}")
+        agl = self._agl.get_double_value()
+        if not agl > 0.0:
+            return Divergence(DivergenceReason.GROUND_CONTACT, self._t, f"h_agl={agl:.1f} ft")
+        alpha_deg = math.degrees(absolute[1])
+        if not ALPHA_TABLE_DEG[0] <= alpha_deg <= ALPHA_TABLE_DEG[1]:
+            return Divergence(
+                DivergenceReason.ALPHA_OUT_OF_TABLES, self._t,
+                f"alpha={alpha_deg:.1f} deg outside {ALPHA_TABLE_DEG} deg",
+            )
+        return None
