@@ -24,8 +24,16 @@ Lateral hold
 
 Validity
     ``step`` checks the state after every agent step and returns a
-    :class:`~aircraft.errors.Divergence` for a non-finite state, ground contact, or an angle of
-    attack outside the aerodynamic tables (-10 deg to 45 deg); it never raises.
+    :class:`~aircraft.errors.Divergence` for a non-finite state, ground contact (any
+    ground-reaction force), or an angle of attack outside the aerodynamic tables (-10 deg to
+    45 deg); it never raises.
+
+Reset
+    ``reset`` re-initialises without re-trimming: it restores the fuel burnt, zeroes the FCS
+    integrators and runs the initial-condition pass twice so that the integrators' derivative
+    history is that of the new state. A residual memory in the F-16's yaw channel remains: a
+    reused aircraft reproduces a fresh one to about 1e-5 relative; fresh aircraft with the same
+    seed and inputs are bit-identical.
 """
 
 from __future__ import annotations
@@ -55,6 +63,10 @@ STICK_LIMITS = (-1.0, 0.44)
 ALPHA_TABLE_DEG = (-10.0, 45.0)
 
 PitchMode = Literal["direct", "fbw"]
+
+#: F-16 flight-control PIDs whose integrators ``run_ic`` leaves alone; zeroed on every reset
+#: so that an episode does not inherit the previous one's controller memory.
+_FCS_INTEGRATORS = ("fcs/roll-rate-pid", "fcs/g-load-pid", "fcs/yaw-load-pid")
 
 
 @dataclass(frozen=True)
@@ -91,6 +103,9 @@ class _TrimControls:
     point: TrimPoint
     pitch_trim_norm: float
     throttle_cmd: float
+    #: Properties that flight changes but ``run_ic`` does not restore (fuel burnt, hence mass
+    #: and inertia), written back on every reset so that episodes start identically.
+    restore: tuple[tuple[str, float], ...]
 
 
 class JSBSimF16:
@@ -153,6 +168,7 @@ class JSBSimF16:
             )
         )
         self._agl = node("position/h-agl-ft")
+        self._gear_force = node("forces/fbz-gear-lbs")
         self._phi = node("attitude/phi-rad")
         self._p = node("velocities/p-rad_sec")
         self._aileron_cmd = node("fcs/aileron-cmd-norm")
@@ -211,7 +227,17 @@ class JSBSimF16:
             elevator_deg=fdm["fcs/elevator-pos-deg"],
             throttle=fdm["fcs/throttle-cmd-norm"],
         )
-        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
+        tanks = [
+            line.split()[0]
+            for line in fdm.query_property_catalog("/contents-lbs").splitlines()
+            if line.startswith("propulsion/tank")
+        ]
+        return _TrimControls(
+            point,
+            fdm["fcs/pitch-trim-cmd-norm"],
+            fdm["fcs/throttle-cmd-norm"],
+            tuple((name, fdm[name]) for name in tanks),
+        )
 
     # --------------------------------------------------------------- episode
     def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
@@ -235,12 +261,19 @@ class JSBSimF16:
             ("ic/vt-fps", vt), ("ic/alpha-rad", alpha), ("ic/theta-rad", theta),
             ("ic/q-rad_sec", q), ("ic/h-sl-ft", h), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
             ("ic/p-rad_sec", 0.0), ("ic/r-rad_sec", 0.0), ("ic/psi-true-rad", 0.0),
+            ("ic/lat-gc-rad", 0.0), ("ic/long-gc-rad", 0.0),
+            *controls.restore,
+            *((f"{pid}/initial-integrator-value", 0.0) for pid in _FCS_INTEGRATORS),
             ("fcs/pitch-trim-cmd-norm", controls.pitch_trim_norm),
             ("fcs/throttle-cmd-norm", controls.throttle_cmd),
             ("fcs/elevator-cmd-norm", 0.0), ("fcs/aileron-cmd-norm", 0.0),
             ("fcs/rudder-cmd-norm", 0.0),
         ):
             fdm[name] = value
+        # Twice: the first pass recomputes the accelerations at the new state, the second
+        # seeds the integrators' derivative history with them instead of with the previous
+        # episode's last frame, so an episode does not depend on the one before it.
+        fdm.run_ic()
         fdm.run_ic()
         self._t = 0.0
         self._divergence = None
@@ -291,9 +324,12 @@ class JSBSimF16:
         absolute = state[0] + self.trim.state
         if not np.all(np.isfinite(absolute)):
             return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute.tolist()}")
-        agl = self._agl.get_double_value()
-        if not agl > 0.0:
-            return Divergence(DivergenceReason.GROUND_CONTACT, self._t, f"h_agl={agl:.1f} ft")
+        agl, gear_force = self._agl.get_double_value(), self._gear_force.get_double_value()
+        if not agl > 0.0 or gear_force != 0.0:
+            return Divergence(
+                DivergenceReason.GROUND_CONTACT, self._t,
+                f"h_agl={agl:.1f} ft, ground reaction {gear_force:.0f} lbf",
+            )
         alpha_deg = math.degrees(absolute[1])
         if not ALPHA_TABLE_DEG[0] <= alpha_deg <= ALPHA_TABLE_DEG[1]:
             return Divergence(

@@ -156,8 +156,9 @@ def thesis_model_for(condition: TrimCondition, corrected: bool = False) -> LTIMo
 class LTIAircraft:
     """A batch of ``B`` independent aircraft flown on one discretised LTI model.
 
-    Every aircraft shares ``(Ad, Bd)``; a step is one ``(B, 5) @ (5, 5)`` product, so large
-    batches cost little more than one aircraft. The linear model has no surface limits: the
+    Every aircraft shares ``(Ad, Bd)``; a step is a handful of ``(B, 5)`` array operations,
+    so large batches cost little more than one aircraft, and aircraft ``i`` of a batch is
+    bit-identical to the same aircraft flown alone. The linear model has no surface limits: the
     elevator is not clipped.
 
     >>> from aircraft.lti import LTIAircraft, thesis_model
@@ -203,10 +204,16 @@ class LTIAircraft:
     def step(self, elevator_deg: np.ndarray | float) -> StepResult:
         """Advance all aircraft one ``dt``; a linear model never reports divergence."""
         u = np.broadcast_to(np.asarray(elevator_deg, dtype=float), (self.batch_size,))
-        x = self._x @ self._AdT
-        x += u[:, None] * self.Bd
-        self._x = x
-        return StepResult(x, None)
+        # Accumulated column by column rather than with ``@``: BLAS picks kernels by batch
+        # size, which would make aircraft i of a batch differ in the last bit from the same
+        # aircraft flown alone. Element-wise operations are the same for every batch size.
+        x, AdT = self._x, self._AdT
+        nxt = x[:, 0, None] * AdT[0]
+        for j in range(1, 5):
+            nxt += x[:, j, None] * AdT[j]
+        nxt += u[:, None] * self.Bd
+        self._x = nxt
+        return StepResult(nxt, None)
 
     def _as_batch(self, array: np.ndarray, what: str) -> np.ndarray:
         array = np.asarray(array, dtype=float)

@@ -1,0 +1,154 @@
+import math
+
+import numpy as np
+import pytest
+
+from aircraft import (
+    BACKENDS,
+    DivergenceReason,
+    JSBSimF16,
+    LateralHold,
+    StateIndex,
+    TrimCondition,
+    TrimFailureError,
+    UnknownBackendError,
+    make_aircraft,
+)
+from aircraft.jsbsim_f16 import ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
+
+from ..conftest import NOMINAL, VALIDATION
+
+
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+@pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
+def test_trim_holds_for_one_second(condition, pitch_mode):
+    plane = JSBSimF16(condition, pitch_mode=pitch_mode)
+    plane.reset()
+    for _ in range(5):  # 5 x 0.2 s
+        state, divergence = plane.step(0.0)
+    assert divergence is None
+    assert abs(state[0, StateIndex.Q]) < 1e-3
+    assert abs(math.degrees(state[0, StateIndex.ALPHA])) < 0.1
+
+
+def test_trim_values_match_the_measured_reference():
+    """The SPEC's JSBSim 1.3.3 trim table, as a guard against a wrong IC or mode."""
+    nominal = JSBSimF16(NOMINAL).trim.as_row()
+    validation = JSBSimF16(VALIDATION).trim.as_row()
+    assert nominal["alpha_deg"] == pytest.approx(0.461, abs=2e-3)
+    assert nominal["elevator_deg"] == pytest.approx(-1.184, abs=2e-3)
+    assert nominal["throttle"] == pytest.approx(0.466, abs=2e-3)
+    assert validation["alpha_deg"] == pytest.approx(3.251, abs=2e-3)
+    assert validation["theta_deg"] == pytest.approx(validation["alpha_deg"], abs=1e-6)
+
+
+def test_trim_is_cached_until_the_condition_changes(jsbsim_nominal):
+    before = jsbsim_nominal._controls
+    jsbsim_nominal.set_condition(NOMINAL)
+    assert jsbsim_nominal._controls is before
+    jsbsim_nominal.set_condition(VALIDATION)
+    assert jsbsim_nominal.trim.condition == VALIDATION
+    jsbsim_nominal.set_condition(NOMINAL)
+
+
+def test_impossible_trim_names_the_condition():
+    with pytest.raises(TrimFailureError, match="100 ft/s @ 45000 ft"):
+        JSBSimF16(TrimCondition(100.0, 45000.0))
+
+
+def test_unknown_backend_lists_the_known_ones():
+    with pytest.raises(UnknownBackendError, match="'xplane'.*lti-thesis, lti-jsbsim, jsbsim"):
+        make_aircraft("xplane", NOMINAL)
+    assert BACKENDS == ("lti-thesis", "lti-jsbsim", "jsbsim")
+
+
+@pytest.mark.parametrize("dt", [0.0, -1.0, 0.201])
+def test_bad_dt_rejected(dt):
+    with pytest.raises(ValueError, match="dt="):
+        JSBSimF16(NOMINAL, dt=dt)
+
+
+def test_elevator_command_respects_the_stick_clip(jsbsim_nominal):
+    jsbsim_nominal.reset()
+    jsbsim_nominal.step(40.0)
+    trim_stick = jsbsim_nominal._controls.pitch_trim_norm
+    expected = (STICK_LIMITS[1] - trim_stick) * ELEVATOR_FULL_SCALE_DEG
+    assert jsbsim_nominal.elevator_cmd_deg == pytest.approx(expected)
+    assert jsbsim_nominal.elevator_cmd_deg < 40.0
+    jsbsim_nominal.reset()
+
+
+def test_positive_elevator_pitches_nose_down(jsbsim_nominal):
+    jsbsim_nominal.reset()
+    state, _ = jsbsim_nominal.step(1.0)
+    assert state[0, StateIndex.Q] < 0
+    jsbsim_nominal.reset()
+
+
+def fly(plane, seconds, elevator=lambda t: 0.0):
+    bank = []
+    for k in range(round(seconds / plane.dt)):
+        _, divergence = plane.step(elevator(k * plane.dt))
+        bank.append(abs(plane.bank_deg))
+        if divergence is not None:
+            break
+    return np.array(bank), divergence
+
+
+def test_lateral_hold_keeps_wings_level_for_100s():
+    """Why the hold exists: with fbw-override the roll law is bypassed and the F-16 spirals."""
+    held = JSBSimF16(NOMINAL)
+    held.reset()
+    bank, divergence = fly(held, 100.0)
+    assert divergence is None and bank.max() < 1.0
+
+    free = JSBSimF16(NOMINAL, lateral_hold=LateralHold(enabled=False))
+    free.reset()
+    bank, _ = fly(free, 100.0)
+    assert np.nanmax(bank) > 10.0
+
+
+def test_same_seed_and_inputs_are_bit_identical():
+    def trajectory(plane, seed):
+        plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=seed)
+        return np.array([plane.step(0.5 * math.sin(0.3 * k)).state[0] for k in range(60)])
+
+    first, second = JSBSimF16(NOMINAL), JSBSimF16(NOMINAL)
+    a = trajectory(first, 7)
+    b = trajectory(second, 7)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_reset_forgets_the_previous_episode():
+    """Fuel burnt, the integrators' history and the FCS memory are restored by ``reset``.
+
+    A residual remains in the F-16's yaw channel (a few 1e-5 ft after 12 s); without the
+    restore the gap after one episode is about 2 ft.
+    """
+    def trajectory(plane):
+        plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=3)
+        return np.array([plane.step(0.5 * math.sin(0.3 * k)).state[0] for k in range(60)])
+
+    fresh = trajectory(JSBSimF16(NOMINAL))
+    used = JSBSimF16(NOMINAL)
+    used.reset()
+    for k in range(300):
+        used.step(0.7 * math.sin(0.05 * k))
+    np.testing.assert_allclose(trajectory(used), fresh, rtol=1e-5, atol=1e-3)
+
+
+def test_ground_contact_is_a_typed_event_not_a_crash():
+    plane = JSBSimF16(TrimCondition(600.0, 1000.0))
+    plane.reset(np.array([0.0, 0.0, np.radians(-3.0), 0.0, -950.0]))  # 50 ft up, descending
+    divergence = None
+    for _ in range(100):
+        state, divergence = plane.step(0.0)
+        if divergence is not None:
+            break
+    assert divergence is not None and divergence.reason is DivergenceReason.GROUND_CONTACT
+    assert np.all(np.isfinite(state))
+    frozen, again = plane.step(0.0)
+    assert again is divergence
+    np.testing.assert_array_equal(frozen, state)
+    plane.reset()
+    assert plane.step(0.0).divergence is None
