@@ -1,0 +1,128 @@
+"""``flightbench bench``: throughput measured against references taken in the same run.
+
+Every figure is the median of several repeats, and every ratio compares two loops timed
+back to back on the same machine, so that machine noise affects both sides alike.
+"""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from aircraft import JSBSimF16, TrimCondition, make_aircraft
+
+__all__ = ["BenchResult", "run_aircraft_benchmarks"]
+
+#: The thesis's nominal condition, where every benchmark flies unless told otherwise.
+NOMINAL = TrimCondition(900.0, 20000.0)
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """One measured throughput.
+
+    Args:
+        name: what was timed.
+        rate: median units per second over the repeats.
+        unit: what one unit is.
+        ratio: against the reference named in ``reference`` (``None`` where there is none).
+        reference: name of the reference row.
+    """
+
+    name: str
+    rate: float
+    unit: str
+    ratio: float | None = None
+    reference: str | None = None
+
+
+def median_rate(loop: Callable[[], int], repeats: int) -> float:
+    """Median of ``units / seconds`` over ``repeats`` calls of ``loop`` (which returns units)."""
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        units = loop()
+        rates.append(units / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def run_aircraft_benchmarks(
+    condition: TrimCondition = NOMINAL,
+    seconds_per_repeat: float = 0.5,
+    repeats: int = 7,
+    batch_sizes: tuple[int, ...] = (1, 256, 4096),
+) -> list[BenchResult]:
+    """Raw ``fdm.run()``, the jsbsim backend, and the batched LTI backend.
+
+    The jsbsim ratio is ``agent_steps/s * substeps / raw iterations/s``: 1.0 means the
+    backend (elevator mapping, lateral hold, state read-back, validity checks) costs nothing
+    over JSBSim's own integration loop.
+    """
+    plane = JSBSimF16(condition)
+    fdm = plane.fdm
+    # One 100 s episode per repeat: longer raw runs would spiral into NaN territory.
+    agent_steps = round(100.0 / plane.dt)
+    raw_iterations = agent_steps * plane.substeps
+
+    def raw_loop() -> int:
+        plane.reset()
+        run = fdm.run
+        for _ in range(raw_iterations):
+            run()
+        return raw_iterations
+
+    def backend_loop() -> int:
+        plane.reset()
+        step = plane.step
+        for k in range(agent_steps):
+            step(0.3 if k % 10 < 5 else -0.3)
+        return agent_steps
+
+    raw, backend = [], []
+    for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
+        raw.append(median_rate(raw_loop, 1))
+        backend.append(median_rate(backend_loop, 1))
+    raw_rate, backend_rate = statistics.median(raw), statistics.median(backend)
+    results = [
+        BenchResult("jsbsim raw fdm.run() at 120 Hz", raw_rate, "iterations/s"),
+        BenchResult(
+            f"jsbsim backend, dt={plane.dt:g} s ({plane.substeps} substeps)",
+            backend_rate, "agent steps/s",
+            ratio=backend_rate * plane.substeps / raw_rate,
+            reference="jsbsim raw fdm.run() at 120 Hz",
+        ),
+    ]
+    for batch in batch_sizes:
+        lti = make_aircraft("lti-thesis", condition, batch_size=batch)
+        elevator = np.linspace(-0.75, 0.75, batch)
+        steps = max(10, int(seconds_per_repeat * 2e6 / max(batch, 20)))
+
+        def lti_loop(lti=lti, elevator=elevator, steps=steps, batch=batch) -> int:
+            lti.reset()
+            for _ in range(steps):
+                lti.step(elevator)
+            return steps * batch
+
+        results.append(BenchResult(
+            f"lti-thesis backend, B={batch}", median_rate(lti_loop, repeats), "aircraft-steps/s"
+        ))
+    return results
+
+
+def machine_description() -> str:
+    """CPU and Python, for the header of a benchmark report."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}; Python {platform.python_version()}; numpy {np.__version__}"

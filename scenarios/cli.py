@@ -1,0 +1,144 @@
+"""The ``flightbench`` command line.
+
+User errors (a condition that cannot be trimmed, an unknown backend, a bad number) print one
+line naming the value and exit with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from aircraft import AircraftError, TrimCondition, thesis_model_for
+from aircraft.errors import UnknownConditionError
+
+__all__ = ["main"]
+
+USER_ERROR = 2
+
+
+class UserError(Exception):
+    """A problem with what the user asked for; reported without a traceback."""
+
+
+def _condition(args: argparse.Namespace) -> TrimCondition:
+    try:
+        return TrimCondition(args.vt, args.h)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def cmd_trim(args: argparse.Namespace, console: Console) -> int:
+    """Print JSBSim's trim at one condition in both pitch modes."""
+    from aircraft import JSBSimF16
+
+    condition = _condition(args)
+    table = Table(title=f"JSBSim F-16 trim at {condition}")
+    for column in ("pitch mode", "alpha (deg)", "theta (deg)", "elevator (deg)", "throttle"):
+        table.add_column(column, justify="right")
+    for mode in ("direct", "fbw"):
+        row = JSBSimF16(condition, pitch_mode=mode).trim.as_row()
+        table.add_row(mode, *(f"{row[k]:.4f}" for k in
+                              ("alpha_deg", "theta_deg", "elevator_deg", "throttle")))
+    console.print(table)
+    return 0
+
+
+def _matrix_table(title: str, A: np.ndarray, B: np.ndarray) -> Table:
+    table = Table(title=title)
+    for column in ("", "Vt", "alpha", "theta", "q", "h", "B (per deg)"):
+        table.add_column(column, justify="right")
+    for name, row, b in zip(("Vt", "alpha", "theta", "q", "h"), A, B, strict=True):
+        table.add_row(name, *(f"{v:.4g}" for v in row), f"{b:.4g}")
+    return table
+
+
+def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
+    """Print JSBSim's longitudinal A and B beside the thesis model where one exists."""
+    from aircraft.linearise import linearise
+
+    condition = _condition(args)
+    model = linearise(condition, args.pitch_mode)
+    console.print(_matrix_table(f"JSBSim linearisation at {condition} ({args.pitch_mode})",
+                                model.A, model.B))
+    console.print("eigenvalues: " + ", ".join(f"{ev:.4g}" for ev in model.eigenvalues))
+    try:
+        thesis = thesis_model_for(condition)
+    except UnknownConditionError:
+        console.print(f"(the thesis published no model at {condition})")
+        return 0
+    console.print(_matrix_table(f"thesis model {thesis.source}", thesis.A, thesis.B))
+    console.print("eigenvalues: " + ", ".join(f"{ev:.4g}" for ev in thesis.eigenvalues))
+    for quirk in thesis.quirks:
+        console.print(f"[yellow]quirk:[/yellow] {quirk}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace, console: Console) -> int:
+    """Measure throughput against raw JSBSim and print (or save) the table."""
+    from scenarios.bench import machine_description, run_aircraft_benchmarks
+
+    results = run_aircraft_benchmarks(repeats=args.repeats)
+    table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
+    for column in ("what", "rate", "unit", "ratio", "against"):
+        table.add_column(column)
+    for r in results:
+        table.add_row(r.name, f"{r.rate:,.0f}", r.unit,
+                      "" if r.ratio is None else f"{r.ratio:.3f}", r.reference or "")
+    console.print(table)
+    console.print(f"machine: {machine_description()}")
+    if args.json:
+        payload = {"machine": machine_description(), "repeats": args.repeats,
+                   "results": [r.__dict__ for r in results]}
+        with open(args.json, "w") as out:
+            json.dump(payload, out, indent=2)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with one sub-command per job."""
+    parser = argparse.ArgumentParser(
+        prog="flightbench",
+        description="Safe-RL benchmark: F-16 pitch-rate tracking in JSBSim and LTI models.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def with_condition(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--vt", type=float, default=900.0, help="true airspeed, ft/s")
+        p.add_argument("--h", type=float, default=20000.0, help="altitude, ft")
+
+    trim = sub.add_parser("trim", help="print JSBSim's trim at a flight condition")
+    with_condition(trim)
+    trim.set_defaults(handler=cmd_trim)
+
+    lin = sub.add_parser("linearize", help="print JSBSim's longitudinal A, B (and the thesis's)")
+    with_condition(lin)
+    lin.add_argument("--pitch-mode", choices=("direct", "fbw"), default="direct")
+    lin.set_defaults(handler=cmd_linearize)
+
+    bench = sub.add_parser("bench", help="measure throughput against raw JSBSim")
+    bench.add_argument("--repeats", type=int, default=7)
+    bench.add_argument("--json", help="also write the results to this JSON file")
+    bench.set_defaults(handler=cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``flightbench`` console script."""
+    args = build_parser().parse_args(argv)
+    console = Console(width=max(120, Console().width))
+    try:
+        return args.handler(args, console)
+    except (UserError, AircraftError) as exc:
+        print(f"flightbench {args.command}: error: {exc}", file=sys.stderr)
+        return USER_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

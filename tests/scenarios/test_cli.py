@@ -1,0 +1,48 @@
+import subprocess
+import sys
+
+from scenarios.bench import run_aircraft_benchmarks
+from scenarios.cli import main
+
+
+def test_trim_prints_both_pitch_modes(capsys):
+    assert main(["trim", "--vt", "500", "--h", "10000"]) == 0
+    out = capsys.readouterr().out
+    assert "direct" in out and "fbw" in out
+    assert "3.2514" in out  # JSBSim's trim alpha at 500 ft/s, 10 000 ft
+
+
+def test_linearize_shows_the_thesis_model_and_its_quirks(capsys):
+    assert main(["linearize", "--vt", "500", "--h", "10000"]) == 0
+    out = capsys.readouterr().out
+    assert "thesis eq. (6-1)" in out
+    assert "quirk: altitude row uses 900 ft/s" in out
+
+
+def test_linearize_elsewhere_says_there_is_no_thesis_model(capsys):
+    assert main(["linearize", "--vt", "700", "--h", "15000"]) == 0
+    assert "no model at 700 ft/s @ 15000 ft" in capsys.readouterr().out
+
+
+def test_impossible_trim_is_a_clean_user_error():
+    proc = subprocess.run(
+        [sys.executable, "-m", "scenarios.cli", "trim", "--vt", "100", "--h", "45000"],
+        capture_output=True, text=True, check=False,
+    )
+    assert proc.returncode == 2
+    assert "100 ft/s @ 45000 ft" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_negative_airspeed_names_the_value(capsys):
+    assert main(["trim", "--vt", "-3"]) == 2
+    assert "vt_fps=-3.0" in capsys.readouterr().err
+
+
+def test_bench_measures_every_row_against_raw_jsbsim():
+    results = run_aircraft_benchmarks(repeats=1, batch_sizes=(1, 8))
+    names = [r.name for r in results]
+    assert names[0].startswith("jsbsim raw") and len(results) == 4
+    backend = results[1]
+    assert backend.reference == names[0] and 0 < backend.ratio < 1.5
+    assert all(r.rate > 0 for r in results)
