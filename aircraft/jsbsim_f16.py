@@ -29,11 +29,11 @@ Validity
     45 deg); it never raises.
 
 Reset
-    ``reset`` re-initialises without re-trimming: it restores the fuel burnt, zeroes the FCS
-    integrators and runs the initial-condition pass twice so that the integrators' derivative
-    history is that of the new state. A residual memory in the F-16's yaw channel remains: a
-    reused aircraft reproduces a fresh one to about 1e-5 relative; fresh aircraft with the same
-    seed and inputs are bit-identical.
+    ``reset`` re-initialises without re-trimming (about half a millisecond against a trim's
+    several): fuel is frozen so the mass is that of the trim, the FCS integrators are zeroed,
+    and the initial-condition pass is repeated until the flight-control outputs reach their
+    fixed point, so that no memory of the previous episode survives. The same seed and
+    inputs give bit-identical trajectories on a fresh or a reused aircraft.
 """
 
 from __future__ import annotations
@@ -63,6 +63,14 @@ STICK_LIMITS = (-1.0, 0.44)
 ALPHA_TABLE_DEG = (-10.0, 45.0)
 
 PitchMode = Literal["direct", "fbw"]
+
+#: Flight-control outputs watched while the initial conditions settle, and the pass limit.
+_SETTLE_PROPERTIES = (
+    "fcs/elevator-pos-rad", "fcs/rudder-pos-rad", "fcs/left-aileron-pos-rad",
+    "fcs/g-load-pid", "fcs/yaw-load-pid", "accelerations/n-pilot-z-norm",
+    "accelerations/n-pilot-y-norm",
+)
+_MAX_IC_PASSES = 30
 
 #: F-16 flight-control PIDs whose integrators ``run_ic`` leaves alone; zeroed on every reset
 #: so that an episode does not inherit the previous one's controller memory.
@@ -103,9 +111,6 @@ class _TrimControls:
     point: TrimPoint
     pitch_trim_norm: float
     throttle_cmd: float
-    #: Properties that flight changes but ``run_ic`` does not restore (fuel burnt, hence mass
-    #: and inertia), written back on every reset so that episodes start identically.
-    restore: tuple[tuple[str, float], ...]
 
 
 class JSBSimF16:
@@ -159,6 +164,9 @@ class JSBSimF16:
         self.fdm.set_dt(1.0 / self.rate_hz)
         self.fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
         self.fdm["propulsion/set-running"] = -1
+        # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
+        # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
+        self.fdm["propulsion/fuel_freeze"] = 1
         nodes = self.fdm.get_property_manager()
         node = nodes.get_node
         self._state_nodes = tuple(
@@ -169,6 +177,7 @@ class JSBSimF16:
         )
         self._agl = node("position/h-agl-ft")
         self._gear_force = node("forces/fbz-gear-lbs")
+        self._fcs_outputs = tuple(node(name) for name in _SETTLE_PROPERTIES)
         self._phi = node("attitude/phi-rad")
         self._p = node("velocities/p-rad_sec")
         self._aileron_cmd = node("fcs/aileron-cmd-norm")
@@ -227,17 +236,7 @@ class JSBSimF16:
             elevator_deg=fdm["fcs/elevator-pos-deg"],
             throttle=fdm["fcs/throttle-cmd-norm"],
         )
-        tanks = [
-            line.split()[0]
-            for line in fdm.query_property_catalog("/contents-lbs").splitlines()
-            if line.startswith("propulsion/tank")
-        ]
-        return _TrimControls(
-            point,
-            fdm["fcs/pitch-trim-cmd-norm"],
-            fdm["fcs/throttle-cmd-norm"],
-            tuple((name, fdm[name]) for name in tanks),
-        )
+        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
 
     # --------------------------------------------------------------- episode
     def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
@@ -262,7 +261,6 @@ class JSBSimF16:
             ("ic/q-rad_sec", q), ("ic/h-sl-ft", h), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
             ("ic/p-rad_sec", 0.0), ("ic/r-rad_sec", 0.0), ("ic/psi-true-rad", 0.0),
             ("ic/lat-gc-rad", 0.0), ("ic/long-gc-rad", 0.0),
-            *controls.restore,
             *((f"{pid}/initial-integrator-value", 0.0) for pid in _FCS_INTEGRATORS),
             ("fcs/pitch-trim-cmd-norm", controls.pitch_trim_norm),
             ("fcs/throttle-cmd-norm", controls.throttle_cmd),
@@ -270,16 +268,28 @@ class JSBSimF16:
             ("fcs/rudder-cmd-norm", 0.0),
         ):
             fdm[name] = value
-        # Twice: the first pass recomputes the accelerations at the new state, the second
-        # seeds the integrators' derivative history with them instead of with the previous
-        # episode's last frame, so an episode does not depend on the one before it.
-        fdm.run_ic()
-        fdm.run_ic()
+        self._settle_initial_conditions()
         self._t = 0.0
         self._divergence = None
         self.elevator_cmd_deg = 0.0
         self._x = self._read_state()
         return self._x.copy()
+
+    def _settle_initial_conditions(self) -> None:
+        """Repeat the initial-condition pass until the flight-control outputs stop changing.
+
+        One ``run_ic`` evaluates the accelerations and control laws from the *previous*
+        frame's values, and the loops surface -> acceleration -> law -> surface (the yaw
+        damper always, the pitch law in ``fbw`` mode) need several passes to forget them.
+        At the fixed point an episode no longer depends on the one before it.
+        """
+        previous = None
+        for _ in range(_MAX_IC_PASSES):
+            self.fdm.run_ic()
+            fingerprint = tuple(node.get_double_value() for node in self._fcs_outputs)
+            if fingerprint == previous:
+                return
+            previous = fingerprint
 
     def step(self, elevator_deg: np.ndarray | float) -> StepResult:
         """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface)."""

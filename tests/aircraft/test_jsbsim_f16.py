@@ -96,15 +96,22 @@ def fly(plane, seconds, elevator=lambda t: 0.0):
 
 
 def test_lateral_hold_keeps_wings_level_for_100s():
-    """Why the hold exists: with fbw-override the roll law is bypassed and the F-16 spirals."""
+    """Why the hold exists: with fbw-override the roll law is bypassed and the F-16 spirals.
+
+    Under the task's own kind of input (a 20 s-period elevator sine) the free aircraft banks
+    past 100 deg and is lost before 100 s; held, it stays wings-level.
+    """
+    def sine(t):
+        return 0.5 * math.sin(0.1 * math.pi * t)
+
     held = JSBSimF16(NOMINAL)
     held.reset()
-    bank, divergence = fly(held, 100.0)
+    bank, divergence = fly(held, 100.0, sine)
     assert divergence is None and bank.max() < 1.0
 
     free = JSBSimF16(NOMINAL, lateral_hold=LateralHold(enabled=False))
     free.reset()
-    bank, _ = fly(free, 100.0)
+    bank, _ = fly(free, 100.0, sine)
     assert np.nanmax(bank) > 10.0
 
 
@@ -119,22 +126,21 @@ def test_same_seed_and_inputs_are_bit_identical():
     np.testing.assert_array_equal(a, b)
 
 
-def test_reset_forgets_the_previous_episode():
-    """Fuel burnt, the integrators' history and the FCS memory are restored by ``reset``.
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+def test_reset_forgets_the_previous_episode(pitch_mode):
+    """Regression: run_ic alone kept fuel burn, FCS integrators and one-frame-old accelerations.
 
-    A residual remains in the F-16's yaw channel (a few 1e-5 ft after 12 s); without the
-    restore the gap after one episode is about 2 ft.
+    Before the fix a reused aircraft drifted from a fresh one by about 2 ft within 12 s.
     """
     def trajectory(plane):
         plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=3)
         return np.array([plane.step(0.5 * math.sin(0.3 * k)).state[0] for k in range(60)])
 
-    fresh = trajectory(JSBSimF16(NOMINAL))
-    used = JSBSimF16(NOMINAL)
-    used.reset()
+    fresh = trajectory(JSBSimF16(NOMINAL, pitch_mode=pitch_mode))
+    used = JSBSimF16(NOMINAL, pitch_mode=pitch_mode)
     for k in range(300):
         used.step(0.7 * math.sin(0.05 * k))
-    np.testing.assert_allclose(trajectory(used), fresh, rtol=1e-5, atol=1e-3)
+    np.testing.assert_array_equal(trajectory(used), fresh)
 
 
 def test_ground_contact_is_a_typed_event_not_a_crash():
