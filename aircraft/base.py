@@ -48,12 +48,17 @@ class Aircraft(Protocol):
     batch_size: int
     trim: TrimPoint
 
-    def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
+    def reset(
+        self, deviation: np.ndarray | None = None, *, seed: int | None = None,
+        fresh: bool = False,
+    ) -> np.ndarray:
         """Place every aircraft at ``trim + deviation`` (zeros by default).
 
         Args:
             deviation: initial deviation state, shape ``(B, 5)`` or ``(5,)``.
             seed: seeds any randomness inside the backend (JSBSim's generators).
+            fresh: forget everything that flew before, at whatever cost (JSBSim reloads
+                and re-trims); stateless backends ignore it.
 
         Returns:
             The deviation state actually set, shape ``(B, 5)``.

@@ -71,6 +71,9 @@ _SETTLE_PROPERTIES = (
     "accelerations/n-pilot-y-norm",
 )
 _MAX_IC_PASSES = 30
+_WIND_PROPERTIES = (
+    "atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps",
+)
 
 #: F-16 flight-control PIDs whose integrators ``run_ic`` leaves alone; zeroed on every reset
 #: so that an episode does not inherit the previous one's controller memory.
@@ -156,19 +159,28 @@ class JSBSimF16:
         self.substeps = int(substeps)
         self.pitch_mode: PitchMode = pitch_mode
         self.lateral_hold = lateral_hold or LateralHold()
+        self._load_model()
+        self._controls: _TrimControls | None = None
+        self._x = np.zeros((1, 5))
+        self._t = 0.0
+        self._divergence: Divergence | None = None
+        self.elevator_cmd_deg = 0.0
+        self.set_condition(condition)
+
+    def _load_model(self) -> None:
+        """A new FGFDMExec with the F-16, and the property nodes the hot loop uses."""
         jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
-        self.fdm = jsbsim.FGFDMExec(None)
-        self.fdm.set_debug_level(0)
-        if not self.fdm.load_model("f16"):
+        fdm = jsbsim.FGFDMExec(None)
+        fdm.set_debug_level(0)
+        if not fdm.load_model("f16"):
             raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
-        self.fdm.set_dt(1.0 / self.rate_hz)
-        self.fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
-        self.fdm["propulsion/set-running"] = -1
+        fdm.set_dt(1.0 / self.rate_hz)
+        fdm["fcs/fbw-override"] = 1.0 if self.pitch_mode == "direct" else 0.0
+        fdm["propulsion/set-running"] = -1
         # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
         # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
-        self.fdm["propulsion/fuel_freeze"] = 1
-        nodes = self.fdm.get_property_manager()
-        node = nodes.get_node
+        fdm["propulsion/fuel_freeze"] = 1
+        node = fdm.get_property_manager().get_node
         self._state_nodes = tuple(
             node(name) for name in (
                 "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
@@ -182,12 +194,7 @@ class JSBSimF16:
         self._p = node("velocities/p-rad_sec")
         self._aileron_cmd = node("fcs/aileron-cmd-norm")
         self._elevator_cmd = node("fcs/elevator-cmd-norm")
-        self._controls: _TrimControls | None = None
-        self._x = np.zeros((1, 5))
-        self._t = 0.0
-        self._divergence: Divergence | None = None
-        self.elevator_cmd_deg = 0.0
-        self.set_condition(condition)
+        self.fdm = fdm
 
     # ------------------------------------------------------------------ trim
     @property
@@ -239,15 +246,25 @@ class JSBSimF16:
         return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
 
     # --------------------------------------------------------------- episode
-    def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
-        """Re-initialise at ``trim + deviation`` without re-trimming.
+    def reset(
+        self, deviation: np.ndarray | None = None, *, seed: int | None = None,
+        fresh: bool = False,
+    ) -> np.ndarray:
+        """Re-initialise at ``trim + deviation``, by default without re-trimming.
 
         Args:
             deviation: ``(5,)`` or ``(1, 5)`` deviation state (zeros by default).
             seed: seeds both JSBSim generators (``simulation/randomseed`` and
                 ``atmosphere/randomseed``).
+            fresh: start from a newly loaded and trimmed model (about 12 ms instead of 0.5):
+                the episode is then bit-identical to any other fresh start with the same
+                seed and inputs, whatever flew before. A plain reset is deterministic given
+                the aircraft's history, which a seeded run always repeats.
         """
         assert self._controls is not None
+        if fresh:
+            self._load_model()
+            self._controls = self._trim(self._controls.point.condition)
         dev = np.zeros(5) if deviation is None else np.asarray(deviation, float).reshape(-1)
         if dev.shape != (5,):
             raise ValueError(f"deviation has shape {np.shape(deviation)}: expected (5,) or (1, 5)")
@@ -256,11 +273,22 @@ class JSBSimF16:
             fdm["simulation/randomseed"] = int(seed) % 2**31
             fdm["atmosphere/randomseed"] = int(seed) % 2**31
         vt, alpha, theta, q, h = controls.point.state + dev
+        # Every initial-condition value is set directly, never converted through the previous
+        # one: airspeed and alpha, or body-axis velocities, would be resolved against the
+        # stored state of the episode before and keep a last-bit memory of it. Velocity goes
+        # in as north/down components of the flight path (gamma = theta - alpha, wings level,
+        # heading north) in still air.
+        gamma = theta - alpha
         for name, value in (
-            ("ic/vt-fps", vt), ("ic/alpha-rad", alpha), ("ic/theta-rad", theta),
-            ("ic/q-rad_sec", q), ("ic/h-sl-ft", h), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
-            ("ic/p-rad_sec", 0.0), ("ic/r-rad_sec", 0.0), ("ic/psi-true-rad", 0.0),
-            ("ic/lat-gc-rad", 0.0), ("ic/long-gc-rad", 0.0),
+            ("ic/vw-mag-fps", 0.0),
+            # Twice: the first altitude is resolved against the previous position's radius.
+            ("ic/lat-gc-rad", 0.0), ("ic/long-gc-rad", 0.0), ("ic/h-sl-ft", h),
+            ("ic/lat-gc-rad", 0.0), ("ic/long-gc-rad", 0.0), ("ic/h-sl-ft", h),
+            ("ic/phi-rad", 0.0), ("ic/theta-rad", theta), ("ic/psi-true-rad", 0.0),
+            ("ic/vn-fps", vt * math.cos(gamma)), ("ic/ve-fps", 0.0),
+            ("ic/vd-fps", -vt * math.sin(gamma)), ("ic/vw-mag-fps", 0.0),
+            ("ic/p-rad_sec", 0.0), ("ic/q-rad_sec", q), ("ic/r-rad_sec", 0.0),
+
             *((f"{pid}/initial-integrator-value", 0.0) for pid in _FCS_INTEGRATORS),
             ("fcs/pitch-trim-cmd-norm", controls.pitch_trim_norm),
             ("fcs/throttle-cmd-norm", controls.throttle_cmd),
@@ -269,6 +297,15 @@ class JSBSimF16:
         ):
             fdm[name] = value
         self._settle_initial_conditions()
+        # The initial condition leaves its airspeed's rounding residue behind as a wind of
+        # ~1e-13 ft/s whose last bits depend on the previous episode: clear it, and let two
+        # frames without integration recompute the air-relative quantities in still air.
+        for name in _WIND_PROPERTIES:
+            fdm[name] = 0.0
+        fdm.suspend_integration()
+        fdm.run()  # air data in still air
+        fdm.run()  # control laws that read the air data
+        fdm.resume_integration()
         self._t = 0.0
         self._divergence = None
         self.elevator_cmd_deg = 0.0

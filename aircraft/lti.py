@@ -189,8 +189,11 @@ class LTIAircraft:
         """Current deviation states, shape ``(B, 5)`` (a copy)."""
         return self._x.copy()
 
-    def reset(self, deviation: np.ndarray | None = None, *, seed: int | None = None) -> np.ndarray:
-        """Set every aircraft to ``trim + deviation``; the model has no randomness to seed."""
+    def reset(
+        self, deviation: np.ndarray | None = None, *, seed: int | None = None,
+        fresh: bool = False,
+    ) -> np.ndarray:
+        """Set every aircraft to ``trim + deviation``; a linear model has no memory to forget."""
         if deviation is None:
             self._x = np.zeros((self.batch_size, 5))
         else:
