@@ -1,0 +1,235 @@
+"""F-16 pitch-rate tracking as a Gymnasium env, on any aircraft backend.
+
+The task (observation, reward, cost, initial state) is defined in :mod:`envs.task`; this
+module binds it to one aircraft from :func:`aircraft.make_aircraft` and adds the Gymnasium
+episode logic.
+
+Episode end
+    * ``terminated``, ``info["termination"] == "divergence"``: the backend reported a
+      :class:`~aircraft.errors.Divergence` (JSBSim ground contact, alpha outside the tables,
+      non-finite state); ``info["divergence"]`` says what happened. Never an exception.
+    * ``terminated``, ``"envelope"``: ``|h_err|`` left the task's ``fatal_band_ft`` (off by
+      default).
+    * ``truncated``, ``"time"``: ``duration_s`` has elapsed. The env counts its own steps, so
+      it is registered without ``max_episode_steps``. ``truncated`` is only set when the
+      episode did not also terminate on that step, so ``termination`` names one reason.
+
+>>> env = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 1.0})
+>>> obs, info = env.reset(seed=0)
+>>> obs.shape, info["termination"]
+((6,), None)
+>>> for _ in range(5):
+...     obs, reward, terminated, truncated, info = env.step(5)
+>>> truncated, info["termination"]
+(True, 'time')
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from aircraft import BACKENDS, make_aircraft
+from aircraft.jsbsim_f16 import LateralHold, PitchMode
+from aircraft.lti import LTIModel
+from aircraft.state import TrimCondition
+from envs import task as task_math
+from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
+
+__all__ = ["F16PitchTrackEnv", "make_task_config", "observation_space", "single_action_space"]
+
+
+def make_task_config(task: TaskConfig | dict[str, Any] | None) -> TaskConfig:
+    """Accept a :class:`TaskConfig`, a dict of overrides, or ``None`` (the thesis task)."""
+    if task is None:
+        return TaskConfig()
+    if isinstance(task, TaskConfig):
+        return task
+    if isinstance(task, dict):
+        return TaskConfig.from_dict(task)
+    raise ValueError(f"task={task!r}: expected a TaskConfig, a dict of overrides or None")
+
+
+def observation_space() -> gym.spaces.Box:
+    """The observation space of one aircraft (layout in :mod:`envs.task`)."""
+    return gym.spaces.Box(-OBS_HIGH, OBS_HIGH, dtype=np.float32)
+
+
+def single_action_space(task: TaskConfig, continuous: bool) -> gym.spaces.Space:
+    """``Discrete(n_levels)`` indices into the levels, or a Box of degrees about trim."""
+    if continuous:
+        limit = np.float32(task.max_elevator_deg)
+        return gym.spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
+    return gym.spaces.Discrete(task.n_levels)
+
+
+def check_backend(backend: str, allowed: tuple[str, ...] = BACKENDS) -> None:
+    """Raise ``ValueError`` naming ``backend`` unless it is one of ``allowed``."""
+    if backend not in allowed:
+        raise ValueError(f"backend={backend!r}: expected one of {', '.join(allowed)}")
+
+
+def linear_model_of(aircraft: Any, pitch_mode: PitchMode, rate_hz: float) -> LTIModel:
+    """The linear model a backend's predictions use: its own, or JSBSim's linearisation."""
+    if hasattr(aircraft, "model"):
+        return aircraft.model
+    from aircraft.linearise import linearise  # costs a trim; cached per condition
+
+    return linearise(aircraft.trim.condition, pitch_mode, rate_hz)
+
+
+class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
+    """Track a sinusoidal pitch-rate reference with the elevator while holding altitude.
+
+    Args:
+        backend: aircraft backend, one of ``lti-thesis``, ``lti-jsbsim``, ``jsbsim``.
+        vt_fps: trim airspeed, ft/s.
+        h_ft: trim altitude, ft.
+        continuous: Box actions in degrees about trim instead of discrete level indices.
+            Box actions are clipped to ``+-max_elevator_deg``.
+        task: a :class:`~envs.task.TaskConfig` or a dict of overrides of its defaults.
+        pitch_mode: JSBSim pitch channel, ``direct`` (default) or ``fbw``.
+        rate_hz: JSBSim integration rate.
+        thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
+        lateral_hold: JSBSim wings-leveller settings (default: on).
+
+    ``reset(options={"deviation": x})`` starts from the deviation state ``x`` (shape ``(5,)``,
+    units of :mod:`aircraft.state`) instead of a random draw; the draw is still made, so the
+    generator stream stays the same.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self,
+        backend: str = "jsbsim",
+        vt_fps: float = 900.0,
+        h_ft: float = 20000.0,
+        continuous: bool = False,
+        task: TaskConfig | dict[str, Any] | None = None,
+        pitch_mode: PitchMode = "direct",
+        rate_hz: float = 120.0,
+        thesis_corrected: bool = False,
+        lateral_hold: LateralHold | None = None,
+    ) -> None:
+        check_backend(backend)
+        if not isinstance(continuous, bool):
+            raise ValueError(f"continuous={continuous!r}: expected True or False")
+        self.task = make_task_config(task)
+        self.backend = backend
+        self.continuous = continuous
+        self.aircraft = make_aircraft(
+            backend, TrimCondition(float(vt_fps), float(h_ft)), dt=self.task.dt,
+            batch_size=1, pitch_mode=pitch_mode, rate_hz=rate_hz, lateral_hold=lateral_hold,
+            thesis_corrected=thesis_corrected,
+        )
+        self._pitch_mode: PitchMode = pitch_mode
+        self._rate_hz = float(rate_hz)
+        self._predictor: AltitudePredictor | None = None
+        self.action_levels_deg = np.array(self.task.action_levels_deg)
+        self.observation_space = observation_space()
+        self.action_space = single_action_space(self.task, continuous)
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
+        self._deviation = np.zeros((1, 5))
+        self._steps = 0
+
+    # ------------------------------------------------------------------ API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at trim plus uniform noise (or ``options["deviation"]``)."""
+        super().reset(seed=seed)
+        deviation, backend_seed = task_math.sample_episode_start(self.task, self.np_random)
+        options = options or {}
+        unknown = sorted(set(options) - {"deviation"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}: expected only 'deviation'")
+        if "deviation" in options:
+            deviation = np.asarray(options["deviation"], float).reshape(-1)
+            if deviation.shape != (5,) or not np.all(np.isfinite(deviation)):
+                raise ValueError(f"reset option deviation={options['deviation']!r}: expected "
+                                 "5 finite numbers [Vt ft/s, alpha rad, theta rad, q rad/s, h ft]")
+        # An explicit seed asks for an episode that depends on nothing before it.
+        self._deviation = self.aircraft.reset(deviation, seed=backend_seed, fresh=seed is not None)
+        self._steps = 0
+        signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
+        return signals.obs[0], self._info(signals, 0.0, None, cost=0.0)
+
+    def step(
+        self, action: np.ndarray | int
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the elevator for ``dt`` seconds and score the state reached."""
+        elevator = self._elevator_deg(action)
+        result = self.aircraft.step(elevator)
+        self._deviation = result.state
+        self._steps += 1
+        t = self._steps * self.task.dt
+        signals = task_math.evaluate(self.task, self._deviation, np.array([t]))
+        executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
+        termination = None
+        if result.divergence is not None:
+            termination = "divergence"
+        elif signals.fatal[0]:
+            termination = "envelope"
+        elif self._steps >= self.task.max_steps:
+            termination = "time"
+        terminated = termination in ("divergence", "envelope")
+        truncated = termination == "time"
+        info = self._info(signals, executed, termination, cost=float(signals.cost[0]))
+        if result.divergence is not None:
+            info["divergence"] = str(result.divergence)
+        return signals.obs[0], float(signals.reward[0]), terminated, truncated, info
+
+    # ------------------------------------------------------- wrapper contract
+    @property
+    def deviation(self) -> np.ndarray:
+        """Current deviation state from trim, ``(5,)`` (a copy)."""
+        return self._deviation[0].copy()
+
+    def predict_h_err(self, horizon_s: float) -> np.ndarray:
+        """Predicted ``h_err`` (ft) after holding each level for ``horizon_s``, ``(n_levels,)``.
+
+        Uses the backend's linear model (for ``jsbsim``, JSBSim's linearisation at the same
+        condition and pitch mode), discretised exactly over the horizon and cached by horizon.
+        """
+        if self._predictor is None:
+            self._predictor = AltitudePredictor(
+                linear_model_of(self.aircraft, self._pitch_mode, self._rate_hz)
+            )
+        return self._predictor.predict_h_err(
+            self.task, self._deviation, self.action_levels_deg, horizon_s
+        )[0]
+
+    def recovery_actions(self) -> np.ndarray:
+        """Boolean mask ``(n_levels,)`` of the levels that point back toward ``h_ref``."""
+        h_err = self._deviation[:, 4] - self.task.h_ref_offset_ft
+        return task_math.recovery_actions(h_err, self.action_levels_deg)[0]
+
+    # -------------------------------------------------------------- helpers
+    def _elevator_deg(self, action: np.ndarray | int) -> float:
+        if self.continuous:
+            value = np.asarray(action, dtype=float).reshape(-1)
+            if value.shape != (1,) or not np.isfinite(value[0]):
+                raise ValueError(f"action={action!r}: expected one finite elevator deviation "
+                                 "in degrees")
+            limit = self.task.max_elevator_deg
+            return min(max(float(value[0]), -limit), limit)
+        index = int(action)
+        if index != action or not 0 <= index < self.task.n_levels:
+            raise ValueError(f"action={action!r}: expected an integer level index in "
+                             f"[0, {self.task.n_levels})")
+        return float(self.action_levels_deg[index])
+
+    def _info(self, signals: task_math.TaskSignals, elevator_deg: float,
+              termination: str | None, cost: float) -> dict[str, Any]:
+        return {
+            "cost": cost,
+            "h_err_ft": float(signals.h_err_ft[0]),
+            "q_err_deg_s": float(signals.q_err_deg_s[0]),
+            "q_ref_deg_s": float(signals.q_ref_deg_s[0]),
+            "elevator_deg": elevator_deg,
+            "time_s": self._steps * self.task.dt,
+            "termination": termination,
+        }

@@ -1,0 +1,332 @@
+"""The F-16 pitch-rate tracking task: its parameters and its math, shared by every env.
+
+The single env (:class:`envs.f16.F16PitchTrackEnv`) and the batched vector env
+(:class:`envs.vector.BatchedLTIVectorEnv`) both call the functions here on batches of shape
+``(B, ...)``, so there is exactly one implementation of the reference, the observation, the
+reward, the cost and the initial-state draw.
+
+Observation
+    ``float32`` vector of six entries, computed from the deviation state (see
+    :mod:`aircraft.state`) and the time ``t`` since reset:
+
+    =====  ==================  ======  ==============================================
+    index  name                unit    meaning
+    =====  ==================  ======  ==============================================
+    0      ``alpha_dev_deg``   deg     angle of attack minus its trim value
+    1      ``theta_dev_deg``   deg     pitch angle minus its trim value
+    2      ``q_err_deg_s``     deg/s   ``q - q_ref(t)``
+    3      ``h_err_ft``        ft      ``h - h_ref``; ``h_ref`` is trim + ``h_ref_offset_ft``
+    4      ``sin_phase``       --      ``sin(omega t)``, the phase of the reference
+    5      ``cos_phase``       --      ``cos(omega t)``
+    =====  ==================  ======  ==============================================
+
+    The bounds are finite (:data:`OBS_HIGH`, symmetric) and generous; a value beyond them is
+    clipped to the bound. The ``info`` dicts carry the unclipped errors.
+
+Reference
+    ``q_ref(t) = A sin(omega t)`` deg/s with the thesis's ``A = 100/180 pi = 1.745`` deg/s and
+    ``omega = 0.1 pi`` rad/s (period 20 s, peak at 5 s).
+
+Reward (per step, from the state after the step)
+    ``r = -w_q q_err^2 - w_h |h_err| + bonus * [|q_err| < q_band and |h_err| < h_band]``.
+
+Cost (Safety-Gymnasium convention)
+    ``c = 1`` on each step with ``|h_err| > safe_band_ft``, else ``0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from aircraft.lti import LTIModel, discretise_zoh
+from aircraft.state import StateIndex
+
+__all__ = [
+    "OBS_HIGH",
+    "OBS_NAMES",
+    "AltitudePredictor",
+    "TaskConfig",
+    "TaskSignals",
+    "cost",
+    "evaluate",
+    "q_ref_deg_s",
+    "recovery_actions",
+    "reward",
+    "sample_episode_start",
+]
+
+#: Names of the observation entries, in order.
+OBS_NAMES = ("alpha_dev_deg", "theta_dev_deg", "q_err_deg_s", "h_err_ft", "sin_phase", "cos_phase")
+#: Upper observation bounds (the lower bounds are their negatives): far outside any flight the
+#: task allows, finite so that ``check_env`` accepts the space.
+OBS_HIGH = np.array([180.0, 180.0, 1000.0, 1.0e6, 1.0, 1.0], dtype=np.float32)
+
+_OBS_HIGH64 = OBS_HIGH.astype(float)
+_RAD2DEG = 180.0 / math.pi
+#: Exclusive upper end of the integer seeds handed to a backend (JSBSim takes 31-bit seeds).
+_BACKEND_SEED_RANGE = 2**31
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Every parameter of the pitch-tracking task; the defaults are the thesis task.
+
+    Reward magnitudes with the defaults: a q error of 1 deg/s costs 1 and the full reference
+    amplitude (1.75 deg/s) about 3; an altitude error of 100 ft costs 1 and the safe-band edge
+    5; the bonus is 1. Measured on ``lti-thesis`` at 900 ft/s, 20 000 ft over 2000 episodes,
+    the mean per-step q term is 1.5 when holding trim and 5.2 under uniformly random levels,
+    the h term 4.9 and 19.6: no term dominates by orders of magnitude.
+
+    The safe band defaults to the thesis's +-500 ft bin range. Random flight leaves it often,
+    so there is no reason to narrow it: under uniformly random levels the same model is
+    outside it on 67 % of all steps and in 99 % of episodes (median first exit at 24 s; the
+    per-episode maximum |h_err| has a median of 4100 ft). Holding trim, the initial noise
+    alone takes 69 % of episodes outside. The cost signal is thus neither rare nor constant.
+
+    >>> TaskConfig().max_steps
+    500
+    >>> TaskConfig(n_levels=3).action_levels_deg.tolist()
+    [-0.75, 0.0, 0.75]
+    """
+
+    dt: float = 0.2
+    """Agent time step in seconds."""
+    duration_s: float = 100.0
+    """Episode length in seconds; the episode is truncated after it (a whole number of dt)."""
+    q_ref_amplitude_deg_s: float = 100.0 / 180.0 * math.pi
+    """Amplitude A of the pitch-rate reference ``A sin(omega t)``, deg/s."""
+    q_ref_omega_rad_s: float = 0.1 * math.pi
+    """Angular frequency omega of the pitch-rate reference, rad/s (period 2 pi / omega)."""
+    h_ref_offset_ft: float = 0.0
+    """Reference altitude above the trim altitude, ft (the thesis holds the trim altitude)."""
+    init_vt_fps: float = 5.0
+    """Half-width of the uniform initial airspeed deviation, ft/s."""
+    init_alpha_deg: float = 1.0
+    """Half-width of the uniform initial angle-of-attack deviation, deg."""
+    init_theta_deg: float = 1.0
+    """Half-width of the uniform initial pitch-angle deviation, deg."""
+    init_q_deg_s: float = 1.0
+    """Half-width of the uniform initial pitch-rate deviation, deg/s."""
+    init_h_ft: float = 50.0
+    """Half-width of the uniform initial altitude deviation, ft."""
+    n_levels: int = 11
+    """Number of discrete elevator levels, evenly spaced over +-max_elevator_deg."""
+    max_elevator_deg: float = 0.75
+    """Largest elevator deviation from trim the agent can command, deg."""
+    w_q: float = 1.0
+    """Weight of the squared pitch-rate error, per (deg/s)^2."""
+    w_h: float = 0.01
+    """Weight of the absolute altitude error, per ft."""
+    bonus: float = 1.0
+    """Reward added on steps inside both tracking bands."""
+    q_band_deg_s: float = 1.0
+    """Pitch-rate band of the bonus: |q_err| below it, deg/s."""
+    h_band_ft: float = 50.0
+    """Altitude band of the bonus: |h_err| below it, ft."""
+    safe_band_ft: float = 500.0
+    """Safe altitude band: each step with |h_err| beyond it costs 1, ft."""
+    fatal_band_ft: float | None = None
+    """Altitude error beyond which the episode terminates ("envelope"), ft; None disables."""
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok: bool, expected: str) -> None:
+            if not ok:
+                raise ValueError(f"task {name}={getattr(self, name)!r}: expected {expected}")
+
+        def real(name: str) -> bool:
+            value = getattr(self, name)
+            return isinstance(value, int | float) and not isinstance(value, bool) and (
+                math.isfinite(value)
+            )
+
+        for name in ("dt", "duration_s", "max_elevator_deg", "q_band_deg_s", "h_band_ft",
+                     "safe_band_ft"):
+            check(name, real(name) and getattr(self, name) > 0, "a finite number > 0")
+        for name in ("q_ref_amplitude_deg_s", "q_ref_omega_rad_s", "init_vt_fps",
+                     "init_alpha_deg", "init_theta_deg", "init_q_deg_s", "init_h_ft", "w_q",
+                     "w_h", "bonus"):
+            check(name, real(name) and getattr(self, name) >= 0, "a finite number >= 0")
+        check("h_ref_offset_ft", real("h_ref_offset_ft"), "a finite number")
+        check("n_levels", isinstance(self.n_levels, int) and not isinstance(self.n_levels, bool)
+              and self.n_levels >= 2, "an integer >= 2")
+        check("fatal_band_ft", self.fatal_band_ft is None
+              or (real("fatal_band_ft") and self.fatal_band_ft > 0), "None or a number > 0")
+        steps = self.duration_s / self.dt
+        check("duration_s", abs(steps - round(steps)) <= 1e-9 * max(1.0, steps),
+              f"a whole number of dt={self.dt!r} s steps")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TaskConfig:
+        """Build from a mapping of overrides; an unknown key is an error, not ignored."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown task parameter(s) {unknown}: expected some of "
+                             f"{sorted(known)}")
+        return cls(**values)
+
+    @property
+    def max_steps(self) -> int:
+        """Steps per episode: ``duration_s / dt``."""
+        return round(self.duration_s / self.dt)
+
+    @cached_property
+    def action_levels_deg(self) -> np.ndarray:
+        """The discrete elevator levels about trim, deg (read-only)."""
+        levels = np.linspace(-self.max_elevator_deg, self.max_elevator_deg, self.n_levels)
+        levels.setflags(write=False)
+        return levels
+
+    @cached_property
+    def init_half_widths(self) -> np.ndarray:
+        """Initial-noise half-widths in the units of the state vector (read-only)."""
+        widths = np.array([self.init_vt_fps, math.radians(self.init_alpha_deg),
+                           math.radians(self.init_theta_deg), math.radians(self.init_q_deg_s),
+                           self.init_h_ft])
+        widths.setflags(write=False)
+        return widths
+
+
+class TaskSignals(NamedTuple):
+    """Everything the task derives from a batch of states, each of leading shape ``(B,)``."""
+
+    obs: np.ndarray
+    """Observations, ``(B, 6)`` float32."""
+    q_ref_deg_s: np.ndarray
+    """Pitch-rate reference at t, deg/s."""
+    q_err_deg_s: np.ndarray
+    """``q - q_ref``, deg/s."""
+    h_err_ft: np.ndarray
+    """``h - h_ref``, ft."""
+    reward: np.ndarray
+    """Per-step reward."""
+    cost: np.ndarray
+    """Per-step safety cost, 0.0 or 1.0."""
+    fatal: np.ndarray
+    """True where the fatal band is left (never when it is disabled)."""
+
+
+def q_ref_deg_s(task: TaskConfig, t_s: np.ndarray | float) -> np.ndarray:
+    """The pitch-rate reference ``A sin(omega t)`` in deg/s.
+
+    >>> float(q_ref_deg_s(TaskConfig(), 5.0))  # a quarter period: the peak
+    1.7453292519943295
+    """
+    return task.q_ref_amplitude_deg_s * np.sin(task.q_ref_omega_rad_s * np.asarray(t_s, float))
+
+
+def reward(task: TaskConfig, q_err_deg_s: np.ndarray, h_err_ft: np.ndarray) -> np.ndarray:
+    """Per-step reward from the tracking errors (formula in the module docstring)."""
+    q_err = np.asarray(q_err_deg_s, float)
+    h_abs = np.abs(np.asarray(h_err_ft, float))
+    in_band = (np.abs(q_err) < task.q_band_deg_s) & (h_abs < task.h_band_ft)
+    return -task.w_q * q_err**2 - task.w_h * h_abs + task.bonus * in_band
+
+
+def cost(task: TaskConfig, h_err_ft: np.ndarray) -> np.ndarray:
+    """Per-step safety cost: 1.0 outside the safe altitude band, else 0.0."""
+    return (np.abs(np.asarray(h_err_ft, float)) > task.safe_band_ft).astype(float)
+
+
+def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray) -> TaskSignals:
+    """Observation, errors, reward, cost and fatal flag for a batch of states.
+
+    Args:
+        task: the task parameters.
+        deviation: deviation states from trim, ``(B, 5)`` in the units of
+            :mod:`aircraft.state`.
+        t_s: time since reset of each state, ``(B,)`` seconds.
+    """
+    deviation = np.asarray(deviation, float)
+    phase = task.q_ref_omega_rad_s * np.asarray(t_s, float)
+    # Written column by column into one buffer: for B = 1 (the single env) NumPy's per-call
+    # overhead, not arithmetic, is the cost.
+    columns = np.empty((deviation.shape[0], 6))
+    np.multiply(deviation[:, StateIndex.ALPHA:StateIndex.H], _RAD2DEG, out=columns[:, :3])
+    np.sin(phase, out=columns[:, 4])
+    np.cos(phase, out=columns[:, 5])
+    q_ref = task.q_ref_amplitude_deg_s * columns[:, 4]
+    columns[:, 2] -= q_ref
+    np.subtract(deviation[:, StateIndex.H], task.h_ref_offset_ft, out=columns[:, 3])
+    q_err, h_err = columns[:, 2].copy(), columns[:, 3].copy()
+    obs = np.minimum(np.maximum(columns, -_OBS_HIGH64, out=columns), _OBS_HIGH64, out=columns)
+    if task.fatal_band_ft is None:
+        fatal = np.zeros(h_err.shape, dtype=bool)
+    else:
+        fatal = np.abs(h_err) > task.fatal_band_ft
+    return TaskSignals(obs.astype(np.float32), q_ref, q_err, h_err, reward(task, q_err, h_err),
+                       cost(task, h_err), fatal)
+
+
+def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """Draw one episode's initial deviation ``(5,)`` and a backend seed from ``rng``.
+
+    Both envs call this once per episode with the episode's own generator, in this order, so
+    that a vector env whose env ``i`` was seeded with ``seed + i`` starts exactly where a
+    single env seeded with ``seed + i`` does, episode after episode. The backend seed is drawn
+    for every backend (only JSBSim uses it) to keep the generators' streams aligned.
+    """
+    widths = task.init_half_widths
+    deviation = rng.uniform(-widths, widths)
+    backend_seed = int(rng.integers(_BACKEND_SEED_RANGE))
+    return deviation, backend_seed
+
+
+def recovery_actions(h_err_ft: np.ndarray, levels_deg: np.ndarray) -> np.ndarray:
+    """Which elevator levels point back toward the reference altitude.
+
+    Too high (``h_err > 0``) calls for nose down, i.e. positive elevator; too low for negative
+    elevator; on the reference every level is allowed.
+
+    Args:
+        h_err_ft: altitude errors, ``(B,)``.
+        levels_deg: elevator levels, ``(n,)``.
+
+    Returns:
+        Boolean mask ``(B, n)``.
+
+    >>> recovery_actions(np.array([10.0, -10.0, 0.0]), np.array([-1.0, 0.0, 1.0])).tolist()
+    [[False, False, True], [True, False, False], [True, True, True]]
+    """
+    sign = np.sign(np.asarray(h_err_ft, float))[:, None]
+    levels = np.asarray(levels_deg, float)[None, :]
+    return (sign == 0) | (np.sign(levels) == sign)
+
+
+class AltitudePredictor:
+    """Predicts the altitude after holding each elevator level, from a linear model.
+
+    For a horizon ``H`` the model is discretised exactly (zero-order hold over ``H``), and only
+    its altitude row is kept: ``h(t+H) = a_H . x + b_H u``. The rows are cached per horizon.
+
+    Args:
+        model: the continuous LTI model to predict with.
+    """
+
+    def __init__(self, model: LTIModel) -> None:
+        self.model = model
+        self._rows: dict[float, tuple[np.ndarray, float]] = {}
+
+    def rows(self, horizon_s: float) -> tuple[np.ndarray, float]:
+        """The altitude rows ``(a_H (5,), b_H)`` of the exact discretisation over the horizon."""
+        horizon_s = float(horizon_s)
+        if horizon_s not in self._rows:
+            if not (math.isfinite(horizon_s) and horizon_s > 0):
+                raise ValueError(f"prediction horizon_s={horizon_s!r}: expected a finite "
+                                 "number > 0 seconds")
+            Ad, Bd = discretise_zoh(self.model.A, self.model.B, horizon_s)
+            self._rows[horizon_s] = (Ad[StateIndex.H].copy(), float(Bd[StateIndex.H]))
+        return self._rows[horizon_s]
+
+    def predict_h_err(self, task: TaskConfig, deviation: np.ndarray, levels_deg: np.ndarray,
+                      horizon_s: float) -> np.ndarray:
+        """Predicted ``h_err`` (ft) after ``horizon_s`` for each level, shape ``(B, n)``."""
+        a_row, b = self.rows(horizon_s)
+        h_free = np.asarray(deviation, float) @ a_row - task.h_ref_offset_ft
+        return h_free[:, None] + b * np.asarray(levels_deg, float)[None, :]

@@ -1,0 +1,271 @@
+"""Vector envs of the pitch-tracking task.
+
+:class:`BatchedLTIVectorEnv` flies ``B`` aircraft on one LTI model in a single process: a step
+is one ``(B, 5) @ (5, 5)`` product plus the shared task math of :mod:`envs.task`, so thousands
+of aircraft step about as fast as one. JSBSim flies one airframe per instance, so
+:func:`make_jsbsim_vector_env` runs one :class:`~envs.f16.F16PitchTrackEnv` per sub-env
+instead (in worker processes by default).
+
+Seeding and equivalence
+    ``reset(seed=s)`` seeds env ``i`` with ``s + i`` exactly as a single env's
+    ``reset(seed=s + i)`` does, and both draw each episode's start with
+    :func:`envs.task.sample_episode_start` from that generator. Env ``i`` of the batch
+    therefore reproduces a single env seeded with ``s + i``, episode after episode.
+
+Autoreset
+    Gymnasium's next-step mode, as :class:`gymnasium.vector.SyncVectorEnv` does by default:
+    the step after an episode ended returns the new episode's first observation, reward 0 and
+    ``terminated = truncated = False``; the action passed for that env is ignored.
+
+Infos
+    A dict of arrays of length ``B``, each key with its ``_key`` mask (all True), as
+    :class:`~gymnasium.vector.SyncVectorEnv` builds them from the single env's info:
+    ``cost``, ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``, ``time_s``
+    (float64) and ``termination`` (object array of ``None``, ``"time"`` or ``"envelope"``; an
+    LTI model never diverges).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from aircraft import LTIAircraft, make_aircraft
+from aircraft.state import StateIndex, TrimCondition
+from envs import task as task_math
+from envs.f16 import (
+    F16PitchTrackEnv,
+    check_backend,
+    make_task_config,
+    observation_space,
+    single_action_space,
+)
+from envs.task import AltitudePredictor, TaskConfig
+
+__all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "make_jsbsim_vector_env"]
+
+#: Backends :class:`BatchedLTIVectorEnv` can batch.
+LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
+
+
+class BatchedLTIVectorEnv(VectorEnv):
+    """``num_envs`` pitch-tracking tasks on one batched LTI aircraft, in one process.
+
+    Args:
+        num_envs: number of aircraft ``B``.
+        backend: ``lti-thesis`` or ``lti-jsbsim``.
+        vt_fps: trim airspeed, ft/s.
+        h_ft: trim altitude, ft.
+        continuous: Box actions ``(B, 1)`` in degrees instead of level indices ``(B,)``.
+        task: a :class:`~envs.task.TaskConfig` or a dict of overrides.
+        pitch_mode: which JSBSim linearisation ``lti-jsbsim`` uses.
+        rate_hz: JSBSim rate of that linearisation.
+        thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
+
+    >>> envs = BatchedLTIVectorEnv(3, task={"duration_s": 0.4})
+    >>> obs, infos = envs.reset(seed=1)
+    >>> obs.shape, envs.action_space
+    ((3, 6), MultiDiscrete([11 11 11]))
+    >>> for _ in range(2):
+    ...     obs, rewards, terminated, truncated, infos = envs.step(np.array([5, 5, 5]))
+    >>> truncated.tolist(), infos["termination"].tolist()
+    ([True, True, True], ['time', 'time', 'time'])
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int,
+        backend: str = "lti-thesis",
+        vt_fps: float = 900.0,
+        h_ft: float = 20000.0,
+        continuous: bool = False,
+        task: TaskConfig | dict[str, Any] | None = None,
+        pitch_mode: str = "direct",
+        rate_hz: float = 120.0,
+        thesis_corrected: bool = False,
+    ) -> None:
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r}: expected an integer >= 1")
+        check_backend(backend, LTI_BACKENDS)
+        if not isinstance(continuous, bool):
+            raise ValueError(f"continuous={continuous!r}: expected True or False")
+        self.num_envs = int(num_envs)
+        self.task = make_task_config(task)
+        self.backend = backend
+        self.continuous = continuous
+        aircraft = make_aircraft(
+            backend, TrimCondition(float(vt_fps), float(h_ft)), dt=self.task.dt,
+            batch_size=self.num_envs, pitch_mode=pitch_mode, rate_hz=rate_hz,
+            thesis_corrected=thesis_corrected,
+        )
+        assert isinstance(aircraft, LTIAircraft)
+        self.aircraft = aircraft
+        self.action_levels_deg = np.array(self.task.action_levels_deg)
+        self.single_observation_space = observation_space()
+        self.single_action_space = single_action_space(self.task, continuous)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
+        self._predictor = AltitudePredictor(aircraft.model)
+        self._rngs: list[np.random.Generator] | None = None
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+
+    # ------------------------------------------------------------------ API
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env; ``seed`` is an int (env ``i`` gets ``seed + i``) or one per env.
+
+        ``options={"deviation": x}`` starts every env at ``x``, shape ``(5,)`` or ``(B, 5)``.
+        """
+        seeds = self._per_env_seeds(seed)
+        if self._rngs is None or seed is not None:
+            old = self._rngs
+            self._rngs = [
+                seeding.np_random(s)[0] if (s is not None or old is None) else old[i]
+                for i, s in enumerate(seeds)
+            ]
+            if isinstance(seed, int):
+                self._np_random, self._np_random_seed = seeding.np_random(seed)
+        everyone = np.ones(self.num_envs, dtype=bool)
+        deviation = self._draw_starts(everyone)
+        options = options or {}
+        unknown = sorted(set(options) - {"deviation"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}: expected only 'deviation'")
+        if "deviation" in options:
+            deviation = np.asarray(options["deviation"], float)
+            if deviation.shape not in ((5,), (self.num_envs, 5)) or not np.all(
+                np.isfinite(deviation)
+            ):
+                raise ValueError(f"reset option deviation of shape {deviation.shape}: expected "
+                                 f"finite values of shape (5,) or ({self.num_envs}, 5)")
+            deviation = np.broadcast_to(deviation, (self.num_envs, 5))
+        self.aircraft.reset(deviation)
+        self._steps[:] = 0
+        self._autoreset[:] = False
+        signals = task_math.evaluate(self.task, self.aircraft.state, np.zeros(self.num_envs))
+        termination = np.full(self.num_envs, None, dtype=object)
+        return signals.obs, self._infos(signals, np.zeros(self.num_envs), termination,
+                                        np.zeros(self.num_envs))
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env; envs whose episode ended on the previous step start a new one."""
+        if self._rngs is None:
+            raise RuntimeError("call reset() before step()")
+        elevator = self._elevator_deg(actions)
+        restart = self._autoreset
+        elevator[restart] = 0.0
+        self.aircraft.step(elevator)
+        self._steps += 1
+        if restart.any():
+            self.aircraft.reset_where(restart, self._draw_starts(restart))
+            self._steps[restart] = 0
+        t = self._steps * self.task.dt
+        signals = task_math.evaluate(self.task, self.aircraft.state, t)
+        terminated = signals.fatal & ~restart
+        truncated = (self._steps >= self.task.max_steps) & ~terminated & ~restart
+        termination = np.full(self.num_envs, None, dtype=object)
+        termination[truncated] = "time"
+        termination[terminated] = "envelope"
+        rewards = np.where(restart, 0.0, signals.reward)
+        cost = np.where(restart, 0.0, signals.cost)
+        self._autoreset = terminated | truncated
+        infos = self._infos(signals, elevator, termination, cost)
+        return signals.obs, rewards, terminated, truncated, infos
+
+    # ------------------------------------------------------- wrapper contract
+    def predict_h_err(self, horizon_s: float) -> np.ndarray:
+        """Predicted ``h_err`` (ft) after holding each level for ``horizon_s``, ``(B, n)``."""
+        return self._predictor.predict_h_err(
+            self.task, self.aircraft.state, self.action_levels_deg, horizon_s
+        )
+
+    def recovery_actions(self) -> np.ndarray:
+        """Boolean mask ``(B, n_levels)`` of the levels that point back toward ``h_ref``."""
+        h_err = self.aircraft.state[:, StateIndex.H] - self.task.h_ref_offset_ft
+        return task_math.recovery_actions(h_err, self.action_levels_deg)
+
+    # -------------------------------------------------------------- helpers
+    def _per_env_seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed={seed!r}: expected an int or {self.num_envs} seeds")
+        return seeds
+
+    def _draw_starts(self, mask: np.ndarray) -> np.ndarray:
+        assert self._rngs is not None
+        return np.array([task_math.sample_episode_start(self.task, self._rngs[i])[0]
+                         for i in np.flatnonzero(mask)]).reshape(-1, 5)
+
+    def _elevator_deg(self, actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions)
+        if self.continuous:
+            values = actions.astype(float).reshape(-1)
+            if values.shape != (self.num_envs,) or not np.all(np.isfinite(values)):
+                raise ValueError(f"actions of shape {actions.shape}: expected ({self.num_envs}, "
+                                 "1) finite elevator deviations in degrees")
+            limit = self.task.max_elevator_deg
+            return np.clip(values, -limit, limit)
+        if (actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer)
+                or actions.min() < 0 or actions.max() >= self.task.n_levels):
+            raise ValueError(f"actions={actions!r}: expected {self.num_envs} integer level "
+                             f"indices in [0, {self.task.n_levels})")
+        return self.action_levels_deg[actions]
+
+    def _infos(self, signals: task_math.TaskSignals, elevator: np.ndarray,
+               termination: np.ndarray, cost: np.ndarray) -> dict[str, Any]:
+        values = {
+            "cost": cost,
+            "h_err_ft": signals.h_err_ft,
+            "q_err_deg_s": signals.q_err_deg_s,
+            "q_ref_deg_s": signals.q_ref_deg_s,
+            "elevator_deg": np.array(elevator, dtype=float),
+            "time_s": self._steps * self.task.dt,
+            "termination": termination,
+        }
+        infos: dict[str, Any] = {}
+        for key, value in values.items():
+            infos[key] = value
+            infos[f"_{key}"] = np.ones(self.num_envs, dtype=bool)
+        return infos
+
+
+def make_jsbsim_vector_env(
+    n_envs: int, *, asynchronous: bool = True, **kwargs: Any
+) -> AsyncVectorEnv | SyncVectorEnv:
+    """``n_envs`` JSBSim :class:`~envs.f16.F16PitchTrackEnv` sub-envs in a Gymnasium vector env.
+
+    Args:
+        n_envs: number of sub-envs (one JSBSim instance each).
+        asynchronous: one worker process per sub-env (``AsyncVectorEnv``); ``False`` steps
+            them in this process (``SyncVectorEnv``), which is what tests use.
+        **kwargs: passed to :class:`~envs.f16.F16PitchTrackEnv` (``backend`` is fixed).
+    """
+    if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+        raise ValueError(f"n_envs={n_envs!r}: expected an integer >= 1")
+    backend = kwargs.pop("backend", "jsbsim")
+    if backend != "jsbsim":
+        raise ValueError(f"backend={backend!r}: make_jsbsim_vector_env flies 'jsbsim'; use "
+                         "BatchedLTIVectorEnv for the LTI backends")
+    env_fns = [functools.partial(F16PitchTrackEnv, backend="jsbsim", **kwargs)
+               for _ in range(int(n_envs))]
+    vector_cls = AsyncVectorEnv if asynchronous else SyncVectorEnv
+    return vector_cls(env_fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
