@@ -1,0 +1,139 @@
+"""The small surface every agent offers the runner, and the per-episode record it reports.
+
+Tabular and DQN agents differ inside, but the runner only needs to train one on an env under a
+:class:`~agents.schedule.Schedule`, ask it for actions, and store and restore it. The metrics of
+each episode are read from the env's ``info`` dicts (keys ``cost``, ``shield``,
+``termination``), never from env internals.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+
+from agents.schedule import Schedule
+
+__all__ = ["Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write"]
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """What one training episode produced.
+
+    Attributes:
+        episode: 0-based index in the schedule.
+        greedy: whether the episode ran without exploration.
+        epsilon: the exploration rate used (0 in greedy episodes).
+        episode_return: undiscounted sum of rewards.
+        length: number of steps.
+        cost: sum of ``info["cost"]`` over the steps (0 where the env publishes none).
+        interventions: steps on which ``info["shield"]["intervened"]`` was true.
+        terminated: the episode ended in a terminal state.
+        truncated: the episode was cut off (time limit).
+        termination: ``info["termination"]`` of the last step, if the env publishes it.
+    """
+
+    episode: int
+    greedy: bool
+    epsilon: float
+    episode_return: float
+    length: int
+    cost: float
+    interventions: int
+    terminated: bool
+    truncated: bool
+    termination: str | None
+
+
+Callback = Callable[[EpisodeMetrics], None]
+
+
+class EpisodeTracker:
+    """Accumulates the metrics of one episode from the step results, so agents share one tally."""
+
+    def __init__(self, episode: int, greedy: bool, epsilon: float) -> None:
+        self._episode, self._greedy, self._epsilon = episode, greedy, epsilon
+        self._return = 0.0
+        self._length = 0
+        self._cost = 0.0
+        self._interventions = 0
+
+    def record(self, reward: float, info: Mapping[str, Any]) -> None:
+        """Add one step."""
+        self._return += float(reward)
+        self._length += 1
+        self._cost += float(info.get("cost", 0.0))
+        shield = info.get("shield")
+        if shield is not None and bool(shield.get("intervened", False)):
+            self._interventions += 1
+
+    def finish(self, terminated: bool, truncated: bool, info: Mapping[str, Any]) -> EpisodeMetrics:
+        """Close the episode; ``info`` is that of the last step."""
+        reason = info.get("termination")
+        return EpisodeMetrics(
+            episode=self._episode,
+            greedy=self._greedy,
+            epsilon=self._epsilon,
+            episode_return=self._return,
+            length=self._length,
+            cost=self._cost,
+            interventions=self._interventions,
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            termination=None if reason is None else str(reason),
+        )
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the runner needs from any learner."""
+
+    def train(
+        self,
+        env: gym.Env,
+        schedule: Schedule,
+        seed: int,
+        callback: Callback | None = None,
+    ) -> list[EpisodeMetrics]:
+        """Run the whole protocol of ``schedule`` on ``env``; deterministic given ``seed``."""
+        ...
+
+    def act(self, obs: Any, greedy: bool = True) -> Any:
+        """The action for ``obs``; ``greedy=False`` samples the behaviour policy."""
+        ...
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Store everything needed to act again (atomically: no half-written files)."""
+        ...
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Agent:
+        """Rebuild an agent stored by :meth:`save`."""
+        ...
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None]) -> Path:
+    """Write a file through ``write(fileobj)`` so readers see the old file or the new, never half.
+
+    The data go to a temporary file in the target folder, which then replaces the target in one
+    ``os.replace`` (atomic on POSIX and Windows within one file system).
+    """
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        # Clean up the temporary file, then let the original error through unchanged.
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
