@@ -7,6 +7,8 @@ line naming the value and exit with status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import sys
 from collections.abc import Sequence
@@ -17,14 +19,19 @@ from rich.table import Table
 
 from aircraft import AircraftError, TrimCondition, thesis_model_for
 from aircraft.errors import UnknownConditionError
+from scenarios.errors import USER_ERROR, UserError
 
 __all__ = ["main"]
 
-USER_ERROR = 2
-
-
-class UserError(Exception):
-    """A problem with what the user asked for; reported without a traceback."""
+#: Modules that add sub-commands: each defines ``register(subparsers)``, whose parsers set
+#: ``handler(args, console) -> int`` as a default.
+COMMAND_MODULES = (
+    "scenarios.runner",
+    "scenarios.telemetry",
+    "scenarios.leaderboard",
+    "scenarios.plots",
+    "scenarios.fidelity",
+)
 
 
 def _condition(args: argparse.Namespace) -> TrimCondition:
@@ -126,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=7)
     bench.add_argument("--json", help="also write the results to this JSON file")
     bench.set_defaults(handler=cmd_bench)
+
+    for name in COMMAND_MODULES:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name).register(sub)
     return parser
 
 
