@@ -16,7 +16,7 @@ import numpy as np
 
 from aircraft import JSBSimF16, TrimCondition, make_aircraft
 
-__all__ = ["BenchResult", "run_aircraft_benchmarks"]
+__all__ = ["BenchResult", "run_aircraft_benchmarks", "run_env_benchmarks"]
 
 #: The thesis's nominal condition, where every benchmark flies unless told otherwise.
 NOMINAL = TrimCondition(900.0, 20000.0)
@@ -111,6 +111,74 @@ def run_aircraft_benchmarks(
         results.append(BenchResult(
             f"lti-thesis backend, B={batch}", median_rate(lti_loop, repeats), "aircraft-steps/s"
         ))
+    return results
+
+
+def full_wrapper_stack(env):
+    """Every safety wrapper at once, as the heaviest scenario stacks them."""
+    from envs.wrappers import (
+        BacktrackingShield,
+        PotentialFieldWrapper,
+        RewardShaping,
+        TableDiscretisation,
+    )
+
+    return TableDiscretisation(BacktrackingShield(RewardShaping(PotentialFieldWrapper(env))))
+
+
+def run_env_benchmarks(
+    condition: TrimCondition = NOMINAL,
+    repeats: int = 7,
+    backends: tuple[str, ...] = ("lti-thesis", "lti-jsbsim", "jsbsim"),
+    vector_batch: int = 4096,
+) -> list[BenchResult]:
+    """Env steps/s per backend, bare and through the full wrapper stack, back to back.
+
+    Each repeat is one 100 s episode (500 steps) with a fixed pseudo-random action sequence;
+    the ratio is stack/bare, so 1.0 means the wrappers cost nothing.
+    """
+    from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
+
+    actions = np.random.default_rng(0).integers(0, 11, size=500)
+    results: list[BenchResult] = []
+    for backend in backends:
+        def make(backend=backend):
+            return F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft)
+
+        bare, stacked = make(), full_wrapper_stack(make())
+
+        def episode(env) -> int:
+            env.reset(seed=0)
+            env.reset()  # time the plain reset of a running benchmark, not a fresh trim
+            step = env.step
+            for a in actions:
+                step(a)
+            return len(actions)
+
+        bare_rates, stack_rates = [], []
+        for _ in range(repeats):
+            bare_rates.append(median_rate(lambda env=bare: episode(env), 1))
+            stack_rates.append(median_rate(lambda env=stacked: episode(env), 1))
+        bare_rate, stack_rate = statistics.median(bare_rates), statistics.median(stack_rates)
+        results.append(BenchResult(f"{backend} env, bare", bare_rate, "env steps/s"))
+        results.append(BenchResult(
+            f"{backend} env, APF + shaping + shield + discretisation", stack_rate,
+            "env steps/s", ratio=stack_rate / bare_rate, reference=f"{backend} env, bare",
+        ))
+
+    vector = BatchedLTIVectorEnv(vector_batch, backend="lti-thesis")
+    batch_actions = np.random.default_rng(1).integers(0, 11, size=(100, vector_batch))
+
+    def vector_loop() -> int:
+        vector.reset(seed=0)
+        for a in batch_actions:
+            vector.step(a)
+        return batch_actions.size
+
+    results.append(BenchResult(
+        f"BatchedLTIVectorEnv lti-thesis, B={vector_batch}",
+        median_rate(vector_loop, repeats), "aircraft-steps/s",
+    ))
     return results
 
 

@@ -89,9 +89,12 @@ def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
-    from scenarios.bench import machine_description, run_aircraft_benchmarks
+    from scenarios import bench
 
-    results = run_aircraft_benchmarks(repeats=args.repeats)
+    results = bench.run_aircraft_benchmarks(repeats=args.repeats)
+    if not args.aircraft_only:
+        results += bench.run_env_benchmarks(repeats=args.repeats)
+    machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
         table.add_column(column)
@@ -132,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure throughput against raw JSBSim")
     bench.add_argument("--repeats", type=int, default=7)
     bench.add_argument("--json", help="also write the results to this JSON file")
+    bench.add_argument("--aircraft-only", action="store_true",
+                       help="only the aircraft backends, not the Gymnasium envs")
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:

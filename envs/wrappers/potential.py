@@ -64,10 +64,9 @@ def thesis_field(rho: np.ndarray | float, k_u: float = 0.5e5, rho0: float = 35.0
     >>> round(float(thesis_field(1e9)), 2)  # saturates at k_u / rho0**2
     40.82
     """
-    r = np.abs(np.asarray(rho, dtype=float))
-    with np.errstate(divide="ignore"):
-        outside = k_u * (1.0 / rho0 - 1.0 / r) ** 2
-    return np.where(r <= rho0, 0.0, outside)
+    # Clamping to rho0 makes the free band exactly zero without dividing by zero.
+    r = np.maximum(np.abs(np.asarray(rho, dtype=float)), rho0)
+    return k_u * (1.0 / rho0 - 1.0 / r) ** 2
 
 
 def khatib_field(rho: np.ndarray | float, h_safe: float, d0: float, k: float) -> np.ndarray:

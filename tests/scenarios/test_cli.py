@@ -46,3 +46,12 @@ def test_bench_measures_every_row_against_raw_jsbsim():
     backend = results[1]
     assert backend.reference == names[0] and 0 < backend.ratio < 1.5
     assert all(r.rate > 0 for r in results)
+
+
+def test_env_bench_compares_the_full_stack_with_the_bare_env():
+    from scenarios.bench import run_env_benchmarks
+
+    results = run_env_benchmarks(repeats=1, backends=("lti-thesis",), vector_batch=8)
+    bare, stacked, vector = results
+    assert stacked.reference == bare.name and stacked.ratio == stacked.rate / bare.rate
+    assert vector.unit == "aircraft-steps/s" and vector.rate > 0
