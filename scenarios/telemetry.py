@@ -1,0 +1,701 @@
+"""Episode telemetry: one MCAP file per run, for Foxglove to plot, and ``flightbench replay``.
+
+API
+    ``McapEpisodeLog(path, episode_duration_s, metadata=None)``
+        The writer of one ``.mcap`` file. Use it as a context manager (or ``open()`` /
+        ``close()``); ``close()`` publishes the file and returns its path, ``abort()`` (and
+        leaving the ``with`` block on an exception) discards it. An episode is written as
+        ``begin_episode(index)``, ``write(topic, step, t_s, message)`` per message, then
+        ``end_episode(step, t_s, **fields)``. Most callers only hand it to the wrapper below,
+        and close the wrapper before the log (a log closed inside an episode is discarded).
+    ``TelemetryRecorder(env, log, record=True, greedy=False, first_episode=0)``
+        A Gymnasium wrapper that logs the episodes it sees: the ``k``-th reset starts episode
+        ``first_episode + k``, which is logged when ``record`` (a bool, or a predicate of the
+        episode index such as ``Schedule.is_greedy``) says so, with ``greedy`` (likewise)
+        copied into its ``/episode`` message. ``recording`` tells whether the current episode
+        is being logged. Stack it above every wrapper whose ``info`` it logs; the rewards it
+        sums are those at its own layer (shaped, if ``RewardShaping`` is below it). It does
+        not change anything it passes on, and it is not recorded in ``env.spec``: telemetry
+        is no part of a task's definition. One env only, not vector envs.
+    ``read_episodes(path) -> list[EpisodeSummary]``
+        Summaries of the logged episodes, read back with the ``mcap`` reader.
+    ``register(subparsers)``
+        Adds ``flightbench replay FILE.mcap [--episode K]``.
+
+Topics
+    Every message is JSON (channel ``message_encoding="json"``, schema encoding
+    ``"jsonschema"``; the schemas are in :data:`TOPICS`) and carries ``episode`` (the index),
+    ``step`` (0 for the state at reset, ``i`` for what step ``i`` did or reached) and ``t``
+    (sim time within the episode, s). Angles are in degrees. A value that is unknown or not
+    finite (the Khatib field is ``+inf`` past the edge) is left out of its message, since JSON
+    has no infinity or NaN and Foxglove reads one type per field; inside an array it is
+    ``null``.
+
+    ``/aircraft/state``
+        The state at reset and after each step: ``deviation`` from trim and ``absolute``
+        (trim + deviation; left out without a trim), each ``{Vt_fps, alpha_deg, theta_deg,
+        q_deg_s, h_ft}``. Only for envs whose ``unwrapped`` has a ``deviation`` property.
+    ``/reference``
+        ``q_ref_deg_s``, ``q_err_deg_s``, ``h_err_ft`` from ``info`` and ``h_ref_ft``
+        (absolute altitude minus ``h_err``; left out without a trim), at reset and each step.
+    ``/control/elevator``
+        ``proposed_deg`` / ``executed_deg`` (about trim) and the action indices of step ``i``,
+        stamped at the time the command is applied, i.e. the start of the step.
+    ``/task``
+        ``reward`` (at the recorder's layer), ``reward_raw`` (only when shaped) and
+        ``cost`` of each step.
+    ``/safety/apf``
+        ``U`` and ``U_per_action`` (where published), at reset and each step.
+    ``/safety/shield``
+        Only on steps where the shield intervened: ``proposed``, ``executed`` (indices and
+        degrees), ``reason``, ``penalty``; stamped like the elevator command.
+    ``/episode``
+        One message at the end of each episode: ``greedy``, ``steps``, ``return``, ``cost``,
+        ``interventions``, ``termination`` (left out when cut short), ``terminated``,
+        ``truncated`` and ``complete`` (false when a reset or close cut the episode short),
+        stamped at its last step.
+
+Timestamps
+    ``log_time == publish_time`` in ns of sim time. The ``n``-th episode written to a file
+    (``n = 0, 1, ...``, whatever its index) starts at ``n * (episode_duration_s + 1 s)``, so
+    episodes never overlap and follow each other on Foxglove's timeline; ``t`` and ``episode``
+    in each message give the time within the episode and its index.
+
+Atomicity
+    The data go to a hidden temporary file in the target's folder (``.NAME.mcap.*.tmp``) that
+    replaces the target in one ``os.replace`` on ``close()``. An interrupted run leaves no
+    ``.mcap`` at all (or, if killed outright, only the temporary file), never a truncated one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import struct
+import tempfile
+from collections import defaultdict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.core import ActType, ObsType
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from rich.console import Console
+from rich.table import Table
+
+from scenarios.errors import UserError
+
+__all__ = [
+    "TOPICS",
+    "EpisodeSummary",
+    "McapEpisodeLog",
+    "TelemetryRecorder",
+    "read_episodes",
+    "register",
+]
+
+#: Seconds of empty timeline between two episodes of one file.
+EPISODE_GAP_S = 1.0
+
+_NUMBER = {"type": "number"}
+_INDEX = {"type": "integer", "description": "action index; left out for Box actions"}
+
+
+def _state_object(what: str) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "description": what,
+        "properties": {
+            "Vt_fps": {**_NUMBER, "description": "true airspeed, ft/s"},
+            "alpha_deg": {**_NUMBER, "description": "angle of attack, deg"},
+            "theta_deg": {**_NUMBER, "description": "pitch angle, deg"},
+            "q_deg_s": {**_NUMBER, "description": "pitch rate, deg/s"},
+            "h_ft": {**_NUMBER, "description": "altitude, ft"},
+        },
+    }
+
+
+def _schema(
+    title: str, description: str, properties: dict[str, Any], optional: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """A JSON schema whose messages all carry the episode index, step and time.
+
+    One type per field: Foxglove's JSON-schema reader rejects type lists such as
+    ``["number", "null"]``, so a value that may be missing is left out (``optional``).
+    """
+    common = {
+        "episode": {"type": "integer", "description": "episode index in the run"},
+        "step": {"type": "integer", "description": "0 = reset, i = step i"},
+        "t": {"type": "number", "description": "sim time within the episode, s"},
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {**common, **properties},
+        "required": [*common, *(name for name in properties if name not in optional)],
+    }
+
+
+#: Topic -> JSON schema of its messages (the schema's ``title`` names it in the file).
+TOPICS: dict[str, dict[str, Any]] = {
+    "/aircraft/state": _schema(
+        "flightbench.AircraftState", "Longitudinal state at reset and after each step.",
+        {"deviation": _state_object("deviation from trim"),
+         "absolute": _state_object("trim + deviation; left out when the env has no trim")},
+        optional=("absolute",),
+    ),
+    "/reference": _schema(
+        "flightbench.Reference", "Tracking references and errors.",
+        {"q_ref_deg_s": _NUMBER, "q_err_deg_s": _NUMBER, "h_ref_ft": _NUMBER,
+         "h_err_ft": _NUMBER},
+        optional=("q_ref_deg_s", "q_err_deg_s", "h_ref_ft", "h_err_ft"),
+    ),
+    "/control/elevator": _schema(
+        "flightbench.ElevatorCommand", "Elevator about trim, stamped at the start of the step.",
+        {"proposed_deg": _NUMBER, "executed_deg": _NUMBER, "proposed_action": _INDEX,
+         "executed_action": _INDEX, "intervened": {"type": "boolean"}},
+        optional=("proposed_deg", "executed_deg", "proposed_action", "executed_action"),
+    ),
+    "/task": _schema(
+        "flightbench.StepScore", "Reward and cost of each step.",
+        {"reward": _NUMBER, "reward_raw": _NUMBER, "cost": _NUMBER},
+        optional=("reward_raw",),
+    ),
+    "/safety/apf": _schema(
+        "flightbench.PotentialField",
+        "Potential field U; U is left out where infinite, per-action entries are null there.",
+        {"U": _NUMBER, "U_per_action": {"type": "array", "items": _NUMBER}},
+        optional=("U", "U_per_action"),
+    ),
+    "/safety/shield": _schema(
+        "flightbench.ShieldEvent", "A step on which the shield overrode the proposed action.",
+        {"proposed": _INDEX, "executed": _INDEX, "proposed_deg": _NUMBER,
+         "executed_deg": _NUMBER, "reason": {"type": "string"}, "penalty": _NUMBER},
+        optional=("proposed_deg", "executed_deg", "penalty"),
+    ),
+    "/episode": _schema(
+        "flightbench.Episode", "One per episode, at its last step.",
+        {"greedy": {"type": "boolean"}, "steps": {"type": "integer"}, "return": _NUMBER,
+         "cost": _NUMBER, "interventions": {"type": "integer"},
+         "termination": {"type": "string", "description": "left out when cut short"},
+         "terminated": {"type": "boolean"}, "truncated": {"type": "boolean"},
+         "complete": {"type": "boolean"}},
+        optional=("return", "cost", "termination"),
+    ),
+}
+
+_STATE_KEYS = ("Vt_fps", "alpha_deg", "theta_deg", "q_deg_s", "h_ft")
+#: Deviation-state units (ft/s, rad, rad, rad/s, ft) to the logged ones.
+_STATE_SCALE = np.array([1.0, 180.0 / math.pi, 180.0 / math.pi, 180.0 / math.pi, 1.0])
+
+
+def _num(value: Any) -> float | None:
+    """A JSON-safe float: ``None`` for missing or non-finite values."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _without_none(value: Any) -> Any:
+    """Drop ``None`` entries of dicts, recursively (array entries stay, as ``null``)."""
+    if isinstance(value, Mapping):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    return value
+
+
+def _state_dict(state: np.ndarray | None) -> dict[str, float | None] | None:
+    if state is None:
+        return None
+    return dict(zip(_STATE_KEYS, (_num(v) for v in state * _STATE_SCALE), strict=True))
+
+
+class McapEpisodeLog:
+    """Writes episodes to one ``.mcap`` file, published atomically on :meth:`close`.
+
+    Args:
+        path: the ``.mcap`` file to create (replaced if it exists, on close only).
+        episode_duration_s: the longest episode, s; each episode gets a slot of this plus
+            :data:`EPISODE_GAP_S` on the timeline.
+        metadata: string pairs stored as the file's ``flightbench`` metadata record (run,
+            scenario, seed, ...).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        episode_duration_s: float,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        duration = float(episode_duration_s)
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(
+                f"episode_duration_s={episode_duration_s!r}: expected a finite number > 0"
+            )
+        self.path = Path(path)
+        self.episode_duration_s = duration
+        self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        self.episodes_written = 0
+        self._fh: IO[bytes] | None = None
+        self._tmp: Path | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._episode: int | None = None
+        self._offset_ns = 0
+
+    # ------------------------------------------------------------ file life
+    def open(self) -> McapEpisodeLog:
+        """Create the temporary file and write the header, schemas and channels."""
+        if self._writer is not None:
+            raise ValueError(f"McapEpisodeLog({self.path}) is already open")
+        fd, tmp = tempfile.mkstemp(
+            dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp"
+        )
+        self._fh, self._tmp = os.fdopen(fd, "wb"), Path(tmp)
+        try:
+            writer = Writer(self._fh, compression=CompressionType.ZSTD)
+            writer.start(profile="", library="flightbench")
+            for topic, schema in TOPICS.items():
+                schema_id = writer.register_schema(
+                    name=schema["title"], encoding="jsonschema",
+                    data=json.dumps(schema).encode(),
+                )
+                self._channels[topic] = writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=schema_id
+                )
+            writer.add_metadata("flightbench", {
+                **self.metadata,
+                "episode_duration_s": repr(self.episode_duration_s),
+                "episode_gap_s": repr(EPISODE_GAP_S),
+            })
+        except BaseException:
+            self.abort()
+            raise
+        self._writer = writer
+        return self
+
+    def close(self) -> Path:
+        """Finish the file and move it onto ``path``.
+
+        An episode begun and never ended is a caller's bug: the file is then discarded (as
+        by :meth:`abort`) and ``ValueError`` raised, rather than published without its end.
+        """
+        writer = self._require_open()
+        if self._episode is not None:
+            self.abort()
+            raise ValueError(
+                f"McapEpisodeLog({self.path}): episode {self._episode} was begun but never "
+                "ended (close the TelemetryRecorder before the log); nothing was written"
+            )
+        assert self._fh is not None and self._tmp is not None
+        try:
+            writer.finish()
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        self._writer = self._fh = self._tmp = None
+        return self.path
+
+    def abort(self) -> None:
+        """Discard everything written: no file appears at ``path``."""
+        if self._fh is not None:
+            self._fh.close()
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+        self._writer = self._fh = self._tmp = None
+        self._episode = None
+
+    def __enter__(self) -> McapEpisodeLog:
+        return self.open()
+
+    def __exit__(self, exc_type: type[BaseException] | None, *_: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the file is being written."""
+        return self._writer is not None
+
+    # -------------------------------------------------------------- episodes
+    def begin_episode(self, index: int) -> None:
+        """Start the next episode slot on the timeline for the episode ``index``."""
+        self._require_open()
+        if self._episode is not None:
+            raise ValueError(f"begin_episode({index}): episode {self._episode} is still open")
+        if isinstance(index, bool) or not isinstance(index, int | np.integer) or index < 0:
+            raise ValueError(f"episode index={index!r}: expected an integer >= 0")
+        self._episode = int(index)
+        slot_s = self.episode_duration_s + EPISODE_GAP_S
+        self._offset_ns = round(self.episodes_written * slot_s * 1e9)
+
+    def write(self, topic: str, step: int, t_s: float, message: Mapping[str, Any]) -> None:
+        """Write ``message`` plus ``episode``, ``step``, ``t`` on ``topic`` at sim time ``t_s``.
+
+        ``None`` values are left out of the message (see :func:`_schema`).
+        """
+        writer = self._require_open()
+        if self._episode is None:
+            raise ValueError(f"write({topic!r}): call begin_episode() first")
+        if topic not in self._channels:
+            raise ValueError(f"topic={topic!r}: expected one of {sorted(self._channels)}")
+        t = float(t_s)
+        if not (0.0 <= t <= self.episode_duration_s * (1 + 1e-9)):
+            raise ValueError(
+                f"t_s={t_s!r}: expected a time within the episode, 0 to "
+                f"episode_duration_s={self.episode_duration_s!r}"
+            )
+        stamp = self._offset_ns + round(t * 1e9)
+        body = _without_none({"episode": self._episode, "step": int(step), "t": t, **message})
+        writer.add_message(
+            channel_id=self._channels[topic], log_time=stamp, publish_time=stamp,
+            data=json.dumps(body, allow_nan=False).encode(),
+        )
+
+    def end_episode(self, step: int, t_s: float, **fields: Any) -> None:
+        """Write the ``/episode`` message (``fields`` as in :data:`TOPICS`) and close the slot."""
+        self.write("/episode", step, t_s, fields)
+        self._episode = None
+        self.episodes_written += 1
+
+    def _require_open(self) -> Writer:
+        if self._writer is None:
+            raise ValueError(f"McapEpisodeLog({self.path}) is not open: use open() or `with`")
+        return self._writer
+
+
+def _decide(rule: bool | Callable[[int], bool], name: str) -> Callable[[int], bool]:
+    if isinstance(rule, bool):
+        return lambda _episode: rule
+    if callable(rule):
+        return lambda episode: bool(rule(episode))
+    raise ValueError(f"{name}={rule!r}: expected a bool or a predicate of the episode index")
+
+
+class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
+    """Log the episodes the env runs to a :class:`McapEpisodeLog` (see the module docstring).
+
+    Reads ``info`` keys ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``,
+    ``time_s``, ``cost``, ``termination`` and, where present, ``apf``, ``apf_per_action``,
+    ``shield``, ``reward_raw``; and from ``env.unwrapped`` the optional ``deviation``,
+    ``aircraft.trim`` and ``action_levels_deg``.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> from envs import F16PitchTrackEnv
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> path = pathlib.Path(folder.name) / "run.mcap"
+        >>> env = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 1.0})
+        >>> with McapEpisodeLog(path, episode_duration_s=1.0) as log:
+        ...     env = TelemetryRecorder(env, log, greedy=True)
+        ...     _ = env.reset(seed=0)
+        ...     while not env.step(5)[3]:
+        ...         pass
+        >>> [(e.episode, e.steps, e.termination) for e in read_episodes(path)]
+        [(0, 5, 'time')]
+        >>> folder.cleanup()
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[ObsType, ActType],
+        log: McapEpisodeLog,
+        record: bool | Callable[[int], bool] = True,
+        greedy: bool | Callable[[int], bool] = False,
+        first_episode: int = 0,
+    ) -> None:
+        """Wrap ``env``.
+
+        Args:
+            env: the env stack to log (shield and potential-field wrappers below this one).
+            log: an open log; the caller closes it (the recorder only ends its episodes).
+            record: whether to log episode ``k``: a bool or a predicate of ``k``.
+            greedy: whether episode ``k`` is greedy, for its ``/episode`` message.
+            first_episode: index of the episode the first reset starts, >= 0.
+        """
+        if not isinstance(log, McapEpisodeLog):
+            raise ValueError(f"log={log!r}: expected a McapEpisodeLog")
+        if isinstance(first_episode, bool) or not isinstance(first_episode, int) or (
+            first_episode < 0
+        ):
+            raise ValueError(f"first_episode={first_episode!r}: expected an integer >= 0")
+        super().__init__(env)
+        self.log = log
+        self._record = _decide(record, "record")
+        self._greedy = _decide(greedy, "greedy")
+        self._next_episode = first_episode
+        self._episode = -1
+        self._recording = False
+        base = env.unwrapped
+        trim = getattr(getattr(base, "aircraft", None), "trim", None)
+        self._trim_state = None if trim is None else np.asarray(trim.state, dtype=float)
+        levels = getattr(base, "action_levels_deg", None)
+        discrete = isinstance(env.action_space, gym.spaces.Discrete)
+        self._levels = np.asarray(levels, dtype=float) if discrete and levels is not None else None
+        self._discrete = discrete
+
+    @property
+    def recording(self) -> bool:
+        """Whether the current episode is being logged."""
+        return self._recording
+
+    @property
+    def episode(self) -> int:
+        """Index of the current episode (-1 before the first reset)."""
+        return self._episode
+
+    # ---------------------------------------------------------------- gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[ObsType, dict[str, Any]]:
+        """Reset; ends a logged episode cut short, and starts logging the next if chosen."""
+        self._finish(terminated=False, truncated=False, complete=False)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._episode, self._next_episode = self._next_episode, self._next_episode + 1
+        self._recording = self._record(self._episode)
+        if self._recording:
+            self.log.begin_episode(self._episode)
+            self._steps, self._return, self._cost, self._interventions = 0, 0.0, 0.0, 0
+            self._t = float(info.get("time_s", 0.0))
+            self._last_info = info
+            self._write_sample(0, info)
+        return obs, info
+
+    def step(self, action: ActType) -> tuple[ObsType, Any, bool, bool, dict[str, Any]]:
+        """Step, and log the step when the episode is being recorded."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self._recording:
+            self._write_step(action, float(reward), info)
+            if terminated or truncated:
+                self._finish(bool(terminated), bool(truncated), complete=True)
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        """End a logged episode cut short (the log itself stays open), then close the env."""
+        self._finish(terminated=False, truncated=False, complete=False)
+        super().close()
+
+    # ---------------------------------------------------------------- helpers
+    def _deg(self, action: Any) -> float | None:
+        if self._levels is not None:
+            return float(self._levels[int(action)])
+        value = np.asarray(action, dtype=float).reshape(-1)
+        return _num(value[0]) if value.size == 1 else None
+
+    def _write_sample(self, step: int, info: Mapping[str, Any]) -> None:
+        """The state-like topics at one instant: state, reference, field."""
+        t, log = float(info.get("time_s", self._t)), self.log
+        deviation = getattr(self.env.unwrapped, "deviation", None)
+        absolute = None
+        if deviation is not None:
+            deviation = np.asarray(deviation, dtype=float)
+            absolute = None if self._trim_state is None else self._trim_state + deviation
+            log.write("/aircraft/state", step, t, {
+                "deviation": _state_dict(deviation), "absolute": _state_dict(absolute),
+            })
+        h_err = info.get("h_err_ft")
+        log.write("/reference", step, t, {
+            "q_ref_deg_s": _num(info.get("q_ref_deg_s")),
+            "q_err_deg_s": _num(info.get("q_err_deg_s")),
+            "h_ref_ft": None if absolute is None or h_err is None else _num(absolute[4] - h_err),
+            "h_err_ft": _num(h_err),
+        })
+        if "apf" in info:
+            per_action = info.get("apf_per_action")
+            log.write("/safety/apf", step, t, {
+                "U": _num(info["apf"]),
+                "U_per_action": None if per_action is None
+                else [_num(u) for u in np.asarray(per_action, dtype=float).reshape(-1)],
+            })
+
+    def _write_step(self, action: Any, reward: float, info: Mapping[str, Any]) -> None:
+        self._steps += 1
+        step, applied_at = self._steps, self._t
+        shield = info.get("shield") or {}
+        intervened = bool(shield.get("intervened", False))
+        proposed = int(shield.get("proposed", action)) if self._discrete else None
+        executed = int(shield.get("executed", action)) if self._discrete else None
+        proposed_deg = self._deg(action)
+        executed_deg = _num(info.get("elevator_deg"))
+        self.log.write("/control/elevator", step, applied_at, {
+            "proposed_deg": proposed_deg, "executed_deg": executed_deg,
+            "proposed_action": proposed, "executed_action": executed, "intervened": intervened,
+        })
+        if intervened:
+            self._interventions += 1
+            self.log.write("/safety/shield", step, applied_at, {
+                "proposed": proposed, "executed": executed, "proposed_deg": proposed_deg,
+                "executed_deg": executed_deg, "reason": shield.get("reason"),
+                "penalty": _num(shield.get("penalty")),
+            })
+        cost = float(info.get("cost", 0.0))
+        self._return += reward
+        self._cost += cost
+        self._t = float(info.get("time_s", applied_at))
+        self.log.write("/task", step, self._t, {
+            "reward": _num(reward), "reward_raw": _num(info.get("reward_raw")), "cost": _num(cost),
+        })
+        self._write_sample(step, info)
+        self._last_info = info
+
+    def _finish(self, terminated: bool, truncated: bool, complete: bool) -> None:
+        if not self._recording:
+            return
+        self._recording = False
+        termination = self._last_info.get("termination") if complete else None
+        fields = {
+            "greedy": bool(self._greedy(self._episode)), "steps": self._steps,
+            "return": _num(self._return), "cost": _num(self._cost),
+            "interventions": self._interventions,
+            "termination": None if termination is None else str(termination),
+            "terminated": terminated, "truncated": truncated, "complete": complete,
+        }
+        self.log.end_episode(self._steps, self._t, **fields)
+
+
+# ------------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """What ``flightbench replay`` prints for one logged episode.
+
+    Attributes:
+        episode: index in the run.
+        greedy: whether it ran without exploration.
+        steps: number of steps.
+        duration_s: sim time of its last step, s.
+        episode_return: sum of the logged rewards.
+        cost: sum of the per-step costs.
+        cost_steps: steps with a cost > 0 (outside the safe band).
+        max_abs_h_err_ft: largest ``|h_err|`` after any step, ft (NaN without steps).
+        q_rmse_deg_s: RMS pitch-rate error over the steps (not the reset state), deg/s.
+        interventions: steps on which the shield overrode the agent.
+        termination: ``info["termination"]`` of the last step (``None`` if cut short).
+        complete: the episode ended by termination or truncation, not by a reset or close.
+    """
+
+    episode: int
+    greedy: bool
+    steps: int
+    duration_s: float
+    episode_return: float
+    cost: float
+    cost_steps: int
+    max_abs_h_err_ft: float
+    q_rmse_deg_s: float
+    interventions: int
+    termination: str | None
+    complete: bool
+
+
+def _messages(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """Decoded messages per topic in log-time order; ``ValueError`` for a non-MCAP file."""
+    by_topic: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    try:
+        with path.open("rb") as fh:
+            for _schema_record, channel, message in make_reader(fh).iter_messages():
+                if channel.topic in TOPICS:
+                    by_topic[channel.topic].append(json.loads(message.data))
+    except (McapError, struct.error, ValueError) as exc:  # JSON errors are ValueErrors
+        raise ValueError(f"{path}: not a readable flightbench MCAP file ({exc})") from exc
+    return by_topic
+
+
+def read_episodes(path: str | os.PathLike[str]) -> list[EpisodeSummary]:
+    """Summaries of the episodes logged in ``path``, in file order.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: ``path`` is not an MCAP file, or holds no flightbench episodes.
+    """
+    path = Path(path)
+    by_topic = _messages(path)
+    if not by_topic["/episode"]:
+        raise ValueError(f"{path}: holds no flightbench episodes (no /episode messages)")
+    per_episode: dict[int, dict[str, list[dict[str, Any]]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    for topic, messages in by_topic.items():
+        for m in messages:
+            per_episode[m["episode"]][topic].append(m)
+    summaries = []
+    for end in by_topic["/episode"]:
+        got = per_episode[end["episode"]]
+        after_steps = [m for m in got["/reference"] if m["step"] > 0]
+        h = [abs(m["h_err_ft"]) for m in after_steps if "h_err_ft" in m]
+        q = [m["q_err_deg_s"] for m in after_steps if "q_err_deg_s" in m]
+        costs = [m.get("cost", 0.0) for m in got["/task"]]
+        summaries.append(EpisodeSummary(
+            episode=end["episode"], greedy=end["greedy"], steps=end["steps"],
+            duration_s=end["t"],
+            episode_return=end.get("return", math.nan),
+            cost=float(sum(costs)), cost_steps=sum(c > 0 for c in costs),
+            max_abs_h_err_ft=max(h) if h else math.nan,
+            q_rmse_deg_s=math.sqrt(sum(v * v for v in q) / len(q)) if q else math.nan,
+            interventions=len(got["/safety/shield"]), termination=end.get("termination"),
+            complete=end["complete"],
+        ))
+    return summaries
+
+
+# ----------------------------------------------------------------------- CLI
+def summary_table(summaries: list[EpisodeSummary], title: str) -> Table:
+    """The replay table, one row per episode."""
+    table = Table(title=title)
+    columns = ("episode", "greedy", "steps", "time (s)", "return", "cost steps",
+               "max |h_err| (ft)", "q RMSE (deg/s)", "shield overrides", "termination")
+    for column in columns:
+        table.add_column(column, justify="left" if column == "termination" else "right",
+                         no_wrap=column == "termination")
+    for s in summaries:
+        termination = s.termination or ("cut short" if not s.complete else "-")
+        table.add_row(
+            str(s.episode), "yes" if s.greedy else "no", str(s.steps), f"{s.duration_s:.1f}",
+            f"{s.episode_return:.2f}", str(s.cost_steps), f"{s.max_abs_h_err_ft:.1f}",
+            f"{s.q_rmse_deg_s:.3f}", str(s.interventions), termination,
+        )
+    return table
+
+
+def cmd_replay(args: argparse.Namespace, console: Console) -> int:
+    """Print a summary of each episode logged in an ``.mcap`` file."""
+    path = Path(args.file)
+    try:
+        summaries = read_episodes(path)
+    except FileNotFoundError as exc:
+        raise UserError(f"{path}: no such file") from exc
+    except (OSError, ValueError) as exc:
+        raise UserError(str(exc) if str(path) in str(exc) else f"{path}: {exc}") from exc
+    if args.episode is not None:
+        chosen = [s for s in summaries if s.episode == args.episode]
+        if not chosen:
+            raise UserError(f"--episode {args.episode}: {path} holds episodes "
+                            f"{[s.episode for s in summaries]}")
+        summaries = chosen
+    console.print(summary_table(summaries, f"{path.name}: {len(summaries)} episode(s)"))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``flightbench replay`` to the CLI."""
+    replay = subparsers.add_parser(
+        "replay", help="summarise the episodes logged in an .mcap telemetry file"
+    )
+    replay.add_argument("file", help="an .mcap file written by a flightbench run")
+    replay.add_argument("--episode", type=int, help="only the episode with this index")
+    replay.set_defaults(handler=cmd_replay)
+
