@@ -118,6 +118,15 @@ class Agent(Protocol):
         ...
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None]) -> Path:
     """Write a file through ``write(fileobj)`` so readers see the old file or the new, never half.
 
@@ -131,6 +140,7 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would be surprising on a results file
         os.replace(tmp, target)
     except BaseException:
         # Clean up the temporary file, then let the original error through unchanged.
