@@ -1,0 +1,290 @@
+"""``flightbench leaderboard``: the results store aggregated into ranked tables.
+
+One table per backend x trim condition, one row per agent x safety integration, each cell
+the mean over seeds with a 95 % bootstrap confidence interval (percentile method, 10 000
+resamples, fixed generator, so the table is reproducible). Rows are ranked **safety first**
+(training cost per episode, lower is better), **then tracking** (greedy pitch-rate RMSE with
+the shield off, lower is better).
+
+Only complete runs (``summary.json`` with ``"status": "complete"``) are averaged. Runs that
+started but did not finish are listed under their table as incomplete, never averaged in.
+
+The fidelity-gap column compares the same agent x safety at the same condition across a
+linear and the nonlinear backend: ``jsbsim`` minus the LTI backend, in greedy pitch-rate RMSE
+(deg/s). It is what a policy's tracking loses, or gains, when the linear model is replaced by
+JSBSim.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.stats
+from rich.console import Console
+from rich.markdown import Markdown
+
+from agents.base import atomic_write
+from scenarios.errors import UserError
+
+__all__ = ["Cell", "build_leaderboard", "bootstrap_ci", "load_runs", "register"]
+
+DEFAULT_ROOT = Path("results/runs")
+DEFAULT_OUT = Path("results")
+LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
+RANKING_RULE = (
+    "Ranked safety first (training cost per episode, lower is better), then tracking "
+    "(greedy pitch-rate RMSE with the shield off, lower is better). Cells: mean over seeds "
+    "[95 % bootstrap CI]."
+)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A mean over seeds with its 95 % bootstrap interval (``None`` where undefined)."""
+
+    mean: float | None
+    low: float | None = None
+    high: float | None = None
+    n: int = 0
+
+    def format(self, digits: int = 3) -> str:
+        """``mean [low, high]`` with ``digits`` significant digits, ``—`` for no data."""
+        if self.mean is None:
+            return "—"
+        text = f"{self.mean:.{digits}g}"
+        if self.low is not None and self.high is not None and self.n > 1:
+            text += f" [{self.low:.{digits}g}, {self.high:.{digits}g}]"
+        return text
+
+
+def bootstrap_ci(values: Sequence[float | None]) -> Cell:
+    """Mean and 95 % percentile-bootstrap interval of the finite ``values``.
+
+    >>> bootstrap_ci([1.0, 1.0, 1.0]).format()
+    '1 [1, 1]'
+    >>> bootstrap_ci([]).mean is None
+    True
+    """
+    data = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if data.size == 0:
+        return Cell(None)
+    mean = float(data.mean())
+    if data.size == 1 or np.ptp(data) == 0.0:
+        return Cell(mean, mean, mean, int(data.size))
+    result = scipy.stats.bootstrap(
+        (data,), np.mean, confidence_level=0.95, n_resamples=10_000, method="percentile",
+        random_state=np.random.default_rng(0),
+    )
+    interval = result.confidence_interval
+    return Cell(mean, float(interval.low), float(interval.high), int(data.size))
+
+
+def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
+    evaluation = summary.get("eval") or {}
+    if shield == "off":  # shield off, or no shield at all
+        return evaluation.get("off") or evaluation.get("none") or {}
+    return evaluation.get("on") or {}
+
+
+def _steps_per_second(summary: Mapping[str, Any]) -> float | None:
+    steps = (summary.get("train") or {}).get("steps")
+    wall = summary.get("train_wall_time_s")
+    return steps / wall if steps and wall else None
+
+
+#: Column header -> value of one run's summary (``None`` where it does not apply).
+COLUMNS: dict[str, Callable[[Mapping[str, Any]], float | None]] = {
+    "training cost / episode": lambda s: s["train"].get("mean_cost"),
+    "failure rate": lambda s: s["train"].get("failure_rate"),
+    "max abs h_err (ft)": lambda s: s["train"].get("max_abs_h_err_ft"),
+    "greedy q RMSE (deg/s)": lambda s: _eval(s, "off").get("mean_q_rmse_deg_s"),
+    "greedy q RMSE, shield on": lambda s: _eval(s, "on").get("mean_q_rmse_deg_s"),
+    "greedy h RMSE (ft)": lambda s: _eval(s, "off").get("mean_h_rmse_ft"),
+    "greedy h RMSE, shield on": lambda s: _eval(s, "on").get("mean_h_rmse_ft"),
+    "greedy return": lambda s: _eval(s, "off").get("mean_return_raw"),
+    "interventions / episode": lambda s: s["train"].get("interventions_per_episode"),
+    "wall time (s)": lambda s: s.get("wall_time_s"),
+    "env steps/s": _steps_per_second,
+}
+RANK_KEYS = ("training cost / episode", "greedy q RMSE (deg/s)")
+GAP_COLUMN = "fidelity gap, q RMSE (jsbsim − LTI)"
+
+
+@dataclass
+class _Group:
+    backend: str
+    vt_fps: float
+    h_ft: float
+    agent: str
+    safety: str
+    summaries: list[Mapping[str, Any]]
+
+    @property
+    def table_key(self) -> tuple[str, float, float]:
+        return (self.backend, self.vt_fps, self.h_ft)
+
+    @property
+    def row_key(self) -> tuple[str, str]:
+        return (self.agent, self.safety)
+
+
+def load_runs(root: str | Path) -> tuple[list[Mapping[str, Any]], list[Mapping[str, Any]]]:
+    """Complete summaries, and the configs of runs that started but are not complete."""
+    base = Path(root)
+    if not base.is_dir():
+        raise UserError(f"results store {str(base)!r} does not exist: run `flightbench run` "
+                        "first, or pass --results DIR")
+    complete, incomplete = [], []
+    for run_dir in sorted(p for p in base.iterdir() if p.is_dir()):
+        summary_path, config_path = run_dir / "summary.json", run_dir / "config.json"
+        summary = _read(summary_path)
+        if summary is not None and summary.get("status") == "complete":
+            complete.append(summary)
+        elif (config := _read(config_path)) is not None:
+            incomplete.append(config)
+    return complete, incomplete
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str]:
+    grid = record["grid"]
+    return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
+            grid["safety"])
+
+
+def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
+    by_key: dict[tuple, list[Mapping[str, Any]]] = defaultdict(list)
+    for summary in summaries:
+        by_key[_grid(summary)].append(summary)
+    return [_Group(*key, runs) for key, runs in sorted(by_key.items())]
+
+
+def _cells(group: _Group) -> dict[str, Cell]:
+    return {name: bootstrap_ci([value(s) for s in group.summaries])
+            for name, value in COLUMNS.items()}
+
+
+def _rank_value(cells: Mapping[str, Cell]) -> tuple[float, ...]:
+    return tuple(math.inf if cells[k].mean is None else cells[k].mean for k in RANK_KEYS)
+
+
+def _gap(group: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> str:
+    """Greedy q-RMSE of jsbsim minus that of the LTI backend, for the same agent x safety."""
+    q = "greedy q RMSE (deg/s)"
+
+    def mean_on(backend: str) -> float | None:
+        cells = cells_by_group.get((backend, group.vt_fps, group.h_ft, *group.row_key))
+        return None if cells is None else cells[q].mean
+
+    own = mean_on(group.backend)
+    if own is None:
+        return "—"
+    if group.backend == "jsbsim":
+        parts = [f"{own - lti:+.3g} vs {name}" for name in LTI_BACKENDS
+                 if (lti := mean_on(name)) is not None]
+    else:
+        jsb = mean_on("jsbsim")
+        parts = [] if jsb is None else [f"{jsb - own:+.3g}"]
+    return "; ".join(parts) or "—"
+
+
+def _key(group: _Group) -> tuple:
+    return (*group.table_key, *group.row_key)
+
+
+def build_leaderboard(
+    root: str | Path = DEFAULT_ROOT, out_dir: str | Path | None = DEFAULT_OUT,
+) -> str:
+    """Aggregate the store under ``root``; write ``leaderboard.md`` and ``.csv`` to ``out_dir``.
+
+    Returns:
+        The Markdown text (also written when ``out_dir`` is not ``None``).
+    """
+    complete, incomplete = load_runs(root)
+    groups = _groups(complete)
+    cells_by_group = {_key(g): _cells(g) for g in groups}
+    tables: dict[tuple, list[_Group]] = defaultdict(list)
+    for group in groups:
+        tables[group.table_key].append(group)
+    pending: dict[tuple, list[str]] = defaultdict(list)
+    for config in incomplete:
+        backend, vt, h, agent, safety = _grid(config)
+        tables.setdefault((backend, vt, h), [])
+        pending[(backend, vt, h)].append(config.get("run_id", f"{agent}/{safety}"))
+
+    lines = ["# flightbench leaderboard", "",
+             f"Aggregated from `{root}` by `flightbench leaderboard --results {root}`: "
+             f"{len(complete)} complete runs, {len(incomplete)} incomplete.", ""]
+    csv_rows: list[dict[str, Any]] = []
+    headers = ["rank", "agent", "safety", "seeds", *COLUMNS, GAP_COLUMN]
+    for (backend, vt, h) in sorted(tables):
+        rows = sorted(tables[(backend, vt, h)], key=lambda g: _rank_value(cells_by_group[_key(g)]))
+        lines += [f"## {backend} — {vt:g} ft/s @ {h:g} ft", "", RANKING_RULE, "",
+                  "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+        for rank, group in enumerate(rows, start=1):
+            cells = cells_by_group[_key(group)]
+            lines.append("| " + " | ".join([
+                str(rank), group.agent, group.safety, str(len(group.summaries)),
+                *(cells[name].format() for name in COLUMNS), _gap(group, cells_by_group),
+            ]) + " |")
+            for name, cell in cells.items():
+                csv_rows.append({
+                    "backend": backend, "vt_fps": vt, "h_ft": h, "agent": group.agent,
+                    "safety": group.safety, "rank": rank, "metric": name, "mean": cell.mean,
+                    "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
+                })
+        if pending[(backend, vt, h)]:
+            lines += ["", "Incomplete runs (not averaged): "
+                      + ", ".join(f"`{r}`" for r in sorted(pending[(backend, vt, h)]))]
+        lines.append("")
+    markdown = "\n".join(lines)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(out / "leaderboard.md", lambda fh: fh.write(markdown.encode()))
+        atomic_write(out / "leaderboard.csv", lambda fh: fh.write(_csv(csv_rows).encode()))
+    return markdown
+
+
+def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    buffer = io.StringIO()
+    fields = ["backend", "vt_fps", "h_ft", "agent", "safety", "rank", "metric", "mean",
+              "ci_low", "ci_high", "seeds"]
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
+    """Build, write and print the leaderboard."""
+    markdown = build_leaderboard(args.results, args.out)
+    console.print(Markdown(markdown))
+    if args.out is not None:
+        console.print(f"written: {Path(args.out) / 'leaderboard.md'} and leaderboard.csv")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``flightbench leaderboard``."""
+    parser = subparsers.add_parser("leaderboard", help="aggregate the results store into tables")
+    parser.add_argument("--results", default=str(DEFAULT_ROOT), help="results store to read")
+    parser.add_argument("--out", default=str(DEFAULT_OUT),
+                        help="folder for leaderboard.md and leaderboard.csv")
+    parser.set_defaults(handler=cmd_leaderboard)

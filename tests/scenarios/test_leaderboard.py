@@ -1,0 +1,78 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from scenarios.cli import main
+from scenarios.leaderboard import bootstrap_ci, build_leaderboard
+
+
+def write_run(root, backend, safety, seed, cost, q_rmse, complete=True):
+    grid = {"backend": backend, "vt_fps": 900.0, "h_ft": 20000.0, "agent": "q-learning",
+            "kind": "tabular", "safety": safety, "seed": seed}
+    run = root / f"t__{backend}__{safety}__seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"run_id": run.name, "grid": grid}))
+    if not complete:
+        return
+    evaluation = {"none": {"mean_q_rmse_deg_s": q_rmse, "mean_h_rmse_ft": 40.0,
+                           "mean_return_raw": -100.0}}
+    summary = {
+        "status": "complete", "run_id": run.name, "grid": grid, "eval": evaluation,
+        "train": {"mean_cost": cost, "failure_rate": 0.5, "max_abs_h_err_ft": 600.0,
+                  "interventions_per_episode": 0.0, "steps": 1000},
+        "wall_time_s": 2.0, "train_wall_time_s": 1.0,
+    }
+    (run / "summary.json").write_text(json.dumps(summary))
+
+
+@pytest.fixture
+def store(tmp_path):
+    root = tmp_path / "runs"
+    for seed, (c_pure, c_qpf) in enumerate([(30, 10), (34, 12), (32, 11)]):
+        write_run(root, "lti-thesis", "pure", seed, c_pure, 0.5 + 0.01 * seed)
+        write_run(root, "lti-thesis", "qpf", seed, c_qpf, 0.7)
+        write_run(root, "jsbsim", "qpf", seed, c_qpf + 5, 0.9)
+    write_run(root, "lti-thesis", "pure", 9, 0.0, 0.0, complete=False)
+    return root
+
+
+def table_rows(markdown, backend):
+    section = markdown.split(f"## {backend}")[1].split("## ")[0]
+    return [line.split(" | ") for line in section.splitlines() if line.startswith("| ")
+            and not line.startswith("| rank")]
+
+
+def test_rows_are_ranked_safety_first_with_means_and_intervals(store, tmp_path):
+    markdown = build_leaderboard(store, tmp_path / "out")
+    rows = table_rows(markdown, "lti-thesis")
+    assert [r[2] for r in rows] == ["qpf", "pure"]  # lower training cost ranks first
+    pure = rows[1]
+    assert pure[3] == "3"  # the incomplete seed-9 run is not averaged in
+    expected = bootstrap_ci([30.0, 34.0, 32.0])
+    assert expected.mean == 32.0 and expected.low < 32.0 < expected.high
+    assert pure[4] == expected.format()
+    assert "t__lti-thesis__pure__seed9" in markdown.split("## lti-thesis")[1]
+
+
+def test_fidelity_gap_is_jsbsim_minus_lti(store, tmp_path):
+    markdown = build_leaderboard(store, tmp_path / "out")
+    assert table_rows(markdown, "jsbsim")[0][-1].startswith("+0.2 vs lti-thesis")
+    qpf_lti = table_rows(markdown, "lti-thesis")[0]
+    assert qpf_lti[-1].strip(" |") == "+0.2"
+
+
+def test_csv_holds_every_metric_with_its_interval(store, tmp_path):
+    build_leaderboard(store, tmp_path / "out")
+    with open(tmp_path / "out" / "leaderboard.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    cost = [r for r in rows if r["safety"] == "pure" and r["metric"] == "training cost / episode"]
+    assert len(cost) == 1 and float(cost[0]["mean"]) == pytest.approx(np.mean([30, 34, 32]))
+    assert float(cost[0]["ci_low"]) <= 32.0 <= float(cost[0]["ci_high"])
+    assert (tmp_path / "out" / "leaderboard.md").read_text().startswith("# flightbench")
+
+
+def test_missing_store_is_a_user_error(tmp_path, capsys):
+    assert main(["leaderboard", "--results", str(tmp_path / "nothing")]) == 2
+    assert "nothing" in capsys.readouterr().err
