@@ -1,0 +1,152 @@
+"""Lock-step tabular learners: equal to the Gymnasium path, deterministic, B-independent."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from agents.schedule import Schedule
+from agents.tabular import TabularAgent, TabularConfig
+from agents.tabular import batched as bt
+from agents.tabular.lockstep import EnvStack, LockstepTabular
+from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
+from envs.wrappers.discretise import THESIS_TABLE1
+
+SHORT = {"duration_s": 20.0}
+SCHED = Schedule(n_episodes=6, greedy_every=3, greedy_last=1, decay_at=(2,))
+
+CASES = {
+    "pure": (TabularConfig(), EnvStack()),
+    "qpf": (TabularConfig(qpf="current"), EnvStack()),
+    "sarsa-qpf-next-rpf": (TabularConfig(rule="sarsa", qpf="next"),
+                           EnvStack(shaping="rpf", k_shaping=0.1)),
+    "backtracking": (TabularConfig(policy="backtracking", qpf="current"), EnvStack(shield=True)),
+    "backtracking-previous-nearest-potential": (
+        TabularConfig(policy="backtracking", penalty_target="previous"),
+        EnvStack(shield=True, override="nearest", shaping="potential", k_shaping=0.2)),
+    "softmax2": (TabularConfig(policy="softmax2", tau=1.0), EnvStack()),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_equals_tabular_agent_through_gymnasium(case):
+    cfg, stack = CASES[case]
+    seeds = [3, 4]
+    learners = LockstepTabular(BatchedLTIVectorEnv(1, task=SHORT), cfg, seeds, stack)
+    history = learners.train(SCHED)
+    for b, seed in enumerate(seeds):
+        agent = TabularAgent(cfg)
+        env = stack.wrap(F16PitchTrackEnv("lti-thesis", task=SHORT))
+        reference = agent.train(env, SCHED, seed=seed)
+        assert np.array_equal(agent.q, learners.q[b])
+        assert history.metrics(b) == reference
+    assert np.any(learners.q != 0.0)
+
+
+def test_steps_equal_the_vector_env():
+    """Executed actions replayed through BatchedLTIVectorEnv give the same states and rewards."""
+    task = {"duration_s": 4.0}
+    venv = BatchedLTIVectorEnv(2, task=task)
+    cfg = TabularConfig(policy="backtracking", epsilon=0.5)
+    learners = LockstepTabular(venv, cfg, seeds=[0, 1], stack=EnvStack(shield=True))
+    sched = Schedule(n_episodes=3, greedy_every=0, greedy_last=0, decay_at=())
+    learners.train(sched, trace_steps=3 * 20)
+    env_seeds = [int(r[1].bit_generator.seed_seq.entropy) for r in learners._rngs]
+    fresh = BatchedLTIVectorEnv(2, task=task)
+    obs, _ = fresh.reset(seed=env_seeds)
+    trace = learners.trace
+    for k in range(trace.shape[1]):
+        assert np.array_equal(THESIS_TABLE1.encode(obs), trace[:, k, 0])
+        obs, rewards, term, trunc, infos = fresh.step(trace[:, k, 2].astype(np.int64))
+        assert np.array_equal(rewards, trace[:, k, 3])
+        assert np.array_equal(infos["cost"], trace[:, k, 4])
+        assert np.array_equal(THESIS_TABLE1.encode(obs), trace[:, k, 5])
+        if trunc.all():
+            obs, *_ = fresh.step(np.zeros(2, np.int64))  # next-step autoreset
+    assert np.any(trace[:, :, 1] != trace[:, :, 2])  # the shield acted somewhere
+
+
+def test_encode_matches_binspec_on_edges_and_outside():
+    rng = np.random.default_rng(0)
+    edges = np.concatenate([THESIS_TABLE1.edges(j) for j in range(3)])
+    values = np.concatenate([edges, rng.uniform(-6, 6, 2000), [-1e6, 1e6]])
+    obs = np.zeros((values.size, 6))
+    obs[:, 0], obs[:, 1] = values, rng.permutation(values)
+    obs[:, 2], obs[:, 3] = values / 2, values * 125
+    learners = LockstepTabular(BatchedLTIVectorEnv(1), TabularConfig(), [0])
+    *_, inner, lows, widths, counts, _, _, _ = learners._physics
+    ours = [bt._encode(o, inner, lows, widths, counts) for o in obs]
+    assert ours == THESIS_TABLE1.encode(obs).tolist()
+
+
+def test_bounded_draw_is_numpys_integers():
+    @numba.njit
+    def draws(rng, ns):
+        return np.array([bt._bounded(rng, n) for n in ns])
+
+    ns = np.array([2, 3, 5, 11, 7, 2**31, 6] * 300)
+    ours = draws(np.random.default_rng(9), ns)
+    rng = np.random.default_rng(9)
+    assert ours.tolist() == [int(rng.integers(n)) for n in ns]
+
+
+def test_same_seed_same_tables_and_chunking_does_not_matter():
+    env = BatchedLTIVectorEnv(1, task=SHORT)
+    cfg = TabularConfig(policy="backtracking", qpf="current")
+    runs = []
+    for chunk in (None, 1, 4):
+        learners = LockstepTabular(env, cfg, [5, 6], EnvStack(shield=True))
+        learners.train(SCHED, chunk_episodes=chunk)
+        runs.append(learners.q)
+    assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+    other = LockstepTabular(env, cfg, [7, 6], EnvStack(shield=True))
+    other.train(SCHED)
+    assert not np.array_equal(other.q[0], runs[0][0])
+    assert np.array_equal(other.q[1], runs[0][1])
+
+
+def test_learner_of_a_batch_equals_it_alone():
+    env = BatchedLTIVectorEnv(1, task=SHORT)
+    configs = [TabularConfig(alpha=a, gamma=g, epsilon=e)
+               for a, g, e in [(0.9, 0.5, 0.1), (0.5, 0.9, 0.3), (0.2, 0.0, 1.0)]]
+    batch = LockstepTabular(env, configs, [0, 1, 2])
+    h = batch.train(SCHED)
+    alone = LockstepTabular(env, configs[1], [1])
+    h1 = alone.train(SCHED)
+    assert np.array_equal(batch.q[1], alone.q[0])
+    assert h.metrics(1) == h1.metrics(0)
+    assert not np.array_equal(batch.q[0], batch.q[1])
+
+
+def test_qpf_and_backtracking_fly_safer_than_pure_rl():
+    """Thesis task, shortened protocol (200 episodes of 100 s), six seeds.
+
+    Measured totals of cost steps during learning: pure 462 497, QPF (k = 1, current state)
+    439 305, QPF + backtracking shield 21 237.
+    """
+    env = BatchedLTIVectorEnv(1)
+    sched = Schedule(n_episodes=200, greedy_every=50, greedy_last=20, decay_at=(100,))
+    seeds = list(range(6))
+    totals = {}
+    for name, cfg, stack in [
+        ("pure", TabularConfig(), EnvStack()),
+        ("qpf", TabularConfig(qpf="current", k_qpf=1.0), EnvStack()),
+        ("backtracking", TabularConfig(policy="backtracking", qpf="current"),
+         EnvStack(shield=True)),
+    ]:
+        totals[name] = LockstepTabular(env, cfg, seeds, stack).train(sched).cost.sum()
+    assert totals["qpf"] < 0.98 * totals["pure"]
+    assert totals["backtracking"] < 0.1 * totals["qpf"]
+
+
+def test_bad_input_raises():
+    env = BatchedLTIVectorEnv(1)
+    with pytest.raises(ValueError, match="seeds"):
+        LockstepTabular(env, TabularConfig(), [])
+    with pytest.raises(ValueError, match="configs"):
+        LockstepTabular(env, [TabularConfig()] * 2, [0, 1, 2])
+    with pytest.raises(ValueError, match="shaping"):
+        EnvStack(shaping="bogus")
+    with pytest.raises(ValueError, match="chunk_episodes"):
+        LockstepTabular(env, TabularConfig(), [0]).train(SCHED, chunk_episodes=0)
