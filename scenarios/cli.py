@@ -94,6 +94,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     results = bench.run_aircraft_benchmarks(repeats=args.repeats)
     if not args.aircraft_only:
         results += bench.run_env_benchmarks(repeats=args.repeats)
+    if args.learners:
+        from scenarios.bench_learners import run_learner_benchmarks
+
+        results += run_learner_benchmarks(repeats=args.repeats)
     machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
@@ -137,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", help="also write the results to this JSON file")
     bench.add_argument("--aircraft-only", action="store_true",
                        help="only the aircraft backends, not the Gymnasium envs")
+    bench.add_argument("--learners", action="store_true",
+                       help="also the batched tabular learners against the Gymnasium path")
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:
