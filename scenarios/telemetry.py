@@ -95,9 +95,11 @@ from scenarios.errors import UserError
 __all__ = [
     "TOPICS",
     "EpisodeSummary",
+    "EpisodeTrace",
     "McapEpisodeLog",
     "TelemetryRecorder",
     "read_episodes",
+    "read_traces",
     "register",
 ]
 
@@ -650,6 +652,45 @@ def read_episodes(path: str | os.PathLike[str]) -> list[EpisodeSummary]:
             complete=end["complete"],
         ))
     return summaries
+
+
+@dataclass(frozen=True)
+class EpisodeTrace:
+    """One logged episode as per-step arrays (index 0 is the state at reset)."""
+
+    episode: int
+    greedy: bool
+    t_s: np.ndarray
+    q_ref_deg_s: np.ndarray
+    q_deg_s: np.ndarray
+    h_err_ft: np.ndarray
+    apf: np.ndarray
+
+
+def read_traces(path: str | os.PathLike[str]) -> list[EpisodeTrace]:
+    """The per-step reference, pitch rate, altitude error and field of every logged episode.
+
+    ``apf`` is NaN where no field was published.
+    """
+    by_topic = _messages(Path(path))
+    field = {(m["episode"], m["step"]): m["U"] for m in by_topic["/safety/apf"] if "U" in m}
+    greedy = {m["episode"]: m["greedy"] for m in by_topic["/episode"]}
+    rows: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    for m in by_topic["/reference"]:
+        rows[m["episode"]].append(m)
+    traces = []
+    for episode, steps in rows.items():
+        def column(key: str, steps: list[dict[str, Any]] = steps) -> np.ndarray:
+            return np.array([m.get(key, math.nan) for m in steps], dtype=float)
+
+        q_ref = column("q_ref_deg_s")
+        traces.append(EpisodeTrace(
+            episode=episode, greedy=bool(greedy.get(episode, False)), t_s=column("t"),
+            q_ref_deg_s=q_ref, q_deg_s=column("q_err_deg_s") + q_ref,
+            h_err_ft=column("h_err_ft"),
+            apf=np.array([field.get((episode, m["step"]), math.nan) for m in steps]),
+        ))
+    return traces
 
 
 # ----------------------------------------------------------------------- CLI

@@ -436,3 +436,29 @@ def test_greedy_episodes_of_a_training_run_match_the_agents_metrics(tmp_path):
         assert s.episode_return == pytest.approx(m.episode_return)
         assert (s.steps, s.cost, s.interventions) == (m.length, m.cost, m.interventions)
         assert s.termination == m.termination and s.greedy
+
+
+def test_read_traces_returns_the_logged_series(tmp_path):
+    from envs import F16PitchTrackEnv
+    from envs.wrappers import PotentialFieldWrapper
+    from scenarios.telemetry import McapEpisodeLog, TelemetryRecorder, read_traces
+
+    env = PotentialFieldWrapper(F16PitchTrackEnv("lti-thesis", task={"duration_s": 2.0}))
+    seen_h, seen_q = [], []
+    with McapEpisodeLog(tmp_path / "t.mcap", 2.0) as log:
+        recorder = TelemetryRecorder(env, log, greedy=True)
+        _, info = recorder.reset(seed=1)
+        seen_h.append(info["h_err_ft"])
+        seen_q.append(info["q_err_deg_s"] + info["q_ref_deg_s"])
+        done = False
+        while not done:
+            _, _, term, trunc, info = recorder.step(7)
+            seen_h.append(info["h_err_ft"])
+            seen_q.append(info["q_err_deg_s"] + info["q_ref_deg_s"])
+            done = term or trunc
+        recorder.close()
+    (trace,) = read_traces(tmp_path / "t.mcap")
+    assert trace.greedy and len(trace.t_s) == 11
+    np.testing.assert_allclose(trace.h_err_ft, seen_h)
+    np.testing.assert_allclose(trace.q_deg_s, seen_q)
+    assert np.all(np.isfinite(trace.apf))
