@@ -31,6 +31,8 @@ COMMAND_MODULES = (
     "scenarios.leaderboard",
     "scenarios.plots",
     "scenarios.fidelity",
+    "scenarios.gridworld_study",
+    "scenarios.sweeps",
 )
 
 
