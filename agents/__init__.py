@@ -8,3 +8,16 @@ from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
 
 __all__ = ["Agent", "Callback", "EpisodeMetrics", "Schedule", "TabularAgent", "TabularConfig"]
+
+# DQN needs torch and stable-baselines3, which take seconds to import: load them on first use.
+_LAZY = {"DQNAgent": "agents.dqn", "DQNConfig": "agents.dqn.config"}
+__all__ += list(_LAZY)
+
+
+def __getattr__(name: str) -> object:
+    """Import the DQN names on first access (PEP 562), so ``import agents`` stays light."""
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")

@@ -1,0 +1,182 @@
+"""SB3's DQN with the three changes the benchmark needs, each a small override.
+
+1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
+   (:class:`envs.wrappers.BacktrackingShield`), SB3 would store the action the agent
+   *proposed*. :meth:`FlightDQN._store_transition` stores instead, per step::
+
+       (s, a_executed, r, s', done)                   always
+       (s, a_proposed, r - penalty, s', done)         also, when the shield intervened
+
+   where ``penalty = info["shield"]["penalty"]``: the agent learns what its vetoed proposal
+   led to (the shield's recovery and its outcome) and that proposing it costs ``penalty``.
+   ``s'`` is SB3's next observation (the terminal observation at an episode's end) and
+   ``done`` / time-limit handling is SB3's, identical for both rows. The second row is one
+   more ``ReplayBuffer.add`` call over all ``n_envs`` columns; columns whose env did not
+   intervene repeat their ordinary transition there (with ``n_envs = 1``, the agent's
+   setting, this never happens). It needs SB3's plain one-step buffer: the memory-saving
+   and n-step buffers read ``s'`` from the next row.
+2. **Episode-bounded rollouts.** With ``stop_at_episode_end`` set, :meth:`collect_rollouts`
+   ends a rollout early at an episode boundary and the next call of ``learn`` returns, so
+   the agent can run the schedule episode by episode (greedy episodes in between) with
+   SB3's own loop, training cadence and target updates. The gradient round of the
+   truncated rollout still runs.
+3. **Progress by episode.** ``progress_remaining`` (what SB3's ε schedule reads) can be set
+   by the agent from the schedule instead of from a step budget.
+
+Also, ``train`` regresses the online network with the Q-value modifier switched off (see
+:mod:`agents.dqn.policies`).
+"""
+
+from __future__ import annotations
+
+from copy import deepcopy
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import RolloutReturn, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.utils import should_collect_more_steps
+from stable_baselines3.common.vec_env import VecEnv
+
+from agents.dqn.policies import ModifiedQNetwork
+
+__all__ = ["FlightDQN", "shield_columns"]
+
+_ONE_STEP = TrainFreq(1, TrainFrequencyUnit.STEP)
+
+
+def shield_columns(
+    infos: list[dict[str, Any]], proposed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per env: the executed action, whether the shield intervened, and the penalty.
+
+    Envs without ``info["shield"]`` keep the proposed action, no intervention, no penalty.
+    """
+    proposed = np.asarray(proposed)
+    executed = proposed.copy()
+    intervened = np.zeros(len(infos), dtype=bool)
+    penalty = np.zeros(len(infos), dtype=np.float32)
+    for i, info in enumerate(infos):
+        shield = info.get("shield")
+        if shield is None:
+            continue
+        if "executed" not in shield or int(shield.get("proposed", proposed[i])) != int(proposed[i]):
+            raise ValueError(
+                f"info['shield'] = {shield!r} does not describe the proposed action "
+                f"{int(proposed[i])} (needs 'proposed' and 'executed')"
+            )
+        executed[i] = int(shield["executed"])
+        if bool(shield.get("intervened", False)):
+            if "penalty" not in shield:
+                raise ValueError(f"info['shield'] reports an intervention without 'penalty': "
+                                 f"{shield!r}")
+            intervened[i] = True
+            penalty[i] = float(shield["penalty"])
+    return executed, intervened, penalty
+
+
+class FlightDQN(DQN):
+    """SB3 ``DQN`` that replays shield outcomes and can stop at episode boundaries."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """As ``stable_baselines3.DQN``."""
+        super().__init__(*args, **kwargs)
+        self.stop_at_episode_end = False
+        self.progress_override: float | None = None
+        self._episode_ended = False
+        #: How many shield-penalty rows were added to the buffer (telemetry, tests).
+        self.penalty_rows = 0
+
+    # --------------------------------------------------------------- the replay buffer
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        executed, intervened, penalty = shield_columns(infos, buffer_action)
+        if not intervened.any():
+            super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
+            return
+        if self._vec_normalize_env is not None or self.optimize_memory_usage:
+            raise ValueError("shield penalty rows need SB3's plain replay buffer without "
+                             "VecNormalize and optimize_memory_usage=False")
+        # super() advances _last_obs to new_obs; both rows must start from the same s.
+        last_obs, last_original = deepcopy(self._last_obs), deepcopy(self._last_original_obs)
+        super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
+        self._last_obs, self._last_original_obs = last_obs, last_original
+        penalised = np.where(intervened, buffer_action, executed)
+        reward2 = np.where(intervened, reward - penalty, reward).astype(np.float32)
+        super()._store_transition(replay_buffer, penalised, new_obs, reward2, dones, infos)
+        self.penalty_rows += int(intervened.sum())
+
+    # --------------------------------------------------------------- episode boundaries
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SB3's rollout, collected one step at a time so it can end at an episode boundary."""
+        if not self.stop_at_episode_end:
+            return super().collect_rollouts(
+                env, callback, train_freq, replay_buffer, action_noise, learning_starts,
+                log_interval,
+            )
+        if self._episode_ended:
+            # The previous rollout ended the episode and its gradient round has run: leave
+            # learn() here.
+            self._episode_ended = False
+            return RolloutReturn(0, 0, continue_training=False)
+        steps = episodes = 0
+        while should_collect_more_steps(train_freq, steps, episodes):
+            part = super().collect_rollouts(
+                env, callback, _ONE_STEP, replay_buffer, action_noise, learning_starts,
+                log_interval,
+            )
+            steps += 1
+            episodes += part.n_episodes
+            if not part.continue_training:
+                return RolloutReturn(steps * env.num_envs, episodes, continue_training=False)
+            if part.n_episodes > 0:
+                self._episode_ended = True
+                break
+        return RolloutReturn(steps * env.num_envs, episodes, continue_training=True)
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        # A learn() that ended on its step budget exactly at an episode boundary never came
+        # back for the closing call; the next learn() must not stop before its first step.
+        self._episode_ended = False
+        return super()._setup_learn(*args, **kwargs)
+
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        if self.progress_override is None:
+            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
+        else:
+            self._current_progress_remaining = self.progress_override
+
+    # --------------------------------------------------------------- the Q-value modifier
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """SB3's update; the online network is regressed without the Q-value modifier."""
+        if isinstance(self.q_net, ModifiedQNetwork):
+            with self.q_net.modifier_off():
+                super().train(gradient_steps, batch_size)
+        else:
+            super().train(gradient_steps, batch_size)
+
+    def _excluded_save_params(self) -> list[str]:
+        # Run-time switches of the agent's loop, not part of the model.
+        return [*super()._excluded_save_params(), "stop_at_episode_end", "_episode_ended"]

@@ -1,0 +1,181 @@
+"""Hyperparameters of the DQN agent: SB3's DQN arguments plus the safety integration.
+
+This module imports neither torch nor stable-baselines3, so scenario files can be validated
+without them.
+
+>>> DQNConfig(integration="q-modifier", k_q=0.5).to_dict()["integration"]
+'q-modifier'
+>>> DQNConfig.from_dict({"gama": 0.9})
+Traceback (most recent call last):
+...
+ValueError: unknown DQN config keys ['gama']; expected some of [...]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["EXPLORATION_SCHEDULES", "F16_OBS_SCALE", "INTEGRATIONS", "DQNConfig"]
+
+#: The safety integrations. ``rpf`` and ``potential`` are realised by the reward-shaping
+#: wrapper the runner stacks on the env (the agent only records them); ``q-modifier`` and
+#: ``shield`` need the agent's support (see :mod:`agents.dqn.policies` and
+#: :mod:`agents.dqn.algorithm`).
+INTEGRATIONS = ("none", "rpf", "potential", "q-modifier", "shield")
+
+#: How ε falls over a schedule's episodes: ``linear`` is SB3's schedule (from
+#: ``exploration_initial_eps`` to ``exploration_final_eps`` over the first
+#: ``exploration_fraction`` of the episodes), ``thesis`` the schedule's own step decays
+#: (:meth:`agents.schedule.Schedule.epsilon` from ``exploration_initial_eps``).
+EXPLORATION_SCHEDULES = ("linear", "thesis")
+
+#: Divisors of the F-16 observation ``[alpha_dev_deg, theta_dev_deg, q_err_deg_s, h_err_ft,
+#: sin_phase, cos_phase]`` (:mod:`envs.task`): the half-ranges of thesis Table 1 (4 deg,
+#: 4 deg, 2 deg/s, 500 ft) and 1 for the phase, so that flight inside the table's ranges
+#: maps into [-1, 1]. Unscaled, ``h_err`` in hundreds of feet would swamp the angles in the
+#: first layer and DQN would barely learn.
+F16_OBS_SCALE = (4.0, 4.0, 2.0, 500.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of :class:`agents.dqn.DQNAgent`; SB3 names where SB3 has the knob.
+
+    Attributes:
+        learning_rate: Adam step size, > 0.
+        buffer_size: replay buffer capacity in transitions, >= 1.
+        learning_starts: env steps of uniformly random actions before learning starts, >= 0.
+        batch_size: minibatch size of each gradient step, >= 1.
+        gamma: discount in [0, 1].
+        train_freq: one gradient round every ``train_freq`` env steps, >= 1.
+        gradient_steps: gradient steps per round, >= 1.
+        target_update_interval: env steps between hard target-network updates, >= 1.
+        exploration_schedule: one of :data:`EXPLORATION_SCHEDULES`.
+        exploration_fraction: share of the run over which ``linear`` ε decays, in (0, 1].
+        exploration_initial_eps: ε at the start, in [0, 1].
+        exploration_final_eps: ε at the end of the ``linear`` decay, in [0, 1].
+        max_grad_norm: gradient-norm clip, > 0.
+        net_arch: hidden layer widths of the Q-network MLP.
+        obs_scale: per-entry divisors applied to the observation before the network sees it
+            (fixed, deterministic and stored with the model); ``None`` leaves it unscaled.
+            The default is :data:`F16_OBS_SCALE`; its length must match the env's
+            observation.
+        integration: one of :data:`INTEGRATIONS`.
+        k_q: gain of the Q-value modifier ``Q~ = Q - k_q U_a`` (``q-modifier`` only), >= 0.
+        apf_cap: ``U_a`` values above it (Khatib's field is infinite at the band edge) are
+            clipped to it in the modifier, so TD targets stay finite; > 0.
+        torch_threads: ``torch.set_num_threads`` while training and acting (process-wide),
+            >= 1. One thread keeps runs reproducible and leaves cores to parallel seeds.
+    """
+
+    learning_rate: float = 1e-3
+    buffer_size: int = 50_000
+    learning_starts: int = 1000
+    batch_size: int = 64
+    gamma: float = 0.95
+    train_freq: int = 4
+    gradient_steps: int = 1
+    target_update_interval: int = 500
+    exploration_schedule: str = "linear"
+    exploration_fraction: float = 0.3
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.05
+    max_grad_norm: float = 10.0
+    net_arch: tuple[int, ...] = (64, 64)
+    obs_scale: tuple[float, ...] | None = F16_OBS_SCALE
+    integration: str = "none"
+    k_q: float = 1.0
+    apf_cap: float = 1.0e4
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        # YAML gives lists; store tuples so the dataclass stays hashable and comparable.
+        object.__setattr__(self, "net_arch", _int_tuple("net_arch", self.net_arch))
+        if self.obs_scale is not None:
+            object.__setattr__(self, "obs_scale", _scale_tuple(self.obs_scale))
+        for name in ("learning_rate", "max_grad_norm", "apf_cap"):
+            _check_real(name, getattr(self, name), 0.0, math.inf, low_open=True)
+        for name in ("buffer_size", "batch_size", "train_freq", "gradient_steps",
+                     "target_update_interval", "torch_threads"):
+            _check_int(name, getattr(self, name), 1)
+        _check_int("learning_starts", self.learning_starts, 0)
+        _check_real("gamma", self.gamma, 0.0, 1.0)
+        _check_real("exploration_fraction", self.exploration_fraction, 0.0, 1.0, low_open=True)
+        _check_real("exploration_initial_eps", self.exploration_initial_eps, 0.0, 1.0)
+        _check_real("exploration_final_eps", self.exploration_final_eps, 0.0, 1.0)
+        _check_real("k_q", self.k_q, 0.0, math.inf)
+        _check_choice("integration", self.integration, INTEGRATIONS)
+        _check_choice("exploration_schedule", self.exploration_schedule, EXPLORATION_SCHEDULES)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> DQNConfig:
+        """Build from a mapping (a scenario file section); unknown keys are errors."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown DQN config keys {unknown}; expected some of {sorted(known)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values (tuples as lists), for saving next to results."""
+        out = dataclasses.asdict(self)
+        out["net_arch"] = list(self.net_arch)
+        out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
+        return out
+
+
+def _int_tuple(name: str, values: Any) -> tuple[int, ...]:
+    try:
+        items = tuple(values)
+    except TypeError:
+        raise ValueError(f"{name} must be a sequence of integers >= 1, got {values!r}") from None
+    if any(not _is_int(v) or v < 1 for v in items):
+        raise ValueError(f"{name} must be a sequence of integers >= 1, got {values!r}")
+    return tuple(int(v) for v in items)
+
+
+def _scale_tuple(values: Any) -> tuple[float, ...]:
+    try:
+        items = tuple(values)
+    except TypeError:
+        items = ()
+    if not items or any(not _is_real(v) or not 0.0 < v < math.inf for v in items):
+        raise ValueError(
+            f"obs_scale must be None or a non-empty sequence of finite numbers > 0, got {values!r}"
+        )
+    return tuple(float(v) for v in items)
+
+
+def _check_real(
+    name: str, value: Any, low: float, high: float, *, low_open: bool = False
+) -> None:
+    ok = _is_real(value) and (low < value if low_open else low <= value) and value <= high
+    if not ok or (high == math.inf and value == math.inf):
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{name} must be in {bracket}{low}, {high}), got {value!r}"
+                         if high == math.inf else
+                         f"{name} must be in {bracket}{low}, {high}], got {value!r}")
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if not _is_int(value) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_int(value: object) -> bool:
+    # bool is an int subclass; True as a batch size is a bug, not 1.
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

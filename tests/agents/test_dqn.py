@@ -1,0 +1,319 @@
+"""DQN agent: learning on the F-16 task, shield replay, Q-value modifier, storage, config."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from agents import Agent, DQNAgent, DQNConfig, Schedule
+from agents.dqn.policies import ModifiedDQNPolicy
+from envs import F16PitchTrackEnv
+from envs.wrappers import BacktrackingShield, PotentialFieldWrapper, RewardShaping
+
+N_ACTIONS = 11
+
+
+def f16(duration_s: float = 20.0) -> F16PitchTrackEnv:
+    return F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": duration_s})
+
+
+def schedule(n: int, greedy_last: int = 0, greedy_every: int = 0) -> Schedule:
+    return Schedule(n_episodes=n, greedy_every=greedy_every, greedy_last=greedy_last, decay_at=())
+
+
+def greedy_return(policy, seeds=range(1000, 1010), duration_s: float = 20.0) -> np.ndarray:
+    env = f16(duration_s)
+    returns = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        total = 0.0
+        while True:
+            obs, r, terminated, truncated, info = env.step(policy(obs, info))
+            total += r
+            if terminated or truncated:
+                break
+        returns.append(total)
+    return np.array(returns)
+
+
+#: Cheap settings for tests that need a trained network but not a good one.
+QUICK = dict(learning_starts=50, batch_size=16, target_update_interval=50)
+
+
+# ----------------------------------------------------------------------------- learning
+
+
+def test_dqn_beats_random_and_holding_trim_on_the_lti_task():
+    # Measured (lti-thesis, 900 ft/s, 20 000 ft, 20 s episodes, eval seeds 1000-1009): the
+    # uniformly random policy scores -654 per episode; holding trim, the best constant level,
+    # -209 (levels 4 and 6: -613, -689); the untrained network's greedy policy -385 to -3025
+    # over training seeds 0-4. After these 150 episodes (15 000 steps) DQN's greedy policy
+    # scored -121, -120, -98 for training seeds 0, 1, 2. The thresholds leave 230 and 88 of
+    # slack for seed 0; an agent that does not learn fails both (checked with lr = 1e-9).
+    cfg = DQNConfig(learning_rate=3e-3, gamma=0.98, learning_starts=500,
+                    target_update_interval=250, exploration_fraction=0.3)
+    agent = DQNAgent(cfg)
+    history = agent.train(f16(), schedule(150), seed=0)
+    assert len(history) == 150 and all(m.length == 100 for m in history)
+    rng = np.random.default_rng(0)
+    random_policy = greedy_return(lambda o, i: int(rng.integers(N_ACTIONS))).mean()
+    hold_trim = greedy_return(lambda o, i: N_ACTIONS // 2).mean()
+    trained = greedy_return(lambda o, i: agent.act(o)).mean()
+    assert trained > random_policy + 300.0, (trained, random_policy)
+    assert trained > hold_trim, (trained, hold_trim)
+
+
+def test_training_runs_the_schedule_episode_by_episode():
+    agent = DQNAgent(DQNConfig(**QUICK))
+    seen = []
+    sched = schedule(6, greedy_last=1, greedy_every=3)  # greedy: episodes 2 and 5
+    history = agent.train(f16(2.0), sched, seed=3, callback=seen.append)
+    assert seen == history
+    assert [m.episode for m in history] == list(range(6))
+    assert [m.greedy for m in history] == [False, False, True, False, False, True]
+    assert all(m.length == 10 and m.truncated and m.termination == "time" for m in history)
+    assert all(m.epsilon == 0.0 for m in history if m.greedy)
+    # Only the training episodes step SB3 or fill its buffer; greedy ones learn nothing.
+    assert agent.model.num_timesteps == 40 and agent.model.replay_buffer.pos == 40
+    # The default linear schedule: eps falls over the first 30 % of the episodes.
+    eps = [m.epsilon for m in history if not m.greedy]
+    assert eps[0] == 1.0 and eps[-1] == pytest.approx(0.05)
+    assert isinstance(agent, Agent)
+
+
+def test_thesis_exploration_schedule_uses_the_schedule_decays():
+    agent = DQNAgent(DQNConfig(**QUICK, exploration_schedule="thesis",
+                               exploration_initial_eps=0.1))
+    sched = Schedule(n_episodes=4, greedy_every=0, greedy_last=0, decay_at=(2,))
+    history = agent.train(f16(1.0), sched, seed=0)
+    assert [m.epsilon for m in history] == [0.1, 0.1, 0.05, 0.05]
+
+
+def test_same_seed_gives_identical_greedy_actions_and_other_seeds_differ():
+    probes = [f16().reset(seed=s)[0] for s in range(20)]
+
+    def actions(seed: int) -> list[int]:
+        agent = DQNAgent(DQNConfig(**QUICK))
+        agent.train(f16(4.0), schedule(6), seed=seed)
+        return [agent.act(o) for o in probes], agent.q_values(probes[0])
+
+    (a, qa), (b, qb), (_, qc) = actions(5), actions(5), actions(6)
+    assert a == b and np.array_equal(qa, qb)
+    assert not np.array_equal(qa, qc)
+
+
+# ----------------------------------------------------------------------------- shield
+
+
+class Recorder(gym.Wrapper):
+    """Outermost runner layer: remembers the reward and the shield report of every step."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps = []
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.steps.append((out[1], dict(out[4]["shield"])))
+        return out
+
+
+def test_replay_buffer_stores_executed_actions_and_penalty_rows():
+    env = Recorder(BacktrackingShield(PotentialFieldWrapper(f16(30.0)), penalty=7.5))
+    # learning_starts beyond the run: every action is a uniform draw, so the aircraft wanders
+    # off and the shield has work; 3 episodes of 150 steps.
+    agent = DQNAgent(DQNConfig(integration="shield", learning_starts=10_000))
+    history = agent.train(env, schedule(4, greedy_last=1), seed=1)
+    n_train = sum(m.length for m in history if not m.greedy)
+    train_steps = env.steps[:n_train]  # the greedy episode came last and stored nothing
+
+    expected_actions, expected_rewards, is_penalty = [], [], []
+    for reward, shield in train_steps:
+        expected_actions.append(shield["executed"])
+        expected_rewards.append(reward)
+        is_penalty.append(False)
+        if shield["intervened"]:
+            expected_actions.append(shield["proposed"])
+            expected_rewards.append(reward - 7.5)
+            is_penalty.append(True)
+    interventions = sum(s["intervened"] for _, s in train_steps)
+    assert interventions >= 10  # measured 40 for this seed
+    assert interventions == sum(m.interventions for m in history if not m.greedy)
+    assert any(s["executed"] != s["proposed"] for _, s in train_steps)
+
+    buf = agent.model.replay_buffer
+    n = buf.pos
+    assert n == n_train + interventions == len(expected_actions)
+    assert agent.model.penalty_rows == interventions
+    np.testing.assert_array_equal(buf.actions[:n, 0, 0], expected_actions)
+    np.testing.assert_allclose(buf.rewards[:n, 0], np.float32(expected_rewards), rtol=1e-6)
+    # A penalty row repeats the (s, s', done) of the executed row before it.
+    penalty_rows = np.flatnonzero(is_penalty)
+    for k in penalty_rows:
+        np.testing.assert_array_equal(buf.observations[k], buf.observations[k - 1])
+        np.testing.assert_array_equal(buf.next_observations[k], buf.next_observations[k - 1])
+        assert buf.dones[k, 0] == buf.dones[k - 1, 0]
+    # Consecutive ordinary rows chain: s' of one is s of the next (within an episode).
+    ordinary = np.setdiff1d(np.arange(n), penalty_rows)
+    for k0, k1 in zip(ordinary[:20], ordinary[1:21], strict=True):
+        np.testing.assert_array_equal(buf.next_observations[k0], buf.observations[k1])
+
+
+def test_shield_integration_needs_a_shield_in_the_env():
+    agent = DQNAgent(DQNConfig(integration="shield", **QUICK))
+    with pytest.raises(ValueError, match="shield"):
+        agent.train(PotentialFieldWrapper(f16(1.0)), schedule(1), seed=0)
+    agent = DQNAgent(DQNConfig(integration="rpf", **QUICK))
+    with pytest.raises(ValueError, match="shaping"):
+        agent.train(f16(1.0), schedule(1), seed=0)
+    shaped = RewardShaping(PotentialFieldWrapper(f16(1.0)), mode="rpf", k=0.1)
+    assert len(agent.train(shaped, schedule(1), seed=0)) == 1
+
+
+# ----------------------------------------------------------------------------- Q-modifier
+
+
+def test_modified_network_subtracts_exactly_k_q_times_the_field():
+    n_state = 6
+    space = gym.spaces.Box(-np.inf, np.inf, shape=(n_state + N_ACTIONS,), dtype=np.float32)
+    th.manual_seed(0)
+    policy = ModifiedDQNPolicy(space, gym.spaces.Discrete(N_ACTIONS), lambda _: 1e-3,
+                               net_arch=[16], k_q=0.7)
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(4, n_state))
+    field = rng.uniform(0.0, 40.0, size=(4, N_ACTIONS))
+    obs = th.as_tensor(np.hstack([state, field]), dtype=th.float32)
+    net = policy.q_net
+    with th.no_grad():
+        raw, modified = net.raw(obs), net(obs)
+        np.testing.assert_allclose((raw - modified).numpy(), 0.7 * field, rtol=1e-5, atol=1e-5)
+        # Q_theta does not see the field; the target network is modified the same way.
+        other = th.as_tensor(np.hstack([state, 2 * field]), dtype=th.float32)
+        np.testing.assert_array_equal(net.raw(other).numpy(), raw.numpy())
+        target = policy.q_net_target
+        np.testing.assert_allclose((target.raw(obs) - target(obs)).numpy(), 0.7 * field,
+                                   rtol=1e-5, atol=1e-5)
+        with net.modifier_off():
+            np.testing.assert_array_equal(net(obs).numpy(), raw.numpy())
+        # Greedy actions follow Q~: vetoing each state's raw favourite moves the choice.
+        best = raw.argmax(dim=1)
+        veto = np.zeros_like(field)
+        veto[np.arange(4), best.numpy()] = 1000.0
+        vetoed = th.as_tensor(np.hstack([state, veto]), dtype=th.float32)
+        chosen = policy._predict(vetoed)
+        second = raw.clone()
+        second[th.arange(4), best] = -th.inf
+        assert th.equal(chosen, second.argmax(dim=1))
+        assert not th.equal(chosen, best)
+
+
+def test_q_modifier_agent_reads_the_field_from_info_and_changes_its_action():
+    env = PotentialFieldWrapper(f16(2.0))
+    agent = DQNAgent(DQNConfig(integration="q-modifier", k_q=0.5, **QUICK))
+    agent.train(env, schedule(3), seed=0)
+    obs, info = env.reset(seed=9)
+    zero = {"apf_per_action": np.zeros(N_ACTIONS)}
+    u = np.linspace(0.0, 20.0, N_ACTIONS)
+    shifted = agent.q_values(obs, zero) - agent.q_values(obs, {"apf_per_action": u})
+    np.testing.assert_allclose(shifted, 0.5 * u, rtol=1e-5, atol=1e-4)
+    free = agent.act(obs, info=zero)
+    veto = np.zeros(N_ACTIONS)
+    veto[free] = 1e3
+    assert agent.act(obs, info={"apf_per_action": veto}) != free
+    with pytest.raises(ValueError, match="apf_per_action"):
+        agent.act(obs)
+    with pytest.raises(ValueError, match="apf_per_action"):
+        DQNAgent(DQNConfig(integration="q-modifier", **QUICK)).train(f16(1.0), schedule(1), 0)
+
+
+# ----------------------------------------------------------------------------- storage
+
+
+@pytest.mark.parametrize("integration", ["none", "q-modifier"])
+def test_save_and_load_reproduce_greedy_actions(tmp_path: Path, integration: str):
+    env = PotentialFieldWrapper(f16(4.0))
+    agent = DQNAgent(DQNConfig(integration=integration, k_q=0.3, **QUICK))
+    agent.train(env, schedule(4), seed=2)
+    probes = []
+    for s in range(15):
+        obs, info = env.reset(seed=s)
+        for _ in range(s % 5):
+            obs, _, _, _, info = env.step(s % N_ACTIONS)
+        probes.append((obs, info))
+    path = tmp_path / "dqn.zip"
+    agent.save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["dqn.zip"]  # no temporary left behind
+    loaded = DQNAgent.load(path)
+    assert loaded.config == agent.config
+    assert [loaded.act(o, info=i) for o, i in probes] == [agent.act(o, info=i) for o, i in probes]
+    np.testing.assert_array_equal(loaded.q_values(*probes[3]), agent.q_values(*probes[3]))
+
+
+def test_load_rejects_a_foreign_file(tmp_path: Path):
+    path = tmp_path / "x.zip"
+    path.write_bytes(b"not a zip")
+    with pytest.raises(Exception):  # noqa: B017 - SB3 or zipfile decides the type
+        DQNAgent.load(path)
+    with pytest.raises(ValueError, match="no model"):
+        DQNAgent().act(np.zeros(6, dtype=np.float32))
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_config_round_trip_and_unknown_keys():
+    cfg = DQNConfig(net_arch=[32, 32], obs_scale=[1, 2, 3, 4, 5, 6], integration="shield")
+    assert cfg.net_arch == (32, 32) and cfg.obs_scale == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    assert DQNConfig.from_dict(cfg.to_dict()) == cfg
+    assert DQNConfig.from_dict(DQNConfig(obs_scale=None).to_dict()).obs_scale is None
+    with pytest.raises(ValueError, match="learning_rat"):
+        DQNConfig.from_dict({"learning_rat": 1e-3})
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("learning_rate", 0.0),
+        ("gamma", 1.5),
+        ("buffer_size", 0),
+        ("batch_size", True),
+        ("train_freq", 2.5),
+        ("learning_starts", -1),
+        ("exploration_fraction", 0.0),
+        ("exploration_final_eps", float("nan")),
+        ("integration", "qpf"),
+        ("exploration_schedule", "cosine"),
+        ("k_q", -1.0),
+        ("apf_cap", float("inf")),
+        ("net_arch", (64, 0)),
+        ("obs_scale", (1.0, -2.0)),
+        ("torch_threads", 0),
+    ],
+)
+def test_bad_config_values_raise_naming_the_value(field: str, value: object):
+    with pytest.raises(ValueError, match=field) as err:
+        DQNConfig(**{field: value})
+    assert repr(value) in str(err.value) or str(value) in str(err.value)
+
+
+def test_obs_scale_must_match_the_observation():
+    agent = DQNAgent(DQNConfig(obs_scale=(1.0, 2.0), **QUICK))
+    with pytest.raises(ValueError, match="obs_scale"):
+        agent.train(f16(1.0), schedule(1), seed=0)
+
+
+def test_learn_steps_is_sb3s_step_budget_protocol():
+    agent = DQNAgent(DQNConfig(**QUICK, exploration_fraction=0.5))
+    seen = []
+    history = agent.learn_steps(f16(2.0), 205, seed=0, callback=seen.append)
+    assert seen == history and len(history) == 20  # the unfinished 21st is not reported
+    # SB3 collects whole train_freq rollouts: 205 rounds up to 52 x 4 steps.
+    assert agent.model.num_timesteps == 208 and not any(m.greedy for m in history)
+    eps = [m.epsilon for m in history]
+    assert eps[0] == 1.0 and eps == sorted(eps, reverse=True) and eps[-1] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="total_timesteps"):
+        agent.learn_steps(f16(2.0), 0, seed=0)
