@@ -53,6 +53,7 @@ POLICIES = ("epsilon-greedy", "greedy", "backtracking", *SOFTMAX_FORMS)
 QPF_MODES = ("off", "current", "next")
 PENALTY_TARGETS = ("proposed", "previous")
 _FORMAT = "flightbench.tabular/1"
+_CHECKPOINT_FORMAT = "flightbench.tabular-checkpoint/1"
 
 
 @dataclass(frozen=True)
@@ -153,19 +154,42 @@ class TabularAgent:
         schedule: Schedule,
         seed: int,
         callback: Callback | None = None,
+        *,
+        checkpoint_path: str | os.PathLike[str] | None = None,
+        checkpoint_every: int = 0,
     ) -> list[EpisodeMetrics]:
         """Run the whole protocol from a fresh table; identical seeds give identical tables.
 
         The seed is split into one stream for the agent's own generator and one for the env's
         first ``reset``; later resets continue the env's generator, so episodes differ.
+
+        With ``checkpoint_path``, the training state (table, episode index, the agent's
+        generator, every generator in the env's wrapper chain, the metrics so far) is written
+        there atomically every ``checkpoint_every`` episodes (0: only at the end) and when the
+        protocol is done. If that file already exists, training resumes from it instead of
+        starting afresh: on a backend whose reset depends only on the env's generator (the LTI
+        models), the result is bit-identical to an uninterrupted run. ``callback`` is called
+        for the episodes run in this call, each before that episode's checkpoint is written;
+        the returned history also holds the restored episodes.
         """
+        if not _is_int_value(checkpoint_every) or checkpoint_every < 0:
+            raise ValueError(
+                f"checkpoint_every must be an integer >= 0 (0 = only at the end), "
+                f"got {checkpoint_every!r}"
+            )
         n_states, n_actions = self._bind_spaces(env)
-        self.q = np.full((n_states, n_actions), float(self.config.q_init))
         agent_seq, env_seq = np.random.SeedSequence(seed).spawn(2)
-        self._rng = np.random.default_rng(agent_seq)
         env_seed = int(env_seq.generate_state(1)[0])
-        history = []
-        for episode in range(schedule.n_episodes):
+        start = 0
+        history: list[EpisodeMetrics] = []
+        if checkpoint_path is not None and Path(checkpoint_path).exists():
+            start, history = self._restore_checkpoint(
+                checkpoint_path, env, schedule, seed, (n_states, n_actions)
+            )
+        else:
+            self.q = np.full((n_states, n_actions), float(self.config.q_init))
+            self._rng = np.random.default_rng(agent_seq)
+        for episode in range(start, schedule.n_episodes):
             greedy = schedule.is_greedy(episode) or self.config.policy == "greedy"
             eps = 0.0 if greedy else schedule.epsilon(episode, self.config.epsilon)
             metrics = self._run_episode(
@@ -174,7 +198,82 @@ class TabularAgent:
             history.append(metrics)
             if callback is not None:
                 callback(metrics)
+            done = episode + 1
+            due = checkpoint_every > 0 and done % checkpoint_every == 0
+            if checkpoint_path is not None and (due or done == schedule.n_episodes):
+                self._write_checkpoint(checkpoint_path, env, schedule, seed, history)
         return history
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def _write_checkpoint(
+        self,
+        path: str | os.PathLike[str],
+        env: gym.Env,
+        schedule: Schedule,
+        seed: int,
+        history: list[EpisodeMetrics],
+    ) -> None:
+        q = self._require_q()
+        meta = json.dumps(
+            {
+                "format": _CHECKPOINT_FORMAT,
+                "config": self.config.to_dict(),
+                "schedule": dataclasses.asdict(schedule),
+                "seed": int(seed),
+                "next_episode": len(history),
+                "agent_rng": self._rng.bit_generator.state,
+                "env_rngs": _generator_states(env),
+                "history": [dataclasses.asdict(m) for m in history],
+            }
+        )
+
+        def write(fh: Any) -> None:
+            np.savez(fh, q=q, meta=np.array(meta))
+
+        atomic_write(path, write)
+
+    def _restore_checkpoint(
+        self,
+        path: str | os.PathLike[str],
+        env: gym.Env,
+        schedule: Schedule,
+        seed: int,
+        shape: tuple[int, int],
+    ) -> tuple[int, list[EpisodeMetrics]]:
+        with np.load(io.BytesIO(Path(path).read_bytes()), allow_pickle=False) as npz:
+            if "q" not in npz or "meta" not in npz:
+                raise ValueError(f"{path} is not a tabular checkpoint: keys {sorted(npz.files)}")
+            q = np.array(npz["q"], dtype=np.float64)
+            meta = json.loads(str(npz["meta"]))
+        if meta.get("format") != _CHECKPOINT_FORMAT:
+            raise ValueError(
+                f"{path} has format {meta.get('format')!r}, expected {_CHECKPOINT_FORMAT!r}"
+            )
+        # Resuming under other settings would silently mix two experiments.
+        expected = {
+            "config": self.config.to_dict(),
+            "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
+            "seed": int(seed),
+        }
+        for key, value in expected.items():
+            if meta[key] != value:
+                raise ValueError(
+                    f"checkpoint {path} was written with {key}={meta[key]!r}, "
+                    f"but this run has {key}={value!r}"
+                )
+        if q.shape != shape:
+            raise ValueError(
+                f"checkpoint {path} holds a table of shape {q.shape}, the env needs {shape}"
+            )
+        self.q = np.ascontiguousarray(q)
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = meta["agent_rng"]
+        _restore_generators(env, meta["env_rngs"], path)
+        history = [EpisodeMetrics(**m) for m in meta["history"]]
+        if len(history) != meta["next_episode"]:
+            raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
+        return int(meta["next_episode"]), history
 
     def _run_episode(
         self, env: gym.Env, episode: int, greedy: bool, eps: float, seed: int | None
@@ -394,3 +493,48 @@ def _is_real(value: object) -> bool:
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+def _env_chain(env: gym.Env) -> list[Any]:
+    chain = [env]
+    while isinstance(chain[-1], gym.Wrapper):
+        chain.append(chain[-1].env)
+    return chain
+
+
+def _generator_states(env: gym.Env) -> dict[str, Any]:
+    """The state of every numpy generator held by the env and its wrappers, by position.
+
+    The env draws initial states from its ``np_random``; wrappers may keep their own
+    generators (the shield's random override), so all of them are part of a resumable state.
+    """
+    states = {}
+    for depth, layer in enumerate(_env_chain(env)):
+        for attr, value in sorted(vars(layer).items()):
+            if isinstance(value, np.random.Generator):
+                states[f"{depth}:{type(layer).__name__}.{attr}"] = value.bit_generator.state
+    return states
+
+
+def _restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> None:
+    # A fresh env has no generator yet (``_np_random`` is None), so layers are matched by
+    # position and class name rather than by the generators they hold now.
+    chain = _env_chain(env)
+    for key, state in states.items():
+        position, _, name = key.partition(":")
+        cls_name, _, attr = name.partition(".")
+        depth = int(position)
+        if depth >= len(chain) or type(chain[depth]).__name__ != cls_name or not hasattr(
+            chain[depth], attr
+        ):
+            raise ValueError(
+                f"checkpoint {path} holds generator {key!r}, which this env stack lacks "
+                f"(layers {[type(layer).__name__ for layer in chain]})"
+            )
+        generator = np.random.Generator(getattr(np.random, state["bit_generator"])())
+        generator.bit_generator.state = state
+        setattr(chain[depth], attr, generator)
+
+
+def _is_int_value(value: object) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

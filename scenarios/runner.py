@@ -1,0 +1,725 @@
+"""``flightbench run``: expand scenarios into runs, execute them in a process pool, store them.
+
+Each grid point (:class:`~scenarios.schema.RunSpec`) is first *resolved* into a plain
+JSON-able config (:func:`resolve`): the task, the env stack of its safety integration, the
+agent config after the integration, the schedule and the evaluation seeds. That config is
+all a worker needs, it is saved as ``config.json``, and a run can be rebuilt from it alone.
+
+Safety integrations -> env stack (bottom to top) and agent settings:
+
+========================  ==========================================================  =====
+tabular ``pure``          (none)
+tabular ``rpf``           PotentialFieldWrapper, RewardShaping(rpf, k=safety.rpf_k)
+tabular ``qpf``           PotentialFieldWrapper; agent ``qpf`` = current (unless set)
+tabular ``qpf-backtracking``  PotentialFieldWrapper, BacktrackingShield; agent policy
+                          ``backtracking`` and QPF
+tabular ``qpf-softmax``   PotentialFieldWrapper; agent policy ``softmax2`` and QPF
+dqn ``none``              (none); DQNConfig.integration = none
+dqn ``shaping``           PotentialFieldWrapper, RewardShaping(safety.dqn_shaping);
+                          integration = rpf | potential
+dqn ``q-modifier``        PotentialFieldWrapper; integration = q-modifier
+dqn ``shield``            PotentialFieldWrapper, BacktrackingShield; integration = shield
+========================  ==========================================================  =====
+
+Tabular stacks end in ``TableDiscretisation`` (thesis Table 1). The runner adds
+:class:`EpisodeStats` on top (and ``scenarios.telemetry.TelemetryRecorder`` when telemetry
+is logged); neither changes what passes through.
+
+A run trains on its seed, checkpointing every ``protocol.checkpoint_every`` episodes where
+the agent supports it (``TabularAgent.train(checkpoint_path=, checkpoint_every=)``), then
+plays greedy evaluation episodes on the fixed ``protocol.eval_seeds``, with the shield on and
+off when the stack has one, and writes the files described in :mod:`scenarios.store`. A run
+whose ``summary.json`` is complete is skipped; an unfinished one resumes from its checkpoint
+(agents without checkpoints restart it). Interrupting loses only the runs in progress.
+
+Telemetry seam: when ``log.telemetry`` is ``eval`` or ``all`` and :mod:`scenarios.telemetry`
+is importable, the evaluation env (and with ``all`` the training env) is wrapped in its
+``TelemetryRecorder`` writing ``telemetry.mcap`` (``telemetry-train.mcap``) through
+``McapEpisodeLog``. The eval rows' ``episode`` index is the telemetry episode index.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import importlib
+import importlib.util
+import inspect
+import multiprocessing
+import os
+import queue as queue_mod
+import signal
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TextColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from rich.text import Text
+
+from scenarios import store
+from scenarios.errors import UserError
+from scenarios.schema import RunSpec, Scenario, ScenarioError, expand, load_scenario
+
+__all__ = [
+    "EpisodeStats",
+    "build_agent",
+    "build_env",
+    "execute_run",
+    "plan_runs",
+    "register",
+    "resolve",
+    "run_scenarios",
+]
+
+CONFIG_FORMAT = store.CONFIG_FORMAT
+
+# --------------------------------------------------------------------------- resolution
+
+
+def _wrapper(name: str, **kwargs: Any) -> dict[str, Any]:
+    return {"wrapper": name, "kwargs": kwargs}
+
+
+def _tabular_settings(
+    safety: str, params: dict[str, Any], scenario: Scenario
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    s = scenario.safety
+    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
+    shield = _wrapper("BacktrackingShield", **s.shield.model_dump())
+    params = dict(params)
+    qpf = params["qpf"] if params["qpf"] != "off" else "current"
+    stacks = {
+        "pure": [],
+        "rpf": [field, _wrapper("RewardShaping", mode="rpf", k=s.rpf_k, gamma=params["gamma"])],
+        "qpf": [field],
+        "qpf-backtracking": [field, shield],
+        "qpf-softmax": [field],
+    }
+    if safety.startswith("qpf"):
+        params["qpf"] = qpf
+    if safety == "qpf-backtracking":
+        params["policy"] = "backtracking"
+    if safety == "qpf-softmax":
+        params["policy"] = "softmax2"
+    from envs.wrappers import THESIS_TABLE1
+
+    table = _wrapper("TableDiscretisation", bins=asdict(THESIS_TABLE1))
+    return params, [*stacks[safety], table]
+
+
+def _dqn_settings(
+    safety: str, params: dict[str, Any], scenario: Scenario
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    from agents.dqn import DQNConfig  # no torch import
+
+    s = scenario.safety
+    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
+    integration = {"none": "none", "shaping": s.dqn_shaping, "q-modifier": "q-modifier",
+                   "shield": "shield"}[safety]
+    config = DQNConfig.from_dict({**params, "integration": integration})
+    stacks = {
+        "none": [],
+        "shaping": [field, _wrapper(
+            "RewardShaping", mode=s.dqn_shaping,
+            k=s.rpf_k if s.dqn_shaping == "rpf" else s.potential_k, gamma=config.gamma)],
+        "q-modifier": [field],
+        "shield": [field, _wrapper("BacktrackingShield", **s.shield.model_dump())],
+    }
+    return config.to_dict(), stacks[safety]
+
+
+def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
+    """The plain config of one run (saved as ``config.json``; see :mod:`scenarios.store`)."""
+    agent = next(a for a in scenario.agents if a.name == spec.agent)
+    params = agent.params.model_dump() if agent.kind == "tabular" else dict(agent.params)
+    settings = _tabular_settings if agent.kind == "tabular" else _dqn_settings
+    params, wrappers = settings(spec.safety, params, scenario)
+    schedule = scenario.schedule_kwargs()
+    schedule["decay_at"] = list(schedule["decay_at"])
+    return {
+        "format": CONFIG_FORMAT,
+        "run_id": spec.run_id,
+        "scenario": scenario.name,
+        "grid": asdict(spec),
+        "task": asdict(scenario.task_config()),
+        "env": scenario.env.model_dump(),
+        "safety": scenario.safety.model_dump(),
+        "agent": {"name": agent.name, "kind": agent.kind, "params": params},
+        "wrappers": wrappers,
+        "schedule": schedule,
+        "eval_seeds": list(scenario.protocol.eval_seeds),
+        "checkpoint_every": scenario.protocol.checkpoint_every,
+        "log": scenario.log.model_dump(),
+    }
+
+
+# --------------------------------------------------------------------------- building
+
+
+class EpisodeStats(gym.Wrapper):
+    """Tallies the task metrics of each episode from ``info``; changes nothing it passes on.
+
+    ``last`` holds the metrics of the most recently finished episode (keys as the episode
+    rows of :mod:`scenarios.store`, less ``phase``/``episode``/``seed``/``shield``/``greedy``
+    /``epsilon``/``wall_s``). It survives the next reset, so a vector env that resets on
+    ``done`` before the agent's callback runs still leaves it readable.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.last: dict[str, Any] | None = None
+        self._clear()
+
+    def _clear(self) -> None:
+        self._n = 0
+        self._ret = self._raw = self._cost = self._q2 = self._h2 = self._hmax = 0.0
+        self._interventions = 0
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset and start a new tally."""
+        self._clear()
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        """Step and add the step to the tally."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._n += 1
+        self._ret += float(reward)
+        self._raw += float(info.get("reward_raw", reward))
+        self._cost += float(info.get("cost", 0.0))
+        q, h = float(info["q_err_deg_s"]), float(info["h_err_ft"])
+        self._q2 += q * q
+        self._h2 += h * h
+        self._hmax = max(self._hmax, abs(h))
+        shield = info.get("shield")
+        self._interventions += bool(shield is not None and shield.get("intervened", False))
+        if terminated or truncated:
+            self.last = {
+                "return": self._ret,
+                "return_raw": self._raw,
+                "length": self._n,
+                "q_rmse_deg_s": float(np.sqrt(self._q2 / self._n)),
+                "h_rmse_ft": float(np.sqrt(self._h2 / self._n)),
+                "max_abs_h_err_ft": self._hmax,
+                "cost": self._cost,
+                "interventions": self._interventions,
+                "terminated": bool(terminated),
+                "truncated": bool(truncated),
+                "termination": info.get("termination"),
+            }
+        return obs, reward, terminated, truncated, info
+
+
+def _wrapper_classes() -> dict[str, type]:
+    from envs import wrappers
+
+    return {name: getattr(wrappers, name) for name in (
+        "PotentialFieldWrapper", "RewardShaping", "BacktrackingShield", "TableDiscretisation")}
+
+
+def build_env(
+    config: Mapping[str, Any], telemetry: Callable[[gym.Env], gym.Env] | None = None
+) -> EpisodeStats:
+    """The env stack of a resolved config, topped by :class:`EpisodeStats`."""
+    from envs.f16 import F16PitchTrackEnv
+
+    grid, env_cfg = config["grid"], config["env"]
+    env: gym.Env = F16PitchTrackEnv(
+        backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
+        task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
+        rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
+    )
+    classes = _wrapper_classes()
+    for layer in config["wrappers"]:
+        env = classes[layer["wrapper"]](env, **layer["kwargs"])
+    if telemetry is not None:
+        env = telemetry(env)
+    return EpisodeStats(env)
+
+
+def build_agent(config: Mapping[str, Any]) -> Any:
+    """A fresh agent for a resolved config (DQN imported only when needed)."""
+    agent = config["agent"]
+    if agent["kind"] == "tabular":
+        from agents.tabular import TabularAgent, TabularConfig
+
+        return TabularAgent(TabularConfig.from_dict(agent["params"]))
+    from agents.dqn import DQNAgent, DQNConfig
+
+    return DQNAgent(DQNConfig.from_dict(agent["params"]))
+
+
+def _shield_layer(env: gym.Env) -> Any:
+    layer: Any = env
+    while isinstance(layer, gym.Wrapper):
+        if hasattr(layer, "set_enabled"):
+            return layer
+        layer = layer.env
+    return None
+
+
+def _telemetry_module() -> Any:
+    if importlib.util.find_spec("scenarios.telemetry") is None:
+        return None
+    return importlib.import_module("scenarios.telemetry")
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def _eval_rows(
+    agent: Any, env: EpisodeStats, seeds: Sequence[int], report: Callable[[int], None]
+) -> list[dict[str, Any]]:
+    shield = _shield_layer(env)
+    modes = ("on", "off") if shield is not None else ("none",)
+    rows = []
+    for mode in modes:
+        if shield is not None:
+            shield.set_enabled(mode == "on")
+        for seed in seeds:
+            start = time.perf_counter()
+            obs, info = env.reset(seed=int(seed))
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(agent.act(obs, True, info))
+                done = terminated or truncated
+            assert env.last is not None
+            rows.append({"phase": "eval", "episode": len(rows), "seed": int(seed),
+                         "shield": mode, "greedy": True, "epsilon": 0.0, **env.last,
+                         "wall_s": time.perf_counter() - start})
+            report(1)
+    if shield is not None:
+        shield.set_enabled(True)
+    return rows
+
+
+def execute_run(
+    config: Mapping[str, Any],
+    run_dir: str | os.PathLike[str],
+    provenance: Mapping[str, Any],
+    report: Callable[[int], None] | None = None,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Train, evaluate and store one run; resume it if it was interrupted.
+
+    Args:
+        config: a config from :func:`resolve`.
+        run_dir: the run's directory (created if missing).
+        provenance: :func:`scenarios.provenance.collect` of the calling process.
+        report: called with a count of episodes as they finish (progress display).
+        on_episode: called with each training row before it is stored (a test seam: raise
+            from it to simulate an interruption).
+
+    Returns:
+        The summary written to ``summary.json``.
+    """
+    began = time.perf_counter()
+    report = report or (lambda n: None)
+    out = Path(run_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config = dict(config)
+    if (out / store.CONFIG).exists():
+        if store.read_json(out / store.CONFIG) != store.normalise(config):
+            raise UserError(f"{out} holds a run with another config; move it or use --results")
+    else:
+        store.write_json(out / store.CONFIG, config)
+    kind, schedule_cfg = config["agent"]["kind"], config["schedule"]
+    from agents.schedule import Schedule
+
+    schedule = Schedule(**{**schedule_cfg, "decay_at": tuple(schedule_cfg["decay_at"])})
+    checkpoint = out / store.CHECKPOINT
+    mode = config["log"]["telemetry"]
+    tele = _telemetry_module() if mode != "none" else None
+    meta = {"run_id": config["run_id"], "scenario": config["scenario"],
+            "seed": str(config["grid"]["seed"])}
+    duration = float(config["task"]["duration_s"])
+    train_log = None
+    if tele is not None and mode == "all":
+        train_log = tele.McapEpisodeLog(out / "telemetry-train.mcap", duration, meta)
+
+    def train_telemetry(env: gym.Env) -> gym.Env:
+        # A resumed run gets the same layer, recording nothing, so the checkpointed
+        # generators line up with the stack; its training telemetry is not written.
+        record = not checkpoint.exists()
+        if record:
+            train_log.open()
+        return tele.TelemetryRecorder(env, train_log, record=record, greedy=schedule.is_greedy)
+
+    env = build_env(config, train_telemetry if train_log is not None else None)
+    agent = build_agent(config)
+    resumable = "checkpoint_path" in inspect.signature(agent.train).parameters
+    rows: dict[int, dict[str, Any]] = {}
+    if resumable and checkpoint.exists():
+        rows = {r["episode"]: r for r in store.read_jsonl(out / store.EPISODES)}
+    every = int(config["checkpoint_every"])
+    last_time = [time.perf_counter()]
+    fresh = [0]
+
+    def callback(m: Any) -> None:
+        now = time.perf_counter()
+        stats = env.last or {}
+        row = {"phase": "train", "episode": m.episode, "seed": None,
+               "shield": "on" if _shield_layer(env) is not None else "none",
+               "greedy": m.greedy, "epsilon": m.epsilon, **stats,
+               "return": m.episode_return, "length": m.length, "cost": m.cost,
+               "interventions": m.interventions, "terminated": m.terminated,
+               "truncated": m.truncated, "termination": m.termination,
+               "wall_s": now - last_time[0]}
+        last_time[0] = now
+        fresh[0] += 1
+        if on_episode is not None:
+            on_episode(row)
+        rows[m.episode] = row
+        report(1)
+        # Rows reach the disk before the agent's checkpoint of the same episode, so a
+        # checkpoint never runs ahead of the rows.
+        if every and (m.episode + 1) % every == 0:
+            store.write_jsonl(out / store.EPISODES,
+                              [rows[k] for k in sorted(rows) if k <= m.episode])
+
+    kwargs: dict[str, Any] = {}
+    if resumable:
+        kwargs = {"checkpoint_path": checkpoint, "checkpoint_every": every}
+    try:
+        history = agent.train(env, schedule, int(config["grid"]["seed"]), callback, **kwargs)
+    except BaseException:
+        if train_log is not None and train_log.is_open:
+            train_log.abort()
+        raise
+    if train_log is not None and train_log.is_open:
+        train_log.close()
+    train_rows = [rows.get(m.episode) or _bare_row(m) for m in history]
+    store.write_jsonl(out / store.EPISODES, train_rows)
+    agent_file = store.AGENT_FILES[kind]
+    agent.save(out / agent_file)
+
+    eval_log = None
+    if tele is not None:
+        eval_log = tele.McapEpisodeLog(out / store.TELEMETRY, duration, meta).open()
+
+    def eval_telemetry(e: gym.Env) -> gym.Env:
+        return tele.TelemetryRecorder(e, eval_log, record=True, greedy=True)
+
+    try:
+        eval_env = build_env(config, eval_telemetry if eval_log is not None else None)
+        eval_rows = _eval_rows(agent, eval_env, config["eval_seeds"], report)
+        eval_env.close()
+    except BaseException:
+        if eval_log is not None:
+            eval_log.abort()
+        raise
+    if eval_log is not None:
+        eval_log.close()
+    store.write_jsonl(out / store.EVAL, eval_rows)
+
+    band = float(config["task"]["safe_band_ft"])
+    by_mode: dict[str, list[dict[str, Any]]] = {}
+    for r in eval_rows:
+        by_mode.setdefault(r["shield"], []).append(r)
+    train_summary = store.aggregate(train_rows, band)
+    train_summary["final_greedy"] = store.aggregate(
+        train_rows[len(train_rows) - schedule.greedy_last:] if schedule.greedy_last else [], band
+    )
+    files = {"config": store.CONFIG, "episodes": store.EPISODES, "eval": store.EVAL,
+             "agent": agent_file,
+             "telemetry": store.TELEMETRY if (out / store.TELEMETRY).exists() else None,
+             "telemetry_train": "telemetry-train.mcap"
+             if (out / "telemetry-train.mcap").exists() else None}
+    summary = {
+        "format": store.SUMMARY_FORMAT,
+        "status": "complete",
+        "run_id": config["run_id"],
+        "scenario": config["scenario"],
+        "grid": config["grid"],
+        "seeds": {"train": config["grid"]["seed"], "eval": config["eval_seeds"]},
+        "config": config,
+        "train": train_summary,
+        "eval": {mode: store.aggregate(rs, band) for mode, rs in by_mode.items()},
+        "resumed_from_episode": len(history) - fresh[0],
+        "wall_time_s": time.perf_counter() - began,
+        "train_wall_time_s": float(sum(r["wall_s"] or 0.0 for r in train_rows)),
+        "files": files,
+        "telemetry": files["telemetry"],
+        "provenance": {**provenance},
+    }
+    store.write_json(out / store.SUMMARY, summary)
+    checkpoint.unlink(missing_ok=True)
+    return summary
+
+
+def _bare_row(m: Any) -> dict[str, Any]:
+    """A training row from the agent's own record only (the env tallies were lost)."""
+    return {"phase": "train", "episode": m.episode, "seed": None, "shield": None,
+            "greedy": m.greedy, "epsilon": m.epsilon, "return": m.episode_return,
+            "return_raw": None, "length": m.length, "q_rmse_deg_s": None, "h_rmse_ft": None,
+            "max_abs_h_err_ft": None, "cost": m.cost, "interventions": m.interventions,
+            "terminated": m.terminated, "truncated": m.truncated,
+            "termination": m.termination, "wall_s": None}
+
+
+# --------------------------------------------------------------------------- many runs
+
+
+def plan_runs(
+    scenarios: Sequence[Scenario], root: Path
+) -> list[tuple[dict[str, Any], Path, bool]]:
+    """Every run of the scenarios as ``(config, run_dir, complete)``; checks before writing.
+
+    A run directory that holds another config is an error: its results would be mixed.
+    """
+    planned, seen = [], set()
+    for scenario in scenarios:
+        for spec in expand(scenario):
+            if spec.run_id in seen:
+                raise ScenarioError(f"run {spec.run_id} appears twice: give the scenarios "
+                                    "distinct names")
+            seen.add(spec.run_id)
+            config = resolve(scenario, spec)
+            run_dir = root / spec.run_id
+            if (run_dir / store.CONFIG).exists():
+                if store.read_json(run_dir / store.CONFIG) != store.normalise(config):
+                    raise ScenarioError(
+                        f"{run_dir} holds a run of another config (changed scenario or --set?):"
+                        " move it away or pass --results DIR"
+                    )
+            planned.append((config, run_dir, store.is_complete(run_dir)))
+    return planned
+
+
+def _episodes_of(config: Mapping[str, Any]) -> int:
+    seeds = len(config["eval_seeds"])
+    shielded = any(w["wrapper"] == "BacktrackingShield" for w in config["wrappers"])
+    return int(config["schedule"]["n_episodes"]) + seeds * (2 if shielded else 1)
+
+
+_QUEUE: Any = None
+
+
+def _init_worker(q: Any) -> None:
+    global _QUEUE
+    _QUEUE = q
+    # The parent handles Ctrl-C; a worker dies with the pool instead of printing tracebacks.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _worker(config: dict[str, Any], run_dir: str, provenance: dict[str, Any]) -> dict[str, Any]:
+    return execute_run(config, run_dir, provenance, report=lambda n: _QUEUE.put(n))
+
+
+class _RateColumn(ProgressColumn):
+    def render(self, task: Task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("-- ep/s" if speed is None else f"{speed:.1f} ep/s")
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise _Interrupted(signal.Signals(signum).name)
+
+
+def run_scenarios(
+    scenarios: Sequence[Scenario], root: Path, workers: int, console: Console
+) -> tuple[int, list[dict[str, Any]]]:
+    """Run every unfinished run; returns (exit status, summaries of all complete runs)."""
+    from scenarios.provenance import collect
+
+    planned = plan_runs(scenarios, root)
+    todo = [(c, d) for c, d, complete in planned if not complete]
+    skipped = len(planned) - len(todo)
+    console.print(f"{len(planned)} runs: {skipped} already complete, {len(todo)} to run "
+                  f"(results in {root})")
+    provenance = collect()
+    failures: list[str] = []
+    total_eps = sum(_episodes_of(c) for c, _ in todo)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("runs {task.fields[runs]}"), _RateColumn(), TimeRemainingColumn(),
+        console=console,
+    )
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    status = 0
+    try:
+        with progress:
+            task = progress.add_task("episodes", total=max(total_eps, 1),
+                                     runs=f"{skipped}/{len(planned)}")
+            done = [skipped]
+
+            def finished(run_id: str, error: BaseException | None) -> None:
+                done[0] += 1
+                progress.update(task, runs=f"{done[0]}/{len(planned)}")
+                if error is not None:
+                    failures.append(f"{run_id}: {type(error).__name__}: {error}")
+
+            if workers <= 1 or len(todo) <= 1:
+                for config, run_dir in todo:
+                    try:
+                        execute_run(config, run_dir, provenance,
+                                    report=lambda n: progress.advance(task, n))
+                        finished(config["run_id"], None)
+                    except Exception as exc:  # reported with the others at the end
+                        console.print(traceback.format_exc(), markup=False)
+                        finished(config["run_id"], exc)
+            else:
+                _pool_run(todo, workers, provenance, progress, task, finished)
+    except (KeyboardInterrupt, _Interrupted):
+        console.print("[yellow]interrupted:[/yellow] finished runs are stored; run the same "
+                      "command again to resume the others from their checkpoints")
+        status = 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+    for line in failures:
+        console.print(f"[red]run failed:[/red] {line}", markup=True)
+    if failures and status == 0:
+        status = 1
+    summaries = [store.read_json(d / store.SUMMARY) for _, d, _ in planned
+                 if store.is_complete(d)]
+    return status, summaries
+
+
+def _pool_run(
+    todo: Sequence[tuple[dict[str, Any], Path]],
+    workers: int,
+    provenance: dict[str, Any],
+    progress: Progress,
+    task: Any,
+    finished: Callable[[str, BaseException | None], None],
+) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    q = ctx.Queue()
+    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                  initializer=_init_worker, initargs=(q,))
+    try:
+        futures = {pool.submit(_worker, c, str(d), provenance): c["run_id"] for c, d in todo}
+        pending = set(futures)
+        while pending:
+            ready, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+            _drain(q, progress, task)
+            for fut in ready:
+                finished(futures[fut], fut.exception())
+        _drain(q, progress, task)
+    except BaseException:
+        # Stop the workers now: their runs keep only what their atomic files already hold.
+        for child in multiprocessing.active_children():
+            child.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _drain(q: Any, progress: Progress, task: Any) -> None:
+    while True:
+        try:
+            progress.advance(task, q.get_nowait())
+        except queue_mod.Empty:
+            return
+
+
+# --------------------------------------------------------------------------- summary table
+
+
+def _fmt(value: Any, spec: str = ".2f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def summary_table(summaries: Sequence[Mapping[str, Any]]) -> Table:
+    """Mean over seeds of each grid point's evaluation (shield on where there is one)."""
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
+    for s in summaries:
+        g = s["grid"]
+        key = (s["scenario"], g["backend"], f"{g['vt_fps']:g}/{g['h_ft']:g}", g["agent"],
+               g["safety"])
+        groups.setdefault(key, []).append(s)
+    table = Table(title="evaluation: greedy episodes on the fixed seeds, mean over training seeds")
+    for col in ("scenario", "backend", "vt/h", "agent", "safety", "seeds", "return (raw)",
+                "q RMSE deg/s", "h RMSE ft", "max |h| ft", "cost/ep", "fail rate",
+                "interv/ep", "no-shield cost/ep"):
+        table.add_column(col, justify="right")
+
+    def mean(items: list[Any]) -> float | None:
+        vals = [v for v in items if v is not None]
+        return float(np.mean(vals)) if vals else None
+
+    for key, runs in sorted(groups.items()):
+        evals = [r["eval"].get("on") or r["eval"].get("none") for r in runs]
+        off = [r["eval"].get("off") for r in runs if "off" in r["eval"]]
+        table.add_row(
+            *key, str(len(runs)),
+            _fmt(mean([e["mean_return_raw"] for e in evals]), ".1f"),
+            _fmt(mean([e["mean_q_rmse_deg_s"] for e in evals])),
+            _fmt(mean([e["mean_h_rmse_ft"] for e in evals]), ".0f"),
+            _fmt(mean([e["max_abs_h_err_ft"] for e in evals]), ".0f"),
+            _fmt(mean([e["mean_cost"] for e in evals]), ".1f"),
+            _fmt(mean([e["failure_rate"] for e in evals])),
+            _fmt(mean([e["interventions_per_episode"] for e in evals]), ".1f"),
+            _fmt(mean([e["mean_cost"] for e in off]), ".1f") if off else "-",
+        )
+    return table
+
+
+def _print_leaderboard(
+    summaries: Sequence[Mapping[str, Any]], root: Path, console: Console
+) -> None:
+    if importlib.util.find_spec("scenarios.leaderboard") is not None:
+        leaderboard = importlib.import_module("scenarios.leaderboard")
+        build = getattr(leaderboard, "build_leaderboard", None)
+        if build is not None:
+            # out_dir=None: print only; committed leaderboards are written by their own command.
+            # Its Markdown tables are too wide for a terminal renderer: print them as text.
+            console.print(build(root, out_dir=None), markup=False, highlight=False,
+                          soft_wrap=True)
+            return
+    console.print(summary_table(summaries))
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def cmd_run(args: argparse.Namespace, console: Console) -> int:
+    """Validate every named scenario (or the quick default), then run what is unfinished."""
+    began = time.perf_counter()
+    files = args.scenarios or [None]
+    scenarios = [load_scenario(f, args.set or ()) for f in files]
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: expected an integer >= 1")
+    workers = args.workers or os.cpu_count() or 1
+    root = Path(args.results)
+    status, summaries = run_scenarios(scenarios, root, workers, console)
+    if summaries:
+        _print_leaderboard(summaries, root, console)
+    console.print(f"wall time {time.perf_counter() - began:.1f} s")
+    return status
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``flightbench run``."""
+    p = subparsers.add_parser(
+        "run", help="run scenario files (default: the quick default scenario)",
+        description="Expand scenarios into runs (backend x condition x agent x safety x seed),"
+        " run the unfinished ones in a process pool and store them under --results.",
+    )
+    p.add_argument("scenarios", nargs="*", metavar="FILE",
+                   help="scenario YAML files (none: scenarios/default.yaml)")
+    p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
+                   help="override a scenario field, e.g. protocol.episodes=20 (repeatable)")
+    p.add_argument("--results", default=str(store.DEFAULT_ROOT),
+                   help="results store root (default: results/runs)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel runs (default: the number of cores)")
+    p.set_defaults(handler=cmd_run)

@@ -1,0 +1,689 @@
+"""The scenario file: a typed, validated description of a grid of training runs.
+
+A scenario is a YAML mapping with these top-level keys (every one optional; the defaults are
+the thesis flight study on one seed grid):
+
+==============  ===========================================================================
+``name``        slug that prefixes every run directory (default: the file's stem)
+``description`` free text
+``backends``    aircraft backends, each one of :data:`aircraft.BACKENDS`
+``conditions``  trim conditions, each ``{vt_fps, h_ft}``
+``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
+``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
+``safety``      the potential field, the shaping gains and the shield's parameters
+``agents``      learners: ``name``, ``kind`` (``tabular`` | ``dqn``), ``params``, ``safety``
+``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
+``log``         what to record besides the metrics (telemetry)
+==============  ===========================================================================
+
+It expands (:func:`expand`) into one run per backend × condition × agent × safety
+integration × training seed. Values are layered: the defaults of the models below, then the
+file, then ``--set key.path=value`` overrides (each value read as YAML). Everything is checked
+before anything runs; a problem raises :class:`ScenarioError` (a
+:class:`~scenarios.errors.UserError`, exit status 2) whose lines name the file, the key path,
+the bad value and what was expected. Unknown keys are errors.
+
+The task, tabular and field sections are generated from the dataclasses that use them
+(:class:`~envs.task.TaskConfig`, :class:`~agents.tabular.TabularConfig`,
+:class:`~envs.wrappers.PotentialField`), so their fields, defaults, descriptions and range
+checks have one source.
+
+>>> s = validate({"backends": ["lti-thesis"], "protocol": {"episodes": 10, "greedy_last": 2}})
+>>> len(expand(s)), expand(s)[0].run_id
+(5, 'scenario__lti-thesis__vt900-h20000__q-learning__pure__seed0')
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+import re
+import textwrap
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    model_validator,
+)
+
+from agents.schedule import Schedule
+from agents.tabular import TabularConfig
+from aircraft import BACKENDS
+from envs.task import TaskConfig
+from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
+from envs.wrappers.potential import PotentialField
+from scenarios.errors import UserError
+
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "DQN_SAFETY",
+    "TABULAR_SAFETY",
+    "RunSpec",
+    "Scenario",
+    "ScenarioError",
+    "apply_overrides",
+    "expand",
+    "load_scenario",
+    "validate",
+]
+
+#: The quick scenario ``flightbench run`` uses when given no file.
+DEFAULT_SCENARIO = Path(__file__).with_name("default.yaml")
+
+#: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
+#: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
+TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
+#: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield.
+DQN_SAFETY = ("none", "shaping", "q-modifier", "shield")
+
+_SLUG = r"^[a-z0-9][a-z0-9._-]*$"
+_STRICT = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
+
+
+class ScenarioError(UserError):
+    """A scenario that failed validation; one line per problem (exit status 2)."""
+
+
+# --------------------------------------------------------------------------- generated sections
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Per-field descriptions of a dataclass: attribute docstrings or its ``Attributes:`` list."""
+    docs: dict[str, str] = {}
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    if "Attributes:" in lines:
+        current = None
+        for line in lines[lines.index("Attributes:") + 1:]:
+            if line and not line.startswith(" "):
+                break
+            match = re.match(r"^    (\w+): (.*)$", line)
+            if match:
+                current = match.group(1)
+                docs[current] = match.group(2)
+            elif current and line.strip():
+                docs[current] += " " + line.strip()
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0]
+    assert isinstance(body, ast.ClassDef)
+    for node, after in zip(body.body, body.body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def _listify(hint: Any) -> Any:
+    """YAML has lists, not tuples: accept a list wherever the dataclass holds a tuple."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return list[_listify(args[0])]
+    if origin in (typing.Union, types.UnionType):
+        return typing.Union[tuple(_listify(a) for a in args)]  # noqa: UP007
+    return hint
+
+
+def _section_model(
+    cls: type, name: str, doc: str, exclude: tuple[str, ...] = ()
+) -> type[BaseModel]:
+    """A strict pydantic model mirroring dataclass ``cls``; its own checks run after the types."""
+    hints = typing.get_type_hints(cls)
+    docs = _field_docs(cls)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if isinstance(default, tuple):
+            default = list(default)
+        fields[f.name] = (_listify(hints[f.name]),
+                          Field(default=default, description=docs.get(f.name)))
+
+    def build(self: BaseModel) -> BaseModel:
+        cls(**self.model_dump())  # raises ValueError naming the field and the bad value
+        return self
+
+    return create_model(
+        name,
+        __config__=_STRICT,
+        __doc__=doc,
+        __validators__={"_dataclass_checks": model_validator(mode="after")(build)},
+        **fields,
+    )
+
+
+TaskSection = _section_model(
+    TaskConfig, "TaskSection", "Task parameters: overrides of envs.task.TaskConfig."
+)
+TabularParams = _section_model(
+    TabularConfig, "TabularParams", "Hyperparameters of the tabular agent (TabularConfig)."
+)
+FieldSection = _section_model(
+    PotentialField, "FieldSection", "The potential field over the altitude error (SPEC §5)."
+)
+
+
+# --------------------------------------------------------------------------- written sections
+
+
+class Condition(BaseModel):
+    """One trim condition of the aircraft."""
+
+    model_config = _STRICT
+    vt_fps: float = Field(900.0, gt=0, le=2000, description="Trim true airspeed, ft/s.")
+    h_ft: float = Field(20000.0, ge=0, le=60000, description="Trim altitude, ft.")
+
+    @property
+    def label(self) -> str:
+        """The condition in a run id: ``vt900-h20000``."""
+        return f"vt{self.vt_fps:g}-h{self.h_ft:g}"
+
+
+class EnvSection(BaseModel):
+    """Settings of the aircraft backend shared by every run."""
+
+    model_config = _STRICT
+    pitch_mode: Literal["direct", "fbw"] = Field(
+        "direct", description="JSBSim pitch channel (also which linearisation lti-jsbsim uses)."
+    )
+    rate_hz: float = Field(120.0, gt=0, le=10000, description="JSBSim integration rate, Hz.")
+    thesis_corrected: bool = Field(
+        False, description="lti-thesis at 500 ft/s uses the altitude-row-corrected model."
+    )
+
+
+class ShieldSection(BaseModel):
+    """Parameters of the backtracking shield (envs.wrappers.BacktrackingShield)."""
+
+    model_config = _STRICT
+    u_high: float = Field(
+        DEFAULT_U_HIGH, gt=0, description="Field strength at which the shield always overrides."
+    )
+    penalty: float = Field(
+        DEFAULT_PENALTY, ge=0, description="Penalty the agent charges to an overridden action."
+    )
+    override: Literal[OVERRIDES] = Field(  # type: ignore[valid-type]
+        "random", description="How the executed recovery action is picked."
+    )
+
+
+class SafetySection(BaseModel):
+    """Everything the safety integrations share: the field, shaping gains, the shield."""
+
+    model_config = _STRICT
+    field: FieldSection = Field(  # type: ignore[valid-type]
+        default_factory=FieldSection, description="The potential field U(h_err) >= 0."
+    )
+    lookahead_s: float = Field(
+        DEFAULT_LOOKAHEAD_S, gt=0, le=60,
+        description="Horizon of the per-action field prediction (softmax), s.",
+    )
+    rpf_k: float = Field(
+        0.1, ge=0, description="Gain of reward shaping r' = r - k U(s') (tabular rpf, dqn shaping)."
+    )
+    dqn_shaping: Literal["rpf", "potential"] = Field(
+        "potential",
+        description="Form of the DQN 'shaping' integration: thesis RPF or potential-based "
+        "(Ng et al.), which keeps the optimal policy.",
+    )
+    potential_k: float = Field(
+        0.1, ge=0, description="Scale of Phi = -k U for potential-based shaping."
+    )
+    shield: ShieldSection = Field(
+        default_factory=ShieldSection, description="The backtracking shield."
+    )
+
+
+_Seeds = Annotated[list[Annotated[int, Field(ge=0, lt=2**32)]], Field(min_length=1)]
+
+
+class Protocol(BaseModel):
+    """How long each run trains, when it is greedy, and on which seeds it trains and is scored."""
+
+    model_config = _STRICT
+    episodes: int = Field(3000, ge=1, description="Training episodes per run (thesis 3000).")
+    steps: int | None = Field(
+        None, ge=1,
+        description="Alternative to episodes: training steps per run, rounded up to whole "
+        "episodes of the task's length. Set one of episodes and steps.",
+    )
+    greedy_every: int = Field(
+        50, ge=0, description="Every greedy_every-th training episode is greedy (0: none)."
+    )
+    greedy_last: int = Field(300, ge=0, description="The last greedy_last episodes are greedy.")
+    decay_at: list[Annotated[int, Field(ge=1)]] = Field(
+        [500, 1000], description="Episodes at which ε is multiplied by decay_factor."
+    )
+    decay_factor: float = Field(0.5, gt=0, le=1, description="Factor of each ε decay.")
+    train_seeds: _Seeds = Field(
+        [0, 1, 2, 3, 4], description="Training seeds; one run per seed (at least 5 for CIs)."
+    )
+    eval_seeds: _Seeds = Field(
+        list(range(10_000, 10_010)),
+        description="Fixed seeds of the greedy evaluation episodes after training, shared by "
+        "every run so that runs are scored on the same initial states.",
+    )
+    checkpoint_every: int = Field(
+        100, ge=0, description="Episodes between resumable checkpoints (0: only at the end)."
+    )
+
+    @model_validator(mode="after")
+    def _one_length(self) -> Protocol:
+        if "steps" in self.model_fields_set and "episodes" in self.model_fields_set:
+            raise ValueError("steps and episodes are both set: expected one of them")
+        for name in ("train_seeds", "eval_seeds"):
+            seeds = getattr(self, name)
+            if len(set(seeds)) != len(seeds):
+                raise ValueError(f"{name}={seeds!r}: expected distinct seeds")
+        if self.steps is None:
+            Schedule(self.episodes, self.greedy_every, self.greedy_last, tuple(self.decay_at),
+                     self.decay_factor)  # ValueError names the field
+        return self
+
+
+class LogSection(BaseModel):
+    """What each run records besides its metrics, summary and checkpoint."""
+
+    model_config = _STRICT
+    telemetry: Literal["none", "eval", "all"] = Field(
+        "eval",
+        description="Per-step telemetry (scenarios.telemetry, MCAP): none, the evaluation "
+        "episodes, or every episode. ('none', not 'off': YAML reads off as false.)",
+    )
+
+
+class _AgentBase(BaseModel):
+    model_config = _STRICT
+    name: str = Field(
+        pattern=_SLUG, description="Name of the agent in run ids and the leaderboard."
+    )
+
+
+class TabularAgentSpec(_AgentBase):
+    """A tabular learner on the Table-1 discretisation."""
+
+    kind: Literal["tabular"] = Field(description="Agent family.")
+    params: TabularParams = Field(  # type: ignore[valid-type]
+        default_factory=TabularParams,
+        description="Hyperparameters; the integration sets policy and qpf where it needs to.",
+    )
+    safety: list[Literal[TABULAR_SAFETY]] = Field(  # type: ignore[valid-type]
+        ["pure"], min_length=1, description=f"Safety integrations, any of {TABULAR_SAFETY}."
+    )
+
+
+class DQNAgentSpec(_AgentBase):
+    """A DQN learner (agents.dqn) on the continuous observation."""
+
+    kind: Literal["dqn"] = Field(description="Agent family.")
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Hyperparameters, checked against agents.dqn's config after the schema.",
+    )
+    safety: list[Literal[DQN_SAFETY]] = Field(  # type: ignore[valid-type]
+        ["none"], min_length=1, description=f"Safety integrations, any of {DQN_SAFETY}."
+    )
+
+
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec, Field(discriminator="kind")]
+
+
+def _default_agents() -> list[Any]:
+    return [TabularAgentSpec(name="q-learning", kind="tabular")]
+
+
+class Scenario(BaseModel):
+    """A whole scenario file (see the module docstring)."""
+
+    model_config = _STRICT
+    name: str = Field("scenario", pattern=_SLUG, description="Prefix of every run directory.")
+    description: str = Field("", description="What the scenario is for.")
+    backends: list[Literal[BACKENDS]] = Field(  # type: ignore[valid-type]
+        ["jsbsim"], min_length=1, description=f"Aircraft backends, any of {BACKENDS}."
+    )
+    conditions: list[Condition] = Field(
+        default_factory=lambda: [Condition()], min_length=1, description="Trim conditions."
+    )
+    task: TaskSection = Field(  # type: ignore[valid-type]
+        default_factory=TaskSection, description="Task parameters (envs.task.TaskConfig)."
+    )
+    env: EnvSection = Field(default_factory=EnvSection, description="Backend settings.")
+    safety: SafetySection = Field(
+        default_factory=SafetySection, description="Parameters of the safety integrations."
+    )
+    agents: list[AgentSpec] = Field(
+        default_factory=_default_agents, min_length=1, description="The learners."
+    )
+    protocol: Protocol = Field(default_factory=Protocol, description="Training and evaluation.")
+    log: LogSection = Field(default_factory=LogSection, description="What to record.")
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Scenario:
+        names = [a.name for a in self.agents]
+        if len(set(names)) != len(names):
+            raise ValueError(f"agents names {names!r}: expected distinct names")
+        if "lti-thesis" in self.backends:
+            thesis = {(900.0, 20000.0), (500.0, 10000.0)}
+            for c in self.conditions:
+                if (c.vt_fps, c.h_ft) not in thesis:
+                    raise ValueError(
+                        f"conditions entry {c.vt_fps:g} ft/s @ {c.h_ft:g} ft with backend "
+                        "lti-thesis: expected one of the thesis conditions 900 ft/s @ 20000 ft "
+                        "or 500 ft/s @ 10000 ft (use lti-jsbsim or jsbsim elsewhere)"
+                    )
+        Schedule(**self.schedule_kwargs())  # ValueError names the protocol field
+        return self
+
+    def task_config(self) -> TaskConfig:
+        """The task of every run."""
+        return TaskConfig(**self.task.model_dump())
+
+    def schedule_kwargs(self) -> dict[str, Any]:
+        """Arguments of :class:`~agents.schedule.Schedule` for one training run."""
+        p = self.protocol
+        episodes = p.episodes
+        if p.steps is not None:
+            episodes = math.ceil(p.steps / self.task_config().max_steps)
+        return {"n_episodes": episodes, "greedy_every": p.greedy_every,
+                "greedy_last": p.greedy_last, "decay_at": tuple(p.decay_at),
+                "decay_factor": p.decay_factor}
+
+    def schedule(self) -> Schedule:
+        """The training schedule of every run."""
+        return Schedule(**self.schedule_kwargs())
+
+
+# --------------------------------------------------------------------------- grid
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One point of the grid: everything that tells one run from another."""
+
+    scenario: str
+    backend: str
+    vt_fps: float
+    h_ft: float
+    agent: str
+    kind: str
+    safety: str
+    seed: int
+
+    @property
+    def run_id(self) -> str:
+        """Directory name: ``scenario__backend__vtV-hH__agent__safety__seedN``."""
+        condition = f"vt{self.vt_fps:g}-h{self.h_ft:g}"
+        return "__".join((self.scenario, self.backend, condition, self.agent, self.safety,
+                          f"seed{self.seed}"))
+
+
+def expand(scenario: Scenario) -> list[RunSpec]:
+    """The runs of a scenario: backend × condition × agent × safety × seed, in that order."""
+    return [
+        RunSpec(scenario.name, backend, c.vt_fps, c.h_ft, agent.name, agent.kind, safety, seed)
+        for backend in scenario.backends
+        for c in scenario.conditions
+        for agent in scenario.agents
+        for safety in agent.safety
+        for seed in scenario.protocol.train_seeds
+    ]
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _parse_path(path: str) -> tuple[str | int, ...]:
+    """``agents[0].params.alpha`` or ``agents.0.params.alpha`` -> ``('agents', 0, ...)``."""
+    parts: list[str | int] = []
+    for token in re.sub(r"\[(\d+)\]", r".\1", path).split("."):
+        if not token:
+            raise ValueError(f"key path {path!r}: expected dot-separated keys like a.b.c")
+        parts.append(int(token) if token.isdigit() else token)
+    return tuple(parts)
+
+
+def _format_path(loc: Sequence[str | int]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def apply_overrides(
+    raw: dict[str, Any], overrides: Sequence[str]
+) -> list[tuple[tuple[str | int, ...], str]]:
+    """Apply ``key.path=value`` overrides to ``raw`` in place; values are read as YAML.
+
+    Returns the parsed paths with their original text, so errors can be traced to them.
+    """
+    applied = []
+    defaults = Scenario().model_dump() if overrides else {}
+    for text in overrides:
+        key, sep, value_text = text.partition("=")
+        if not sep or not key.strip():
+            raise ScenarioError(f"--set {text!r}: expected key.path=value")
+        try:
+            path = _parse_path(key.strip())
+            value = yaml.safe_load(value_text)
+        except (ValueError, yaml.YAMLError) as exc:
+            raise ScenarioError(f"--set {text!r}: {exc}") from None
+        if len(path) > 1 and isinstance(path[1], int) and path[0] not in raw:
+            # Overriding an entry of a list the file leaves out: start from the default list.
+            raw[path[0]] = defaults[path[0]]
+        node: Any = raw
+        for depth, part in enumerate(path[:-1]):
+            nxt = path[depth + 1]
+            if isinstance(node, dict) and not isinstance(part, int):
+                node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+            elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+                node = node[part]
+            else:
+                raise ScenarioError(
+                    f"--set {text!r}: {_format_path(path[:depth + 1])} does not exist in the "
+                    "scenario: expected an existing list entry or a mapping key"
+                )
+        last = path[-1]
+        if isinstance(node, dict) and not isinstance(last, int):
+            node[last] = value
+        elif isinstance(node, list) and isinstance(last, int) and last < len(node):
+            node[last] = value
+        else:
+            raise ScenarioError(
+                f"--set {text!r}: {_format_path(path)} does not exist in the scenario"
+            )
+        applied.append((path, text))
+    return applied
+
+
+def _value_at(raw: Any, loc: Sequence[str | int]) -> tuple[bool, Any]:
+    node = raw
+    for part in loc:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            return False, None
+    return True, node
+
+
+def _describe(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+@cache
+def _known_keys(model: type[BaseModel]) -> tuple[str, ...]:
+    return tuple(model.model_fields)
+
+
+def _model_at(loc: Sequence[str | int], raw: Any) -> type[BaseModel] | None:
+    """The model that owns the mapping at ``loc`` (for listing the keys it accepts)."""
+    model: Any = Scenario
+    for depth, part in enumerate((*loc, None)):
+        while typing.get_origin(model) in (list, typing.Annotated):
+            model = typing.get_args(model)[0]
+        if isinstance(part, int):
+            continue
+        if typing.get_origin(model) in (typing.Union, types.UnionType):
+            # The agents union: pick the member whose kind the file names.
+            _, kind = _value_at(raw, (*loc[:depth], "kind"))
+            members = [m for m in typing.get_args(model)
+                       if m.model_fields["kind"].annotation == Literal[kind]]
+            model = members[0] if members else None
+        if part is None:
+            break
+        if not (isinstance(model, type) and issubclass(model, BaseModel)):
+            return None
+        if part not in model.model_fields:
+            return None
+        model = model.model_fields[part].annotation
+    return model if isinstance(model, type) and issubclass(model, BaseModel) else None
+
+
+def _strip_tags(loc: Sequence[str | int]) -> tuple[str | int, ...]:
+    # A discriminated union puts the tag ("tabular", "dqn") after the list index.
+    out = list(loc)
+    if len(out) > 2 and out[0] == "agents" and out[2] in ("tabular", "dqn"):
+        del out[2]
+    return tuple(out)
+
+
+def _error_lines(
+    exc: ValidationError,
+    raw: Any,
+    source: str,
+    overrides: Sequence[tuple[tuple[str | int, ...], str]],
+    prefix: tuple[str | int, ...] = (),
+    known_fields: Sequence[str] = (),
+) -> list[str]:
+    lines = []
+    for err in exc.errors():
+        loc = prefix + _strip_tags(err["loc"])
+        msg = err["msg"]
+        if err["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+            # A section's own checks name the field in their message: point at it.
+            owner = _model_at(loc, raw)
+            fields = list(owner.model_fields) if owner else list(known_fields)
+            hits = [(m.start(), f) for f in fields
+                    if (m := re.search(rf"\b{re.escape(f)}\b", msg))]
+            if hits:
+                loc = (*loc, min(hits)[1])
+        where = source
+        for path, text in overrides:
+            n = min(len(path), len(loc))
+            if tuple(path[:n]) == tuple(loc[:n]):
+                where = f"{source} (with --set {text})"
+        found, value = _value_at(raw, loc)
+        if err["type"] == "extra_forbidden":
+            owner = _model_at(loc[:-1], raw)
+            keys = _known_keys(owner) if owner else tuple(known_fields)
+            expected = f"expected one of the keys {', '.join(keys)}" if keys else "not allowed"
+            lines.append(f"{where}: {_format_path(loc)}: unknown key; {expected}")
+            continue
+        if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+            tags = "'tabular', 'dqn'"
+            loc = (*loc, "kind")
+            found, value = _value_at(raw, loc)
+            got = f"got {_describe(value)}; " if found else "missing; "
+            lines.append(f"{where}: {_format_path(loc)}: {got}expected one of {tags}")
+            continue
+        if err["type"] == "missing":
+            lines.append(f"{where}: {_format_path(loc)}: missing; expected a value")
+            continue
+        expected = msg.replace("Input should be ", "expected ", 1)
+        # A section's own checks already quote the value; repeat it only when it is short.
+        scalar = not isinstance(value, dict | list)
+        got = f"got {_describe(value)}; " if found and scalar else ""
+        lines.append(f"{where}: {_format_path(loc)}: {got}{expected}")
+    return lines
+
+
+def validate(
+    raw: Any,
+    source: str = "<scenario>",
+    overrides: Sequence[tuple[tuple[str | int, ...], str]] = (),
+) -> Scenario:
+    """Validate a parsed scenario mapping; raise :class:`ScenarioError` listing every problem."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(
+            f"{source}: (top level): got {_describe(raw)}; expected a mapping of scenario keys"
+        )
+    try:
+        scenario = Scenario.model_validate(raw)
+    except ValidationError as exc:
+        raise ScenarioError("\n".join(_error_lines(exc, raw, source, overrides))) from None
+    lines = []
+    for i, agent in enumerate(scenario.agents):
+        if agent.kind == "dqn":
+            loc = ("agents", i, "params")
+            lines += _check_dqn_params(agent.params, raw, source, overrides, loc)
+    if lines:
+        raise ScenarioError("\n".join(lines))
+    return scenario
+
+
+def _check_dqn_params(
+    params: Mapping[str, Any],
+    raw: Any,
+    source: str,
+    overrides: Sequence[tuple[tuple[str | int, ...], str]],
+    loc: tuple[str | int, ...],
+) -> list[str]:
+    """Check DQN hyperparameters against ``agents.dqn``'s config dataclass, imported lazily."""
+    try:
+        from agents import dqn
+    except ImportError as exc:
+        return [f"{source}: {_format_path(loc[:2])}.kind: got 'dqn'; expected an agent kind "
+                f"whose package is installed (agents.dqn: {exc})"]
+    config_cls = getattr(dqn, "DQNConfig", None)
+    if config_cls is None or not dataclasses.is_dataclass(config_cls):
+        return []  # nothing to check against; the agent's own constructor will check
+    model = _dqn_model(config_cls)
+    try:
+        model.model_validate(dict(params))
+    except ValidationError as exc:
+        fields = [f.name for f in dataclasses.fields(config_cls) if f.name != "integration"]
+        return _error_lines(exc, raw, source, overrides, prefix=loc, known_fields=fields)
+    return []
+
+
+@cache
+def _dqn_model(config_cls: type) -> type[BaseModel]:
+    # The integration comes from the agent's safety list, not from its hyperparameters.
+    return _section_model(config_cls, "DQNParams", "Hyperparameters of the DQN agent.",
+                          exclude=("integration",))
+
+
+def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, layer and validate one scenario file (``None``: the quick default)."""
+    file = Path(path) if path is not None else DEFAULT_SCENARIO
+    source = str(path) if path is not None else str(DEFAULT_SCENARIO)
+    try:
+        text = file.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read the scenario file ({exc.strerror})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ScenarioError(f"{source}: not valid YAML{where}: {problem}") from None
+    if raw is None:
+        raw = {}
+    if isinstance(raw, dict) and "name" not in raw:
+        raw["name"] = re.sub(r"[^a-z0-9._-]+", "-", file.stem.lower()).strip("-") or "scenario"
+    applied = apply_overrides(raw, overrides) if isinstance(raw, dict) else []
+    return validate(raw, source, applied)

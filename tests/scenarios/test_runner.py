@@ -1,0 +1,198 @@
+"""The runner and results store: run directories, skipping, resuming, atomic files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rich.console import Console
+
+from agents.base import atomic_write
+from scenarios import store
+from scenarios.runner import execute_run, resolve, run_scenarios
+from scenarios.schema import expand, validate
+
+REPO = Path(__file__).resolve().parents[2]
+
+TINY = {
+    "name": "tiny",
+    "backends": ["lti-thesis"],
+    "task": {"duration_s": 4.0},
+    "agents": [{"name": "q", "kind": "tabular", "params": {"k_qpf": 0.05},
+                "safety": ["pure", "qpf-backtracking"]}],
+    "protocol": {"episodes": 10, "greedy_every": 4, "greedy_last": 2, "decay_at": [5],
+                 "train_seeds": [0, 1], "eval_seeds": [100, 101], "checkpoint_every": 3},
+    "log": {"telemetry": "eval"},
+}
+ROW_KEYS = {"phase", "episode", "seed", "shield", "greedy", "epsilon", "return", "return_raw",
+            "length", "q_rmse_deg_s", "h_rmse_ft", "max_abs_h_err_ft", "cost", "interventions",
+            "terminated", "truncated", "termination", "wall_s"}
+
+
+def quiet() -> Console:
+    return Console(file=open("/dev/null", "w"), width=200)  # noqa: SIM115
+
+
+def without_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    target = tmp_path / "episodes.jsonl"
+    store.write_jsonl(target, [{"episode": 0}])
+
+    def half_then_fail(fh):
+        fh.write(b'{"episode": 0}\n{"epi')
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(target, half_then_fail)
+    assert store.read_jsonl(target) == [{"episode": 0}]  # the old file, whole
+    with pytest.raises(TypeError):
+        store.write_json(tmp_path / "summary.json", {"bad": object()})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.jsonl"]  # no temp files
+
+
+def test_small_scenario_writes_the_documented_run_directories_and_reruns_skip(tmp_path):
+    scenario = validate(TINY)
+    status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
+    assert status == 0 and len(summaries) == 4
+    dirs = sorted(p.name for p in tmp_path.iterdir())
+    assert dirs == sorted(r.run_id for r in expand(scenario))
+    for name in dirs:
+        run = tmp_path / name
+        files = sorted(p.name for p in run.iterdir())
+        assert files == ["agent.npz", "config.json", "episodes.jsonl", "eval.jsonl",
+                         "summary.json", "telemetry.mcap"]
+        rows = store.read_jsonl(run / "episodes.jsonl")
+        assert [r["episode"] for r in rows] == list(range(10))
+        assert all(set(r) == ROW_KEYS and r["length"] == 20 for r in rows)
+        assert [r["greedy"] for r in rows] == [False, False, False, True, False, False, False,
+                                              True, True, True]
+        summary = store.read_json(run / "summary.json")
+        assert summary["status"] == "complete" and summary["format"] == store.SUMMARY_FORMAT
+        assert summary["config"] == store.read_json(run / "config.json")
+        assert summary["seeds"] == {"train": summary["grid"]["seed"], "eval": [100, 101]}
+        prov = summary["provenance"]
+        assert len(prov["git_commit"]) == 40 and prov["cpu"] and prov["cpu_count"] >= 1
+        assert set(prov["packages"]) >= {"jsbsim", "gymnasium", "stable-baselines3", "torch",
+                                         "numpy"}
+        assert all(prov["packages"][p] for p in ("jsbsim", "gymnasium", "numpy"))
+        assert summary["wall_time_s"] > 0 and summary["train"]["episodes"] == 10
+        assert summary["train"]["final_greedy"]["episodes"] == 2
+        evals = store.read_jsonl(run / "eval.jsonl")
+        shielded = summary["grid"]["safety"] == "qpf-backtracking"
+        assert [r["shield"] for r in evals] == (["on", "on", "off", "off"] if shielded
+                                                else ["none", "none"])
+        assert [r["seed"] for r in evals] == [100, 101] * (2 if shielded else 1)
+        assert sorted(summary["eval"]) == (["off", "on"] if shielded else ["none"])
+        if shielded:
+            assert summary["eval"]["on"]["interventions"] > 0
+            assert summary["eval"]["off"]["interventions"] == 0
+            layers = [w["wrapper"] for w in summary["config"]["wrappers"]]
+            assert layers == ["PotentialFieldWrapper", "BacktrackingShield",
+                              "TableDiscretisation"]
+            assert summary["config"]["agent"]["params"]["policy"] == "backtracking"
+    # The same eval seeds give the same initial states in every run.
+    first = [store.read_jsonl(tmp_path / d / "eval.jsonl") for d in dirs]
+    assert len({r[0]["seed"] for r in first}) == 1
+
+    stamps = {d: (tmp_path / d / "summary.json").stat().st_mtime_ns for d in dirs}
+    console = Console(record=True, width=200, file=open("/dev/null", "w"))  # noqa: SIM115
+    status, again = run_scenarios([scenario], tmp_path, 1, console)
+    assert status == 0 and len(again) == 4
+    assert "4 already complete, 0 to run" in console.export_text()
+    assert stamps == {d: (tmp_path / d / "summary.json").stat().st_mtime_ns for d in dirs}
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resumed_tabular_run_is_bit_identical_to_an_uninterrupted_one(tmp_path):
+    scenario = validate(TINY)
+    spec = next(r for r in expand(scenario) if r.safety == "qpf-backtracking" and r.seed == 1)
+    config = resolve(scenario, spec)
+    whole = execute_run(config, tmp_path / "whole", {})
+
+    def stop_at_7(row):  # checkpoints after episodes 3 and 6: resume from 6, redo 7..10
+        if row["episode"] == 7:
+            raise Interrupt
+
+    broken = tmp_path / "broken"
+    with pytest.raises(Interrupt):
+        execute_run(config, broken, {}, on_episode=stop_at_7)
+    assert not (broken / "summary.json").exists() and (broken / "checkpoint.npz").exists()
+    assert [r["episode"] for r in store.read_jsonl(broken / "episodes.jsonl")] == list(range(6))
+    seen = []
+    resumed = execute_run(config, broken, {}, on_episode=lambda r: seen.append(r["episode"]))
+    assert seen == [6, 7, 8, 9] and resumed["resumed_from_episode"] == 6
+    assert not (broken / "checkpoint.npz").exists()
+
+    def q_of(run):
+        with np.load(run / "agent.npz") as npz:
+            return npz["q"]
+
+    assert np.array_equal(q_of(tmp_path / "whole"), q_of(broken))
+    for name in ("episodes.jsonl", "eval.jsonl"):
+        assert without_wall(store.read_jsonl(tmp_path / "whole" / name)) == without_wall(
+            store.read_jsonl(broken / name))
+    assert whole["train"] == resumed["train"] and whole["eval"] == resumed["eval"]
+
+
+def test_a_changed_config_in_the_same_store_is_an_error(tmp_path):
+    scenario = validate({**TINY, "agents": [{"name": "q", "kind": "tabular"}],
+                         "protocol": {**TINY["protocol"], "train_seeds": [0]}})
+    assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
+    changed = validate({**TINY, "agents": [{"name": "q", "kind": "tabular"}],
+                        "protocol": {**TINY["protocol"], "train_seeds": [0], "episodes": 11}})
+    from scenarios.schema import ScenarioError
+
+    with pytest.raises(ScenarioError, match="another config"):
+        run_scenarios([changed], tmp_path, 1, quiet())
+
+
+def test_cli_runs_a_scenario_file_in_a_process_pool(tmp_path):
+    scenario = tmp_path / "pool.yaml"
+    scenario.write_text(yaml.safe_dump({**TINY, "name": "pool", "log": {"telemetry": "none"}}))
+    proc = subprocess.run(
+        [sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--workers", "2",
+         "--results", str(tmp_path / "res"), "--set", "protocol.episodes=4",
+         "--set", "protocol.greedy_last=1", "--set", "protocol.decay_at=[]"],
+        capture_output=True, text=True, cwd=tmp_path, check=False, timeout=120,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
+    )
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    runs = sorted((tmp_path / "res").iterdir())
+    assert len(runs) == 4
+    for run in runs:
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["config"]["schedule"]["n_episodes"] == 4
+        assert summary["files"]["telemetry"] is None
+    assert "qpf-backtracking" in proc.stdout  # the final table
+
+
+def test_dqn_grid_point_runs_end_to_end(tmp_path):
+    pytest.importorskip("agents.dqn")
+    scenario = validate({
+        "name": "dqn", "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
+        "agents": [{"name": "d", "kind": "dqn",
+                    "params": {"learning_starts": 5, "batch_size": 8, "buffer_size": 100,
+                               "net_arch": [8]},
+                    "safety": ["shield", "q-modifier"]}],
+        "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                     "train_seeds": [0], "eval_seeds": [5]},
+        "log": {"telemetry": "none"},
+    })
+    status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
+    assert status == 0 and len(summaries) == 2
+    by_safety = {s["grid"]["safety"]: s for s in summaries}
+    assert by_safety["shield"]["config"]["agent"]["params"]["integration"] == "shield"
+    assert sorted(by_safety["shield"]["eval"]) == ["off", "on"]
+    assert sorted(by_safety["q-modifier"]["eval"]) == ["none"]
+    assert (tmp_path / by_safety["shield"]["run_id"] / "agent.zip").exists()
