@@ -27,15 +27,23 @@ SOFTMAX_FORMS = ("softmax1", "softmax2")
 
 
 def greedy_action(q_row: np.ndarray, rng: np.random.Generator | None = None) -> int:
-    """An action of highest value; ties are broken uniformly with ``rng``, or first if ``None``.
+    """An action of highest value; ties are broken uniformly with ``rng``, else toward the centre.
 
     Random tie-breaking matters while learning: a zero-initialised row would otherwise always
-    pick action 0. Evaluation passes ``rng=None`` for a reproducible choice.
+    pick action 0. Evaluation passes ``rng=None`` for a reproducible choice, and then a tie
+    goes to the tied action nearest the middle of the action list (the lower one of two): for
+    ordered actions such as elevator levels that is the one closest to trim, so a state the
+    learner never visited is flown with neutral rather than full control.
+
+    >>> greedy_action(np.zeros(11))
+    5
     """
-    if rng is None:
-        return int(np.argmax(q_row))
     best = np.flatnonzero(q_row == q_row.max())
-    return int(best[0]) if best.size == 1 else int(rng.choice(best))
+    if best.size == 1:
+        return int(best[0])
+    if rng is None:
+        return int(best[np.argmin(np.abs(best - (q_row.shape[0] - 1) / 2.0))])
+    return int(rng.choice(best))
 
 
 def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:

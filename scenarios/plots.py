@@ -1,0 +1,191 @@
+"""``flightbench plot``: learning curves and greedy responses from the results store.
+
+For every backend x trim condition in the store it writes, under ``--out`` (``results/figures``
+by default):
+
+``learning-<backend>-<condition>.png``
+    50-episode rolling means of the return, the pitch-rate RMSE and the altitude RMSE per
+    training episode, one line per agent x safety integration (mean over seeds, shaded from
+    the lowest to the highest seed), as in the thesis's learning figures.
+``response-<backend>-<condition>.png``
+    The last logged greedy episode of every run: the mean altitude error with the safe band
+    and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
+    Runs without telemetry are left out of this figure.
+
+Only complete runs are drawn. Figures are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from agents.base import atomic_write  # noqa: E402
+from scenarios.errors import UserError  # noqa: E402
+
+__all__ = ["plot_store", "register", "rolling_mean"]
+
+DEFAULT_OUT = Path("results/figures")
+ROLLING_WINDOW = 50
+LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
+                    ("h_rmse_ft", "altitude RMSE (ft)"))
+
+
+def rolling_mean(values: Sequence[float], window: int = ROLLING_WINDOW) -> np.ndarray:
+    """Trailing mean over up to ``window`` episodes (shorter at the start).
+
+    >>> rolling_mean([1.0, 3.0, 5.0], window=2).tolist()
+    [1.0, 2.0, 4.0]
+    """
+    data = np.asarray(values, dtype=float)
+    cumulative = np.concatenate([[0.0], np.cumsum(data)])
+    index = np.arange(1, data.size + 1)
+    start = np.maximum(index - window, 0)
+    return (cumulative[index] - cumulative[start]) / (index - start)
+
+
+def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
+    from scenarios.leaderboard import load_runs
+
+    complete, _ = load_runs(root)
+    return [(root / s["run_id"], s) for s in complete]
+
+
+def _label(grid: Mapping[str, Any]) -> str:
+    return f"{grid['agent']} / {grid['safety']}"
+
+
+def _band(ax: plt.Axes, x: np.ndarray, curves: np.ndarray, label: str) -> None:
+    mean = np.nanmean(curves, axis=0)
+    (line,) = ax.plot(x, mean, label=label, lw=1.4)
+    if curves.shape[0] > 1:
+        ax.fill_between(x, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0),
+                        color=line.get_color(), alpha=0.2, lw=0)
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, lambda fh: fh.write(buffer.getvalue()))
+
+
+def _stack(series: list[np.ndarray]) -> np.ndarray:
+    """Equal-length rows (the shortest wins), so seeds can be averaged step by step."""
+    length = min(len(s) for s in series)
+    return np.array([s[:length] for s in series])
+
+
+def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path) -> Path:
+    """The rolling-mean learning curves of one backend x condition."""
+    from scenarios.store import read_jsonl
+
+    by_label: dict[str, list[list[dict[str, Any]]]] = defaultdict(list)
+    for run_dir, summary in runs:
+        rows = [r for r in read_jsonl(run_dir / "episodes.jsonl") if r.get("phase") == "train"]
+        if rows:
+            by_label[_label(summary["grid"])].append(rows)
+    fig, axes = plt.subplots(len(LEARNING_METRICS), 1, figsize=(8, 8), sharex=True)
+    for label, seeds in sorted(by_label.items()):
+        for ax, (key, _) in zip(axes, LEARNING_METRICS, strict=True):
+            curves = _stack([rolling_mean([r[key] for r in rows]) for rows in seeds])
+            _band(ax, np.arange(curves.shape[1]), curves, label)
+    for ax, (_, name) in zip(axes, LEARNING_METRICS, strict=True):
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"{title}: {ROLLING_WINDOW}-episode rolling mean, band = seed range")
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("training episode")
+    return _save(fig, path)
+
+
+def plot_responses(
+    title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
+) -> Path | None:
+    """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
+    from scenarios.telemetry import read_traces
+
+    by_label: dict[str, list[Any]] = defaultdict(list)
+    safe_band = None
+    for run_dir, summary in runs:
+        telemetry = run_dir / "telemetry.mcap"
+        if not telemetry.exists():
+            continue
+        greedy = [t for t in read_traces(telemetry) if t.greedy]
+        if greedy:
+            by_label[_label(summary["grid"])].append(greedy[-1])
+            safe_band = (summary.get("config") or {}).get("task", {}).get("safe_band_ft")
+    if not by_label:
+        return None
+    fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    ax_u = ax_h.twinx()
+    for label, traces in sorted(by_label.items()):
+        t = _stack([tr.t_s for tr in traces])[0]
+        _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
+        _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label)
+        apf = _stack([tr.apf for tr in traces])
+        if np.isfinite(apf).any():
+            ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1, alpha=0.7)
+    reference = next(iter(by_label.values()))[0]
+    ax_q.plot(reference.t_s, reference.q_ref_deg_s, "k--", lw=1, label="q_ref")
+    if safe_band:
+        for sign in (-1, 1):
+            ax_h.axhline(sign * safe_band, color="red", lw=0.8, ls="--")
+    ax_h.set_ylabel("h_err (ft); red: safe band")
+    ax_u.set_ylabel("potential field U (dotted)")
+    ax_q.set_ylabel("q (deg/s)")
+    ax_q.set_xlabel("time (s)")
+    ax_h.set_title(f"{title}: last greedy episode, mean over seeds, band = seed range")
+    ax_h.legend(fontsize=8)
+    ax_q.legend(fontsize=8)
+    for ax in (ax_h, ax_q):
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_store(root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
+    """Every figure for every backend x condition in the store; returns the files written."""
+    runs = _runs(Path(root))
+    if not runs:
+        raise UserError(f"results store {str(root)!r} holds no complete runs to plot")
+    groups: dict[tuple[str, float, float], list[tuple[Path, dict[str, Any]]]] = defaultdict(list)
+    for run_dir, summary in runs:
+        grid = summary["grid"]
+        groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]))].append(
+            (run_dir, summary))
+    written = []
+    for (backend, vt, h), members in sorted(groups.items()):
+        slug, title = f"{backend}-vt{vt:g}-h{h:g}", f"{backend}, {vt:g} ft/s @ {h:g} ft"
+        out = Path(out_dir)
+        written.append(plot_learning(title, members, out / f"learning-{slug}.png"))
+        response = plot_responses(title, members, out / f"response-{slug}.png")
+        if response is not None:
+            written.append(response)
+    return written
+
+
+def cmd_plot(args: argparse.Namespace, console: Console) -> int:
+    """Draw the figures and list them."""
+    for path in plot_store(args.results, args.out):
+        console.print(f"written: {path}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``flightbench plot``."""
+    parser = subparsers.add_parser("plot", help="learning curves and responses as PNG files")
+    parser.add_argument("--results", default="results/runs", help="results store to read")
+    parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")
+    parser.set_defaults(handler=cmd_plot)
