@@ -163,6 +163,7 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
         "schedule": schedule,
         "eval_seeds": list(scenario.protocol.eval_seeds),
         "checkpoint_every": scenario.protocol.checkpoint_every,
+        "trainer": scenario.protocol.trainer,
         "log": scenario.log.model_dump(),
     }
 
@@ -307,6 +308,129 @@ def _eval_rows(
     return rows
 
 
+def _train_through_gymnasium(
+    config: Mapping[str, Any], schedule: Any, out: Path, train_log: Any,
+    telemetry: Callable[[gym.Env], gym.Env] | None, report: Callable[[int], None],
+    on_episode: Callable[[dict[str, Any]], None] | None,
+) -> tuple[list[dict[str, Any]], Any, list[Any], list[int]]:
+    """Train one agent episode by episode through its Gymnasium stack, with checkpoints."""
+    checkpoint = out / store.CHECKPOINT
+    env = build_env(config, telemetry)
+    agent = build_agent(config)
+    resumable = "checkpoint_path" in inspect.signature(agent.train).parameters
+    rows: dict[int, dict[str, Any]] = {}
+    if resumable and checkpoint.exists():
+        rows = {r["episode"]: r for r in store.read_jsonl(out / store.EPISODES)}
+    every = int(config["checkpoint_every"])
+    last_time = [time.perf_counter()]
+    fresh = [0]
+
+    def callback(m: Any) -> None:
+        now = time.perf_counter()
+        stats = env.last or {}
+        row = {"phase": "train", "episode": m.episode, "seed": None,
+               "shield": "on" if _shield_layer(env) is not None else "none",
+               "greedy": m.greedy, "epsilon": m.epsilon, **stats,
+               "return": m.episode_return, "length": m.length, "cost": m.cost,
+               "interventions": m.interventions, "terminated": m.terminated,
+               "truncated": m.truncated, "termination": m.termination,
+               "wall_s": now - last_time[0]}
+        last_time[0] = now
+        fresh[0] += 1
+        if on_episode is not None:
+            on_episode(row)
+        rows[m.episode] = row
+        report(1)
+        # Rows reach the disk before the agent's checkpoint of the same episode, so a
+        # checkpoint never runs ahead of the rows.
+        if every and (m.episode + 1) % every == 0:
+            store.write_jsonl(out / store.EPISODES,
+                              [rows[k] for k in sorted(rows) if k <= m.episode])
+
+    kwargs: dict[str, Any] = {}
+    if resumable:
+        kwargs = {"checkpoint_path": checkpoint, "checkpoint_every": every}
+    try:
+        history = agent.train(env, schedule, int(config["grid"]["seed"]), callback, **kwargs)
+    except BaseException:
+        if train_log is not None and train_log.is_open:
+            train_log.abort()
+        raise
+    if train_log is not None and train_log.is_open:
+        train_log.close()
+    train_rows = [rows.get(m.episode) or _bare_row(m) for m in history]
+    return train_rows, agent, history, fresh
+
+
+#: Backends whose tabular runs train on the fused lock-step kernel instead of the env stack.
+LOCKSTEP_BACKENDS = ("lti-thesis", "lti-jsbsim")
+
+
+def uses_lockstep(config: Mapping[str, Any]) -> bool:
+    """Whether a run trains on :class:`~agents.tabular.lockstep.LockstepTabular`.
+
+    Tabular learners on the LTI backends do: the kernel reproduces the Gymnasium stack bit
+    for bit (tested in ``tests/agents/test_batched.py``) at a few hundred times its speed, so
+    a full 3000-episode thesis run takes about a second. Such a run is not checkpointed; an
+    interruption repeats it.
+    """
+    return (config.get("trainer", "auto") == "auto" and config["agent"]["kind"] == "tabular"
+            and config["grid"]["backend"] in LOCKSTEP_BACKENDS)
+
+
+def train_lockstep(
+    config: Mapping[str, Any], schedule: Any, report: Callable[[int], None],
+) -> tuple[list[dict[str, Any]], Any]:
+    """Train one tabular run on the lock-step kernel; returns its rows and the agent."""
+    from agents.tabular import TabularConfig
+    from agents.tabular.lockstep import EnvStack, LockstepTabular
+    from envs import BatchedLTIVectorEnv
+    from envs.wrappers import BinSpec, PotentialField
+
+    grid, env_cfg = config["grid"], config["env"]
+    env = BatchedLTIVectorEnv(
+        1, backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
+        task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
+        rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
+    )
+    stack: dict[str, Any] = {}
+    bins = None
+    for layer in config["wrappers"]:
+        kw = layer["kwargs"]
+        if layer["wrapper"] == "PotentialFieldWrapper":
+            stack.update(field=PotentialField.coerce(kw["field"]), lookahead_s=kw["lookahead_s"])
+        elif layer["wrapper"] == "RewardShaping":
+            stack.update(shaping=kw["mode"], k_shaping=kw["k"], shaping_gamma=kw["gamma"])
+        elif layer["wrapper"] == "BacktrackingShield":
+            stack.update(shield=True, u_high=kw["u_high"], penalty=kw["penalty"],
+                         override=kw["override"])
+        elif layer["wrapper"] == "TableDiscretisation":
+            bins = BinSpec.coerce(kw["bins"])
+    learners = LockstepTabular(
+        env, TabularConfig.from_dict(config["agent"]["params"]), seeds=[int(grid["seed"])],
+        stack=EnvStack(**stack), **({"bins": bins} if bins is not None else {}),
+    )
+    began = time.perf_counter()
+    history = learners.train(schedule)
+    n = history.greedy.shape[0]
+    report(n)
+    wall = (time.perf_counter() - began) / n  # the kernel times the run, not each episode
+    shielded = "on" if stack.get("shield") else "none"
+    rows = [{
+        "phase": "train", "episode": e, "seed": None, "shield": shielded,
+        "greedy": bool(history.greedy[e]), "epsilon": float(history.epsilon[0, e]),
+        "return": float(history.episode_return[0, e]),
+        "return_raw": float(history.return_raw[0, e]), "length": int(history.length[0, e]),
+        "q_rmse_deg_s": float(history.q_rmse[0, e]), "h_rmse_ft": float(history.h_rmse[0, e]),
+        "max_abs_h_err_ft": float(history.max_abs_h_err[0, e]),
+        "cost": float(history.cost[0, e]), "interventions": int(history.interventions[0, e]),
+        "terminated": bool(history.terminated[0, e]),
+        "truncated": not bool(history.terminated[0, e]),
+        "termination": "envelope" if history.terminated[0, e] else "time", "wall_s": wall,
+    } for e in range(n)]
+    return rows, learners.agent(0)
+
+
 def execute_run(
     config: Mapping[str, Any],
     run_dir: str | os.PathLike[str],
@@ -359,50 +483,13 @@ def execute_run(
             train_log.open()
         return tele.TelemetryRecorder(env, train_log, record=record, greedy=schedule.is_greedy)
 
-    env = build_env(config, train_telemetry if train_log is not None else None)
-    agent = build_agent(config)
-    resumable = "checkpoint_path" in inspect.signature(agent.train).parameters
-    rows: dict[int, dict[str, Any]] = {}
-    if resumable and checkpoint.exists():
-        rows = {r["episode"]: r for r in store.read_jsonl(out / store.EPISODES)}
-    every = int(config["checkpoint_every"])
-    last_time = [time.perf_counter()]
-    fresh = [0]
-
-    def callback(m: Any) -> None:
-        now = time.perf_counter()
-        stats = env.last or {}
-        row = {"phase": "train", "episode": m.episode, "seed": None,
-               "shield": "on" if _shield_layer(env) is not None else "none",
-               "greedy": m.greedy, "epsilon": m.epsilon, **stats,
-               "return": m.episode_return, "length": m.length, "cost": m.cost,
-               "interventions": m.interventions, "terminated": m.terminated,
-               "truncated": m.truncated, "termination": m.termination,
-               "wall_s": now - last_time[0]}
-        last_time[0] = now
-        fresh[0] += 1
-        if on_episode is not None:
-            on_episode(row)
-        rows[m.episode] = row
-        report(1)
-        # Rows reach the disk before the agent's checkpoint of the same episode, so a
-        # checkpoint never runs ahead of the rows.
-        if every and (m.episode + 1) % every == 0:
-            store.write_jsonl(out / store.EPISODES,
-                              [rows[k] for k in sorted(rows) if k <= m.episode])
-
-    kwargs: dict[str, Any] = {}
-    if resumable:
-        kwargs = {"checkpoint_path": checkpoint, "checkpoint_every": every}
-    try:
-        history = agent.train(env, schedule, int(config["grid"]["seed"]), callback, **kwargs)
-    except BaseException:
-        if train_log is not None and train_log.is_open:
-            train_log.abort()
-        raise
-    if train_log is not None and train_log.is_open:
-        train_log.close()
-    train_rows = [rows.get(m.episode) or _bare_row(m) for m in history]
+    if train_log is None and uses_lockstep(config):
+        train_rows, agent = train_lockstep(config, schedule, report)
+        history, fresh = train_rows, [len(train_rows)]
+    else:
+        train_rows, agent, history, fresh = _train_through_gymnasium(
+            config, schedule, out, train_log, train_telemetry if train_log else None,
+            report, on_episode)
     store.write_jsonl(out / store.EPISODES, train_rows)
     agent_file = store.AGENT_FILES[kind]
     agent.save(out / agent_file)

@@ -278,6 +278,13 @@ class Protocol(BaseModel):
     checkpoint_every: int = Field(
         100, ge=0, description="Episodes between resumable checkpoints (0: only at the end)."
     )
+    trainer: Literal["auto", "gymnasium"] = Field(
+        "auto",
+        description="auto: tabular runs on the LTI backends train on the fused lock-step "
+        "kernel, which reproduces the Gymnasium stack bit for bit a few hundred times faster "
+        "but keeps no checkpoint (an interrupted run is repeated); everything else, and every "
+        "run under gymnasium, trains episode by episode through the env stack, checkpointed.",
+    )
 
     @model_validator(mode="after")
     def _one_length(self) -> Protocol:

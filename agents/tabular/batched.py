@@ -212,6 +212,7 @@ def _ints(x: np.ndarray) -> np.ndarray:
 STATS = (
     "return", "length", "cost", "interventions", "terminated",
     "sum_abs_q_err", "sum_abs_h_err", "max_abs_h_err",
+    "return_raw", "sum_sq_q_err", "sum_sq_h_err",
 )
 N_STATS = len(STATS)
 
@@ -498,6 +499,9 @@ def run_learner_episodes(
         sum_q = 0.0
         sum_h = 0.0
         max_h = 0.0
+        ret_raw = 0.0
+        sum_q2 = 0.0
+        sum_h2 = 0.0
         terminated = False
         while True:
             # BacktrackingShield.step: decide on the state before the step
@@ -542,6 +546,7 @@ def run_learner_episodes(
             h_abs = abs(h_err)
             in_band = abs(q_err) < q_band and h_abs < h_band
             r = -w_q * q_err**2 - w_h * h_abs + (bonus if in_band else 0.0)
+            ret_raw += r
             c = 1.0 if h_abs > safe_band else 0.0
             terminated = h_abs > fatal_band
             truncated = step >= max_steps and not terminated
@@ -558,6 +563,8 @@ def run_learner_episodes(
             n_int += 1 if intervened else 0
             sum_q += abs(q_err)
             sum_h += h_abs
+            sum_q2 += q_err * q_err
+            sum_h2 += h_err * h_err
             max_h = max(max_h, h_abs)
             if t_row < trace.shape[0]:
                 trace[t_row, 0] = s
@@ -599,3 +606,6 @@ def run_learner_episodes(
         stats[e, 5] = sum_q
         stats[e, 6] = sum_h
         stats[e, 7] = max_h
+        stats[e, 8] = ret_raw
+        stats[e, 9] = sum_q2
+        stats[e, 10] = sum_h2

@@ -140,6 +140,9 @@ class BatchHistory:
         mean_abs_q_err: mean ``|q_err|`` over the episode's steps, deg/s.
         mean_abs_h_err: mean ``|h_err|``, ft.
         max_abs_h_err: largest ``|h_err|``, ft.
+        return_raw: the task's own return, before any reward shaping.
+        q_rmse: RMS of ``q_err`` over the episode's steps, deg/s.
+        h_rmse: RMS of ``h_err``, ft.
     """
 
     greedy: np.ndarray
@@ -152,6 +155,9 @@ class BatchHistory:
     mean_abs_q_err: np.ndarray
     mean_abs_h_err: np.ndarray
     max_abs_h_err: np.ndarray
+    return_raw: np.ndarray
+    q_rmse: np.ndarray
+    h_rmse: np.ndarray
 
     @classmethod
     def _from_stats(cls, greedy: np.ndarray, eps: np.ndarray, stats: np.ndarray) -> BatchHistory:
@@ -160,7 +166,8 @@ class BatchHistory:
         return cls(greedy, eps, col["return"], length, col["cost"],
                    col["interventions"].astype(np.int64), col["terminated"].astype(bool),
                    col["sum_abs_q_err"] / length, col["sum_abs_h_err"] / length,
-                   col["max_abs_h_err"])
+                   col["max_abs_h_err"], col["return_raw"],
+                   np.sqrt(col["sum_sq_q_err"] / length), np.sqrt(col["sum_sq_h_err"] / length))
 
     def metrics(self, b: int) -> list[EpisodeMetrics]:
         """Learner ``b``'s episodes as the records :meth:`TabularAgent.train` returns."""

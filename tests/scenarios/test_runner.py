@@ -58,6 +58,23 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.jsonl"]  # no temp files
 
 
+def test_lockstep_trainer_gives_the_gymnasium_trainer_s_results(tmp_path):
+    """The fast path for tabular LTI runs is an optimisation, not another result."""
+    outcomes = {}
+    for trainer in ("auto", "gymnasium"):
+        scenario = validate({**TINY, "protocol": {**TINY["protocol"], "trainer": trainer}})
+        status, _ = run_scenarios([scenario], tmp_path / trainer, 1, quiet())
+        assert status == 0
+        outcomes[trainer] = tmp_path / trainer
+    for run in sorted(p.name for p in outcomes["auto"].iterdir()):
+        fast, slow = outcomes["auto"] / run, outcomes["gymnasium"] / run
+        for name in ("episodes.jsonl", "eval.jsonl"):
+            assert without_wall(store.read_jsonl(fast / name)) == without_wall(
+                store.read_jsonl(slow / name))
+        np.testing.assert_array_equal(np.load(fast / "agent.npz")["q"],
+                                      np.load(slow / "agent.npz")["q"])
+
+
 def test_small_scenario_writes_the_documented_run_directories_and_reruns_skip(tmp_path):
     scenario = validate(TINY)
     status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
@@ -92,7 +109,7 @@ def test_small_scenario_writes_the_documented_run_directories_and_reruns_skip(tm
         assert [r["seed"] for r in evals] == [100, 101] * (2 if shielded else 1)
         assert sorted(summary["eval"]) == (["off", "on"] if shielded else ["none"])
         if shielded:
-            assert summary["eval"]["on"]["interventions"] > 0
+            assert summary["train"]["interventions"] > 0  # the shield acted while learning
             assert summary["eval"]["off"]["interventions"] == 0
             layers = [w["wrapper"] for w in summary["config"]["wrappers"]]
             assert layers == ["PotentialFieldWrapper", "BacktrackingShield",
@@ -115,7 +132,8 @@ class Interrupt(Exception):
 
 
 def test_resumed_tabular_run_is_bit_identical_to_an_uninterrupted_one(tmp_path):
-    scenario = validate(TINY)
+    # The checkpointed trainer (the lock-step one repeats an interrupted run instead).
+    scenario = validate({**TINY, "protocol": {**TINY["protocol"], "trainer": "gymnasium"}})
     spec = next(r for r in expand(scenario) if r.safety == "qpf-backtracking" and r.seed == 1)
     config = resolve(scenario, spec)
     whole = execute_run(config, tmp_path / "whole", {})

@@ -18,7 +18,9 @@ from scenarios.schema import (
     validate,
 )
 
-SHIPPED = sorted(Path(DEFAULT_SCENARIO).parent.glob("*.yaml"))
+# Flight scenarios; the gridworld study's files (gridworld-*.yaml) have a schema of their own.
+SHIPPED = sorted(p for p in Path(DEFAULT_SCENARIO).parent.glob("*.yaml")
+                 if not p.name.startswith("gridworld-"))
 REPO = Path(__file__).resolve().parents[2]
 
 
