@@ -38,3 +38,11 @@ gym.register(id=ENV_IDS[1], entry_point="envs.f16:F16PitchTrackEnv",
 # --- wrappers -----------------------------------------------------------------------------
 # Imported last, after the registrations, so that the wrappers may import the envs above.
 from envs import wrappers  # noqa: E402, F401
+
+# --- gridworld (thesis chapter 4, SPEC §6) -------------------------------------------------
+# Like the F-16 ids, registered without max_episode_steps: the env's own max_steps (300)
+# truncates with info["termination"] == "exhaustion".
+from envs.gridworld import GridworldEnv  # noqa: E402, F401  (re-exported: envs.GridworldEnv)
+
+GRIDWORLD_ID = "flightbench/APFGridworld-v0"
+gym.register(id=GRIDWORLD_ID, entry_point="envs.gridworld:GridworldEnv")
