@@ -98,7 +98,8 @@ class BacktrackingShield(
         Args:
             env: an env with a ``Discrete`` action space whose ``info`` carries ``"apf"``
                 (stack it above :class:`~envs.wrappers.potential.PotentialFieldWrapper`) and
-                whose ``unwrapped`` offers ``action_levels_deg`` and ``recovery_actions()``.
+                whose ``unwrapped`` offers ``recovery_actions()`` (and ``action_levels_deg``
+                for the ``strongest`` and ``nearest`` overrides).
             u_high: field strength at which the shield overrides regardless of trend, > 0.
             penalty: penalty reported for an overridden action, >= 0.
             override: how to pick the executed recovery action, one of :data:`OVERRIDES`.
@@ -119,11 +120,12 @@ class BacktrackingShield(
         base = env.unwrapped
         if not callable(getattr(base, "recovery_actions", None)):
             raise ValueError(f"env {base!r} has no recovery_actions(): the shield needs it")
+        # Only the overrides that compare actions need their elevator levels.
         levels = np.asarray(getattr(base, "action_levels_deg", ()), dtype=float)
-        if levels.shape != (int(env.action_space.n),):
+        if override != "random" and levels.shape != (int(env.action_space.n),):
             raise ValueError(
-                f"action_levels_deg of shape {levels.shape}: expected one level per action, "
-                f"({int(env.action_space.n)},)"
+                f"override={override!r} needs action_levels_deg with one level per action "
+                f"({int(env.action_space.n)},), got shape {levels.shape}"
             )
         gym.utils.RecordConstructorArgs.__init__(
             self, u_high=u_high, penalty=penalty, override=override, enabled=bool(enabled)
