@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "scenarios.leaderboard",
     "scenarios.plots",
     "scenarios.fidelity",
+    "scenarios.baselines",
     "scenarios.gridworld_study",
     "scenarios.sweeps",
 )
