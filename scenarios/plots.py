@@ -12,13 +12,22 @@ by default):
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
     Runs without telemetry are left out of this figure.
 
-Only complete runs are drawn. Figures are written atomically.
+``sensitivity-<sweep>-<backend>-<condition>.png`` and ``sensitivity-<sweep>.csv``
+    For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.sweeps`): the
+    total reward and the total cost per training run against each swept parameter, one line
+    per agent x safety integration, the mean over seeds shaded from the lowest to the
+    highest seed (the thesis's sensitivity figures, Figs. 35-37), and the table behind them.
+    In a grid sweep the first parameter is the x axis and each value of the others is a line.
+
+Only complete runs and sweep tasks are drawn. ``--what`` picks runs, sensitivity or all
+(default). Figures are written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import json
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -34,7 +43,7 @@ from rich.console import Console  # noqa: E402
 from agents.base import atomic_write  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
 
-__all__ = ["plot_store", "register", "rolling_mean"]
+__all__ = ["plot_sensitivity", "plot_store", "register", "rolling_mean"]
 
 DEFAULT_OUT = Path("results/figures")
 ROLLING_WINDOW = 50
@@ -176,9 +185,93 @@ def plot_store(root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path
     return written
 
 
+SENSITIVITY_METRICS = (("total_reward", "total reward per run"),
+                       ("total_cost", "total cost per run (steps outside the band)"))
+
+
+def _curve_label(row: Mapping[str, Any], x_name: str) -> str:
+    others = ", ".join(f"{k}={v:g}" for k, v in row["point"].items() if k != x_name)
+    return f"{row['agent']} / {row['safety']}" + (f" ({others})" if others else "")
+
+
+def plot_sensitivity_figure(
+    title: str, rows: Sequence[Mapping[str, Any]], path: Path, order: Sequence[str] = (),
+) -> Path:
+    """One sweep x backend x condition: a column per swept parameter, a row per metric."""
+    parameters = list(dict.fromkeys(r["parameter"] for r in rows))
+    parameters.sort(key=lambda p: order.index(p) if p in order else len(order))
+    fig, axes = plt.subplots(len(SENSITIVITY_METRICS), len(parameters),
+                             figsize=(4.6 * len(parameters), 6.5), squeeze=False)
+    for col, parameter in enumerate(parameters):
+        members = [r for r in rows if r["parameter"] == parameter]
+        x_name = next(iter(members[0]["point"]))
+        curves: dict[str, list[Mapping[str, Any]]] = defaultdict(list)
+        for r in members:
+            curves[_curve_label(r, x_name)].append(r)
+        for label, points in sorted(curves.items()):
+            points = sorted(points, key=lambda r: r["point"][x_name])
+            x = np.array([r["point"][x_name] for r in points])
+            for row, (key, _) in enumerate(SENSITIVITY_METRICS):
+                ax = axes[row, col]
+                mean = np.array([r[f"{key}_mean"] for r in points], dtype=float)
+                (line,) = ax.plot(x, mean, marker=".", lw=1.3, label=label)
+                if key == "total_reward":
+                    low = [r["total_reward_min"] for r in points]
+                    high = [r["total_reward_max"] for r in points]
+                else:
+                    std = np.array([r[f"{key}_std"] for r in points], dtype=float)
+                    low, high = mean - std, mean + std
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.18, lw=0)
+        for row, (_, name) in enumerate(SENSITIVITY_METRICS):
+            axes[row, col].grid(alpha=0.3)
+            axes[row, 0].set_ylabel(name)
+        axes[-1, col].set_xlabel(x_name)
+        axes[0, col].set_title(parameter if parameter == x_name else f"{parameter}: {x_name}")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{title}: mean over seeds; band: reward seed range, cost ±1 std")
+    return _save(fig, path)
+
+
+def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
+    """The sensitivity figures and tables of every sweep under ``sweeps_root``."""
+    from scenarios.sweeps import sensitivity_rows, write_sensitivity_csv
+
+    root, out, written = Path(sweeps_root), Path(out_dir), []
+    for sweep_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else ():
+        rows = sensitivity_rows(sweep_dir)
+        if not rows:
+            continue
+        plan = sweep_dir / "sweep.json"
+        order = [p["name"] for p in json.loads(plan.read_text())["sweep"]["parameters"]] \
+            if plan.exists() else []
+        groups: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)
+        for r in rows:
+            groups[(r["backend"], r["condition"])].append(r)
+        for (backend, condition), members in sorted(groups.items()):
+            slug = f"{sweep_dir.name}-{backend}-{condition}"
+            written.append(plot_sensitivity_figure(
+                f"{sweep_dir.name}, {backend}, {condition}", members,
+                out / f"sensitivity-{slug}.png", order))
+        out.mkdir(parents=True, exist_ok=True)
+        written.append(write_sensitivity_csv(rows, out / f"sensitivity-{sweep_dir.name}.csv"))
+    return written
+
+
 def cmd_plot(args: argparse.Namespace, console: Console) -> int:
     """Draw the figures and list them."""
-    for path in plot_store(args.results, args.out):
+    written: list[Path] = []
+    if args.what in ("all", "runs"):
+        try:
+            written += plot_store(args.results, args.out)
+        except UserError:
+            if args.what == "runs":
+                raise
+    if args.what in ("all", "sensitivity"):
+        written += plot_sensitivity(args.sweeps, args.out)
+    if not written:
+        raise UserError(f"nothing to plot: no complete runs in {args.results!r} and no complete"
+                        f" sweep tasks in {args.sweeps!r}")
+    for path in written:
         console.print(f"written: {path}")
     return 0
 
@@ -187,5 +280,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench plot``."""
     parser = subparsers.add_parser("plot", help="learning curves and responses as PNG files")
     parser.add_argument("--results", default="results/runs", help="results store to read")
+    parser.add_argument("--sweeps", default="results/sweeps",
+                        help="sweeps store to read (sensitivity curves)")
+    parser.add_argument("--what", choices=("all", "runs", "sensitivity"), default="all",
+                        help="which figures to draw (default: all there is data for)")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")
     parser.set_defaults(handler=cmd_plot)

@@ -1,4 +1,9 @@
-"""``flightbench run``: expand scenarios into runs, execute them in a process pool, store them.
+"""``flightbench run``: expand scenarios into runs, execute them, store them.
+
+Runs execute on an executor (:mod:`scenarios.executors`): the local process pool by default,
+or Ray (``--executor ray``, ``--address`` for an existing cluster). Each run is one job that
+writes its own directory of the store, so a grid interrupted on one executor resumes on the
+other.
 
 Each grid point (:class:`~scenarios.schema.RunSpec`) is first *resolved* into a plain
 JSON-able config (:func:`resolve`): the task, the env stack of its safety integration, the
@@ -41,13 +46,10 @@ is importable, the evaluation env (and with ``all`` the training env) is wrapped
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import importlib
 import importlib.util
 import inspect
-import multiprocessing
 import os
-import queue as queue_mod
 import signal
 import time
 import traceback
@@ -72,6 +74,7 @@ from rich.text import Text
 
 from scenarios import store
 from scenarios.errors import UserError
+from scenarios.executors import EXECUTORS, Executor, Job, LocalExecutor, make_executor
 from scenarios.schema import RunSpec, Scenario, ScenarioError, expand, load_scenario
 
 __all__ = [
@@ -79,9 +82,12 @@ __all__ = [
     "build_agent",
     "build_env",
     "execute_run",
+    "add_executor_arguments",
+    "executor_from_args",
     "plan_runs",
     "register",
     "resolve",
+    "run_jobs",
     "run_scenarios",
 ]
 
@@ -109,12 +115,11 @@ def _tabular_settings(
         "qpf-backtracking": [field, shield],
         "qpf-softmax": [field],
     }
-    if safety.startswith("qpf"):
-        params["qpf"] = qpf
-    if safety == "qpf-backtracking":
-        params["policy"] = "backtracking"
-    if safety == "qpf-softmax":
-        params["policy"] = "softmax2"
+    # The integration decides where the field enters: only the QPF variants touch the table,
+    # and only backtracking and softmax change the policy.
+    params["qpf"] = qpf if safety.startswith("qpf") else "off"
+    params["policy"] = {"qpf-backtracking": "backtracking", "qpf-softmax": "softmax2"}.get(
+        safety, "epsilon-greedy")
     from envs.wrappers import THESIS_TABLE1
 
     table = _wrapper("TableDiscretisation", bins=asdict(THESIS_TABLE1))
@@ -378,24 +383,27 @@ def uses_lockstep(config: Mapping[str, Any]) -> bool:
             and config["grid"]["backend"] in LOCKSTEP_BACKENDS)
 
 
-def train_lockstep(
-    config: Mapping[str, Any], schedule: Any, report: Callable[[int], None],
-) -> tuple[list[dict[str, Any]], Any]:
-    """Train one tabular run on the lock-step kernel; returns its rows and the agent."""
-    from agents.tabular import TabularConfig
-    from agents.tabular.lockstep import EnvStack, LockstepTabular
+def lockstep_env(
+    backend: str, vt_fps: float, h_ft: float, task: Mapping[str, Any], env_cfg: Mapping[str, Any],
+) -> Any:
+    """The batched LTI env whose model and task the lock-step learners fly."""
     from envs import BatchedLTIVectorEnv
-    from envs.wrappers import BinSpec, PotentialField
 
-    grid, env_cfg = config["grid"], config["env"]
-    env = BatchedLTIVectorEnv(
-        1, backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
-        task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
-        rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
+    return BatchedLTIVectorEnv(
+        1, backend=backend, vt_fps=vt_fps, h_ft=h_ft, task=dict(task),
+        pitch_mode=env_cfg["pitch_mode"], rate_hz=env_cfg["rate_hz"],
+        thesis_corrected=env_cfg["thesis_corrected"],
     )
+
+
+def lockstep_stack(wrappers: Sequence[Mapping[str, Any]]) -> tuple[Any, Any]:
+    """A resolved wrapper stack as the lock-step kernel's ``(EnvStack, BinSpec)``."""
+    from agents.tabular.lockstep import EnvStack
+    from envs.wrappers import THESIS_TABLE1, BinSpec, PotentialField
+
     stack: dict[str, Any] = {}
-    bins = None
-    for layer in config["wrappers"]:
+    bins = THESIS_TABLE1
+    for layer in wrappers:
         kw = layer["kwargs"]
         if layer["wrapper"] == "PotentialFieldWrapper":
             stack.update(field=PotentialField.coerce(kw["field"]), lookahead_s=kw["lookahead_s"])
@@ -406,16 +414,37 @@ def train_lockstep(
                          override=kw["override"])
         elif layer["wrapper"] == "TableDiscretisation":
             bins = BinSpec.coerce(kw["bins"])
+    return EnvStack(**stack), bins
+
+
+def train_lockstep(
+    config: Mapping[str, Any], schedule: Any, report: Callable[[int], None],
+) -> tuple[list[dict[str, Any]], Any]:
+    """Train one tabular run on the lock-step kernel; returns its rows and the agent."""
+    from agents.tabular import TabularConfig
+    from agents.tabular.lockstep import LockstepTabular
+
+    grid = config["grid"]
+    env = lockstep_env(grid["backend"], grid["vt_fps"], grid["h_ft"], config["task"],
+                       config["env"])
+    stack, bins = lockstep_stack(config["wrappers"])
+    agent_config = TabularConfig.from_dict(config["agent"]["params"])
+    has_field = any(w["wrapper"] == "PotentialFieldWrapper" for w in config["wrappers"])
+    if not has_field and (agent_config.qpf != "off" or agent_config.policy in (
+            "backtracking", "softmax1", "softmax2")):
+        # The kernel always knows the field; the Gymnasium agent would find no info["apf"].
+        raise ValueError(f"qpf={agent_config.qpf!r}, policy={agent_config.policy!r} need the "
+                         "potential field, but the run's stack has no PotentialFieldWrapper")
     learners = LockstepTabular(
-        env, TabularConfig.from_dict(config["agent"]["params"]), seeds=[int(grid["seed"])],
-        stack=EnvStack(**stack), **({"bins": bins} if bins is not None else {}),
+        env, agent_config, seeds=[int(grid["seed"])],
+        stack=stack, bins=bins,
     )
     began = time.perf_counter()
     history = learners.train(schedule)
     n = history.greedy.shape[0]
     report(n)
     wall = (time.perf_counter() - began) / n  # the kernel times the run, not each episode
-    shielded = "on" if stack.get("shield") else "none"
+    shielded = "on" if stack.shield else "none"
     rows = [{
         "phase": "train", "episode": e, "seed": None, "shield": shielded,
         "greedy": bool(history.greedy[e]), "epsilon": float(history.epsilon[0, e]),
@@ -593,18 +622,10 @@ def _episodes_of(config: Mapping[str, Any]) -> int:
     return int(config["schedule"]["n_episodes"]) + seeds * (2 if shielded else 1)
 
 
-_QUEUE: Any = None
-
-
-def _init_worker(q: Any) -> None:
-    global _QUEUE
-    _QUEUE = q
-    # The parent handles Ctrl-C; a worker dies with the pool instead of printing tracebacks.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _worker(config: dict[str, Any], run_dir: str, provenance: dict[str, Any]) -> dict[str, Any]:
-    return execute_run(config, run_dir, provenance, report=lambda n: _QUEUE.put(n))
+def _run_job(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
+             report: Callable[[int], None]) -> dict[str, Any]:
+    """One run as an executor job (:mod:`scenarios.executors`)."""
+    return execute_run(config, run_dir, provenance, report=report)
 
 
 class _RateColumn(ProgressColumn):
@@ -621,10 +642,62 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise _Interrupted(signal.Signals(signum).name)
 
 
+def progress_bar(console: Console) -> Progress:
+    """The episode progress bar of ``flightbench run`` and ``flightbench sweep``."""
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(),
+        TextColumn("{task.fields[unit]} {task.fields[runs]}"), _RateColumn(),
+        TimeRemainingColumn(), console=console,
+    )
+
+
+def run_jobs(
+    jobs: Sequence[Job], executor: Executor, console: Console, skipped: int, unit: str = "runs",
+) -> tuple[int, list[str]]:
+    """Run jobs on ``executor`` under a progress bar; returns (exit status, failure lines).
+
+    Ctrl-C or SIGTERM stops the executor (status 130): finished jobs are stored, the others
+    resume when the same command runs again, on this executor or another.
+    """
+    failures: list[str] = []
+    total = skipped + len(jobs)
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    status = 0
+    try:
+        with progress_bar(console) as progress:
+            task = progress.add_task("episodes", total=max(sum(j.weight for j in jobs), 1),
+                                     unit=unit, runs=f"{skipped}/{total}")
+            done = [skipped]
+
+            def finished(job: Job, value: Any, error: BaseException | None) -> None:
+                done[0] += 1
+                progress.update(task, runs=f"{done[0]}/{total}")
+                if error is not None:
+                    console.print("".join(traceback.format_exception(error)), markup=False)
+                    failures.append(f"{job.key}: {type(error).__name__}: {error}")
+
+            executor.run(jobs, finished, lambda n: progress.advance(task, n))
+    except (KeyboardInterrupt, _Interrupted):
+        console.print(f"[yellow]interrupted:[/yellow] finished {unit} are stored; run the same "
+                      "command again (with any executor) to resume the others")
+        status = 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+    for line in failures:
+        console.print(f"[red]failed:[/red] {line}", markup=True)
+    if failures and status == 0:
+        status = 1
+    return status, failures
+
+
 def run_scenarios(
-    scenarios: Sequence[Scenario], root: Path, workers: int, console: Console
+    scenarios: Sequence[Scenario], root: Path, workers: int, console: Console,
+    executor: Executor | None = None,
 ) -> tuple[int, list[dict[str, Any]]]:
-    """Run every unfinished run; returns (exit status, summaries of all complete runs)."""
+    """Run every unfinished run; returns (exit status, summaries of all complete runs).
+
+    ``executor`` defaults to the local process pool with ``workers`` processes.
+    """
     from scenarios.provenance import collect
 
     planned = plan_runs(scenarios, root)
@@ -633,89 +706,18 @@ def run_scenarios(
     console.print(f"{len(planned)} runs: {skipped} already complete, {len(todo)} to run "
                   f"(results in {root})")
     provenance = collect()
-    failures: list[str] = []
-    total_eps = sum(_episodes_of(c) for c, _ in todo)
-    progress = Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(),
-        TextColumn("runs {task.fields[runs]}"), _RateColumn(), TimeRemainingColumn(),
-        console=console,
-    )
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-    status = 0
+    jobs = [Job(c["run_id"], _run_job, (c, str(d), provenance), _episodes_of(c))
+            for c, d in todo]
+    own = executor is None
+    executor = executor or LocalExecutor(max(1, workers))
     try:
-        with progress:
-            task = progress.add_task("episodes", total=max(total_eps, 1),
-                                     runs=f"{skipped}/{len(planned)}")
-            done = [skipped]
-
-            def finished(run_id: str, error: BaseException | None) -> None:
-                done[0] += 1
-                progress.update(task, runs=f"{done[0]}/{len(planned)}")
-                if error is not None:
-                    failures.append(f"{run_id}: {type(error).__name__}: {error}")
-
-            if workers <= 1 or len(todo) <= 1:
-                for config, run_dir in todo:
-                    try:
-                        execute_run(config, run_dir, provenance,
-                                    report=lambda n: progress.advance(task, n))
-                        finished(config["run_id"], None)
-                    except Exception as exc:  # reported with the others at the end
-                        console.print(traceback.format_exc(), markup=False)
-                        finished(config["run_id"], exc)
-            else:
-                _pool_run(todo, workers, provenance, progress, task, finished)
-    except (KeyboardInterrupt, _Interrupted):
-        console.print("[yellow]interrupted:[/yellow] finished runs are stored; run the same "
-                      "command again to resume the others from their checkpoints")
-        status = 130
+        status, _ = run_jobs(jobs, executor, console, skipped)
     finally:
-        signal.signal(signal.SIGTERM, old_term)
-    for line in failures:
-        console.print(f"[red]run failed:[/red] {line}", markup=True)
-    if failures and status == 0:
-        status = 1
+        if own:
+            executor.close()
     summaries = [store.read_json(d / store.SUMMARY) for _, d, _ in planned
                  if store.is_complete(d)]
     return status, summaries
-
-
-def _pool_run(
-    todo: Sequence[tuple[dict[str, Any], Path]],
-    workers: int,
-    provenance: dict[str, Any],
-    progress: Progress,
-    task: Any,
-    finished: Callable[[str, BaseException | None], None],
-) -> None:
-    ctx = multiprocessing.get_context("spawn")
-    q = ctx.Queue()
-    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                  initializer=_init_worker, initargs=(q,))
-    try:
-        futures = {pool.submit(_worker, c, str(d), provenance): c["run_id"] for c, d in todo}
-        pending = set(futures)
-        while pending:
-            ready, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-            _drain(q, progress, task)
-            for fut in ready:
-                finished(futures[fut], fut.exception())
-        _drain(q, progress, task)
-    except BaseException:
-        # Stop the workers now: their runs keep only what their atomic files already hold.
-        for child in multiprocessing.active_children():
-            child.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
-def _drain(q: Any, progress: Progress, task: Any) -> None:
-    while True:
-        try:
-            progress.advance(task, q.get_nowait())
-        except queue_mod.Empty:
-            return
 
 
 # --------------------------------------------------------------------------- summary table
@@ -783,11 +785,14 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     began = time.perf_counter()
     files = args.scenarios or [None]
     scenarios = [load_scenario(f, args.set or ()) for f in files]
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers {args.workers}: expected an integer >= 1")
-    workers = args.workers or os.cpu_count() or 1
+    for f, scenario in zip(files, scenarios, strict=True):
+        if scenario.sweep is not None:
+            raise UserError(f"{f}: the scenario has a sweep block: expected flightbench sweep "
+                            f"{f} (sweeps have a results layout of their own)")
     root = Path(args.results)
-    status, summaries = run_scenarios(scenarios, root, workers, console)
+    with executor_from_args(args, scenarios) as executor:
+        status, summaries = run_scenarios(scenarios, root, executor_workers(args), console,
+                                          executor=executor)
     if summaries:
         _print_leaderboard(summaries, root, console)
     console.print(f"wall time {time.perf_counter() - began:.1f} s")
@@ -799,7 +804,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run", help="run scenario files (default: the quick default scenario)",
         description="Expand scenarios into runs (backend x condition x agent x safety x seed),"
-        " run the unfinished ones in a process pool and store them under --results.",
+        " run the unfinished ones on an executor (process pool or Ray) and store them under "
+        "--results.",
     )
     p.add_argument("scenarios", nargs="*", metavar="FILE",
                    help="scenario YAML files (none: scenarios/default.yaml)")
@@ -807,6 +813,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="override a scenario field, e.g. protocol.episodes=20 (repeatable)")
     p.add_argument("--results", default=str(store.DEFAULT_ROOT),
                    help="results store root (default: results/runs)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="parallel runs (default: the number of cores)")
+    add_executor_arguments(p)
     p.set_defaults(handler=cmd_run)
+
+
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--executor`` and ``--address`` (shared by run and sweep)."""
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel jobs: pool processes, or CPUs of a local Ray runtime "
+                   "(default: the number of cores)")
+    p.add_argument("--executor", choices=EXECUTORS, default=None,
+                   help="local process pool or Ray (default: the scenario's executor field, "
+                   "else local)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to connect to (with --executor ray; default: start a "
+                   "local Ray runtime)")
+
+
+def executor_workers(args: argparse.Namespace) -> int:
+    """``--workers`` checked, defaulting to the number of cores."""
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: expected an integer >= 1")
+    return args.workers or os.cpu_count() or 1
+
+
+def executor_from_args(args: argparse.Namespace, scenarios: Sequence[Scenario]) -> Executor:
+    """The executor ``--executor`` names, else the one the scenario files agree on."""
+    kind = args.executor
+    if kind is None:
+        kinds = sorted({s.executor for s in scenarios})
+        if len(kinds) > 1:
+            raise UserError(f"the scenario files ask for executors {kinds}: expected one; "
+                            "choose with --executor")
+        kind = kinds[0] if kinds else "local"
+    if args.address is not None and kind != "ray":
+        raise UserError(f"--address {args.address!r}: expected --executor ray with it")
+    return make_executor(kind, executor_workers(args), args.address)

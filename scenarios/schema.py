@@ -14,6 +14,8 @@ the thesis flight study on one seed grid):
 ``agents``      learners: ``name``, ``kind`` (``tabular`` | ``dqn``), ``params``, ``safety``
 ``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
 ``log``         what to record besides the metrics (telemetry)
+``sweep``       a parameter sweep (:class:`SweepSection`; run by ``flightbench sweep``)
+``executor``    where runs execute: ``local`` (process pool, default) or ``ray``
 ==============  ===========================================================================
 
 It expands (:func:`expand`) into one run per backend × condition × agent × safety
@@ -38,6 +40,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import itertools
 import math
 import re
 import textwrap
@@ -71,12 +74,20 @@ __all__ = [
     "DEFAULT_SCENARIO",
     "DQN_SAFETY",
     "TABULAR_SAFETY",
+    "EXECUTORS",
+    "SWEEP_CONDITION_PARAMETERS",
+    "SWEEP_PARAMETERS",
     "RunSpec",
     "Scenario",
     "ScenarioError",
+    "SweepParameter",
+    "SweepRange",
+    "SweepSection",
     "apply_overrides",
     "expand",
     "load_scenario",
+    "sweep_conditions",
+    "sweep_points",
     "validate",
 ]
 
@@ -88,6 +99,13 @@ DEFAULT_SCENARIO = Path(__file__).with_name("default.yaml")
 TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 #: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield.
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield")
+
+#: Executors of :mod:`scenarios.executors`.
+EXECUTORS = ("local", "ray")
+#: Tabular hyperparameters a sweep may vary (the numeric fields of TabularConfig).
+SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
+#: Trim-condition fields a sweep may vary.
+SWEEP_CONDITION_PARAMETERS = ("vt_fps", "h_ft")
 
 _SLUG = r"^[a-z0-9][a-z0-9._-]*$"
 _STRICT = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
@@ -311,6 +329,95 @@ class LogSection(BaseModel):
     )
 
 
+class SweepRange(BaseModel):
+    """Evenly spaced values from ``start`` to ``stop`` inclusive, ``step`` apart."""
+
+    model_config = _STRICT
+    start: float = Field(description="First value.")
+    stop: float = Field(description="Last value (included when a whole number of steps away).")
+    step: float = Field(gt=0, description="Spacing of the values, > 0.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SweepRange:
+        if self.stop < self.start:
+            raise ValueError(f"stop={self.stop!r} < start={self.start!r}: expected stop >= start")
+        if len(self.values()) > 10_000:
+            raise ValueError(f"step={self.step!r}: expected at most 10000 values in the range")
+        return self
+
+    def values(self) -> list[float]:
+        """The values, rounded to 10 decimals: 0.05 steps give 0.15, not 0.15000000000000002."""
+        n = math.floor((self.stop - self.start) / self.step + 1e-9)
+        return [round(self.start + i * self.step, 10) for i in range(n + 1)]
+
+
+class SweepParameter(BaseModel):
+    """One swept parameter: a tabular hyperparameter or a trim-condition field."""
+
+    model_config = _STRICT
+    name: Literal[SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS] = Field(  # type: ignore[valid-type]
+        description=f"What varies: one of {SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS}."
+    )
+    values: list[float] | None = Field(None, min_length=1, description="The values, listed.")
+    range: SweepRange | None = Field(None, description="The values as start, stop, step.")
+
+    @model_validator(mode="after")
+    def _checked(self) -> SweepParameter:
+        if (self.values is None) == (self.range is None):
+            raise ValueError(f"sweep parameter {self.name}: expected exactly one of values and "
+                             "range")
+        points = self.points()
+        if len(set(points)) != len(points):
+            raise ValueError(f"values={points!r}: expected distinct values")
+        for value in points:
+            if self.name in SWEEP_CONDITION_PARAMETERS:
+                Condition.model_validate({self.name: value})
+            else:
+                TabularConfig(**{self.name: value})  # ValueError names the field and value
+        return self
+
+    @property
+    def is_condition(self) -> bool:
+        """Whether the parameter is a trim-condition field (it changes the physics)."""
+        return self.name in SWEEP_CONDITION_PARAMETERS
+
+    def points(self) -> list[float]:
+        """The swept values."""
+        return list(self.values) if self.values is not None else self.range.values()
+
+
+class SweepSection(BaseModel):
+    """A parameter sweep over the scenario (see :mod:`scenarios.sweeps`)."""
+
+    model_config = _STRICT
+    mode: Literal["one-at-a-time", "grid"] = Field(
+        "one-at-a-time",
+        description="one-at-a-time: each parameter varies alone, the others at the scenario's "
+        "values (a sensitivity analysis); grid: every combination of the parameters' values.",
+    )
+    parameters: list[SweepParameter] = Field(min_length=1, description="The swept parameters.")
+    integrations: list[str] | None = Field(
+        None, min_length=1,
+        description="Safety integrations swept (default: each agent's safety list); each must "
+        "suit every agent's kind.",
+    )
+    seeds: _Seeds | None = Field(
+        None, description="Training seeds of every sweep point (default: protocol.train_seeds)."
+    )
+
+    @model_validator(mode="after")
+    def _distinct(self) -> SweepSection:
+        names = [p.name for p in self.parameters]
+        if len(set(names)) != len(names):
+            raise ValueError(f"parameters {names!r}: expected distinct parameter names")
+        if self.seeds is not None and len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds={self.seeds!r}: expected distinct seeds")
+        if self.integrations is not None and len(set(self.integrations)) != len(
+                self.integrations):
+            raise ValueError(f"integrations={self.integrations!r}: expected distinct names")
+        return self
+
+
 class _AgentBase(BaseModel):
     model_config = _STRICT
     name: str = Field(
@@ -375,6 +482,12 @@ class Scenario(BaseModel):
     )
     protocol: Protocol = Field(default_factory=Protocol, description="Training and evaluation.")
     log: LogSection = Field(default_factory=LogSection, description="What to record.")
+    sweep: SweepSection | None = Field(
+        None, description="A parameter sweep; such a file runs with flightbench sweep."
+    )
+    executor: Literal[EXECUTORS] = Field(  # type: ignore[valid-type]
+        "local", description=f"Where runs execute, one of {EXECUTORS} (--executor overrides)."
+    )
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Scenario:
@@ -391,7 +504,31 @@ class Scenario(BaseModel):
                         "or 500 ft/s @ 10000 ft (use lti-jsbsim or jsbsim elsewhere)"
                     )
         Schedule(**self.schedule_kwargs())  # ValueError names the protocol field
+        if self.sweep is not None:
+            self._check_sweep(self.sweep)
         return self
+
+    def _check_sweep(self, sweep: SweepSection) -> None:
+        hyper = [p.name for p in sweep.parameters if not p.is_condition]
+        for agent in self.agents:
+            if hyper and agent.kind != "tabular":
+                raise ValueError(
+                    f"sweep parameters {hyper!r} with agent {agent.name!r} of kind "
+                    f"{agent.kind!r}: expected tabular agents (hyperparameter sweeps are tabular)"
+                )
+            allowed = TABULAR_SAFETY if agent.kind == "tabular" else DQN_SAFETY
+            for name in sweep.integrations or ():
+                if name not in allowed:
+                    raise ValueError(f"sweep integrations entry {name!r} for agent "
+                                     f"{agent.name!r}: expected one of {allowed}")
+        if "lti-thesis" in self.backends:
+            thesis = {(900.0, 20000.0), (500.0, 10000.0)}
+            for vt, h in sweep_conditions(self.conditions, sweep):
+                if (vt, h) not in thesis:
+                    raise ValueError(
+                        f"sweep parameters reach the condition {vt:g} ft/s @ {h:g} ft with "
+                        "backend lti-thesis: "
+                        "expected only the thesis conditions (use lti-jsbsim or jsbsim)")
 
     def task_config(self) -> TaskConfig:
         """The task of every run."""
@@ -413,6 +550,29 @@ class Scenario(BaseModel):
 
 
 # --------------------------------------------------------------------------- grid
+
+
+def sweep_points(sweep: SweepSection) -> list[dict[str, float]]:
+    """The sweep's points as ``{parameter: value}`` (one-at-a-time: one key each; grid: all)."""
+    if sweep.mode == "grid":
+        names = [p.name for p in sweep.parameters]
+        return [dict(zip(names, combo, strict=True))
+                for combo in itertools.product(*(p.points() for p in sweep.parameters))]
+    return [{p.name: v} for p in sweep.parameters for v in p.points()]
+
+
+def sweep_conditions(
+    conditions: Sequence[Condition], sweep: SweepSection
+) -> list[tuple[float, float]]:
+    """Every trim condition ``(vt_fps, h_ft)`` the sweep's points fly, in order, once each."""
+    out: list[tuple[float, float]] = []
+    for c in conditions:
+        for point in sweep_points(sweep):
+            pair = (point.get("vt_fps", c.vt_fps), point.get("h_ft", c.h_ft))
+            if pair not in out:
+                out.append(pair)
+    return out
+
 
 
 @dataclass(frozen=True)
@@ -543,11 +703,19 @@ def _model_at(loc: Sequence[str | int], raw: Any) -> type[BaseModel] | None:
         if isinstance(part, int):
             continue
         if typing.get_origin(model) in (typing.Union, types.UnionType):
-            # The agents union: pick the member whose kind the file names.
-            _, kind = _value_at(raw, (*loc[:depth], "kind"))
-            members = [m for m in typing.get_args(model)
-                       if m.model_fields["kind"].annotation == Literal[kind]]
-            model = members[0] if members else None
+            options = [m for m in typing.get_args(model) if m is not type(None)]
+            if all(isinstance(m, type) and issubclass(m, BaseModel) and "kind" in m.model_fields
+                   for m in options):
+                # The agents union: pick the member whose kind the file names.
+                _, kind = _value_at(raw, (*loc[:depth], "kind"))
+                members = [m for m in options
+                           if m.model_fields["kind"].annotation == Literal[kind]]
+                model = members[0] if members else None
+            else:
+                # An optional section (``X | None``): the non-None member.
+                model = options[0] if len(options) == 1 else None
+            while typing.get_origin(model) in (list, typing.Annotated):
+                model = typing.get_args(model)[0]
         if part is None:
             break
         if not (isinstance(model, type) and issubclass(model, BaseModel)):

@@ -58,6 +58,19 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.jsonl"]  # no temp files
 
 
+def test_each_integration_sets_where_the_field_enters():
+    """Regression: a scenario-wide qpf=current leaked into the pure and RPF runs."""
+    scenario = validate({**TINY, "agents": [{
+        "name": "q", "kind": "tabular", "params": {"qpf": "current", "policy": "softmax2"},
+        "safety": ["pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax"]}]})
+    params = {spec.safety: resolve(scenario, spec)["agent"]["params"]
+              for spec in expand(scenario) if spec.seed == 0}
+    assert {k: (p["qpf"], p["policy"]) for k, p in params.items()} == {
+        "pure": ("off", "epsilon-greedy"), "rpf": ("off", "epsilon-greedy"),
+        "qpf": ("current", "epsilon-greedy"), "qpf-backtracking": ("current", "backtracking"),
+        "qpf-softmax": ("current", "softmax2")}
+
+
 def test_lockstep_trainer_gives_the_gymnasium_trainer_s_results(tmp_path):
     """The fast path for tabular LTI runs is an optimisation, not another result."""
     outcomes = {}
