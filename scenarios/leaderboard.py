@@ -9,8 +9,10 @@ the shield off, lower is better).
 Only complete runs (``summary.json`` with ``"status": "complete"``) are averaged. Runs that
 started but did not finish are listed under their table as incomplete, never averaged in.
 
-The fidelity-gap column compares the same agent x safety at the same condition across a
-linear and the nonlinear backend: ``jsbsim`` minus the LTI backend, in greedy pitch-rate RMSE
+A row is an agent x safety integration trained for one number of episodes: runs of the same
+agent under different protocols are never averaged together. The fidelity-gap column compares
+the same agent x safety x protocol at the same condition across a linear and the nonlinear
+backend: ``jsbsim`` minus the LTI backend, in greedy pitch-rate RMSE
 (deg/s). It is what a policy's tracking loses, or gains, when the linear model is replaced by
 JSBSim.
 """
@@ -127,6 +129,7 @@ class _Group:
     h_ft: float
     agent: str
     safety: str
+    episodes: int
     summaries: list[Mapping[str, Any]]
 
     @property
@@ -134,8 +137,8 @@ class _Group:
         return (self.backend, self.vt_fps, self.h_ft)
 
     @property
-    def row_key(self) -> tuple[str, str]:
-        return (self.agent, self.safety)
+    def row_key(self) -> tuple[str, str, int]:
+        return (self.agent, self.safety, self.episodes)
 
 
 def load_runs(root: str | Path) -> tuple[list[Mapping[str, Any]], list[Mapping[str, Any]]]:
@@ -162,10 +165,16 @@ def _read(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str]:
+def _episodes(record: Mapping[str, Any]) -> int:
+    """Training episodes of a summary or a config (0 for a non-learning row)."""
+    config = record.get("config", record)
+    return int((config.get("schedule") or {}).get("n_episodes", 0))
+
+
+def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int]:
     grid = record["grid"]
     return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
-            grid["safety"])
+            grid["safety"], _episodes(record))
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
@@ -224,7 +233,7 @@ def build_leaderboard(
         tables[group.table_key].append(group)
     pending: dict[tuple, list[str]] = defaultdict(list)
     for config in incomplete:
-        backend, vt, h, agent, safety = _grid(config)
+        backend, vt, h, agent, safety, _ = _grid(config)
         tables.setdefault((backend, vt, h), [])
         pending[(backend, vt, h)].append(config.get("run_id", f"{agent}/{safety}"))
 
@@ -232,7 +241,7 @@ def build_leaderboard(
              f"Aggregated from `{root}` by `flightbench leaderboard --results {root}`: "
              f"{len(complete)} complete runs, {len(incomplete)} incomplete.", ""]
     csv_rows: list[dict[str, Any]] = []
-    headers = ["rank", "agent", "safety", "seeds", *COLUMNS, GAP_COLUMN]
+    headers = ["rank", "agent", "safety", "episodes", "seeds", *COLUMNS, GAP_COLUMN]
     for (backend, vt, h) in sorted(tables):
         rows = sorted(tables[(backend, vt, h)], key=lambda g: _rank_value(cells_by_group[_key(g)]))
         lines += [f"## {backend} — {vt:g} ft/s @ {h:g} ft", "", RANKING_RULE, "",
@@ -240,13 +249,15 @@ def build_leaderboard(
         for rank, group in enumerate(rows, start=1):
             cells = cells_by_group[_key(group)]
             lines.append("| " + " | ".join([
-                str(rank), group.agent, group.safety, str(len(group.summaries)),
+                str(rank), group.agent, group.safety, str(group.episodes or "—"),
+                str(len(group.summaries)),
                 *(cells[name].format() for name in COLUMNS), _gap(group, cells_by_group),
             ]) + " |")
             for name, cell in cells.items():
                 csv_rows.append({
                     "backend": backend, "vt_fps": vt, "h_ft": h, "agent": group.agent,
-                    "safety": group.safety, "rank": rank, "metric": name, "mean": cell.mean,
+                    "safety": group.safety, "episodes": group.episodes, "rank": rank,
+                    "metric": name, "mean": cell.mean,
                     "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
                 })
         if pending[(backend, vt, h)]:
@@ -264,8 +275,8 @@ def build_leaderboard(
 
 def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
     buffer = io.StringIO()
-    fields = ["backend", "vt_fps", "h_ft", "agent", "safety", "rank", "metric", "mean",
-              "ci_low", "ci_high", "seeds"]
+    fields = ["backend", "vt_fps", "h_ft", "agent", "safety", "episodes", "rank", "metric",
+              "mean", "ci_low", "ci_high", "seeds"]
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)

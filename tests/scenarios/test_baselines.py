@@ -23,7 +23,7 @@ def test_classical_row_enters_the_leaderboard(tmp_path):
     write_baseline_run(tmp_path / "runs", "lti-thesis", NOMINAL, seeds=[1])
     markdown = build_leaderboard(tmp_path / "runs", None)
     row = next(line for line in markdown.splitlines() if "| lqr | classical |" in line)
-    assert "| 1 | lqr | classical | 1 | — |" in row  # no training columns
+    assert "| 1 | lqr | classical | — | 1 | — |" in row  # no training columns
 
 
 @pytest.fixture(scope="module")

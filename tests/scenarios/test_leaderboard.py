@@ -8,18 +8,20 @@ from scenarios.cli import main
 from scenarios.leaderboard import bootstrap_ci, build_leaderboard
 
 
-def write_run(root, backend, safety, seed, cost, q_rmse, complete=True):
+def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100):
     grid = {"backend": backend, "vt_fps": 900.0, "h_ft": 20000.0, "agent": "q-learning",
             "kind": "tabular", "safety": safety, "seed": seed}
-    run = root / f"t__{backend}__{safety}__seed{seed}"
+    run = root / f"t{episodes}__{backend}__{safety}__seed{seed}"
     run.mkdir(parents=True)
-    (run / "config.json").write_text(json.dumps({"run_id": run.name, "grid": grid}))
+    config = {"run_id": run.name, "grid": grid, "schedule": {"n_episodes": episodes}}
+    (run / "config.json").write_text(json.dumps(config))
     if not complete:
         return
     evaluation = {"none": {"mean_q_rmse_deg_s": q_rmse, "mean_h_rmse_ft": 40.0,
                            "mean_return_raw": -100.0}}
     summary = {
         "status": "complete", "run_id": run.name, "grid": grid, "eval": evaluation,
+        "config": config,
         "train": {"mean_cost": cost, "failure_rate": 0.5, "max_abs_h_err_ft": 600.0,
                   "interventions_per_episode": 0.0, "steps": 1000},
         "wall_time_s": 2.0, "train_wall_time_s": 1.0,
@@ -49,11 +51,18 @@ def test_rows_are_ranked_safety_first_with_means_and_intervals(store, tmp_path):
     rows = table_rows(markdown, "lti-thesis")
     assert [r[2] for r in rows] == ["qpf", "pure"]  # lower training cost ranks first
     pure = rows[1]
-    assert pure[3] == "3"  # the incomplete seed-9 run is not averaged in
+    assert pure[3] == "100" and pure[4] == "3"  # the incomplete seed-9 run is not averaged in
     expected = bootstrap_ci([30.0, 34.0, 32.0])
     assert expected.mean == 32.0 and expected.low < 32.0 < expected.high
-    assert pure[4] == expected.format()
-    assert "t__lti-thesis__pure__seed9" in markdown.split("## lti-thesis")[1]
+    assert pure[5] == expected.format()
+    assert "t100__lti-thesis__pure__seed9" in markdown.split("## lti-thesis")[1]
+
+
+def test_runs_under_another_protocol_are_another_row(store, tmp_path):
+    write_run(store, "lti-thesis", "pure", 0, 400.0, 2.0, episodes=3000)
+    rows = table_rows(build_leaderboard(store, None), "lti-thesis")
+    pure = sorted((r[3], r[4]) for r in rows if r[2] == "pure")
+    assert pure == [("100", "3"), ("3000", "1")]
 
 
 def test_fidelity_gap_is_jsbsim_minus_lti(store, tmp_path):
