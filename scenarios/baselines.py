@@ -155,11 +155,12 @@ def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
             for seed in seeds]
 
 
-def _score(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
-    return {"q_rmse_deg_s": float(np.mean([r["q_rmse_deg_s"] for r in rows])),
-            "cost_per_episode": float(np.mean([r["cost"] for r in rows])),
-            "failure_rate": float(np.mean([r["cost"] > 0 for r in rows])),
-            "h_rmse_ft": float(np.mean([r["h_rmse_ft"] for r in rows]))}
+def _score(rows: Sequence[Mapping[str, Any]], where: str) -> dict[str, float]:
+    """Means over episodes, as flat columns suffixed ``home`` or ``away``."""
+    return {f"q_rmse_{where}_deg_s": float(np.mean([r["q_rmse_deg_s"] for r in rows])),
+            f"h_rmse_{where}_ft": float(np.mean([r["h_rmse_ft"] for r in rows])),
+            f"cost_{where}_per_episode": float(np.mean([r["cost"] for r in rows])),
+            f"failure_rate_{where}": float(np.mean([r["cost"] > 0 for r in rows]))}
 
 
 def transfer_study(root: Path, lti: str = "lti-thesis",
@@ -189,7 +190,7 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
             rows.append({"vt_fps": vt, "h_ft": h, "agent": agent, "safety": safety,
                          "trained_on": trained, "scored_on": scored,
                          "seeds": len(by_backend[trained]),
-                         "home": _score(home), "away": _score(away)})
+                         **_score(home, "home"), **_score(away, "away")})
     return rows
 
 
@@ -199,13 +200,12 @@ def transfer_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
              "q RMSE home → away (deg/s) | cost/episode home → away | "
              "failure rate home → away |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        home, away = r["home"], r["away"]
         lines.append(
             f"| {r['vt_fps']:g} ft/s @ {r['h_ft']:g} ft | {r['agent']} | {r['safety']} | "
             f"{r['trained_on']} → {r['scored_on']} | {r['seeds']} | "
-            f"{home['q_rmse_deg_s']:.3f} → {away['q_rmse_deg_s']:.3f} | "
-            f"{home['cost_per_episode']:.1f} → {away['cost_per_episode']:.1f} | "
-            f"{home['failure_rate']:.2f} → {away['failure_rate']:.2f} |")
+            f"{r['q_rmse_home_deg_s']:.3f} → {r['q_rmse_away_deg_s']:.3f} | "
+            f"{r['cost_home_per_episode']:.1f} → {r['cost_away_per_episode']:.1f} | "
+            f"{r['failure_rate_home']:.2f} → {r['failure_rate_away']:.2f} |")
     return "\n".join(lines)
 
 

@@ -756,7 +756,11 @@ def render_markdown(study: Study, command: str, provenance: dict[str, Any],
                 "lti-thesis, lti-jsbsim and jsbsim; pass its results file with "
                 "`flightbench fidelity --transfer-results FILE` to include it here.", ""]
     else:
-        out += [f"From `{transfer['path']}`.", "", _transfer_table(transfer["rows"]), ""]
+        here = study.condition
+        rows = [r for r in transfer["rows"]
+                if (r.get("vt_fps"), r.get("h_ft")) in ((None, None), (here.vt_fps, here.h_ft))]
+        out += [f"From `{transfer['path']}` (this condition's rows).", "",
+                _transfer_table(rows) if rows else "No transfer rows at this condition.", ""]
     return "\n".join(out)
 
 

@@ -48,5 +48,5 @@ def test_transfer_scores_each_agent_at_home_as_its_own_evaluation(two_model_stor
     for r in rows:
         run = next(p for p in two_model_store.iterdir() if f"__{r['trained_on']}__" in p.name)
         own = store.read_json(run / "summary.json")["eval"]["none"]
-        assert r["home"]["q_rmse_deg_s"] == pytest.approx(own["mean_q_rmse_deg_s"])
-        assert r["away"]["q_rmse_deg_s"] != pytest.approx(r["home"]["q_rmse_deg_s"])
+        assert r["q_rmse_home_deg_s"] == pytest.approx(own["mean_q_rmse_deg_s"])
+        assert r["q_rmse_away_deg_s"] != pytest.approx(r["q_rmse_home_deg_s"])
