@@ -9,8 +9,9 @@
 
 ``flightbench transfer``
     Takes every agent x safety that was trained on a linear backend *and* on ``jsbsim`` at
-    the same condition, evaluates each stored agent greedily on the other model with its own
-    wrapper stack and evaluation seeds, and writes ``results/fidelity/transfer.json`` and
+    the same condition under the same protocol (number of episodes), evaluates each stored
+    agent greedily on the other model with its own wrapper stack and evaluation seeds, and
+    writes ``results/fidelity/transfer.json`` and
     ``transfer.md``: pitch-rate RMSE, cost per episode and failure rate in each direction,
     next to the same agent scored on the model it was trained on. This is the gap a user
     needs before trusting a policy learned on the linear model.
@@ -175,10 +176,11 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
         grid = config["grid"]
         if grid.get("kind") == "classical" or grid["backend"] not in (lti, "jsbsim"):
             continue
-        key = (grid["vt_fps"], grid["h_ft"], grid["agent"], grid["safety"])
+        episodes = int(config["schedule"]["n_episodes"])  # only like protocols compare
+        key = (grid["vt_fps"], grid["h_ft"], grid["agent"], grid["safety"], episodes)
         runs[key][grid["backend"]].append((run_dir, config))
     rows = []
-    for (vt, h, agent, safety), by_backend in sorted(runs.items()):
+    for (vt, h, agent, safety, episodes), by_backend in sorted(runs.items()):
         if lti not in by_backend or "jsbsim" not in by_backend:
             continue
         for trained, scored in ((lti, "jsbsim"), ("jsbsim", lti)):
@@ -188,7 +190,7 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
                 home += _evaluate_stored(run_dir, config, trained, eval_seeds)
                 away += _evaluate_stored(run_dir, config, scored, eval_seeds)
             rows.append({"vt_fps": vt, "h_ft": h, "agent": agent, "safety": safety,
-                         "trained_on": trained, "scored_on": scored,
+                         "episodes": episodes, "trained_on": trained, "scored_on": scored,
                          "seeds": len(by_backend[trained]),
                          **_score(home, "home"), **_score(away, "away")})
     return rows
@@ -196,13 +198,13 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
 
 def transfer_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The transfer table: each agent on its training model and on the other one."""
-    lines = ["| condition | agent | safety | trained on → scored on | seeds | "
+    lines = ["| condition | agent | safety | episodes | trained on → scored on | seeds | "
              "q RMSE home → away (deg/s) | cost/episode home → away | "
-             "failure rate home → away |", "|---|---|---|---|---|---|---|---|"]
+             "failure rate home → away |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['vt_fps']:g} ft/s @ {r['h_ft']:g} ft | {r['agent']} | {r['safety']} | "
-            f"{r['trained_on']} → {r['scored_on']} | {r['seeds']} | "
+            f"{r['episodes']} | {r['trained_on']} → {r['scored_on']} | {r['seeds']} | "
             f"{r['q_rmse_home_deg_s']:.3f} → {r['q_rmse_away_deg_s']:.3f} | "
             f"{r['cost_home_per_episode']:.1f} → {r['cost_away_per_episode']:.1f} | "
             f"{r['failure_rate_home']:.2f} → {r['failure_rate_away']:.2f} |")
