@@ -39,6 +39,7 @@ Reset
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import sys
@@ -115,6 +116,11 @@ class _TrimControls:
     pitch_trim_norm: float
     throttle_cmd: float
 
+    @functools.cached_property
+    def trim_state(self) -> np.ndarray:
+        """``point.state``, built once: it is subtracted every agent step."""
+        return self.point.state
+
 
 class JSBSimF16:
     """One JSBSim F-16 behind the :class:`~aircraft.base.Aircraft` interface.
@@ -181,8 +187,8 @@ class JSBSimF16:
         # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
         fdm["propulsion/fuel_freeze"] = 1
         node = fdm.get_property_manager().get_node
-        self._state_nodes = tuple(
-            node(name) for name in (
+        self._state_readers = tuple(
+            node(name).get_double_value for name in (
                 "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
                 "velocities/q-rad_sec", "position/h-sl-ft",
             )
@@ -342,19 +348,21 @@ class JSBSimF16:
         hold = self.lateral_hold
         if hold.enabled:
             k_phi, k_p = hold.k_phi, hold.k_p
-            phi, p, aileron = self._phi, self._p, self._aileron_cmd
+            # Bound methods, looked up once: this loop runs 24 times per agent step.
+            bank = self._phi.get_double_value
+            roll_rate = self._p.get_double_value
+            set_aileron = self._aileron_cmd.set_double_value
             for _ in range(self.substeps):
-                bank, roll_rate = phi.get_double_value(), p.get_double_value()
-                aileron.set_double_value(-k_phi * bank - k_p * roll_rate)
+                set_aileron(-k_phi * bank() - k_p * roll_rate())
                 run()
         else:
             for _ in range(self.substeps):
                 run()
         self._t += self.dt
-        state = self._read_state()
-        self._divergence = self._check(state)
+        absolute = [read() for read in self._state_readers]
+        self._divergence = self._check(absolute)
         if self._divergence is None:
-            self._x = state
+            self._x = self._deviation(absolute)
         return StepResult(self._x.copy(), self._divergence)
 
     @property
@@ -363,14 +371,16 @@ class JSBSimF16:
         return math.degrees(self._phi.get_double_value())
 
     def _read_state(self) -> np.ndarray:
-        assert self._controls is not None
-        absolute = np.array([n.get_double_value() for n in self._state_nodes])
-        return (absolute - self._controls.point.state)[None, :]
+        return self._deviation([read() for read in self._state_readers])
 
-    def _check(self, state: np.ndarray) -> Divergence | None:
-        absolute = state[0] + self.trim.state
-        if not np.all(np.isfinite(absolute)):
-            return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute.tolist()}")
+    def _deviation(self, absolute: list[float]) -> np.ndarray:
+        assert self._controls is not None
+        return (np.array(absolute) - self._controls.trim_state)[None, :]
+
+    def _check(self, absolute: list[float]) -> Divergence | None:
+        """Plain-float checks: this runs every agent step."""
+        if not all(map(math.isfinite, absolute)):
+            return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute}")
         agl, gear_force = self._agl.get_double_value(), self._gear_force.get_double_value()
         if not agl > 0.0 or gear_force != 0.0:
             return Divergence(
