@@ -334,10 +334,24 @@ def _select(
     for j in range(5):
         h_free += x[j] * a_row[j]
     h_free -= h_off
+    for i in range(n):
+        scratch[i] = _field(h_free + b_h * levels[i], ff) if k_soft > 0.0 else 0.0
+    return sample_softmax(q, s, scratch, policy == POLICY_SOFTMAX1, tau, k_soft, rng, scratch)
+
+
+@numba.njit(cache=True, inline="always")
+def sample_softmax(q: np.ndarray, s: int, u_after: np.ndarray, softmax1: bool, tau: float,
+                   k_soft: float, rng: np.random.Generator, scratch: np.ndarray) -> int:
+    """policies.softmax_probabilities + Generator.choice on row ``s``.
+
+    ``u_after`` is the field after each action; it may be ``scratch`` itself, since entry
+    ``i`` is read before it is overwritten.
+    """
+    n = q.shape[1]
     top = -np.inf
     for i in range(n):
-        u_a = _field(h_free + b_h * levels[i], ff) if k_soft > 0.0 else 0.0
-        if policy == POLICY_SOFTMAX1:
+        u_a = u_after[i] if k_soft > 0.0 else 0.0
+        if softmax1:
             scratch[i] = (q[s, i] - k_soft * u_a) / tau
         else:
             scratch[i] = q[s, i] / tau - k_soft * u_a

@@ -178,29 +178,7 @@ def _select(q: np.ndarray, s: int, greedy: bool, eps: float, policy: int, u_here
         if rng.random() < eps:
             return batched._bounded(rng, q.shape[1])
         return batched._greedy_rng(q, s, rng)
-    n = q.shape[1]
-    top = -np.inf
-    for i in range(n):
-        u_a = u_after[i] if k_soft > 0.0 else 0.0
-        if policy == _SOFTMAX1:
-            scratch[i] = (q[s, i] - k_soft * u_a) / tau
-        else:
-            scratch[i] = q[s, i] / tau - k_soft * u_a
-        top = max(top, scratch[i])
-    total = 0.0
-    for i in range(n):
-        scratch[i] = np.exp(scratch[i] - top)
-        total += scratch[i]
-    # Generator.choice(n, p=p): normalised cumulative sum, one uniform, side="right".
-    acc = 0.0
-    for i in range(n):
-        acc += scratch[i] / total
-        scratch[i] = acc
-    u = rng.random()
-    for i in range(n):
-        if u < scratch[i] / scratch[n - 1]:
-            return i
-    return n - 1
+    return batched.sample_softmax(q, s, u_after, policy == _SOFTMAX1, tau, k_soft, rng, scratch)
 
 
 @numba.njit(cache=True)
