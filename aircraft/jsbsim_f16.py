@@ -340,7 +340,9 @@ class JSBSimF16:
             return StepResult(self._x.copy(), self._divergence)
         assert self._controls is not None
         trim_stick = self._controls.pitch_trim_norm
-        stick = trim_stick + float(np.reshape(elevator_deg, -1)[0]) / ELEVATOR_FULL_SCALE_DEG
+        if not isinstance(elevator_deg, float):  # plain floats skip the array round trip
+            elevator_deg = float(np.reshape(elevator_deg, -1)[0])
+        stick = trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
         stick = min(max(stick, STICK_LIMITS[0]), STICK_LIMITS[1])
         self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
         self._elevator_cmd.set_double_value(stick - trim_stick)
