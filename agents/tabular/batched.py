@@ -294,23 +294,25 @@ def _td_step(q: np.ndarray, s: int, a: int, r: float, s_next: int, a_next: int,
 def _greedy_rng(q: np.ndarray, s: int, rng: np.random.Generator) -> int:
     # policies.greedy_action on row s: first maximum if unique, else rng.choice of the maxima,
     # which is one rng.integers(0, n_ties) draw (the same stream under numba as under numpy).
+    # Both scans are written without data-dependent branches: ties are common (unvisited
+    # actions share q_init), so a branch on "is this entry a maximum" mispredicts.
     best = _row_max(q, s)
     n_ties = 0
     first = 0
-    for i in range(q.shape[1]):
-        if q[s, i] == best:
-            if n_ties == 0:
-                first = i
-            n_ties += 1
+    for i in range(q.shape[1] - 1, -1, -1):
+        is_max = q[s, i] == best
+        n_ties += is_max
+        first = i if is_max else first
     if n_ties == 1:
         return first
     pick = _bounded(rng, n_ties)
+    seen = 0
+    chosen = first
     for i in range(q.shape[1]):
-        if q[s, i] == best:
-            if pick == 0:
-                return i
-            pick -= 1
-    return first
+        is_max = q[s, i] == best
+        chosen = i if (is_max and seen == pick) else chosen
+        seen += is_max
+    return chosen
 
 
 @numba.njit(cache=True, inline="always")
@@ -374,21 +376,23 @@ def sample_softmax(q: np.ndarray, s: int, u_after: np.ndarray, softmax1: bool, t
 
 
 @numba.njit(cache=True, inline="always")
-def _encode(obs: np.ndarray, inner: np.ndarray, lows: np.ndarray, widths: np.ndarray,
-            counts: np.ndarray) -> int:
-    """BinSpec.encode of one observation: searchsorted(inner edges, side="right"), row-major."""
+def _encode(obs: np.ndarray, inner: np.ndarray, lows: np.ndarray, inv_widths: np.ndarray,
+            counts: np.ndarray, strides: np.ndarray) -> int:
+    """BinSpec.encode of one observation: searchsorted(inner edges, side="right"), row-major.
+
+    A division costs several multiplications here, so the bin is first estimated with the
+    inverse width; the estimate can be one off near an edge, and the edges themselves decide.
+    """
     index = 0
     for j in range(counts.shape[0]):
         n = counts[j]
         v = obs[j]
-        f = (v - lows[j]) / widths[j]
-        k = 0 if f < 0.0 else (n - 1 if f >= n else int(f))
-        # the float estimate can be one off near an edge; the edges themselves decide
+        k = int(min(max((v - lows[j]) * inv_widths[j], 0.0), n - 0.5))
         while k > 0 and v < inner[j, k - 1]:
             k -= 1
         while k < n - 1 and v >= inner[j, k]:
             k += 1
-        index = index * n + k
+        index += k * strides[j]
     return index
 
 
@@ -428,8 +432,9 @@ def run_learner_episodes(
     obs_high: np.ndarray,
     inner: np.ndarray,
     lows: np.ndarray,
-    widths: np.ndarray,
+    inv_widths: np.ndarray,
     counts: np.ndarray,
+    strides: np.ndarray,
     tf: np.ndarray,
     ff: np.ndarray,
     sf: np.ndarray,
@@ -459,8 +464,9 @@ def run_learner_episodes(
         obs_high: observation bounds ``(6,)``.
         inner: interior bin edges, one row per component, padded with ``inf``.
         lows: lower edge per component.
-        widths: bin width per component.
+        inv_widths: inverse bin width per component.
         counts: bins per component.
+        strides: row-major stride of each component in the state index.
         tf: task ``[w_q, w_h, bonus, q_band, h_band, safe_band, fatal_band (inf: none),
             h_ref_offset, max_steps]``.
         ff: field ``[form, k, rho0, h_safe, d0]``.
@@ -499,7 +505,7 @@ def run_learner_episodes(
         _bounded(env_rng, 2**31)
         step = 0
         q_err, h_err = _observe(x, 0, qref, sinp, cosp, h_off, obs_high, obs)
-        s = _encode(obs, inner, lows, widths, counts)
+        s = _encode(obs, inner, lows, inv_widths, counts, strides)
         u_cur = _field(h_err, ff)
         u_prev = 0.0
         has_prev_u = False
@@ -571,7 +577,7 @@ def run_learner_episodes(
                 phi_next = 0.0 if terminated else -k_shape * u_next
                 r = r + (gamma_shape * phi_next + k_shape * u_shape_prev)
             u_shape_prev = u_next
-            s_next = _encode(obs, inner, lows, widths, counts)
+            s_next = _encode(obs, inner, lows, inv_widths, counts, strides)
             ret += r
             cost_sum += c
             n_int += 1 if intervened else 0

@@ -256,15 +256,17 @@ class LockstepTabular:
         for j in range(d):
             inner[j, : bins.counts[j] - 1] = bins.edges(j)[1:-1]
         lows = np.array(bins.lows)
-        widths = (np.array(bins.highs) - lows) / np.array(bins.counts)
+        counts = np.array(bins.counts, dtype=np.int64)
+        inv_widths = counts / (np.array(bins.highs) - lows)
+        strides = np.cumprod(np.r_[counts[1:], 1][::-1])[::-1].copy()
         fatal = math.inf if task.fatal_band_ft is None else task.fatal_band_ft
         tf = np.array([task.w_q, task.w_h, task.bonus, task.q_band_deg_s, task.h_band_ft,
                        task.safe_band_ft, fatal, task.h_ref_offset_ft, task.max_steps], float)
         a_row, b_h = AltitudePredictor(env.aircraft.model).rows(self.stack.lookahead_s)
         return (np.ascontiguousarray(env.aircraft.Ad), np.ascontiguousarray(env.aircraft.Bd),
                 np.array(task.init_half_widths), np.array(env.action_levels_deg), qref, sinp,
-                np.cos(phase), OBS_HIGH.astype(float), inner, lows, widths,
-                np.array(bins.counts, dtype=np.int64), tf, a_row, float(b_h))
+                np.cos(phase), OBS_HIGH.astype(float), inner, lows, inv_widths, counts, strides,
+                tf, a_row, float(b_h))
 
     def train(
         self,
@@ -299,8 +301,8 @@ class LockstepTabular:
                        self._eps0[:, None] * factor[None, :])
         stats = np.zeros((self.n_learners, n_ep, batched.N_STATS))
         self.trace = np.zeros((self.n_learners, int(trace_steps), 6))
-        (ad, bd, widths0, levels, qref, sinp, cosp, obs_high, inner, lows, widths, counts, tf,
-         a_row, b_h) = self._physics
+        (ad, bd, widths0, levels, qref, sinp, cosp, obs_high, inner, lows, inv_widths, counts,
+         strides, tf, a_row, b_h) = self._physics
         for start in range(0, n_ep, chunk):
             stop = min(start + chunk, n_ep)
             for b in range(self.n_learners):
@@ -308,8 +310,8 @@ class LockstepTabular:
                 trace = self.trace[b] if start == 0 else self.trace[b, :0]
                 batched.run_learner_episodes(
                     self.q[b], self._fp[b], self._ip[b], agent_rng, env_rng, shield_rng,
-                    ad, bd, widths0, levels, qref, sinp, cosp, obs_high, inner, lows, widths,
-                    counts, tf, self._ff, self._sf, a_row, b_h, eps[b, start:stop],
+                    ad, bd, widths0, levels, qref, sinp, cosp, obs_high, inner, lows, inv_widths,
+                    counts, strides, tf, self._ff, self._sf, a_row, b_h, eps[b, start:stop],
                     greedy[start:stop], stats[b, start:stop], trace,
                 )
             self.episodes_done += stop - start

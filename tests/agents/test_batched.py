@@ -70,13 +70,15 @@ def test_steps_equal_the_vector_env():
 def test_encode_matches_binspec_on_edges_and_outside():
     rng = np.random.default_rng(0)
     edges = np.concatenate([THESIS_TABLE1.edges(j) for j in range(3)])
-    values = np.concatenate([edges, rng.uniform(-6, 6, 2000), [-1e6, 1e6]])
+    # every edge, one ulp either side of it, random values, and far outside the range
+    values = np.concatenate([edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf),
+                             rng.uniform(-6, 6, 2000), [-1e6, 1e6]])
     obs = np.zeros((values.size, 6))
     obs[:, 0], obs[:, 1] = values, rng.permutation(values)
     obs[:, 2], obs[:, 3] = values / 2, values * 125
     learners = LockstepTabular(BatchedLTIVectorEnv(1), TabularConfig(), [0])
-    *_, inner, lows, widths, counts, _, _, _ = learners._physics
-    ours = [bt._encode(o, inner, lows, widths, counts) for o in obs]
+    *_, inner, lows, inv_widths, counts, strides, _, _, _ = learners._physics
+    ours = [bt._encode(o, inner, lows, inv_widths, counts, strides) for o in obs]
     assert ours == THESIS_TABLE1.encode(obs).tolist()
 
 
