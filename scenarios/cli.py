@@ -11,7 +11,7 @@ import importlib
 import importlib.util
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from rich.console import Console
@@ -94,13 +94,16 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
     from scenarios import bench
 
-    results = bench.run_aircraft_benchmarks(repeats=args.repeats)
-    if not args.aircraft_only:
+    results = []
+    if not args.learners_only:
+        results += bench.run_aircraft_benchmarks(repeats=args.repeats)
+    if not (args.aircraft_only or args.learners_only):
         results += bench.run_env_benchmarks(repeats=args.repeats)
-    if args.learners:
+    if args.learners or args.learners_only:
         from scenarios.bench_learners import run_learner_benchmarks
 
-        results += run_learner_benchmarks(repeats=args.repeats)
+        results += run_learner_benchmarks(repeats=args.repeats,
+                                          protocol_repeats=args.protocol_repeats)
     machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
@@ -116,6 +119,21 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         with open(args.json, "w") as out:
             json.dump(payload, out, indent=2)
     return 0
+
+
+def _count(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum`` (argparse reports anything else, exit 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= {minimum}")
+        return value
+
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,12 +158,17 @@ def build_parser() -> argparse.ArgumentParser:
     lin.set_defaults(handler=cmd_linearize)
 
     bench = sub.add_parser("bench", help="measure throughput against raw JSBSim")
-    bench.add_argument("--repeats", type=int, default=7)
+    bench.add_argument("--repeats", type=_count(1), default=7)
     bench.add_argument("--json", help="also write the results to this JSON file")
     bench.add_argument("--aircraft-only", action="store_true",
                        help="only the aircraft backends, not the Gymnasium envs")
     bench.add_argument("--learners", action="store_true",
                        help="also the batched tabular learners against the Gymnasium path")
+    bench.add_argument("--learners-only", action="store_true",
+                       help="only the tabular learners")
+    bench.add_argument("--protocol-repeats", type=_count(0), default=3, metavar="N",
+                       help="with --learners: whole 3000-episode runs of 256 learners to time "
+                            "(about a minute each; 0 skips them)")
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:

@@ -1,6 +1,8 @@
 import subprocess
 import sys
 
+import pytest
+
 from scenarios.bench import run_aircraft_benchmarks
 from scenarios.cli import main
 
@@ -55,3 +57,24 @@ def test_env_bench_compares_the_full_stack_with_the_bare_env():
     bare, stacked, vector = results
     assert stacked.reference == bare.name and stacked.ratio == stacked.rate / bare.rate
     assert vector.unit == "aircraft-steps/s" and vector.rate > 0
+
+
+def test_learner_bench_times_early_learning_and_the_whole_protocol():
+    from agents.schedule import Schedule
+    from scenarios.bench_learners import run_learner_benchmarks
+
+    protocol = Schedule(n_episodes=3, greedy_every=2, greedy_last=1, decay_at=(1,))
+    gym, early, protocol_rate, wall = run_learner_benchmarks(
+        batch_sizes=(2,), episodes_per_repeat=1, gym_episodes=1, repeats=1,
+        protocol_learners=2, protocol_repeats=1, protocol=protocol)
+    assert early.reference == gym.name and early.ratio == early.rate / gym.rate
+    assert wall.unit == "s" and "3-episode thesis protocol x 2 learners" in wall.name
+    # one repeat: the rate is the protocol's learner-steps (2 learners x 3 x 500) over its wall
+    assert abs(protocol_rate.rate * wall.rate - 2 * 3 * 500) < 1e-6
+
+
+def test_bench_rejects_a_repeat_count_below_one(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bench", "--repeats", "0"])
+    assert exit_info.value.code == 2
+    assert "--repeats: '0': expected an integer >= 1" in capsys.readouterr().err
