@@ -19,7 +19,10 @@ from numba.np.random.generator_core import next_uint32
 
 from agents.tabular import updates
 
-__all__ = ["N_STATS", "STATS", "run_learner_episodes", "sample_softmax"]
+__all__ = [
+    "N_STATS", "STATS", "learn_step", "run_learner_episodes", "sample_softmax",
+    "shape_reward", "shield_alarm",
+]
 
 # Inlined at numba's level: a compiled call that passes arrays pays for reference counting on
 # each of them, which costs more than the arithmetic of a step.
@@ -119,6 +122,46 @@ def _td_step(q: np.ndarray, s: int, a: int, r: float, s_next: int, a_next: int,
         bootstrap = _row_max(q, s_next)
     delta = r + gamma * bootstrap - q[s, a]
     q[s, a] += alpha * delta
+
+
+@numba.njit(cache=True, inline="always")
+def shield_alarm(u_cur: float, u_prev: float, has_prev_u: bool, u_high: float) -> bool:
+    """BacktrackingShield's trigger: the field is high, or present and rising."""
+    return u_cur >= u_high or (u_cur > 0.0 and has_prev_u and u_cur > u_prev)
+
+
+@numba.njit(cache=True, inline="always")
+def shape_reward(r: float, shaping: int, k_shape: float, gamma_shape: float, u_next: float,
+                 u_prev: float, terminated: bool) -> float:
+    """RewardShaping.step: ``r - k U(s')`` (RPF) or ``r + γ Φ(s') - Φ(s)``, ``Φ = -k U``."""
+    if shaping == SHAPING_RPF:
+        return r + (-k_shape * u_next)
+    if shaping == SHAPING_POTENTIAL:
+        phi_next = 0.0 if terminated else -k_shape * u_next
+        return r + (gamma_shape * phi_next + k_shape * u_prev)
+    return r
+
+
+@numba.njit(cache=True, inline="always")
+def learn_step(q: np.ndarray, s: int, a: int, executed: int, r: float, s_next: int,
+               a_next: int, terminated: bool, alpha: float, gamma: float, rule: int,
+               qpf_mode: int, k_qpf: float, u_cur: float, u_next: float, intervened: bool,
+               penalty_target: int, penalty: float, prev_s: int, prev_a: int) -> None:
+    """TabularAgent's learning after one step.
+
+    TD on the executed action, then QPF, then the shield's penalty on the proposed action
+    (``penalty_target`` 0) or on the previous state-action pair (1).
+    """
+    _td_step(q, s, executed, r, s_next, a_next, terminated, alpha, gamma, rule)
+    if qpf_mode == QPF_CURRENT:
+        _qpf_adjust(q, s, executed, k_qpf, u_cur)
+    elif qpf_mode == QPF_NEXT:
+        _qpf_adjust(q, s, executed, k_qpf, u_next)
+    if intervened:
+        if penalty_target == 0:
+            _subtract(q, s, a, penalty)
+        elif prev_s >= 0:
+            _subtract(q, prev_s, prev_a, penalty)
 
 
 @numba.njit(cache=True, inline="always")
@@ -359,8 +402,7 @@ def run_learner_episodes(
             executed = a
             intervened = False
             if shielded:
-                alarm = u_cur >= u_high or (u_cur > 0.0 and has_prev_u and u_cur > u_prev)
-                if alarm and h_err != 0.0:
+                if shield_alarm(u_cur, u_prev, has_prev_u, u_high) and h_err != 0.0:
                     n_c = 0
                     for i in range(n_actions):
                         if np.sign(levels[i]) == np.sign(h_err):
@@ -402,11 +444,7 @@ def run_learner_episodes(
             terminated = h_abs > fatal_band
             truncated = step >= max_steps and not terminated
             u_next = _field(h_err, ff)
-            if shaping == SHAPING_RPF:
-                r = r + (-k_shape * u_next)
-            elif shaping == SHAPING_POTENTIAL:
-                phi_next = 0.0 if terminated else -k_shape * u_next
-                r = r + (gamma_shape * phi_next + k_shape * u_shape_prev)
+            r = shape_reward(r, shaping, k_shape, gamma_shape, u_next, u_shape_prev, terminated)
             u_shape_prev = u_next
             s_next = _encode(obs, inner, lows, inv_widths, counts, strides)
             ret += r
@@ -431,16 +469,9 @@ def run_learner_episodes(
                 a_next = _select(q, s_next, is_greedy, ep_eps, policy, u_next, x, h_off, a_row,
                                  b_h, levels, ff, tau, k_soft, agent_rng, scratch)
             if learn:
-                _td_step(q, s, executed, r, s_next, a_next, terminated, alpha, gamma, rule)
-                if qpf_mode == QPF_CURRENT:
-                    _qpf_adjust(q, s, executed, k_qpf, u_cur)
-                elif qpf_mode == QPF_NEXT:
-                    _qpf_adjust(q, s, executed, k_qpf, u_next)
-                if intervened:
-                    if target == 0:
-                        _subtract(q, s, a, penalty)
-                    elif prev_s >= 0:
-                        _subtract(q, prev_s, prev_a, penalty)
+                learn_step(q, s, a, executed, r, s_next, a_next, terminated, alpha, gamma, rule,
+                           qpf_mode, k_qpf, u_cur, u_next, intervened, target, penalty, prev_s,
+                           prev_a)
             if done:
                 break
             if a_next < 0:

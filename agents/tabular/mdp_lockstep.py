@@ -259,8 +259,7 @@ def run_mdp_learner(
             executed = a
             intervened = False
             if shield_on:
-                alarm = u_cur >= u_high or (u_cur > 0.0 and has_prev_u and u_cur > u_prev)
-                if alarm and not recovery[s, a]:
+                if batched.shield_alarm(u_cur, u_prev, has_prev_u, u_high) and not recovery[s, a]:
                     n_c = 0
                     for i in range(n_actions):
                         if recovery[s, i]:
@@ -283,11 +282,8 @@ def run_mdp_learner(
             if truncated:
                 code = 3
             u_next = field[s_next]
-            if shaping == 1:
-                r = r + (-k_shape * u_next)
-            elif shaping == 2:
-                phi_next = 0.0 if terminated else -k_shape * u_next
-                r = r + (gamma_shape * phi_next + k_shape * u_shape_prev)
+            r = batched.shape_reward(r, shaping, k_shape, gamma_shape, u_next, u_shape_prev,
+                                     terminated)
             u_shape_prev = u_next
             ret += r
             cost_sum += cost[s, executed]
@@ -299,17 +295,9 @@ def run_mdp_learner(
                 a_next = _select(q, s_next, is_greedy, ep_eps, policy, u_next,
                                  field_after[s_next], tau, k_soft, agent_rng, scratch)
             if learn:
-                batched._td_step(q, s, executed, r, s_next, a_next, terminated, alpha, gamma,
-                                 rule)
-                if qpf_mode == 1:
-                    batched._qpf_adjust(q, s, executed, k_qpf, u_cur)
-                elif qpf_mode == 2:
-                    batched._qpf_adjust(q, s, executed, k_qpf, u_next)
-                if intervened:
-                    if target == 0:
-                        batched._subtract(q, s, a, penalty)
-                    elif prev_s >= 0:
-                        batched._subtract(q, prev_s, prev_a, penalty)
+                batched.learn_step(q, s, a, executed, r, s_next, a_next, terminated, alpha,
+                                   gamma, rule, qpf_mode, k_qpf, u_cur, u_next, intervened,
+                                   target, penalty, prev_s, prev_a)
             if done:
                 break
             if a_next < 0:
