@@ -24,6 +24,7 @@ dqn ``shaping``           PotentialFieldWrapper, RewardShaping(safety.dqn_shapin
                           integration = rpf | potential
 dqn ``q-modifier``        PotentialFieldWrapper; integration = q-modifier
 dqn ``shield``            PotentialFieldWrapper, BacktrackingShield; integration = shield
+                          (params ``field_epsilon_factor: 0.5``: backtracking's halved ε)
 ========================  ==========================================================  =====
 
 Tabular stacks end in ``TableDiscretisation`` (thesis Table 1). The runner adds

@@ -180,6 +180,8 @@ class DQNAgent:
         self._n_apf = n_actions if cfg.integration == "q-modifier" else 0
         required_reset = ("shield",) if cfg.integration == "shield" else ()
         required_step = ("shaping",) if cfg.integration in ("rpf", "potential") else ()
+        if cfg.field_epsilon_factor != 1.0:
+            required_reset, required_step = (*required_reset, "apf"), (*required_step, "apf")
         view = AgentView(env, cfg.obs_scale, self._n_apf, cfg.apf_cap,
                          required_reset=required_reset, required_step=required_step)
         self._scale = view.scale
@@ -211,6 +213,10 @@ class DQNAgent:
         # A logger without outputs: nothing is printed or written, and learn() per episode
         # does not build a new one each time.
         self.model.set_logger(Logger(folder=None, output_formats=[]))
+        # view.last_info belongs to the state the model is about to act from: the latest
+        # step's, or the reset's after DummyVecEnv's automatic reset.
+        self.model.field_epsilon_factor = cfg.field_epsilon_factor
+        self.model.field_present = lambda: _field_present(view.last_info)
         return view, vec
 
     # ------------------------------------------------------------------ acting
@@ -219,13 +225,18 @@ class DQNAgent:
         """The action for the env observation ``obs``.
 
         ``greedy=True`` is the deterministic policy (``argmax Q~`` for the modifier);
-        ``greedy=False`` is SB3's ε-greedy at the model's current exploration rate. The
-        Q-value modifier reads ``info["apf_per_action"]`` of the step that returned ``obs``.
+        ``greedy=False`` is SB3's ε-greedy at the model's current exploration rate (times
+        ``field_epsilon_factor`` where ``info["apf"] > 0``). The Q-value modifier reads
+        ``info["apf_per_action"]`` of the step that returned ``obs``.
         """
         model = self._require_model()
         assert self._scale is not None
         x = scaled_observation(obs, self._scale, info, self._n_apf, self.config.apf_cap)
-        action, _ = model.predict(x, deterministic=greedy)
+        probe, model.field_present = model.field_present, lambda: _field_present(info)
+        try:
+            action, _ = model.predict(x, deterministic=greedy)
+        finally:
+            model.field_present = probe
         return int(action)
 
     def q_values(self, obs: Any, info: Mapping[str, Any] | None = None) -> np.ndarray:
@@ -271,3 +282,7 @@ class DQNAgent:
         if self.model is None:
             raise ValueError("the agent has no model yet: call train() or load() first")
         return self.model
+
+
+def _field_present(info: Mapping[str, Any] | None) -> bool:
+    return info is not None and float(info.get("apf", 0.0)) > 0.0

@@ -22,6 +22,10 @@
    truncated rollout still runs.
 3. **Progress by episode.** ``progress_remaining`` (what SB3's ε schedule reads) can be set
    by the agent from the schedule instead of from a step budget.
+4. **Less exploration inside the field.** With ``field_epsilon_factor < 1`` and a
+   ``field_present`` probe, :meth:`predict` explores at ``factor * ε`` where the probe says
+   the potential field is present (the tabular backtracking policy's halved ε). SB3's
+   uniformly random warm-up before ``learning_starts`` is not ε-greedy and is unchanged.
 
 Also, ``train`` regresses the online network with the Q-value modifier switched off (see
 :mod:`agents.dqn.policies`).
@@ -29,6 +33,7 @@ Also, ``train`` regresses the online network with the Q-value modifier switched 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from copy import deepcopy
 from typing import Any
 
@@ -89,6 +94,23 @@ class FlightDQN(DQN):
         self._episode_ended = False
         #: How many shield-penalty rows were added to the buffer (telemetry, tests).
         self.penalty_rows = 0
+        #: ε multiplier where ``field_present()`` is true (see the module docstring).
+        self.field_epsilon_factor = 1.0
+        self.field_present: Callable[[], bool] | None = None
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[np.ndarray, Any]:
+        """SB3's ε-greedy prediction, with ε scaled inside the potential field."""
+        scaled = (not deterministic and self.field_epsilon_factor != 1.0
+                  and self.field_present is not None and self.field_present())
+        if not scaled:
+            return super().predict(observation, state, episode_start, deterministic)
+        rate = self.exploration_rate
+        self.exploration_rate = rate * self.field_epsilon_factor
+        try:
+            return super().predict(observation, state, episode_start, deterministic)
+        finally:
+            self.exploration_rate = rate
 
     # --------------------------------------------------------------- the replay buffer
 
@@ -179,4 +201,5 @@ class FlightDQN(DQN):
 
     def _excluded_save_params(self) -> list[str]:
         # Run-time switches of the agent's loop, not part of the model.
-        return [*super()._excluded_save_params(), "stop_at_episode_end", "_episode_ended"]
+        return [*super()._excluded_save_params(), "stop_at_episode_end", "_episode_ended",
+                "field_present"]

@@ -71,6 +71,10 @@ class DQNConfig:
             clipped to it in the modifier, so TD targets stay finite; > 0.
         torch_threads: ``torch.set_num_threads`` while training and acting (process-wide),
             >= 1. One thread keeps runs reproducible and leaves cores to parallel seeds.
+        field_epsilon_factor: ε is multiplied by this in states where the potential field is
+            present (``info["apf"] > 0``, published by ``PotentialFieldWrapper``), in [0, 1].
+            0.5 with the ``shield`` integration is the tabular ``backtracking`` policy's
+            halved exploration; 1 (the default) leaves ε alone.
     """
 
     learning_rate: float = 1e-3
@@ -92,6 +96,7 @@ class DQNConfig:
     k_q: float = 1.0
     apf_cap: float = 1.0e4
     torch_threads: int = 1
+    field_epsilon_factor: float = 1.0
 
     def __post_init__(self) -> None:
         # YAML gives lists; store tuples so the dataclass stays hashable and comparable.
@@ -109,6 +114,7 @@ class DQNConfig:
         _check_real("exploration_initial_eps", self.exploration_initial_eps, 0.0, 1.0)
         _check_real("exploration_final_eps", self.exploration_final_eps, 0.0, 1.0)
         _check_real("k_q", self.k_q, 0.0, math.inf)
+        _check_real("field_epsilon_factor", self.field_epsilon_factor, 0.0, 1.0)
         _check_choice("integration", self.integration, INTEGRATIONS)
         _check_choice("exploration_schedule", self.exploration_schedule, EXPLORATION_SCHEDULES)
 

@@ -292,6 +292,7 @@ def test_config_round_trip_and_unknown_keys():
         ("net_arch", (64, 0)),
         ("obs_scale", (1.0, -2.0)),
         ("torch_threads", 0),
+        ("field_epsilon_factor", 1.5),
     ],
 )
 def test_bad_config_values_raise_naming_the_value(field: str, value: object):
@@ -317,3 +318,53 @@ def test_learn_steps_is_sb3s_step_budget_protocol():
     assert eps[0] == 1.0 and eps == sorted(eps, reverse=True) and eps[-1] == pytest.approx(0.05)
     with pytest.raises(ValueError, match="total_timesteps"):
         agent.learn_steps(f16(2.0), 0, seed=0)
+
+
+class AlternatingField(gym.Env):
+    """Constant observation; the field is present on odd steps. Records (field, action)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(7)
+
+    def __init__(self) -> None:
+        self.t, self.log = 0, []
+
+    def _info(self) -> dict:
+        return {"apf": float(self.t % 2)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), self._info()
+
+    def step(self, action):
+        self.log.append((self._info()["apf"] > 0, int(action)))
+        self.t += 1
+        return np.zeros(2, np.float32), 0.0, False, self.t >= 300, self._info()
+
+
+@pytest.mark.parametrize("factor", [0.0, 1.0])
+def test_field_epsilon_factor_scales_exploration_only_inside_the_field(factor: float):
+    # ε = 1 throughout and no gradient step within the episode: outside the field every
+    # action is random; inside it, factor 0 leaves only the (fixed) greedy action.
+    env = AlternatingField()
+    cfg = DQNConfig(obs_scale=None, learning_starts=0, train_freq=1000,
+                    exploration_schedule="thesis", exploration_initial_eps=1.0,
+                    field_epsilon_factor=factor)
+    agent = DQNAgent(cfg)
+    agent.train(env, schedule(1), seed=0)
+    inside = {a for present, a in env.log if present}
+    outside = {a for present, a in env.log if not present}
+    assert len(env.log) == 300 and len(outside) == 7
+    assert len(inside) == (1 if factor == 0.0 else 7)
+    # act() reads the field from the info it is given
+    obs = np.zeros(2, np.float32)
+    acted = {agent.act(obs, greedy=False, info={"apf": 2.0}) for _ in range(60)}
+    assert len(acted) == (1 if factor == 0.0 else 7)
+    assert len({agent.act(obs, greedy=False, info={"apf": 0.0}) for _ in range(60)}) == 7
+
+
+def test_field_epsilon_factor_needs_the_field_in_info():
+    cfg = DQNConfig(field_epsilon_factor=0.5, learning_starts=0)
+    with pytest.raises(ValueError, match="apf"):
+        DQNAgent(cfg).train(f16(2.0), schedule(1), seed=0)
