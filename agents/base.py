@@ -16,10 +16,14 @@ from pathlib import Path
 from typing import IO, Any, Protocol, runtime_checkable
 
 import gymnasium as gym
+import numpy as np
 
 from agents.schedule import Schedule
 
-__all__ = ["Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write"]
+__all__ = [
+    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write",
+    "generator_states", "restore_generators",
+]
 
 
 @dataclass(frozen=True)
@@ -147,3 +151,47 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def _env_chain(env: gym.Env) -> list[Any]:
+    chain = [env]
+    while isinstance(chain[-1], gym.Wrapper):
+        chain.append(chain[-1].env)
+    return chain
+
+
+def generator_states(env: gym.Env) -> dict[str, Any]:
+    """The state of every numpy generator held by the env and its wrappers, by position.
+
+    The env draws initial states from its ``np_random``; wrappers may keep their own
+    generators (the shield's random override), so all of them are part of a resumable state.
+    """
+    states = {}
+    for depth, layer in enumerate(_env_chain(env)):
+        for attr, value in sorted(vars(layer).items()):
+            if isinstance(value, np.random.Generator):
+                states[f"{depth}:{type(layer).__name__}.{attr}"] = value.bit_generator.state
+    return states
+
+
+def restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> None:
+    """Put back the generators :func:`generator_states` recorded (``path`` names the source).
+
+    A fresh env has no generator yet (``_np_random`` is None), so layers are matched by
+    position and class name rather than by the generators they hold now.
+    """
+    chain = _env_chain(env)
+    for key, state in states.items():
+        position, _, name = key.partition(":")
+        cls_name, _, attr = name.partition(".")
+        depth = int(position)
+        if depth >= len(chain) or type(chain[depth]).__name__ != cls_name or not hasattr(
+            chain[depth], attr
+        ):
+            raise ValueError(
+                f"checkpoint {path} holds generator {key!r}, which this env stack lacks "
+                f"(layers {[type(layer).__name__ for layer in chain]})"
+            )
+        generator = np.random.Generator(getattr(np.random, state["bit_generator"])())
+        generator.bit_generator.state = state
+        setattr(chain[depth], attr, generator)

@@ -37,7 +37,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.base import Callback, EpisodeMetrics, EpisodeTracker, atomic_write
+from agents.base import (
+    Callback,
+    EpisodeMetrics,
+    EpisodeTracker,
+    atomic_write,
+    generator_states,
+    restore_generators,
+)
 from agents.schedule import Schedule
 from agents.tabular.policies import (
     SOFTMAX_FORMS,
@@ -223,7 +230,7 @@ class TabularAgent:
                 "seed": int(seed),
                 "next_episode": len(history),
                 "agent_rng": self._rng.bit_generator.state,
-                "env_rngs": _generator_states(env),
+                "env_rngs": generator_states(env),
                 "history": [dataclasses.asdict(m) for m in history],
             }
         )
@@ -269,7 +276,7 @@ class TabularAgent:
         self.q = np.ascontiguousarray(q)
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = meta["agent_rng"]
-        _restore_generators(env, meta["env_rngs"], path)
+        restore_generators(env, meta["env_rngs"], path)
         history = [EpisodeMetrics(**m) for m in meta["history"]]
         if len(history) != meta["next_episode"]:
             raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
@@ -493,47 +500,6 @@ def _is_real(value: object) -> bool:
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-
-
-def _env_chain(env: gym.Env) -> list[Any]:
-    chain = [env]
-    while isinstance(chain[-1], gym.Wrapper):
-        chain.append(chain[-1].env)
-    return chain
-
-
-def _generator_states(env: gym.Env) -> dict[str, Any]:
-    """The state of every numpy generator held by the env and its wrappers, by position.
-
-    The env draws initial states from its ``np_random``; wrappers may keep their own
-    generators (the shield's random override), so all of them are part of a resumable state.
-    """
-    states = {}
-    for depth, layer in enumerate(_env_chain(env)):
-        for attr, value in sorted(vars(layer).items()):
-            if isinstance(value, np.random.Generator):
-                states[f"{depth}:{type(layer).__name__}.{attr}"] = value.bit_generator.state
-    return states
-
-
-def _restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> None:
-    # A fresh env has no generator yet (``_np_random`` is None), so layers are matched by
-    # position and class name rather than by the generators they hold now.
-    chain = _env_chain(env)
-    for key, state in states.items():
-        position, _, name = key.partition(":")
-        cls_name, _, attr = name.partition(".")
-        depth = int(position)
-        if depth >= len(chain) or type(chain[depth]).__name__ != cls_name or not hasattr(
-            chain[depth], attr
-        ):
-            raise ValueError(
-                f"checkpoint {path} holds generator {key!r}, which this env stack lacks "
-                f"(layers {[type(layer).__name__ for layer in chain]})"
-            )
-        generator = np.random.Generator(getattr(np.random, state["bit_generator"])())
-        generator.bit_generator.state = state
-        setattr(chain[depth], attr, generator)
 
 
 def _is_int_value(value: object) -> bool:
