@@ -32,11 +32,12 @@ Tabular stacks end in ``TableDiscretisation`` (thesis Table 1). The runner adds
 is logged); neither changes what passes through.
 
 A run trains on its seed, checkpointing every ``protocol.checkpoint_every`` episodes where
-the agent supports it (``TabularAgent.train(checkpoint_path=, checkpoint_every=)``), then
+the agent supports it (``train(checkpoint_path=, checkpoint_every=)``: the tabular and DQN
+agents on the Gymnasium path; a lock-step batch is not checkpointed), then
 plays greedy evaluation episodes on the fixed ``protocol.eval_seeds``, with the shield on and
 off when the stack has one, and writes the files described in :mod:`scenarios.store`. A run
 whose ``summary.json`` is complete is skipped; an unfinished one resumes from its checkpoint
-(agents without checkpoints restart it). Interrupting loses only the runs in progress.
+(a lock-step run, about a second, is repeated). Interrupting loses only the runs in progress.
 
 Telemetry seam: when ``log.telemetry`` is ``eval`` or ``all`` and :mod:`scenarios.telemetry`
 is importable, the evaluation env (and with ``all`` the training env) is wrapped in its

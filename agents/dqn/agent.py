@@ -31,9 +31,11 @@ step budget, SB3's step-wise ε decay, no greedy episodes.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
+import random
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -45,7 +47,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from agents.base import Callback, EpisodeMetrics, atomic_write
+from agents.base import Callback, EpisodeMetrics, atomic_write, restore_generators
 from agents.dqn.algorithm import FlightDQN
 from agents.dqn.config import DQNConfig
 from agents.dqn.observation import AgentView, scaled_observation
@@ -55,6 +57,10 @@ from agents.schedule import Schedule
 __all__ = ["DQNAgent"]
 
 _FORMAT = "flightbench.dqn/1"
+_CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/1"
+#: The replay buffer's arrays a checkpoint keeps (SB3's plain ``ReplayBuffer``).
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones",
+                  "timeouts")
 #: A step budget no episode-bounded ``learn`` call reaches: the episode end stops it.
 _UNBOUNDED = 10**15
 
@@ -82,16 +88,37 @@ class DQNAgent:
         schedule: Schedule,
         seed: int,
         callback: Callback | None = None,
+        *,
+        checkpoint_path: str | os.PathLike[str] | None = None,
+        checkpoint_every: int = 0,
     ) -> list[EpisodeMetrics]:
         """Run the schedule from a fresh network; identical seeds give identical runs.
 
         ``seed`` seeds SB3 (Python, NumPy and torch generators, the action space) and the
         env's first reset; later resets continue the env's generator.
+
+        With ``checkpoint_path``, the training state (SB3's model with its optimiser and
+        counters, the replay buffer, every generator: Python, NumPy, torch, the action space,
+        and each in the env's wrapper chain as the next episode's reset found it, plus the
+        metrics so far) is written there atomically every ``checkpoint_every`` episodes (0:
+        only at the end) and when the protocol is done. If that file exists, training
+        resumes from it: on a backend whose reset depends only on the env's generator (the
+        LTI models) the result is bit-identical to an uninterrupted run. ``callback`` sees
+        the episodes run in this call, each before that episode's checkpoint is written.
         """
-        view, vec = self._build(env, seed)
+        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or (
+            checkpoint_every < 0
+        ):
+            raise ValueError(f"checkpoint_every must be an integer >= 0 (0 = only at the end), "
+                             f"got {checkpoint_every!r}")
+        history: list[EpisodeMetrics] = []
+        start = 0
+        if checkpoint_path is not None and Path(checkpoint_path).exists():
+            view, vec, start, history = self._resume(checkpoint_path, env, schedule, seed)
+        else:
+            view, vec = self._build(env, seed)
         model = self._require_model()
         model.stop_at_episode_end = True
-        history: list[EpisodeMetrics] = []
         finished: list[EpisodeMetrics] = []
         view.on_episode_end = finished.append
         linear = LinearSchedule(
@@ -99,7 +126,7 @@ class DQNAgent:
             self.config.exploration_final_eps,
             self.config.exploration_fraction,
         )
-        for episode in range(schedule.n_episodes):
+        for episode in range(start, schedule.n_episodes):
             greedy = schedule.is_greedy(episode)
             progress = 1.0 - episode / schedule.n_episodes
             if self.config.exploration_schedule == "linear":
@@ -120,6 +147,10 @@ class DQNAgent:
             history.append(finished.pop())
             if callback is not None:
                 callback(history[-1])
+            done = episode + 1
+            due = checkpoint_every > 0 and done % checkpoint_every == 0
+            if checkpoint_path is not None and (due or done == schedule.n_episodes):
+                self._write_checkpoint(checkpoint_path, view, schedule, seed, history)
         model.stop_at_episode_end = False
         return history
 
@@ -172,7 +203,7 @@ class DQNAgent:
         model._last_obs = obs
         model._last_episode_starts = dones
 
-    def _build(self, env: gym.Env, seed: int) -> tuple[AgentView, DummyVecEnv]:
+    def _view(self, env: gym.Env) -> tuple[AgentView, DummyVecEnv]:
         cfg = self.config
         th.set_num_threads(cfg.torch_threads)
         act_space = env.action_space
@@ -185,7 +216,11 @@ class DQNAgent:
         view = AgentView(env, cfg.obs_scale, self._n_apf, cfg.apf_cap,
                          required_reset=required_reset, required_step=required_step)
         self._scale = view.scale
-        vec = DummyVecEnv([lambda: view])
+        return view, DummyVecEnv([lambda: view])
+
+    def _build(self, env: gym.Env, seed: int) -> tuple[AgentView, DummyVecEnv]:
+        cfg = self.config
+        view, vec = self._view(env)
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         policy: Any = "MlpPolicy"
         if cfg.integration == "q-modifier":
@@ -210,14 +245,100 @@ class DQNAgent:
             device="cpu",
             verbose=0,
         )
+        self._attach(view)
+        return view, vec
+
+    def _attach(self, view: AgentView) -> None:
+        """Run-time settings of the model that are not saved with it."""
+        model = self._require_model()
         # A logger without outputs: nothing is printed or written, and learn() per episode
         # does not build a new one each time.
-        self.model.set_logger(Logger(folder=None, output_formats=[]))
+        model.set_logger(Logger(folder=None, output_formats=[]))
         # view.last_info belongs to the state the model is about to act from: the latest
         # step's, or the reset's after DummyVecEnv's automatic reset.
-        self.model.field_epsilon_factor = cfg.field_epsilon_factor
-        self.model.field_present = lambda: _field_present(view.last_info)
-        return view, vec
+        model.field_epsilon_factor = self.config.field_epsilon_factor
+        model.field_present = lambda: _field_present(view.last_info)
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def _write_checkpoint(self, path: str | os.PathLike[str], view: AgentView,
+                          schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
+        model = self._require_model()
+        zipped = io.BytesIO()
+        model.save(zipped)
+        buffer = model.replay_buffer
+        assert buffer is not None
+        filled = buffer.buffer_size if buffer.full else buffer.pos
+        arrays = {f"buffer_{name}": getattr(buffer, name)[:filled] for name in _BUFFER_ARRAYS}
+        np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
+        py_version, py_state, py_gauss = random.getstate()
+        meta = {
+            "format": _CHECKPOINT_FORMAT,
+            "config": self.config.to_dict(),
+            "schedule": dataclasses.asdict(schedule),
+            "seed": int(seed),
+            "next_episode": len(history),
+            "history": [dataclasses.asdict(m) for m in history],
+            "buffer_pos": int(buffer.pos),
+            "buffer_full": bool(buffer.full),
+            "numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
+            "python_random": [py_version, list(py_state), py_gauss],
+            "action_space": model.action_space.np_random.bit_generator.state,
+            "env_rngs": view.generators_before_reset,
+        }
+
+        def write(fh: Any) -> None:
+            np.savez(fh, meta=np.array(json.dumps(meta)),
+                     model=np.frombuffer(zipped.getvalue(), dtype=np.uint8),
+                     numpy_global_keys=np_keys, torch_rng=th.get_rng_state().numpy(), **arrays)
+
+        atomic_write(path, write)
+
+    def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
+                seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
+        with np.load(io.BytesIO(Path(path).read_bytes()), allow_pickle=False) as npz:
+            if "meta" not in npz or "model" not in npz:
+                raise ValueError(f"{path} is not a DQN checkpoint: keys {sorted(npz.files)}")
+            arrays = {name: np.array(npz[name]) for name in npz.files}
+        meta = json.loads(str(arrays["meta"]))
+        if meta.get("format") != _CHECKPOINT_FORMAT:
+            raise ValueError(
+                f"{path} has format {meta.get('format')!r}, expected {_CHECKPOINT_FORMAT!r}")
+        # Resuming under other settings would silently mix two experiments.
+        expected = {"config": self.config.to_dict(),
+                    "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
+                    "seed": int(seed)}
+        for key, value in expected.items():
+            if meta[key] != value:
+                raise ValueError(f"checkpoint {path} was written with {key}={meta[key]!r}, "
+                                 f"but this run has {key}={value!r}")
+        view, vec = self._view(env)
+        model = FlightDQN.load(io.BytesIO(arrays["model"].tobytes()), env=vec, device="cpu")
+        self.model = model
+        self._attach(view)
+        buffer = model.replay_buffer
+        assert buffer is not None
+        for name in _BUFFER_ARRAYS:
+            saved = arrays[f"buffer_{name}"]
+            getattr(buffer, name)[: len(saved)] = saved
+        buffer.pos, buffer.full = int(meta["buffer_pos"]), bool(meta["buffer_full"])
+        # Loading seeded the vector env's next reset; spend that seed, then replay the reset
+        # that opened the next episode from the generators it found.
+        vec.reset()
+        restore_generators(view.env, meta["env_rngs"], path)
+        model._last_obs = vec.reset()
+        model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
+        np_name, np_pos, np_has_gauss, np_gauss = meta["numpy_global"]
+        np.random.set_state((np_name, arrays["numpy_global_keys"], np_pos, np_has_gauss,
+                             np_gauss))
+        py_version, py_state, py_gauss = meta["python_random"]
+        random.setstate((py_version, tuple(py_state), py_gauss))
+        th.set_rng_state(th.from_numpy(arrays["torch_rng"]))
+        model.action_space.np_random.bit_generator.state = meta["action_space"]
+        history = [EpisodeMetrics(**m) for m in meta["history"]]
+        if len(history) != meta["next_episode"]:
+            raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
+        return view, vec, int(meta["next_episode"]), history
 
     # ------------------------------------------------------------------ acting
 

@@ -23,7 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.base import EpisodeMetrics, EpisodeTracker
+from agents.base import EpisodeMetrics, EpisodeTracker, generator_states
 
 __all__ = ["AgentView", "scaled_observation"]
 
@@ -105,6 +105,7 @@ class AgentView(gym.Wrapper[np.ndarray, Any, Any, Any]):
         self.label: tuple[int, bool, float] = (0, False, 0.0)
         self.on_episode_end: Callable[[EpisodeMetrics], None] | None = None
         self.last_info: dict[str, Any] = {}
+        self.generators_before_reset: dict[str, Any] = {}
         self._tracker: EpisodeTracker | None = None
 
     def _view(self, obs: Any, info: Mapping[str, Any]) -> np.ndarray:
@@ -114,6 +115,9 @@ class AgentView(gym.Wrapper[np.ndarray, Any, Any, Any]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the env; the tally of the next episode starts at its first step."""
+        # The generators as this reset finds them: SB3's vector env resets right after an
+        # episode ends, so a checkpoint taken between episodes must replay this reset.
+        self.generators_before_reset = generator_states(self.env)
         obs, info = self.env.reset(seed=seed, options=options)
         _require(info, self._required_reset, "reset")
         self._tracker = None

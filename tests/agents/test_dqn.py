@@ -368,3 +368,50 @@ def test_field_epsilon_factor_needs_the_field_in_info():
     cfg = DQNConfig(field_epsilon_factor=0.5, learning_starts=0)
     with pytest.raises(ValueError, match="apf"):
         DQNAgent(cfg).train(f16(2.0), schedule(1), seed=0)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resumed_dqn_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path):
+    # The shield with random overrides and a halved ε in the field: every generator the run
+    # owns (NumPy's, torch's, the action space's, the env's and the shield's) must resume.
+    cfg = DQNConfig(integration="shield", field_epsilon_factor=0.5, learning_starts=30,
+                    batch_size=8, train_freq=2, target_update_interval=25, buffer_size=2000,
+                    exploration_schedule="thesis", exploration_initial_eps=0.6)
+    sched = schedule(8, greedy_last=1, greedy_every=3)
+
+    def stack():
+        return BacktrackingShield(PotentialFieldWrapper(f16(30.0)), override="random")
+
+    whole = DQNAgent(cfg)
+    expected = whole.train(stack(), sched, seed=4)
+
+    def stop_at_5(m):  # checkpoints after episodes 1 and 3: resume from 4, redo 4..7
+        if m.episode == 5:
+            raise Interrupt
+
+    path = tmp_path / "checkpoint.npz"
+    with pytest.raises(Interrupt):
+        DQNAgent(cfg).train(stack(), sched, seed=4, callback=stop_at_5, checkpoint_path=path,
+                            checkpoint_every=2)
+    seen = []
+    resumed = DQNAgent(cfg)
+    history = resumed.train(stack(), sched, seed=4, callback=lambda m: seen.append(m.episode),
+                            checkpoint_path=path, checkpoint_every=2)
+    assert seen == [4, 5, 6, 7]
+    assert history == expected
+    assert sum(m.interventions for m in expected) > 0  # the shield's generator was used
+    for a, b in zip(whole.model.policy.parameters(), resumed.model.policy.parameters(),
+                    strict=True):
+        assert th.equal(a, b)
+    assert whole.model.replay_buffer.pos == resumed.model.replay_buffer.pos
+    assert whole.model.num_timesteps == resumed.model.num_timesteps
+
+
+def test_dqn_checkpoint_of_another_config_is_refused(tmp_path: Path):
+    path = tmp_path / "checkpoint.npz"
+    DQNAgent(DQNConfig(**QUICK)).train(f16(2.0), schedule(2), seed=0, checkpoint_path=path)
+    with pytest.raises(ValueError, match="seed=0.*seed=1"):
+        DQNAgent(DQNConfig(**QUICK)).train(f16(2.0), schedule(2), seed=1, checkpoint_path=path)

@@ -227,3 +227,36 @@ def test_dqn_grid_point_runs_end_to_end(tmp_path):
     assert sorted(by_safety["shield"]["eval"]) == ["off", "on"]
     assert sorted(by_safety["q-modifier"]["eval"]) == ["none"]
     assert (tmp_path / by_safety["shield"]["run_id"] / "agent.zip").exists()
+
+
+def test_resumed_dqn_run_equals_an_uninterrupted_one(tmp_path):
+    pytest.importorskip("agents.dqn")
+    scenario = validate({
+        "name": "dqn-resume", "backends": ["lti-thesis"], "task": {"duration_s": 4.0},
+        "agents": [{"name": "d", "kind": "dqn",
+                    "params": {"learning_starts": 10, "batch_size": 8, "buffer_size": 500,
+                               "net_arch": [16]},
+                    "safety": ["shield"]}],
+        "protocol": {"episodes": 6, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                     "train_seeds": [3], "eval_seeds": [5], "checkpoint_every": 2},
+        "log": {"telemetry": "none"},
+    })
+    config = resolve(scenario, next(iter(expand(scenario))))
+    whole = execute_run(config, tmp_path / "whole", {})
+
+    def stop_at_3(row):  # checkpoint after episode 1: resume from 2
+        if row["episode"] == 3:
+            raise Interrupt
+
+    broken = tmp_path / "broken"
+    with pytest.raises(Interrupt):
+        execute_run(config, broken, {}, on_episode=stop_at_3)
+    assert (broken / "checkpoint.npz").exists() and not (broken / "summary.json").exists()
+    seen = []
+    resumed = execute_run(config, broken, {}, on_episode=lambda r: seen.append(r["episode"]))
+    assert seen == [2, 3, 4, 5] and resumed["resumed_from_episode"] == 2
+    assert not (broken / "checkpoint.npz").exists()
+    for name in ("episodes.jsonl", "eval.jsonl"):
+        assert without_wall(store.read_jsonl(tmp_path / "whole" / name)) == without_wall(
+            store.read_jsonl(broken / name))
+    assert whole["train"] == resumed["train"] and whole["eval"] == resumed["eval"]
