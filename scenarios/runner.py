@@ -488,7 +488,7 @@ def execute_run(
     out.mkdir(parents=True, exist_ok=True)
     config = dict(config)
     if (out / store.CONFIG).exists():
-        if store.read_json(out / store.CONFIG) != store.normalise(config):
+        if not holds_config(out, config):
             raise UserError(f"{out} holds a run with another config; move it or use --results")
     else:
         store.write_json(out / store.CONFIG, config)
@@ -592,6 +592,37 @@ def _bare_row(m: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------- many runs
 
 
+def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
+    """Whether ``run_dir``'s stored config is ``config``.
+
+    Agent parameters added to the agent's config class after a run was written count at
+    their defaults, which keep the behaviour the run had: upgrading flightbench does not
+    orphan a results store.
+    """
+    stored = store.read_json(Path(run_dir) / store.CONFIG)
+    wanted = store.normalise(config)
+    if stored == wanted:
+        return True
+    agent = stored.get("agent") if isinstance(stored, dict) else None
+    if not isinstance(agent, dict) or not isinstance(agent.get("params"), dict):
+        return False
+    if agent.get("kind") == "dqn":
+        from agents.dqn import DQNConfig  # no torch import
+
+        config_class: Any = DQNConfig
+    elif agent.get("kind") == "tabular":
+        from agents.tabular import TabularConfig
+
+        config_class = TabularConfig
+    else:
+        return False
+    try:
+        params = config_class.from_dict(agent["params"]).to_dict()
+    except (TypeError, ValueError):
+        return False
+    return store.normalise({**stored, "agent": {**agent, "params": params}}) == wanted
+
+
 def plan_runs(
     scenarios: Sequence[Scenario], root: Path
 ) -> list[tuple[dict[str, Any], Path, bool]]:
@@ -609,7 +640,7 @@ def plan_runs(
             config = resolve(scenario, spec)
             run_dir = root / spec.run_id
             if (run_dir / store.CONFIG).exists():
-                if store.read_json(run_dir / store.CONFIG) != store.normalise(config):
+                if not holds_config(run_dir, config):
                     raise ScenarioError(
                         f"{run_dir} holds a run of another config (changed scenario or --set?):"
                         " move it away or pass --results DIR"

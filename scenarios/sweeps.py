@@ -214,8 +214,9 @@ def plan_sweep(scenario: Scenario, root: str | Path = DEFAULT_ROOT) -> list[Swee
 
 def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
     path = base / "runs" / config["run_id"]
-    if (path / store.CONFIG).exists() and (
-            store.read_json(path / store.CONFIG) != store.normalise(config)):
+    from scenarios.runner import holds_config
+
+    if (path / store.CONFIG).exists() and not holds_config(path, config):
         raise ScenarioError(f"{path} holds a run of another config (changed sweep or --set?):"
                             " move it away or pass --results DIR")
     return SweepTask(config["run_id"], "run", config, path, store.is_complete(path))

@@ -260,3 +260,31 @@ def test_resumed_dqn_run_equals_an_uninterrupted_one(tmp_path):
         assert without_wall(store.read_jsonl(tmp_path / "whole" / name)) == without_wall(
             store.read_jsonl(broken / name))
     assert whole["train"] == resumed["train"] and whole["eval"] == resumed["eval"]
+
+
+def test_a_run_written_before_an_agent_parameter_existed_still_counts(tmp_path):
+    pytest.importorskip("agents.dqn")
+    scenario = validate({
+        "name": "dqn-old", "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
+        "agents": [{"name": "d", "kind": "dqn",
+                    "params": {"learning_starts": 5, "batch_size": 8, "buffer_size": 100,
+                               "net_arch": [8]},
+                    "safety": ["none"]}],
+        "protocol": {"episodes": 2, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                     "train_seeds": [0], "eval_seeds": [5]},
+        "log": {"telemetry": "none"},
+    })
+    assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
+    (run,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    stored = json.loads((run / "config.json").read_text())
+    del stored["agent"]["params"]["field_epsilon_factor"]  # as an older version wrote it
+    (run / "config.json").write_text(json.dumps(stored))
+    stamp = (run / "summary.json").stat().st_mtime_ns
+    assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
+    assert (run / "summary.json").stat().st_mtime_ns == stamp  # complete: skipped, not redone
+    stored["agent"]["params"]["learning_rate"] = 0.5  # a real difference is still refused
+    (run / "config.json").write_text(json.dumps(stored))
+    from scenarios.schema import ScenarioError
+
+    with pytest.raises(ScenarioError, match="another config"):
+        run_scenarios([scenario], tmp_path, 1, quiet())
