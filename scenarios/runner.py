@@ -27,7 +27,8 @@ dqn ``shield``            PotentialFieldWrapper, BacktrackingShield; integration
                           (params ``field_epsilon_factor: 0.5``: backtracking's halved ε)
 ========================  ==========================================================  =====
 
-Tabular stacks end in ``TableDiscretisation`` (thesis Table 1). The runner adds
+Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
+default). The runner adds
 :class:`EpisodeStats` on top (and ``scenarios.telemetry.TelemetryRecorder`` when telemetry
 is logged); neither changes what passes through.
 
@@ -103,7 +104,7 @@ def _wrapper(name: str, **kwargs: Any) -> dict[str, Any]:
 
 
 def _tabular_settings(
-    safety: str, params: dict[str, Any], scenario: Scenario
+    safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     s = scenario.safety
     field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
@@ -122,14 +123,12 @@ def _tabular_settings(
     params["qpf"] = qpf if safety.startswith("qpf") else "off"
     params["policy"] = {"qpf-backtracking": "backtracking", "qpf-softmax": "softmax2"}.get(
         safety, "epsilon-greedy")
-    from envs.wrappers import THESIS_TABLE1
-
-    table = _wrapper("TableDiscretisation", bins=asdict(THESIS_TABLE1))
+    table = _wrapper("TableDiscretisation", bins=asdict(agent.bins.spec()))
     return params, [*stacks[safety], table]
 
 
 def _dqn_settings(
-    safety: str, params: dict[str, Any], scenario: Scenario
+    safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     from agents.dqn import DQNConfig  # no torch import
 
@@ -154,7 +153,7 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     agent = next(a for a in scenario.agents if a.name == spec.agent)
     params = agent.params.model_dump() if agent.kind == "tabular" else dict(agent.params)
     settings = _tabular_settings if agent.kind == "tabular" else _dqn_settings
-    params, wrappers = settings(spec.safety, params, scenario)
+    params, wrappers = settings(spec.safety, params, scenario, agent)
     schedule = scenario.schedule_kwargs()
     schedule["decay_at"] = list(schedule["decay_at"])
     return {

@@ -65,8 +65,9 @@ from pydantic import (
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
 from aircraft import BACKENDS
-from envs.task import TaskConfig
+from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
+from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
 from scenarios.errors import UserError
 
@@ -425,8 +426,36 @@ class _AgentBase(BaseModel):
     )
 
 
+class BinsSection(BaseModel):
+    """The table's discretisation: equal-width bins per observation component, from obs[0]."""
+
+    model_config = _STRICT
+    lows: list[float] = Field(
+        list(THESIS_TABLE1.lows), min_length=1, description="Lower edge per component.")
+    highs: list[float] = Field(
+        list(THESIS_TABLE1.highs), min_length=1, description="Upper edge per component.")
+    counts: list[Annotated[int, Field(ge=1)]] = Field(
+        list(THESIS_TABLE1.counts), min_length=1, description="Bins per component.")
+    names: list[str] = Field(
+        list(THESIS_TABLE1.names), description="Component names, for messages and docs.")
+
+    @model_validator(mode="after")
+    def _check(self) -> BinsSection:
+        if len(self.counts) > OBS_HIGH.shape[0]:
+            raise ValueError(f"counts={self.counts!r}: the observation has only "
+                             f"{OBS_HIGH.shape[0]} components")
+        if self.names == list(THESIS_TABLE1.names) and len(self.counts) != len(self.names):
+            object.__setattr__(self, "names", [f"obs[{j}]" for j in range(len(self.counts))])
+        BinSpec(**self.model_dump())  # raises ValueError naming the component and the value
+        return self
+
+    def spec(self) -> BinSpec:
+        """As the wrapper's :class:`~envs.wrappers.discretise.BinSpec`."""
+        return BinSpec(**self.model_dump())
+
+
 class TabularAgentSpec(_AgentBase):
-    """A tabular learner on the Table-1 discretisation."""
+    """A tabular learner on a table discretisation (thesis Table 1 unless ``bins`` says)."""
 
     kind: Literal["tabular"] = Field(description="Agent family.")
     params: TabularParams = Field(  # type: ignore[valid-type]
@@ -435,6 +464,10 @@ class TabularAgentSpec(_AgentBase):
     )
     safety: list[Literal[TABULAR_SAFETY]] = Field(  # type: ignore[valid-type]
         ["pure"], min_length=1, description=f"Safety integrations, any of {TABULAR_SAFETY}."
+    )
+    bins: BinsSection = Field(
+        default_factory=BinsSection,
+        description="The discretisation; changing one list means giving all three.",
     )
 
 

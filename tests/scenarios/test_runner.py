@@ -288,3 +288,33 @@ def test_a_run_written_before_an_agent_parameter_existed_still_counts(tmp_path):
 
     with pytest.raises(ScenarioError, match="another config"):
         run_scenarios([scenario], tmp_path, 1, quiet())
+
+
+def test_scenario_bins_reach_both_trainers_alike(tmp_path):
+    bins = {"lows": [-3.0, -3.0, -1.5, -400.0], "highs": [3.0, 3.0, 1.5, 400.0],
+            "counts": [5, 5, 4, 6]}
+    tables = {}
+    for trainer in ("auto", "gymnasium"):  # auto: the lock-step kernel on lti-thesis
+        scenario = validate({
+            **TINY, "agents": [{"name": "q", "kind": "tabular", "bins": bins,
+                                "safety": ["qpf-backtracking"]}],
+            "protocol": {**TINY["protocol"], "train_seeds": [2], "trainer": trainer},
+            "log": {"telemetry": "none"},
+        })
+        assert run_scenarios([scenario], tmp_path / trainer, 1, quiet())[0] == 0
+        (run,) = [p for p in (tmp_path / trainer).iterdir() if p.is_dir()]
+        config = json.loads((run / "config.json").read_text())
+        assert config["wrappers"][-1]["kwargs"]["bins"]["counts"] == [5, 5, 4, 6]
+        with np.load(run / "agent.npz") as npz:
+            tables[trainer] = npz["q"]
+    assert tables["auto"].shape == (5 * 5 * 4 * 6, 11)
+    assert np.array_equal(tables["auto"], tables["gymnasium"])
+    assert np.any(tables["auto"] != 0.0)
+
+
+def test_bad_bins_are_a_scenario_error_naming_the_component():
+    from scenarios.schema import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"bins: range of obs\[0\] \[-4.0, -5.0\]"):
+        validate({**TINY, "agents": [{"name": "q", "kind": "tabular",
+                                      "bins": {"lows": [-4], "highs": [-5], "counts": [3]}}]})
