@@ -24,7 +24,8 @@ dqn ``shaping``           PotentialFieldWrapper, RewardShaping(safety.dqn_shapin
                           integration = rpf | potential
 dqn ``q-modifier``        PotentialFieldWrapper; integration = q-modifier
 dqn ``shield``            PotentialFieldWrapper, BacktrackingShield; integration = shield
-                          (params ``field_epsilon_factor: 0.5``: backtracking's halved ε)
+dqn ``backtracking``      as ``shield``, and ``field_epsilon_factor`` = 0.5 (unless set):
+                          the tabular backtracking policy's halved ε in the field
 ========================  ==========================================================  =====
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
@@ -135,7 +136,9 @@ def _dqn_settings(
     s = scenario.safety
     field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
     integration = {"none": "none", "shaping": s.dqn_shaping, "q-modifier": "q-modifier",
-                   "shield": "shield"}[safety]
+                   "shield": "shield", "backtracking": "shield"}[safety]
+    if safety == "backtracking":  # the tabular policy's halved ε in the field, unless set
+        params = {"field_epsilon_factor": 0.5, **params}
     config = DQNConfig.from_dict({**params, "integration": integration})
     stacks = {
         "none": [],
@@ -145,6 +148,7 @@ def _dqn_settings(
         "q-modifier": [field],
         "shield": [field, _wrapper("BacktrackingShield", **s.shield.model_dump())],
     }
+    stacks["backtracking"] = stacks["shield"]
     return config.to_dict(), stacks[safety]
 
 

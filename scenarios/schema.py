@@ -98,8 +98,9 @@ DEFAULT_SCENARIO = Path(__file__).with_name("default.yaml")
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
 TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
-#: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield.
-DQN_SAFETY = ("none", "shaping", "q-modifier", "shield")
+#: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
+#: shield with backtracking's halved ε in the field.
+DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
 
 #: Executors of :mod:`scenarios.executors`.
 EXECUTORS = ("local", "ray")

@@ -1,9 +1,9 @@
 # Thesis validation case, 500 ft/s at 10 000 ft with DQN (stable-baselines3) instead of the Q-table, on the
-# continuous observation: no safety, reward shaping, Q-value modifier and the shield.
-# 3 backends x 4 integrations x 5 seeds = 60 runs.
+# continuous observation: no safety, reward shaping, Q-value modifier, the shield, and the shield
+# with backtracking's halved ε in the field. 3 backends x 5 integrations x 5 seeds = 75 runs.
 name: thesis-validation-dqn
 description: >-
-  DQN on the thesis validation case, 500 ft/s at 10 000 ft: none, potential-based shaping, Q-modifier, shield.
+  DQN on the thesis validation case, 500 ft/s at 10 000 ft: none, potential-based shaping, Q-modifier, shield, backtracking.
 backends: [lti-thesis, lti-jsbsim, jsbsim]
 conditions:
   - {vt_fps: 500.0, h_ft: 10000.0}
@@ -36,9 +36,9 @@ agents:
       exploration_final_eps: 0.05
       net_arch: [64, 64]
       k_q: 1.0
-    safety: [none, shaping, q-modifier, shield]
+    safety: [none, shaping, q-modifier, shield, backtracking]
 # 1000 episodes (500 000 steps) per run: a replay learner needs fewer episodes than the
-# Q-table, and the thesis protocol's 3000 would take days on JSBSim for 60 runs.
+# Q-table, and the thesis protocol's 3000 would take days on JSBSim for 75 runs.
 protocol:
   episodes: 1000
   greedy_every: 50

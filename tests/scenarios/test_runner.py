@@ -215,15 +215,20 @@ def test_dqn_grid_point_runs_end_to_end(tmp_path):
         "agents": [{"name": "d", "kind": "dqn",
                     "params": {"learning_starts": 5, "batch_size": 8, "buffer_size": 100,
                                "net_arch": [8]},
-                    "safety": ["shield", "q-modifier"]}],
+                    "safety": ["shield", "q-modifier", "backtracking"]}],
         "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
                      "train_seeds": [0], "eval_seeds": [5]},
         "log": {"telemetry": "none"},
     })
     status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
-    assert status == 0 and len(summaries) == 2
+    assert status == 0 and len(summaries) == 3
     by_safety = {s["grid"]["safety"]: s for s in summaries}
-    assert by_safety["shield"]["config"]["agent"]["params"]["integration"] == "shield"
+    params = {k: s["config"]["agent"]["params"] for k, s in by_safety.items()}
+    assert params["shield"]["integration"] == params["backtracking"]["integration"] == "shield"
+    assert params["shield"]["field_epsilon_factor"] == 1.0
+    assert params["backtracking"]["field_epsilon_factor"] == 0.5
+    assert by_safety["backtracking"]["config"]["wrappers"] == by_safety["shield"]["config"][
+        "wrappers"]
     assert sorted(by_safety["shield"]["eval"]) == ["off", "on"]
     assert sorted(by_safety["q-modifier"]["eval"]) == ["none"]
     assert (tmp_path / by_safety["shield"]["run_id"] / "agent.zip").exists()

@@ -164,8 +164,8 @@ EXPECTED_RUNS = {
     "default.yaml": 15,
     "thesis-nominal-tabular.yaml": 3 * 5 * 5,
     "thesis-validation-tabular.yaml": 3 * 5 * 5,
-    "thesis-nominal-dqn.yaml": 3 * 4 * 5,
-    "thesis-validation-dqn.yaml": 3 * 4 * 5,
+    "thesis-nominal-dqn.yaml": 3 * 5 * 5,
+    "thesis-validation-dqn.yaml": 3 * 5 * 5,
 }
 
 
