@@ -208,18 +208,24 @@ def test_cli_runs_a_scenario_file_in_a_process_pool(tmp_path):
     assert "qpf-backtracking" in proc.stdout  # the final table
 
 
-def test_dqn_grid_point_runs_end_to_end(tmp_path):
+def tiny_dqn(name, safety, episodes=3, duration_s=2.0, learning_starts=5, buffer_size=100,
+             net_arch=(8,), **protocol):
+    """A validated one-seed DQN scenario on lti-thesis, small enough for a test."""
     pytest.importorskip("agents.dqn")
-    scenario = validate({
-        "name": "dqn", "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
+    return validate({
+        "name": name, "backends": ["lti-thesis"], "task": {"duration_s": duration_s},
         "agents": [{"name": "d", "kind": "dqn",
-                    "params": {"learning_starts": 5, "batch_size": 8, "buffer_size": 100,
-                               "net_arch": [8]},
-                    "safety": ["shield", "q-modifier", "backtracking"]}],
-        "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
-                     "train_seeds": [0], "eval_seeds": [5]},
+                    "params": {"learning_starts": learning_starts, "batch_size": 8,
+                               "buffer_size": buffer_size, "net_arch": list(net_arch)},
+                    "safety": safety}],
+        "protocol": {"episodes": episodes, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                     "train_seeds": [0], "eval_seeds": [5], **protocol},
         "log": {"telemetry": "none"},
     })
+
+
+def test_dqn_grid_point_runs_end_to_end(tmp_path):
+    scenario = tiny_dqn("dqn", ["shield", "q-modifier", "backtracking"])
     status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
     assert status == 0 and len(summaries) == 3
     by_safety = {s["grid"]["safety"]: s for s in summaries}
@@ -235,17 +241,8 @@ def test_dqn_grid_point_runs_end_to_end(tmp_path):
 
 
 def test_resumed_dqn_run_equals_an_uninterrupted_one(tmp_path):
-    pytest.importorskip("agents.dqn")
-    scenario = validate({
-        "name": "dqn-resume", "backends": ["lti-thesis"], "task": {"duration_s": 4.0},
-        "agents": [{"name": "d", "kind": "dqn",
-                    "params": {"learning_starts": 10, "batch_size": 8, "buffer_size": 500,
-                               "net_arch": [16]},
-                    "safety": ["shield"]}],
-        "protocol": {"episodes": 6, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
-                     "train_seeds": [3], "eval_seeds": [5], "checkpoint_every": 2},
-        "log": {"telemetry": "none"},
-    })
+    scenario = tiny_dqn("dqn-resume", ["shield"], episodes=6, duration_s=4.0, learning_starts=10,
+                        buffer_size=500, net_arch=(16,), train_seeds=[3], checkpoint_every=2)
     config = resolve(scenario, next(iter(expand(scenario))))
     whole = execute_run(config, tmp_path / "whole", {})
 
@@ -268,17 +265,7 @@ def test_resumed_dqn_run_equals_an_uninterrupted_one(tmp_path):
 
 
 def test_a_run_written_before_an_agent_parameter_existed_still_counts(tmp_path):
-    pytest.importorskip("agents.dqn")
-    scenario = validate({
-        "name": "dqn-old", "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
-        "agents": [{"name": "d", "kind": "dqn",
-                    "params": {"learning_starts": 5, "batch_size": 8, "buffer_size": 100,
-                               "net_arch": [8]},
-                    "safety": ["none"]}],
-        "protocol": {"episodes": 2, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
-                     "train_seeds": [0], "eval_seeds": [5]},
-        "log": {"telemetry": "none"},
-    })
+    scenario = tiny_dqn("dqn-old", ["none"], episodes=2)
     assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
     (run,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     stored = json.loads((run / "config.json").read_text())
