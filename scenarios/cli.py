@@ -103,7 +103,8 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         from scenarios.bench_learners import run_learner_benchmarks
 
         results += run_learner_benchmarks(repeats=args.repeats,
-                                          protocol_repeats=args.protocol_repeats)
+                                          protocol_repeats=args.protocol_repeats,
+                                          protocol_learners=args.protocol_learners)
     machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
@@ -167,8 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--learners-only", action="store_true",
                        help="only the tabular learners")
     bench.add_argument("--protocol-repeats", type=_count(0), default=3, metavar="N",
-                       help="with --learners: whole 3000-episode runs of 256 learners to time "
-                            "(about a minute each; 0 skips them)")
+                       help="with --learners: whole 3000-episode runs of the learners to time "
+                            "(about a minute each at 256; 0 skips them)")
+    bench.add_argument("--protocol-learners", type=_count(1), default=256, metavar="B",
+                       help="with --learners: learners of each whole-protocol run")
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:
