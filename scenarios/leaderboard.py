@@ -38,7 +38,9 @@ from rich.markdown import Markdown
 from agents.base import atomic_write
 from scenarios.errors import UserError
 
-__all__ = ["Cell", "build_leaderboard", "bootstrap_ci", "load_runs", "register"]
+__all__ = [
+    "Cell", "build_leaderboard", "bootstrap_ci", "load_runs", "register", "training_episodes",
+]
 
 DEFAULT_ROOT = Path("results/runs")
 DEFAULT_OUT = Path("results")
@@ -165,7 +167,7 @@ def _read(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _episodes(record: Mapping[str, Any]) -> int:
+def training_episodes(record: Mapping[str, Any]) -> int:
     """Training episodes of a summary or a config (0 for a non-learning row)."""
     config = record.get("config", record)
     return int((config.get("schedule") or {}).get("n_episodes", 0))
@@ -174,7 +176,7 @@ def _episodes(record: Mapping[str, Any]) -> int:
 def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int]:
     grid = record["grid"]
     return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
-            grid["safety"], _episodes(record))
+            grid["safety"], training_episodes(record))
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:

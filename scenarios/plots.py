@@ -3,11 +3,12 @@
 For every backend x trim condition in the store it writes, under ``--out`` (``results/figures``
 by default):
 
-``learning-<backend>-<condition>.png``
+``learning-<backend>-<condition>-<N>ep.png``
     50-episode rolling means of the return, the pitch-rate RMSE and the altitude RMSE per
     training episode, one line per agent x safety integration (mean over seeds, shaded from
-    the lowest to the highest seed), as in the thesis's learning figures.
-``response-<backend>-<condition>.png``
+    the lowest to the highest seed), as in the thesis's learning figures. One figure per
+    protocol length ``N``: as in the leaderboard, only like protocols share a figure.
+``response-<backend>-<condition>-<N>ep.png``
     The last logged greedy episode of every run: the mean altitude error with the safe band
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
     Runs without telemetry are left out of this figure.
@@ -164,19 +165,36 @@ def plot_responses(
     return _save(fig, path)
 
 
+def figure_groups(
+    runs: Sequence[tuple[Path, dict[str, Any]]],
+) -> dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]]:
+    """The trained runs by backend x condition x protocol length (one figure each).
+
+    Curves of different lengths cannot be averaged episode by episode, and a short protocol
+    would cut a long one down to its length; runs that train nothing (the LQR rows) have
+    no curve and are left out.
+    """
+    from scenarios.leaderboard import training_episodes
+
+    groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
+        defaultdict(list))
+    for run_dir, summary in runs:
+        grid, episodes = summary["grid"], training_episodes(summary)
+        if episodes:
+            groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), episodes)].append(
+                (run_dir, summary))
+    return dict(groups)
+
+
 def plot_store(root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
-    """Every figure for every backend x condition in the store; returns the files written."""
+    """Every figure for every backend x condition x protocol; returns the files written."""
     runs = _runs(Path(root))
     if not runs:
         raise UserError(f"results store {str(root)!r} holds no complete runs to plot")
-    groups: dict[tuple[str, float, float], list[tuple[Path, dict[str, Any]]]] = defaultdict(list)
-    for run_dir, summary in runs:
-        grid = summary["grid"]
-        groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]))].append(
-            (run_dir, summary))
     written = []
-    for (backend, vt, h), members in sorted(groups.items()):
-        slug, title = f"{backend}-vt{vt:g}-h{h:g}", f"{backend}, {vt:g} ft/s @ {h:g} ft"
+    for (backend, vt, h, episodes), members in sorted(figure_groups(runs).items()):
+        slug = f"{backend}-vt{vt:g}-h{h:g}-{episodes}ep"
+        title = f"{backend}, {vt:g} ft/s @ {h:g} ft, {episodes} episodes"
         out = Path(out_dir)
         written.append(plot_learning(title, members, out / f"learning-{slug}.png"))
         response = plot_responses(title, members, out / f"response-{slug}.png")
