@@ -8,6 +8,9 @@ each episode are read from the env's ``info`` dicts (keys ``cost``, ``shield``,
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import numbers
 import os
 import tempfile
 from collections.abc import Callable, Mapping
@@ -21,8 +24,9 @@ import numpy as np
 from agents.schedule import Schedule
 
 __all__ = [
-    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write",
-    "generator_states", "restore_generators",
+    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write", "checkpoint_due",
+    "checkpoint_meta", "check_checkpoint_every", "generator_states", "restore_generators",
+    "resume_point",
 ]
 
 
@@ -195,3 +199,51 @@ def restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> No
         generator = np.random.Generator(getattr(np.random, state["bit_generator"])())
         generator.bit_generator.state = state
         setattr(chain[depth], attr, generator)
+
+
+# --------------------------------------------------------------------------- checkpoints
+#
+# What every agent's checkpoint shares: when one is due, and the run identity and metrics
+# history it carries, checked on resume so that two experiments are never mixed.
+
+
+def check_checkpoint_every(value: object) -> None:
+    """``checkpoint_every`` must be an integer >= 0 (0: only at the end)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ValueError(f"checkpoint_every must be an integer >= 0 (0 = only at the end), "
+                         f"got {value!r}")
+
+
+def checkpoint_due(episodes_done: int, every: int, n_episodes: int) -> bool:
+    """Whether a checkpoint follows the episode that brought the count to ``episodes_done``."""
+    return (every > 0 and episodes_done % every == 0) or episodes_done == n_episodes
+
+
+def checkpoint_meta(fmt: str, config: Mapping[str, Any], schedule: Schedule, seed: int,
+                    history: list[EpisodeMetrics]) -> dict[str, Any]:
+    """The fields every checkpoint holds: its format, the run's identity and the history."""
+    return {"format": fmt, "config": dict(config), "schedule": dataclasses.asdict(schedule),
+            "seed": int(seed), "next_episode": len(history),
+            "history": [dataclasses.asdict(m) for m in history]}
+
+
+def resume_point(meta: Mapping[str, Any], path: Any, fmt: str, config: Mapping[str, Any],
+                 schedule: Schedule, seed: int) -> tuple[int, list[EpisodeMetrics]]:
+    """The next episode and the history of a :func:`checkpoint_meta`, after checking it.
+
+    Raises ``ValueError`` if the checkpoint has another format or was written by a run with
+    another config, schedule or seed: resuming it would silently mix two experiments.
+    """
+    if meta.get("format") != fmt:
+        raise ValueError(f"{path} has format {meta.get('format')!r}, expected {fmt!r}")
+    expected = {"config": dict(config),
+                "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
+                "seed": int(seed)}
+    for key, value in expected.items():
+        if meta[key] != value:
+            raise ValueError(f"checkpoint {path} was written with {key}={meta[key]!r}, "
+                             f"but this run has {key}={value!r}")
+    history = [EpisodeMetrics(**m) for m in meta["history"]]
+    if len(history) != meta["next_episode"]:
+        raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
+    return int(meta["next_episode"]), history

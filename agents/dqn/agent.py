@@ -31,7 +31,6 @@ step budget, SB3's step-wise ε decay, no greedy episodes.
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import os
@@ -47,7 +46,16 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from agents.base import Callback, EpisodeMetrics, atomic_write, restore_generators
+from agents.base import (
+    Callback,
+    EpisodeMetrics,
+    atomic_write,
+    check_checkpoint_every,
+    checkpoint_due,
+    checkpoint_meta,
+    restore_generators,
+    resume_point,
+)
 from agents.dqn.algorithm import FlightDQN
 from agents.dqn.config import DQNConfig
 from agents.dqn.observation import AgentView, scaled_observation
@@ -106,11 +114,7 @@ class DQNAgent:
         LTI models) the result is bit-identical to an uninterrupted run. ``callback`` sees
         the episodes run in this call, each before that episode's checkpoint is written.
         """
-        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or (
-            checkpoint_every < 0
-        ):
-            raise ValueError(f"checkpoint_every must be an integer >= 0 (0 = only at the end), "
-                             f"got {checkpoint_every!r}")
+        check_checkpoint_every(checkpoint_every)
         history: list[EpisodeMetrics] = []
         start = 0
         if checkpoint_path is not None and Path(checkpoint_path).exists():
@@ -147,9 +151,8 @@ class DQNAgent:
             history.append(finished.pop())
             if callback is not None:
                 callback(history[-1])
-            done = episode + 1
-            due = checkpoint_every > 0 and done % checkpoint_every == 0
-            if checkpoint_path is not None and (due or done == schedule.n_episodes):
+            if checkpoint_path is not None and checkpoint_due(
+                    episode + 1, checkpoint_every, schedule.n_episodes):
                 self._write_checkpoint(checkpoint_path, view, schedule, seed, history)
         model.stop_at_episode_end = False
         return history
@@ -273,12 +276,7 @@ class DQNAgent:
         np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
         py_version, py_state, py_gauss = random.getstate()
         meta = {
-            "format": _CHECKPOINT_FORMAT,
-            "config": self.config.to_dict(),
-            "schedule": dataclasses.asdict(schedule),
-            "seed": int(seed),
-            "next_episode": len(history),
-            "history": [dataclasses.asdict(m) for m in history],
+            **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
             "buffer_pos": int(buffer.pos),
             "buffer_full": bool(buffer.full),
             "numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
@@ -301,17 +299,8 @@ class DQNAgent:
                 raise ValueError(f"{path} is not a DQN checkpoint: keys {sorted(npz.files)}")
             arrays = {name: np.array(npz[name]) for name in npz.files}
         meta = json.loads(str(arrays["meta"]))
-        if meta.get("format") != _CHECKPOINT_FORMAT:
-            raise ValueError(
-                f"{path} has format {meta.get('format')!r}, expected {_CHECKPOINT_FORMAT!r}")
-        # Resuming under other settings would silently mix two experiments.
-        expected = {"config": self.config.to_dict(),
-                    "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
-                    "seed": int(seed)}
-        for key, value in expected.items():
-            if meta[key] != value:
-                raise ValueError(f"checkpoint {path} was written with {key}={meta[key]!r}, "
-                                 f"but this run has {key}={value!r}")
+        start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
+                                      schedule, seed)
         view, vec = self._view(env)
         model = FlightDQN.load(io.BytesIO(arrays["model"].tobytes()), env=vec, device="cpu")
         self.model = model
@@ -335,10 +324,7 @@ class DQNAgent:
         random.setstate((py_version, tuple(py_state), py_gauss))
         th.set_rng_state(th.from_numpy(arrays["torch_rng"]))
         model.action_space.np_random.bit_generator.state = meta["action_space"]
-        history = [EpisodeMetrics(**m) for m in meta["history"]]
-        if len(history) != meta["next_episode"]:
-            raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
-        return view, vec, int(meta["next_episode"]), history
+        return view, vec, start, history
 
     # ------------------------------------------------------------------ acting
 

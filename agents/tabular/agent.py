@@ -42,8 +42,12 @@ from agents.base import (
     EpisodeMetrics,
     EpisodeTracker,
     atomic_write,
+    check_checkpoint_every,
+    checkpoint_due,
+    checkpoint_meta,
     generator_states,
     restore_generators,
+    resume_point,
 )
 from agents.schedule import Schedule
 from agents.tabular.policies import (
@@ -179,11 +183,7 @@ class TabularAgent:
         for the episodes run in this call, each before that episode's checkpoint is written;
         the returned history also holds the restored episodes.
         """
-        if not _is_int_value(checkpoint_every) or checkpoint_every < 0:
-            raise ValueError(
-                f"checkpoint_every must be an integer >= 0 (0 = only at the end), "
-                f"got {checkpoint_every!r}"
-            )
+        check_checkpoint_every(checkpoint_every)
         n_states, n_actions = self._bind_spaces(env)
         agent_seq, env_seq = np.random.SeedSequence(seed).spawn(2)
         env_seed = int(env_seq.generate_state(1)[0])
@@ -205,9 +205,8 @@ class TabularAgent:
             history.append(metrics)
             if callback is not None:
                 callback(metrics)
-            done = episode + 1
-            due = checkpoint_every > 0 and done % checkpoint_every == 0
-            if checkpoint_path is not None and (due or done == schedule.n_episodes):
+            if checkpoint_path is not None and checkpoint_due(
+                    episode + 1, checkpoint_every, schedule.n_episodes):
                 self._write_checkpoint(checkpoint_path, env, schedule, seed, history)
         return history
 
@@ -222,18 +221,11 @@ class TabularAgent:
         history: list[EpisodeMetrics],
     ) -> None:
         q = self._require_q()
-        meta = json.dumps(
-            {
-                "format": _CHECKPOINT_FORMAT,
-                "config": self.config.to_dict(),
-                "schedule": dataclasses.asdict(schedule),
-                "seed": int(seed),
-                "next_episode": len(history),
-                "agent_rng": self._rng.bit_generator.state,
-                "env_rngs": generator_states(env),
-                "history": [dataclasses.asdict(m) for m in history],
-            }
-        )
+        meta = json.dumps({
+            **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
+            "agent_rng": self._rng.bit_generator.state,
+            "env_rngs": generator_states(env),
+        })
 
         def write(fh: Any) -> None:
             np.savez(fh, q=q, meta=np.array(meta))
@@ -253,22 +245,8 @@ class TabularAgent:
                 raise ValueError(f"{path} is not a tabular checkpoint: keys {sorted(npz.files)}")
             q = np.array(npz["q"], dtype=np.float64)
             meta = json.loads(str(npz["meta"]))
-        if meta.get("format") != _CHECKPOINT_FORMAT:
-            raise ValueError(
-                f"{path} has format {meta.get('format')!r}, expected {_CHECKPOINT_FORMAT!r}"
-            )
-        # Resuming under other settings would silently mix two experiments.
-        expected = {
-            "config": self.config.to_dict(),
-            "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
-            "seed": int(seed),
-        }
-        for key, value in expected.items():
-            if meta[key] != value:
-                raise ValueError(
-                    f"checkpoint {path} was written with {key}={meta[key]!r}, "
-                    f"but this run has {key}={value!r}"
-                )
+        start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
+                                      schedule, seed)
         if q.shape != shape:
             raise ValueError(
                 f"checkpoint {path} holds a table of shape {q.shape}, the env needs {shape}"
@@ -277,10 +255,7 @@ class TabularAgent:
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = meta["agent_rng"]
         restore_generators(env, meta["env_rngs"], path)
-        history = [EpisodeMetrics(**m) for m in meta["history"]]
-        if len(history) != meta["next_episode"]:
-            raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
-        return int(meta["next_episode"]), history
+        return start, history
 
     def _run_episode(
         self, env: gym.Env, episode: int, greedy: bool, eps: float, seed: int | None
