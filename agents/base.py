@@ -8,12 +8,15 @@ each episode are read from the env's ``info`` dicts (keys ``cost``, ``shield``,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import json
 import numbers
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+import zipfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol, runtime_checkable
@@ -24,9 +27,10 @@ import numpy as np
 from agents.schedule import Schedule
 
 __all__ = [
-    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "atomic_write", "checkpoint_due",
-    "checkpoint_meta", "check_checkpoint_every", "generator_states", "restore_generators",
-    "resume_point",
+    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "StoredFileError", "atomic_write",
+    "checkpoint_due", "checkpoint_meta", "check_checkpoint_every", "generator_states",
+    "json_member", "read_npz", "require_format", "require_members", "restore_generators",
+    "resume_point", "stored_fields",
 ]
 
 
@@ -157,6 +161,97 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None
     return target
 
 
+# --------------------------------------------------------------------------- stored files
+#
+# Agents and checkpoints are plain data: arrays in an ``.npz`` (a zip of ``.npy`` members), one
+# JSON text member, and torch state dicts as byte members read with ``weights_only=True``.
+# Results folders are shared (a cluster file system, a copied store), so a stored file is
+# untrusted input: nothing in it is ever unpickled, and a file that is not what it claims to
+# be is refused with a :class:`StoredFileError` naming it.
+
+
+class StoredFileError(ValueError):
+    """A stored agent or checkpoint that is malformed or not of the expected kind.
+
+    The message names the file and what is wrong with it, so a command can refuse the file in
+    one line; the parsing library's own error is the ``__cause__``.
+    """
+
+
+def read_npz(path: str | os.PathLike[str], what: str,
+             required: Sequence[str]) -> dict[str, np.ndarray]:
+    """Every member of the ``.npz`` at ``path``, read without pickle; ``required`` must be there.
+
+    ``np.load(..., allow_pickle=False)`` refuses object arrays, the one way an ``.npz`` member
+    can carry code. Zip members that are not ``.npy`` files come back as raw bytes, never
+    parsed. ``what`` names the expected kind of file in the error messages.
+    """
+    data = Path(path).read_bytes()
+    if not zipfile.is_zipfile(io.BytesIO(data)):
+        raise StoredFileError(f"{path} is not a {what}: not an .npz (zip) archive")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {name: np.array(npz[name]) for name in npz.files}
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise StoredFileError(f"{path} is not a {what}: {_one_line(exc)}") from exc
+    require_members(arrays, required, path, what)
+    return arrays
+
+
+def require_members(arrays: Mapping[str, np.ndarray], required: Sequence[str], path: Any,
+                    what: str) -> None:
+    """Refuse :func:`read_npz`'s arrays if any of ``required`` is missing."""
+    missing = [name for name in required if name not in arrays]
+    if missing:
+        raise StoredFileError(f"{path} is not a {what}: it lacks the members {missing} "
+                              f"(it holds {sorted(arrays)})")
+
+
+def json_member(arrays: Mapping[str, np.ndarray], name: str, path: Any,
+                what: str) -> dict[str, Any]:
+    """The JSON object stored as the text member ``name`` of :func:`read_npz`'s arrays."""
+    value = arrays[name]
+    if value.dtype.kind != "U" or value.ndim != 0:
+        raise StoredFileError(f"{path} is not a {what}: member {name!r} must be JSON text, "
+                              f"got an array of dtype {value.dtype} and shape {value.shape}")
+    try:
+        data = json.loads(str(value))
+    except (ValueError, RecursionError) as exc:
+        raise StoredFileError(f"{path} is not a {what}: member {name!r} is not JSON "
+                              f"({_one_line(exc)})") from exc
+    if not isinstance(data, dict):
+        raise StoredFileError(f"{path} is not a {what}: member {name!r} must be a JSON "
+                              f"object, got {type(data).__name__}")
+    return data
+
+
+def require_format(meta: Mapping[str, Any], fmt: str, path: Any) -> None:
+    """Refuse a stored file whose ``format`` field is not ``fmt``."""
+    if meta.get("format") != fmt:
+        raise StoredFileError(f"{path} has format {meta.get('format')!r}, expected {fmt!r}")
+
+
+@contextlib.contextmanager
+def stored_fields(path: Any, what: str) -> Iterator[None]:
+    """Report a missing or ill-typed field of the file at ``path`` as a :class:`StoredFileError`.
+
+    The bare ``KeyError`` or ``TypeError`` would not name the file. Wrap only code that reads
+    the file's fields: an env's own errors must not be blamed on it.
+    """
+    try:
+        yield
+    except StoredFileError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
+        raise StoredFileError(f"{path} is not a valid {what}: {type(exc).__name__}: "
+                              f"{_one_line(exc)}") from exc
+
+
+def _one_line(exc: BaseException) -> str:
+    """An error's message on one line (torch's state-dict errors span several)."""
+    return " ".join(str(exc).split())
+
+
 def _env_chain(env: gym.Env) -> list[Any]:
     chain = [env]
     while isinstance(chain[-1], gym.Wrapper):
@@ -182,23 +277,43 @@ def restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> No
     """Put back the generators :func:`generator_states` recorded (``path`` names the source).
 
     A fresh env has no generator yet (``_np_random`` is None), so layers are matched by
-    position and class name rather than by the generators they hold now.
+    position and class name rather than by the generators they hold now. Only an attribute
+    that holds a generator (or None) is replaced, and only by one of NumPy's bit generators:
+    the names come from a stored file.
     """
     chain = _env_chain(env)
+    if not isinstance(states, Mapping):
+        raise StoredFileError(f"checkpoint {path} holds env generators of type "
+                              f"{type(states).__name__}, expected a mapping")
     for key, state in states.items():
-        position, _, name = key.partition(":")
+        position, _, name = str(key).partition(":")
         cls_name, _, attr = name.partition(".")
-        depth = int(position)
-        if depth >= len(chain) or type(chain[depth]).__name__ != cls_name or not hasattr(
-            chain[depth], attr
+        depth = int(position) if position.isdigit() else len(chain)
+        layer = chain[depth] if depth < len(chain) else None
+        current = getattr(layer, attr, _ABSENT) if layer is not None else _ABSENT
+        if type(layer).__name__ != cls_name or not (
+            current is None or isinstance(current, np.random.Generator)
         ):
-            raise ValueError(
+            raise StoredFileError(
                 f"checkpoint {path} holds generator {key!r}, which this env stack lacks "
                 f"(layers {[type(layer).__name__ for layer in chain]})"
             )
-        generator = np.random.Generator(getattr(np.random, state["bit_generator"])())
-        generator.bit_generator.state = state
-        setattr(chain[depth], attr, generator)
+        with stored_fields(path, f"checkpoint (generator {key!r})"):
+            setattr(layer, attr, _generator_from_state(state))
+
+
+_ABSENT = object()
+
+
+def _generator_from_state(state: Mapping[str, Any]) -> np.random.Generator:
+    """A generator in the ``bit_generator.state`` a stored file recorded."""
+    name = state["bit_generator"]
+    kind = getattr(np.random, name, None) if isinstance(name, str) else None
+    if not (isinstance(kind, type) and issubclass(kind, np.random.BitGenerator)):
+        raise ValueError(f"{name!r} is not one of NumPy's bit generators")
+    generator = np.random.Generator(kind())
+    generator.bit_generator.state = state
+    return generator
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -231,19 +346,24 @@ def resume_point(meta: Mapping[str, Any], path: Any, fmt: str, config: Mapping[s
                  schedule: Schedule, seed: int) -> tuple[int, list[EpisodeMetrics]]:
     """The next episode and the history of a :func:`checkpoint_meta`, after checking it.
 
-    Raises ``ValueError`` if the checkpoint has another format or was written by a run with
-    another config, schedule or seed: resuming it would silently mix two experiments.
+    Raises :class:`StoredFileError` if the checkpoint has another format or malformed fields,
+    and ``ValueError`` if it was written by a run with another config, schedule or seed:
+    resuming it would silently mix two experiments.
     """
-    if meta.get("format") != fmt:
-        raise ValueError(f"{path} has format {meta.get('format')!r}, expected {fmt!r}")
+    require_format(meta, fmt, path)
     expected = {"config": dict(config),
                 "schedule": json.loads(json.dumps(dataclasses.asdict(schedule))),
                 "seed": int(seed)}
     for key, value in expected.items():
-        if meta[key] != value:
-            raise ValueError(f"checkpoint {path} was written with {key}={meta[key]!r}, "
+        if meta.get(key, _ABSENT) != value:
+            written = meta.get(key, "<missing>")
+            raise ValueError(f"checkpoint {path} was written with {key}={written!r}, "
                              f"but this run has {key}={value!r}")
-    history = [EpisodeMetrics(**m) for m in meta["history"]]
-    if len(history) != meta["next_episode"]:
-        raise ValueError(f"checkpoint {path} is inconsistent: history does not match index")
-    return int(meta["next_episode"]), history
+    with stored_fields(path, "checkpoint"):
+        history = [EpisodeMetrics(**m) for m in meta["history"]]
+        next_episode = meta["next_episode"]
+    if [m.episode for m in history] != list(range(len(history))) or next_episode != len(
+            history) or isinstance(next_episode, bool):
+        raise StoredFileError(f"checkpoint {path} is inconsistent: history does not match "
+                              "the next episode's index")
+    return len(history), history

@@ -25,7 +25,6 @@ proposal. An integration that needs a key the env does not publish raises ``Valu
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import numbers
 import os
@@ -41,13 +40,18 @@ from agents.base import (
     Callback,
     EpisodeMetrics,
     EpisodeTracker,
+    StoredFileError,
     atomic_write,
     check_checkpoint_every,
     checkpoint_due,
     checkpoint_meta,
     generator_states,
+    json_member,
+    read_npz,
+    require_format,
     restore_generators,
     resume_point,
+    stored_fields,
 )
 from agents.schedule import Schedule
 from agents.tabular.policies import (
@@ -240,21 +244,19 @@ class TabularAgent:
         seed: int,
         shape: tuple[int, int],
     ) -> tuple[int, list[EpisodeMetrics]]:
-        with np.load(io.BytesIO(Path(path).read_bytes()), allow_pickle=False) as npz:
-            if "q" not in npz or "meta" not in npz:
-                raise ValueError(f"{path} is not a tabular checkpoint: keys {sorted(npz.files)}")
-            q = np.array(npz["q"], dtype=np.float64)
-            meta = json.loads(str(npz["meta"]))
+        q, meta = _read_table_file(path, "tabular checkpoint")
         start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
                                       schedule, seed)
         if q.shape != shape:
-            raise ValueError(
+            raise StoredFileError(
                 f"checkpoint {path} holds a table of shape {q.shape}, the env needs {shape}"
             )
-        self.q = np.ascontiguousarray(q)
-        self._rng = np.random.default_rng()
-        self._rng.bit_generator.state = meta["agent_rng"]
-        restore_generators(env, meta["env_rngs"], path)
+        with stored_fields(path, "tabular checkpoint"):
+            rng = np.random.default_rng()
+            rng.bit_generator.state = meta["agent_rng"]
+            env_rngs = meta["env_rngs"]
+        restore_generators(env, env_rngs, path)
+        self.q, self._rng = q, rng
         return start, history
 
     def _run_episode(
@@ -363,18 +365,15 @@ class TabularAgent:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TabularAgent:
         """Rebuild an agent written by :meth:`save`."""
-        data = Path(path).read_bytes()
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            if "q" not in npz or "meta" not in npz:
-                raise ValueError(f"{path} is not a tabular agent file: keys {sorted(npz.files)}")
-            q = np.array(npz["q"], dtype=np.float64)
-            meta = json.loads(str(npz["meta"]))
-        if meta.get("format") != _FORMAT:
-            raise ValueError(f"{path} has format {meta.get('format')!r}, expected {_FORMAT!r}")
-        agent = cls(TabularConfig.from_dict(meta["config"]))
-        agent.q = np.ascontiguousarray(q)
-        agent._obs_start = int(meta["obs_start"])
-        agent._act_start = int(meta["act_start"])
+        q, meta = _read_table_file(path, "tabular agent file")
+        require_format(meta, _FORMAT, path)
+        with stored_fields(path, "tabular agent file"):
+            agent = cls(TabularConfig.from_dict(meta["config"]))
+            starts = meta["obs_start"], meta["act_start"]
+            if not all(_is_int_value(v) for v in starts):
+                raise ValueError(f"obs_start and act_start must be integers, got {starts!r}")
+        agent.q = q
+        agent._obs_start, agent._act_start = (int(v) for v in starts)
         return agent
 
     # ------------------------------------------------------------------ helpers
@@ -411,6 +410,16 @@ class TabularAgent:
         if not 0 <= a < self.q.shape[1]:
             raise ValueError(f"info['shield'][{key!r}] = {shield[key]!r} is not a valid action")
         return a
+
+
+def _read_table_file(path: str | os.PathLike[str], what: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """The Q-table and the JSON meta of a tabular agent file or checkpoint, checked."""
+    arrays = read_npz(path, what, ("q", "meta"))
+    q = arrays["q"]
+    if q.ndim != 2 or q.dtype != np.float64:
+        raise StoredFileError(f"{path} is not a {what}: member 'q' must be a 2-D float64 "
+                              f"table, got dtype {q.dtype} and shape {q.shape}")
+    return np.ascontiguousarray(q), json_member(arrays, "meta", path, what)
 
 
 def _apf(info: Mapping[str, Any], needed_by: str) -> float:
