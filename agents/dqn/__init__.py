@@ -4,6 +4,7 @@
 - :mod:`agents.dqn.observation`: the agent's view of the env (scaling, ``U_a``, tallies).
 - :mod:`agents.dqn.policies`: the Q-value modifier as an SB3 policy.
 - :mod:`agents.dqn.algorithm`: SB3 ``DQN`` replaying shield outcomes, episode-bounded.
+- :mod:`agents.dqn.state`: the model's state as plain data, for files that carry no code.
 - :mod:`agents.dqn.agent`: :class:`DQNAgent`, the :class:`~agents.base.Agent` surface.
 
 ``DQNAgent`` is imported on first access, so validating a :class:`DQNConfig` needs no torch.

@@ -31,7 +31,6 @@ step budget, SB3's step-wise ε decay, no greedy episodes.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import random
@@ -49,26 +48,41 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from agents.base import (
     Callback,
     EpisodeMetrics,
+    StoredFileError,
     atomic_write,
     check_checkpoint_every,
     checkpoint_due,
     checkpoint_meta,
+    json_member,
+    read_npz,
+    require_format,
+    require_members,
     restore_generators,
     resume_point,
+    stored_fields,
 )
 from agents.dqn.algorithm import FlightDQN
 from agents.dqn.config import DQNConfig
 from agents.dqn.observation import AgentView, scaled_observation
 from agents.dqn.policies import ModifiedDQNPolicy
+from agents.dqn.state import (
+    BUFFER_ARRAYS,
+    buffer_state,
+    model_state,
+    read_state_dicts,
+    restore_buffer,
+    restore_model,
+)
 from agents.schedule import Schedule
 
 __all__ = ["DQNAgent"]
 
-_FORMAT = "flightbench.dqn/1"
-_CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/1"
-#: The replay buffer's arrays a checkpoint keeps (SB3's plain ``ReplayBuffer``).
-_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones",
-                  "timeouts")
+_FORMAT = "flightbench.dqn/2"
+_CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/2"
+#: The members of an agent file and of a checkpoint (which also holds the buffer's rows).
+_AGENT_MEMBERS = ("meta", "policy", "optimizer", "observation_low", "observation_high")
+_CHECKPOINT_MEMBERS = ("meta", "policy", "optimizer", "numpy_global_keys", "torch_rng",
+                       *(f"buffer_{name}" for name in BUFFER_ARRAYS))
 #: A step budget no episode-bounded ``learn`` call reaches: the episode end stops it.
 _UNBOUNDED = 10**15
 
@@ -105,14 +119,16 @@ class DQNAgent:
         ``seed`` seeds SB3 (Python, NumPy and torch generators, the action space) and the
         env's first reset; later resets continue the env's generator.
 
-        With ``checkpoint_path``, the training state (SB3's model with its optimiser and
-        counters, the replay buffer, every generator: Python, NumPy, torch, the action space,
-        and each in the env's wrapper chain as the next episode's reset found it, plus the
-        metrics so far) is written there atomically every ``checkpoint_every`` episodes (0:
-        only at the end) and when the protocol is done. If that file exists, training
-        resumes from it: on a backend whose reset depends only on the env's generator (the
-        LTI models) the result is bit-identical to an uninterrupted run. ``callback`` sees
-        the episodes run in this call, each before that episode's checkpoint is written.
+        With ``checkpoint_path``, the training state (the network and optimiser tensors,
+        SB3's counters, the replay buffer, every generator: Python, NumPy, torch, the action
+        space, and each in the env's wrapper chain as the next episode's reset found it, plus
+        the metrics so far) is written there atomically every ``checkpoint_every`` episodes
+        (0: only at the end) and when the protocol is done, as plain data that loading never
+        unpickles (:mod:`agents.dqn.state`). If that file exists, training resumes from it: on
+        a backend whose reset depends only on the env's generator (the LTI models) the result
+        is bit-identical to an uninterrupted run. A file that is not such a checkpoint is
+        refused with :class:`~agents.base.StoredFileError`. ``callback`` sees the episodes
+        run in this call, each before that episode's checkpoint is written.
         """
         check_checkpoint_every(checkpoint_every)
         history: list[EpisodeMetrics] = []
@@ -222,108 +238,109 @@ class DQNAgent:
         return view, DummyVecEnv([lambda: view])
 
     def _build(self, env: gym.Env, seed: int) -> tuple[AgentView, DummyVecEnv]:
-        cfg = self.config
         view, vec = self._view(env)
+        policy, kwargs = self._sb3_arguments()
+        self.model = FlightDQN(policy, vec, seed=int(seed), **kwargs)
+        self._attach(view)
+        return view, vec
+
+    def _sb3_arguments(self) -> tuple[Any, dict[str, Any]]:
+        """SB3's policy and ``DQN`` arguments for this config (everything but env and seed)."""
+        cfg = self.config
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         policy: Any = "MlpPolicy"
         if cfg.integration == "q-modifier":
             policy, policy_kwargs["k_q"] = ModifiedDQNPolicy, cfg.k_q
-        self.model = FlightDQN(
-            policy,
-            vec,
-            learning_rate=cfg.learning_rate,
-            buffer_size=cfg.buffer_size,
-            learning_starts=cfg.learning_starts,
-            batch_size=cfg.batch_size,
-            gamma=cfg.gamma,
-            train_freq=cfg.train_freq,
-            gradient_steps=cfg.gradient_steps,
-            target_update_interval=cfg.target_update_interval,
-            exploration_fraction=cfg.exploration_fraction,
-            exploration_initial_eps=cfg.exploration_initial_eps,
-            exploration_final_eps=cfg.exploration_final_eps,
-            max_grad_norm=cfg.max_grad_norm,
-            policy_kwargs=policy_kwargs,
-            seed=int(seed),
-            device="cpu",
-            verbose=0,
-        )
-        self._attach(view)
-        return view, vec
+        return policy, {
+            "learning_rate": cfg.learning_rate,
+            "buffer_size": cfg.buffer_size,
+            "learning_starts": cfg.learning_starts,
+            "batch_size": cfg.batch_size,
+            "gamma": cfg.gamma,
+            "train_freq": cfg.train_freq,
+            "gradient_steps": cfg.gradient_steps,
+            "target_update_interval": cfg.target_update_interval,
+            "exploration_fraction": cfg.exploration_fraction,
+            "exploration_initial_eps": cfg.exploration_initial_eps,
+            "exploration_final_eps": cfg.exploration_final_eps,
+            "max_grad_norm": cfg.max_grad_norm,
+            "policy_kwargs": policy_kwargs,
+            "device": "cpu",
+            "verbose": 0,
+        }
 
-    def _attach(self, view: AgentView) -> None:
-        """Run-time settings of the model that are not saved with it."""
+    def _attach(self, view: AgentView | None) -> None:
+        """Run-time settings of the model that are not stored with it."""
         model = self._require_model()
         # A logger without outputs: nothing is printed or written, and learn() per episode
         # does not build a new one each time.
         model.set_logger(Logger(folder=None, output_formats=[]))
-        # view.last_info belongs to the state the model is about to act from: the latest
-        # step's, or the reset's after DummyVecEnv's automatic reset.
         model.field_epsilon_factor = self.config.field_epsilon_factor
-        model.field_present = lambda: _field_present(view.last_info)
+        if view is not None:
+            # view.last_info belongs to the state the model is about to act from: the latest
+            # step's, or the reset's after DummyVecEnv's automatic reset.
+            model.field_present = lambda: _field_present(view.last_info)
 
     # ------------------------------------------------------------------ checkpoints
 
     def _write_checkpoint(self, path: str | os.PathLike[str], view: AgentView,
                           schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
         model = self._require_model()
-        zipped = io.BytesIO()
-        model.save(zipped)
-        buffer = model.replay_buffer
-        assert buffer is not None
-        filled = buffer.buffer_size if buffer.full else buffer.pos
-        arrays = {f"buffer_{name}": getattr(buffer, name)[:filled] for name in _BUFFER_ARRAYS}
+        assert model.replay_buffer is not None
+        counters, state_dicts = model_state(model)
+        position, rows = buffer_state(model.replay_buffer)
         np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
         py_version, py_state, py_gauss = random.getstate()
         meta = {
             **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
-            "buffer_pos": int(buffer.pos),
-            "buffer_full": bool(buffer.full),
+            "model": counters,
+            "buffer": position,
             "numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
             "python_random": [py_version, list(py_state), py_gauss],
             "action_space": model.action_space.np_random.bit_generator.state,
             "env_rngs": view.generators_before_reset,
         }
-
-        def write(fh: Any) -> None:
-            np.savez(fh, meta=np.array(json.dumps(meta)),
-                     model=np.frombuffer(zipped.getvalue(), dtype=np.uint8),
-                     numpy_global_keys=np_keys, torch_rng=th.get_rng_state().numpy(), **arrays)
-
-        atomic_write(path, write)
+        arrays = {"meta": np.array(json.dumps(meta)), **state_dicts,
+                  "numpy_global_keys": np_keys, "torch_rng": th.get_rng_state().numpy(), **rows}
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
     def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
                 seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
-        with np.load(io.BytesIO(Path(path).read_bytes()), allow_pickle=False) as npz:
-            if "meta" not in npz or "model" not in npz:
-                raise ValueError(f"{path} is not a DQN checkpoint: keys {sorted(npz.files)}")
-            arrays = {name: np.array(npz[name]) for name in npz.files}
-        meta = json.loads(str(arrays["meta"]))
+        """Rebuild the model from the config and put a checkpoint's state into it.
+
+        Everything read from the file is checked before the env is touched; the state dicts
+        come through ``weights_only`` and the arrays without pickle.
+        """
+        what = "DQN checkpoint"
+        arrays = read_npz(path, what, ("meta",))
+        meta = json_member(arrays, "meta", path, what)
         start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
                                       schedule, seed)
-        view, vec = self._view(env)
-        model = FlightDQN.load(io.BytesIO(arrays["model"].tobytes()), env=vec, device="cpu")
-        self.model = model
-        self._attach(view)
-        buffer = model.replay_buffer
-        assert buffer is not None
-        for name in _BUFFER_ARRAYS:
-            saved = arrays[f"buffer_{name}"]
-            getattr(buffer, name)[: len(saved)] = saved
-        buffer.pos, buffer.full = int(meta["buffer_pos"]), bool(meta["buffer_full"])
-        # Loading seeded the vector env's next reset; spend that seed, then replay the reset
+        require_members(arrays, _CHECKPOINT_MEMBERS, path, what)
+        state_dicts = read_state_dicts(arrays, path, what)
+        for name, dtype in (("numpy_global_keys", np.uint32), ("torch_rng", np.uint8)):
+            if arrays[name].dtype != dtype or arrays[name].ndim != 1:
+                raise StoredFileError(f"{path} is not a {what}: member {name!r} must be a "
+                                      f"1-D {np.dtype(dtype)} array")
+        view, vec = self._build(env, seed)
+        model = self._require_model()
+        assert model.replay_buffer is not None
+        restore_model(model, meta.get("model", {}), state_dicts, path, what)
+        restore_buffer(model.replay_buffer, meta.get("buffer", {}), arrays, path, what)
+        # Building seeded the vector env's next reset; spend that seed, then replay the reset
         # that opened the next episode from the generators it found.
         vec.reset()
-        restore_generators(view.env, meta["env_rngs"], path)
+        restore_generators(view.env, meta.get("env_rngs"), path)
         model._last_obs = vec.reset()
         model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
-        np_name, np_pos, np_has_gauss, np_gauss = meta["numpy_global"]
-        np.random.set_state((np_name, arrays["numpy_global_keys"], np_pos, np_has_gauss,
-                             np_gauss))
-        py_version, py_state, py_gauss = meta["python_random"]
-        random.setstate((py_version, tuple(py_state), py_gauss))
-        th.set_rng_state(th.from_numpy(arrays["torch_rng"]))
-        model.action_space.np_random.bit_generator.state = meta["action_space"]
+        with stored_fields(path, what):
+            np_name, np_pos, np_has_gauss, np_gauss = meta["numpy_global"]
+            np.random.set_state((np_name, arrays["numpy_global_keys"], np_pos, np_has_gauss,
+                                 np_gauss))
+            py_version, py_state, py_gauss = meta["python_random"]
+            random.setstate((py_version, tuple(py_state), py_gauss))
+            th.set_rng_state(th.from_numpy(arrays["torch_rng"]))
+            model.action_space.np_random.bit_generator.state = meta["action_space"]
         return view, vec, start, history
 
     # ------------------------------------------------------------------ acting
@@ -358,37 +375,83 @@ class DQNAgent:
     # ------------------------------------------------------------------ storage
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write SB3's zip (network, optimiser, hyperparameters) plus this agent's config."""
+        """Write the network, optimiser, counters and spaces as plain data (an ``.npz``).
+
+        The file holds no pickle: :meth:`load` rebuilds the SB3 model from the stored config
+        and spaces and loads the tensors into it (see :mod:`agents.dqn.state`).
+        """
         model = self._require_model()
         assert self._scale is not None
-        model.flightbench_meta = json.dumps(
-            {"format": _FORMAT, "config": self.config.to_dict(), "n_apf": self._n_apf,
-             "obs_scale": self._scale.tolist()}
-        )
-        buffer = io.BytesIO()
-        model.save(buffer)
-        atomic_write(path, lambda fh: fh.write(buffer.getvalue()))
+        act_space = model.action_space
+        obs_space = model.observation_space
+        assert isinstance(act_space, gym.spaces.Discrete)
+        assert isinstance(obs_space, gym.spaces.Box)
+        counters, state_dicts = model_state(model)
+        meta = {"format": _FORMAT, "config": self.config.to_dict(), "n_apf": self._n_apf,
+                "obs_scale": self._scale.tolist(), "seed": model.seed,
+                "action_space": {"n": int(act_space.n), "start": int(act_space.start)},
+                "model": counters}
+        arrays = {"meta": np.array(json.dumps(meta)), **state_dicts,
+                  "observation_low": obs_space.low, "observation_high": obs_space.high}
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> DQNAgent:
-        """Rebuild an agent written by :meth:`save` (on the CPU)."""
-        data = io.BytesIO(Path(path).read_bytes())
-        model = FlightDQN.load(data, device="cpu")
-        meta = json.loads(getattr(model, "flightbench_meta", "{}"))
-        if meta.get("format") != _FORMAT:
-            raise ValueError(f"{path} has format {meta.get('format')!r}, expected {_FORMAT!r}")
-        agent = cls(DQNConfig.from_dict(meta["config"]))
+        """Rebuild an agent written by :meth:`save` (on the CPU), without unpickling anything.
+
+        Raises :class:`~agents.base.StoredFileError` naming ``path`` if the file is not such
+        an agent. Loading leaves the process's random generators as they were.
+        """
+        what = "DQN agent file"
+        arrays = read_npz(path, what, ("meta",))
+        meta = json_member(arrays, "meta", path, what)
+        require_format(meta, _FORMAT, path)
+        require_members(arrays, _AGENT_MEMBERS, path, what)
+        state_dicts = read_state_dicts(arrays, path, what)
+        with stored_fields(path, what):
+            agent = cls(DQNConfig.from_dict(meta["config"]))
+            obs_space, act_space = _stored_spaces(meta, arrays)
+            scale = np.asarray(meta["obs_scale"], dtype=np.float64)
+            n_apf, seed = meta["n_apf"], meta["seed"]
+            expected_apf = int(act_space.n) if agent.config.integration == "q-modifier" else 0
+            if n_apf != expected_apf or scale.shape != (obs_space.shape[0] - expected_apf,):
+                raise ValueError(f"obs_scale of {scale.size} entries and n_apf={n_apf!r} do not "
+                                 f"fit an observation of {obs_space.shape[0]} entries")
+            if seed is not None and not isinstance(seed, int):
+                raise TypeError(f"seed must be an integer or null, got {seed!r}")
         th.set_num_threads(agent.config.torch_threads)
-        model.set_logger(Logger(folder=None, output_formats=[]))
-        agent.model = model
-        agent._scale = np.asarray(meta["obs_scale"], dtype=np.float64)
-        agent._n_apf = int(meta["n_apf"])
+        policy, kwargs = agent._sb3_arguments()
+        with th.random.fork_rng(devices=[]):  # the fresh network's initialisation draws
+            model = FlightDQN(policy, None, _init_setup_model=False, **kwargs)
+            model.observation_space, model.action_space, model.n_envs = obs_space, act_space, 1
+            model._setup_model()
+        model.seed = seed
+        model.action_space.seed(seed)
+        agent.model, agent._scale, agent._n_apf = model, scale, int(n_apf)
+        restore_model(model, meta.get("model", {}), state_dicts, path, what)
+        agent._attach(None)
         return agent
 
     def _require_model(self) -> FlightDQN:
         if self.model is None:
             raise ValueError("the agent has no model yet: call train() or load() first")
         return self.model
+
+
+def _stored_spaces(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]
+                   ) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
+    """The observation and action spaces the agent file recorded (the model's, not the env's)."""
+    low, high = arrays["observation_low"], arrays["observation_high"]
+    if low.dtype != np.float32 or low.ndim != 1 or high.shape != low.shape or (
+            high.dtype != np.float32):
+        raise ValueError(f"observation bounds must be two 1-D float32 arrays of one shape, got "
+                         f"{low.dtype} {low.shape} and {high.dtype} {high.shape}")
+    n, start = meta["action_space"]["n"], meta["action_space"]["start"]
+    if not (isinstance(n, int) and isinstance(start, int) and n >= 1):
+        raise ValueError(f"action_space must have integers n >= 1 and start, got {n!r}, "
+                         f"{start!r}")
+    return (gym.spaces.Box(low, high, dtype=np.float32),
+            gym.spaces.Discrete(n, start=start))
 
 
 def _field_present(info: Mapping[str, Any] | None) -> bool:

@@ -198,8 +198,3 @@ class FlightDQN(DQN):
                 super().train(gradient_steps, batch_size)
         else:
             super().train(gradient_steps, batch_size)
-
-    def _excluded_save_params(self) -> list[str]:
-        # Run-time switches of the agent's loop, not part of the model.
-        return [*super()._excluded_save_params(), "stop_at_episode_end", "_episode_ended",
-                "field_present"]
