@@ -31,7 +31,7 @@ import numpy as np
 from rich.console import Console
 from rich.markdown import Markdown
 
-from agents.base import atomic_write
+from agents.base import StoredFileError, atomic_write
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from aircraft.control import design_lqr
 from scenarios import store
@@ -139,14 +139,17 @@ def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
     from scenarios.runner import _shield_layer, build_env
 
     kind = config["agent"]["kind"]
-    if kind == "tabular":
-        from agents.tabular import TabularAgent
+    try:
+        if kind == "tabular":
+            from agents.tabular import TabularAgent
 
-        agent = TabularAgent.load(run_dir / store.AGENT_FILES["tabular"])
-    else:
-        from agents.dqn import DQNAgent
+            agent = TabularAgent.load(run_dir / store.AGENT_FILES["tabular"])
+        else:
+            from agents.dqn import DQNAgent
 
-        agent = DQNAgent.load(run_dir / store.AGENT_FILES["dqn"])
+            agent = DQNAgent.load(run_dir / store.AGENT_FILES["dqn"])
+    except StoredFileError as exc:  # a shared store may hold a planted or foreign file
+        raise UserError(str(exc)) from exc
     moved = {**config, "grid": {**config["grid"], "backend": backend}}
     env = build_env(moved)
     shield = _shield_layer(env)
