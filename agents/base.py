@@ -126,7 +126,10 @@ class Agent(Protocol):
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Agent:
-        """Rebuild an agent stored by :meth:`save`."""
+        """Rebuild an agent stored by :meth:`save`, unpickling nothing.
+
+        A file that is not such an agent raises :class:`StoredFileError` naming it.
+        """
         ...
 
 
@@ -273,7 +276,7 @@ def generator_states(env: gym.Env) -> dict[str, Any]:
     return states
 
 
-def restore_generators(env: gym.Env, states: Mapping[str, Any], path: Any) -> None:
+def restore_generators(env: gym.Env, states: object, path: Any) -> None:
     """Put back the generators :func:`generator_states` recorded (``path`` names the source).
 
     A fresh env has no generator yet (``_np_random`` is None), so layers are matched by

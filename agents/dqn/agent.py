@@ -300,8 +300,10 @@ class DQNAgent:
             "action_space": model.action_space.np_random.bit_generator.state,
             "env_rngs": view.generators_before_reset,
         }
-        arrays = {"meta": np.array(json.dumps(meta)), **state_dicts,
-                  "numpy_global_keys": np_keys, "torch_rng": th.get_rng_state().numpy(), **rows}
+        arrays: dict[str, Any] = {
+            "meta": np.array(json.dumps(meta)), **state_dicts, "numpy_global_keys": np_keys,
+            "torch_rng": th.get_rng_state().numpy(), **rows,
+        }
         atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
     def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
@@ -391,8 +393,10 @@ class DQNAgent:
                 "obs_scale": self._scale.tolist(), "seed": model.seed,
                 "action_space": {"n": int(act_space.n), "start": int(act_space.start)},
                 "model": counters}
-        arrays = {"meta": np.array(json.dumps(meta)), **state_dicts,
-                  "observation_low": obs_space.low, "observation_high": obs_space.high}
+        arrays: dict[str, Any] = {
+            "meta": np.array(json.dumps(meta)), **state_dicts,
+            "observation_low": obs_space.low, "observation_high": obs_space.high,
+        }
         atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
     @classmethod

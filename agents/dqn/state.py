@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import numbers
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -78,9 +79,8 @@ def read_state_dicts(arrays: Mapping[str, np.ndarray], path: Any,
         try:
             state = th.load(io.BytesIO(blob.tobytes()), map_location="cpu", weights_only=True)
         except Exception as exc:  # torch's UnpicklingError, RuntimeError, EOFError, ...
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise StoredFileError(f"{path} is not a {what}: member {name!r} is not a plain "
-                                  f"tensor state dict ({first})") from exc
+                                  f"tensor state dict ({_torch_reason(exc)})") from exc
         if not isinstance(state, dict):
             raise StoredFileError(f"{path} is not a {what}: member {name!r} holds a "
                                   f"{type(state).__name__}, expected a state dict")
@@ -142,6 +142,15 @@ def _tensor_bytes(state: Mapping[str, Any]) -> np.ndarray:
     data = io.BytesIO()
     th.save(state, data)
     return np.frombuffer(data.getvalue(), dtype=np.uint8)
+
+
+def _torch_reason(exc: Exception) -> str:
+    """What torch's refusal refused (its message is mostly advice on how to load anyway)."""
+    refused = re.search(r"Unsupported (global: GLOBAL \S+|operand \d+)", str(exc))
+    if refused is not None:
+        return f"weights_only refused it: {refused.group(0)}"
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
 
 
 def _check_optimizer_state(state: Mapping[str, Any], optimizer: th.optim.Optimizer) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -10,6 +11,7 @@ import pytest
 import torch as th
 
 from agents import Agent, DQNAgent, DQNConfig, Schedule
+from agents.base import StoredFileError
 from agents.dqn.policies import ModifiedDQNPolicy
 from envs import F16PitchTrackEnv
 from envs.wrappers import BacktrackingShield, PotentialFieldWrapper, RewardShaping
@@ -256,10 +258,92 @@ def test_save_and_load_reproduce_greedy_actions(tmp_path: Path, integration: str
 def test_load_rejects_a_foreign_file(tmp_path: Path):
     path = tmp_path / "x.zip"
     path.write_bytes(b"not a zip")
-    with pytest.raises(Exception):  # noqa: B017 - SB3 or zipfile decides the type
+    with pytest.raises(StoredFileError, match=f"{path} is not a DQN agent file"):
+        DQNAgent.load(path)
+    write_npz(path, x=np.zeros(2))
+    with pytest.raises(StoredFileError, match="lacks the members"):
         DQNAgent.load(path)
     with pytest.raises(ValueError, match="no model"):
         DQNAgent().act(np.zeros(6, dtype=np.float32))
+
+
+def write_npz(path: Path, **arrays: np.ndarray) -> None:
+    with open(path, "wb") as fh:  # np.savez would add ".npz" to the name
+        np.savez(fh, **arrays)
+
+
+def stored_members(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as npz:
+        return {name: npz[name] for name in npz.files}
+
+
+def model_snapshot(agent: DQNAgent) -> dict:
+    """What SB3 learns and counts, as comparable values."""
+    model = agent.model
+    optimizer = model.policy.optimizer.state_dict()
+    return {
+        "params": [p.detach().clone() for p in model.policy.state_dict().values()],
+        "moments": [t.clone() for s in optimizer["state"].values() for t in s.values()],
+        "counters": (model.num_timesteps, model._n_calls, model._n_updates, model._episode_num,
+                     model.exploration_rate, model.penalty_rows),
+    }
+
+
+def assert_same_model(a: DQNAgent, b: DQNAgent) -> None:
+    sa, sb = model_snapshot(a), model_snapshot(b)
+    assert sa["counters"] == sb["counters"]
+    for key in ("params", "moments"):
+        assert len(sa[key]) == len(sb[key]) > 0
+        assert all(th.equal(x, y) for x, y in zip(sa[key], sb[key], strict=True))
+
+
+def test_load_restores_the_stored_model_and_leaves_the_process_generators(tmp_path: Path):
+    agent = DQNAgent(DQNConfig(**{**QUICK, "learning_starts": 10}))
+    agent.train(f16(2.0), schedule(3), seed=1)
+    path = tmp_path / "agent.zip"
+    agent.save(path)
+    before = (th.get_rng_state(), np.random.get_state()[1].copy())
+    loaded = DQNAgent.load(path)
+    assert th.equal(th.get_rng_state(), before[0])
+    assert np.array_equal(np.random.get_state()[1], before[1])
+    assert_same_model(agent, loaded)
+    assert loaded.model.observation_space == agent.model.observation_space
+    assert loaded.model.action_space == agent.model.action_space
+
+
+def test_load_refuses_a_file_that_does_not_fit_its_network(tmp_path: Path):
+    agent = DQNAgent(DQNConfig(**QUICK))
+    agent.train(f16(2.0), schedule(1), seed=1)
+    path = tmp_path / "agent.zip"
+    agent.save(path)
+    clean = stored_members(path)
+    meta = json.loads(str(clean["meta"]))
+    for change, message in [
+        ({"config": {**meta["config"], "net_arch": [16]}}, "size mismatch"),
+        ({"n_apf": 3}, "n_apf=3"),
+        ({"model": {**meta["model"], "num_timesteps": "many"}}, "num_timesteps"),
+        ({"format": "flightbench.dqn/1"}, "has format 'flightbench.dqn/1'"),
+    ]:
+        write_npz(path, **{**clean, "meta": np.array(json.dumps({**meta, **change}))})
+        with pytest.raises(StoredFileError, match=message):
+            DQNAgent.load(path)
+    write_npz(path, **{**clean, "observation_low": clean["observation_low"].astype(np.float64)})
+    with pytest.raises(StoredFileError, match="float32"):
+        DQNAgent.load(path)
+
+
+def test_checkpoint_restores_sb3_s_counters_optimiser_and_buffer_exactly(tmp_path: Path):
+    path = tmp_path / "checkpoint.npz"
+    cfg = DQNConfig(**{**QUICK, "buffer_size": 50})  # 4 x 30 steps: the buffer wraps
+    whole = DQNAgent(cfg)
+    history = whole.train(f16(6.0), schedule(4), seed=2, checkpoint_path=path)
+    resumed = DQNAgent(cfg)  # the checkpoint of the finished protocol: nothing left to run
+    assert resumed.train(f16(6.0), schedule(4), seed=2, checkpoint_path=path) == history
+    assert_same_model(whole, resumed)
+    a, b = whole.model.replay_buffer, resumed.model.replay_buffer
+    assert a.full and b.full and a.pos == b.pos
+    for name in ("observations", "next_observations", "actions", "rewards", "dones"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
 
 
 # ----------------------------------------------------------------------------- config
