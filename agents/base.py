@@ -195,7 +195,7 @@ def read_npz(path: str | os.PathLike[str], what: str,
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {name: np.array(npz[name]) for name in npz.files}
-    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+    except Exception as exc:  # any failure to parse these bytes (bad zip, header, pickle, ...)
         raise StoredFileError(f"{path} is not a {what}: {_one_line(exc)}") from exc
     require_members(arrays, required, path, what)
     return arrays
