@@ -38,8 +38,12 @@ the agent supports it (``train(checkpoint_path=, checkpoint_every=)``: the tabul
 agents on the Gymnasium path; a lock-step batch is not checkpointed), then
 plays greedy evaluation episodes on the fixed ``protocol.eval_seeds``, with the shield on and
 off when the stack has one, and writes the files described in :mod:`scenarios.store`. A run
-whose ``summary.json`` is complete is skipped; an unfinished one resumes from its checkpoint
-(a lock-step run, about a second, is repeated). Interrupting loses only the runs in progress.
+whose ``summary.json`` is complete (and matches its files) is skipped; an unfinished one
+resumes from its checkpoint (a lock-step run, about a second, is repeated), or starts again
+when its checkpoint cannot be resumed exactly; a corrupt one starts again. Interrupting
+loses only the runs in progress. Each run is written under its lock: a second command on
+the same store skips the runs the first holds (``skipped: ... held by another process``)
+and never redoes one the first completed.
 
 Telemetry seam: when ``log.telemetry`` is ``eval`` or ``all`` and :mod:`scenarios.telemetry`
 is importable, the evaluation env (and with ``all`` the training env) is wrapped in its
@@ -57,6 +61,7 @@ import os
 import signal
 import time
 import traceback
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -318,24 +323,67 @@ def _eval_rows(
     return rows
 
 
+class _StaleCheckpoint(Exception):
+    """A checkpoint that cannot be resumed exactly: its rows are lost or it is unreadable."""
+
+
+#: What restoring a damaged checkpoint raises (truncated archive, bad JSON, missing keys).
+_RESTORE_ERRORS = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile)
+#: Row field -> the agent's own record of it (:class:`~agents.base.EpisodeMetrics`).
+_RECORDED = {"episode": "episode", "greedy": "greedy", "epsilon": "epsilon",
+             "return": "episode_return", "length": "length", "cost": "cost",
+             "interventions": "interventions", "terminated": "terminated",
+             "truncated": "truncated", "termination": "termination"}
+
+
+def _row_matches(row: Mapping[str, Any], m: Any) -> bool:
+    """Whether a stored training row is the one the agent recorded for that episode."""
+    return {k: row.get(k) for k in _RECORDED} == store.normalise(
+        {k: getattr(m, field) for k, field in _RECORDED.items()})
+
+
+def _stored_rows(out: Path) -> dict[int, dict[str, Any]]:
+    """The stored training rows by episode; an unreadable file is a stale checkpoint."""
+    try:
+        return {int(r["episode"]): r for r in store.read_jsonl(out / store.EPISODES)}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise _StaleCheckpoint(f"{store.EPISODES} is unreadable ({type(exc).__name__}: "
+                               f"{exc})") from exc
+
+
 def _train_through_gymnasium(
     config: Mapping[str, Any], schedule: Any, out: Path, train_log: Any,
     telemetry: Callable[[gym.Env], gym.Env] | None, report: Callable[[int], None],
     on_episode: Callable[[dict[str, Any]], None] | None,
 ) -> tuple[list[dict[str, Any]], Any, list[Any], list[int]]:
-    """Train one agent episode by episode through its Gymnasium stack, with checkpoints."""
+    """Train one agent episode by episode through its Gymnasium stack, with checkpoints.
+
+    A resumed run must get back the rows of every episode its checkpoint covers, exactly:
+    if ``episodes.jsonl`` lacks one of them, holds another, or the checkpoint cannot be
+    restored, this raises :class:`_StaleCheckpoint` (at the first resumed episode at the
+    latest) and the caller trains again from episode 0.
+    """
+    from agents.base import checkpoint_due
+
     checkpoint = out / store.CHECKPOINT
     env = build_env(config, telemetry)
     agent = build_agent(config)
     resumable = "checkpoint_path" in inspect.signature(agent.train).parameters
-    rows: dict[int, dict[str, Any]] = {}
-    if resumable and checkpoint.exists():
-        rows = {r["episode"]: r for r in store.read_jsonl(out / store.EPISODES)}
+    resuming = resumable and checkpoint.exists()
+    rows = _stored_rows(out) if resuming else {}
     every = int(config["checkpoint_every"])
     last_time = [time.perf_counter()]
     fresh = [0]
 
     def callback(m: Any) -> None:
+        if resuming and fresh[0] == 0:  # the first episode after the checkpoint's last
+            lost = [k for k in range(m.episode) if k not in rows]
+            if lost:
+                raise _StaleCheckpoint(
+                    f"{store.EPISODES} lacks {len(lost)} of the {m.episode} rows its "
+                    f"checkpoint covers (first lost: episode {lost[0]})")
+            for k in [k for k in rows if k >= m.episode]:  # an attempt past the checkpoint
+                del rows[k]
         now = time.perf_counter()
         stats = env.last or {}
         row = {"phase": "train", "episode": m.episode, "seed": None,
@@ -351,9 +399,9 @@ def _train_through_gymnasium(
             on_episode(row)
         rows[m.episode] = row
         report(1)
-        # Rows reach the disk before the agent's checkpoint of the same episode, so a
-        # checkpoint never runs ahead of the rows.
-        if every and (m.episode + 1) % every == 0:
+        # Rows reach the disk before each checkpoint of the agent (the final one included),
+        # so a checkpoint never runs ahead of the rows.
+        if checkpoint_due(m.episode + 1, every, schedule.n_episodes):
             store.write_jsonl(out / store.EPISODES,
                               [rows[k] for k in sorted(rows) if k <= m.episode])
 
@@ -362,13 +410,25 @@ def _train_through_gymnasium(
         kwargs = {"checkpoint_path": checkpoint, "checkpoint_every": every}
     try:
         history = agent.train(env, schedule, int(config["grid"]["seed"]), callback, **kwargs)
+    except _RESTORE_ERRORS as exc:
+        if train_log is not None and train_log.is_open:
+            train_log.abort()
+        if resuming and fresh[0] == 0:
+            raise _StaleCheckpoint(f"{store.CHECKPOINT} cannot be restored "
+                                   f"({type(exc).__name__}: {exc})") from exc
+        raise
     except BaseException:
         if train_log is not None and train_log.is_open:
             train_log.abort()
         raise
     if train_log is not None and train_log.is_open:
         train_log.close()
-    train_rows = [rows.get(m.episode) or _bare_row(m) for m in history]
+    restored = history[:len(history) - fresh[0]]
+    for m in restored:
+        if m.episode not in rows or not _row_matches(rows[m.episode], m):
+            raise _StaleCheckpoint(f"{store.EPISODES} does not hold the checkpoint's row of "
+                                   f"episode {m.episode}")
+    train_rows = [rows[m.episode] for m in history]
     return train_rows, agent, history, fresh
 
 
@@ -471,8 +531,16 @@ def execute_run(
     provenance: Mapping[str, Any],
     report: Callable[[int], None] | None = None,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
+    wait: bool = True,
 ) -> dict[str, Any]:
     """Train, evaluate and store one run; resume it if it was interrupted.
+
+    The whole run happens under the run's lock (:func:`scenarios.store.run_lock`), and
+    whether it is complete is decided under it: a run another process finished meanwhile is
+    returned as stored, not redone. A corrupt run (:func:`scenarios.store.inspect_run`) is
+    cleared and run again from the start; an interrupted one loses the temporaries its
+    writers left and resumes from its checkpoint, or from episode 0 if the checkpoint
+    cannot be resumed exactly (each reported as one warning line).
 
     Args:
         config: a config from :func:`resolve`.
@@ -481,20 +549,45 @@ def execute_run(
         report: called with a count of episodes as they finish (progress display).
         on_episode: called with each training row before it is stored (a test seam: raise
             from it to simulate an interruption).
+        wait: wait for another process's lock on the run; ``False``: raise
+            :class:`scenarios.store.RunHeld` at once.
 
     Returns:
-        The summary written to ``summary.json``.
+        The summary written to ``summary.json`` (or already there).
     """
-    began = time.perf_counter()
-    report = report or (lambda n: None)
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
-    config = dict(config)
-    if (out / store.CONFIG).exists():
-        if not holds_config(out, config):
+    with store.run_lock(out, wait=wait):
+        state = store.inspect_run(out)
+        if state.config is not None and not holds_config(out, config):
             raise UserError(f"{out} holds a run with another config; move it or use --results")
-    else:
+        if state.complete:
+            assert state.summary is not None
+            return state.summary
+        _prepare_run(out, state, config)
+        return _execute_locked(dict(config), out, provenance, report or (lambda n: None),
+                               on_episode)
+
+
+def _prepare_run(out: Path, state: store.RunState, config: Mapping[str, Any]) -> None:
+    """Make a run directory ready to (re)start under its lock: no stale or corrupt files."""
+    stale = store.remove_temporaries(out)
+    if stale:
+        store.warn(f"{out}: removed {len(stale)} temporary file(s) an interrupted writer left "
+                   f"({', '.join(p.name for p in stale)})")
+    if state.status == store.CORRUPT:
+        store.warn(f"{out}: {state.reason}: running it again from the start")
+        store.clear_run(out, keep=[store.CONFIG] if state.config is not None else [])
+    if not (out / store.CONFIG).exists():
         store.write_json(out / store.CONFIG, config)
+
+
+def _execute_locked(
+    config: dict[str, Any], out: Path, provenance: Mapping[str, Any],
+    report: Callable[[int], None], on_episode: Callable[[dict[str, Any]], None] | None,
+) -> dict[str, Any]:
+    """The body of :func:`execute_run`, holding the run's lock, its config stored."""
+    began = time.perf_counter()
     kind, schedule_cfg = config["agent"]["kind"], config["schedule"]
     from agents.schedule import Schedule
 
@@ -507,7 +600,7 @@ def execute_run(
     duration = float(config["task"]["duration_s"])
     train_log = None
     if tele is not None and mode == "all":
-        train_log = tele.McapEpisodeLog(out / "telemetry-train.mcap", duration, meta)
+        train_log = tele.McapEpisodeLog(out / store.TELEMETRY_TRAIN, duration, meta)
 
     def train_telemetry(env: gym.Env) -> gym.Env:
         # A resumed run gets the same layer, recording nothing, so the checkpointed
@@ -521,9 +614,18 @@ def execute_run(
         train_rows, agent = train_lockstep(config, schedule, report)
         history, fresh = train_rows, [len(train_rows)]
     else:
-        train_rows, agent, history, fresh = _train_through_gymnasium(
-            config, schedule, out, train_log, train_telemetry if train_log else None,
-            report, on_episode)
+        def train() -> tuple[list[dict[str, Any]], Any, list[Any], list[int]]:
+            return _train_through_gymnasium(
+                config, schedule, out, train_log, train_telemetry if train_log else None,
+                report, on_episode)
+
+        try:
+            train_rows, agent, history, fresh = train()
+        except _StaleCheckpoint as stale:
+            store.warn(f"{out}: {stale}: training it again from episode 0")
+            checkpoint.unlink(missing_ok=True)
+            (out / store.EPISODES).unlink(missing_ok=True)
+            train_rows, agent, history, fresh = train()
     store.write_jsonl(out / store.EPISODES, train_rows)
     agent_file = store.AGENT_FILES[kind]
     agent.save(out / agent_file)
@@ -558,8 +660,8 @@ def execute_run(
     files = {"config": store.CONFIG, "episodes": store.EPISODES, "eval": store.EVAL,
              "agent": agent_file,
              "telemetry": store.TELEMETRY if (out / store.TELEMETRY).exists() else None,
-             "telemetry_train": "telemetry-train.mcap"
-             if (out / "telemetry-train.mcap").exists() else None}
+             "telemetry_train": store.TELEMETRY_TRAIN
+             if (out / store.TELEMETRY_TRAIN).exists() else None}
     summary = {
         "format": store.SUMMARY_FORMAT,
         "status": "complete",
@@ -574,22 +676,13 @@ def execute_run(
         "wall_time_s": time.perf_counter() - began,
         "train_wall_time_s": float(sum(r["wall_s"] or 0.0 for r in train_rows)),
         "files": files,
+        "sha256": store.checksums(out, files.values()),
         "telemetry": files["telemetry"],
         "provenance": {**provenance},
     }
     store.write_json(out / store.SUMMARY, summary)
     checkpoint.unlink(missing_ok=True)
     return summary
-
-
-def _bare_row(m: Any) -> dict[str, Any]:
-    """A training row from the agent's own record only (the env tallies were lost)."""
-    return {"phase": "train", "episode": m.episode, "seed": None, "shield": None,
-            "greedy": m.greedy, "epsilon": m.epsilon, "return": m.episode_return,
-            "return_raw": None, "length": m.length, "q_rmse_deg_s": None, "h_rmse_ft": None,
-            "max_abs_h_err_ft": None, "cost": m.cost, "interventions": m.interventions,
-            "terminated": m.terminated, "truncated": m.truncated,
-            "termination": m.termination, "wall_s": None}
 
 
 # --------------------------------------------------------------------------- many runs
@@ -631,7 +724,10 @@ def plan_runs(
 ) -> list[tuple[dict[str, Any], Path, bool]]:
     """Every run of the scenarios as ``(config, run_dir, complete)``; checks before writing.
 
-    A run directory that holds another config is an error: its results would be mixed.
+    A run directory that holds another config is an error: its results would be mixed. A
+    corrupt one (:func:`scenarios.store.inspect_run`) is reported in one warning line and
+    planned as incomplete: it runs again. ``complete`` is a first look, taken without the
+    lock; :func:`execute_run` decides again under it.
     """
     planned, seen = [], set()
     for scenario in scenarios:
@@ -642,13 +738,15 @@ def plan_runs(
             seen.add(spec.run_id)
             config = resolve(scenario, spec)
             run_dir = root / spec.run_id
-            if (run_dir / store.CONFIG).exists():
-                if not holds_config(run_dir, config):
-                    raise ScenarioError(
-                        f"{run_dir} holds a run of another config (changed scenario or --set?):"
-                        " move it away or pass --results DIR"
-                    )
-            planned.append((config, run_dir, store.is_complete(run_dir)))
+            state = store.inspect_run(run_dir)
+            if state.config is not None and not holds_config(run_dir, config):
+                raise ScenarioError(
+                    f"{run_dir} holds a run of another config (changed scenario or --set?):"
+                    " move it away or pass --results DIR"
+                )
+            if state.status == store.CORRUPT:
+                store.warn(f"{run_dir}: {state.reason}: it will run again")
+            planned.append((config, run_dir, state.complete))
     return planned
 
 
@@ -659,9 +757,15 @@ def _episodes_of(config: Mapping[str, Any]) -> int:
 
 
 def _run_job(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
-             report: Callable[[int], None]) -> dict[str, Any]:
-    """One run as an executor job (:mod:`scenarios.executors`)."""
-    return execute_run(config, run_dir, provenance, report=report)
+             report: Callable[[int], None]) -> dict[str, Any] | None:
+    """One run as an executor job (:mod:`scenarios.executors`).
+
+    Returns ``None`` when another process holds the run: this command leaves it to that one.
+    """
+    try:
+        return execute_run(config, run_dir, provenance, report=report, wait=False)
+    except store.RunHeld:
+        return None
 
 
 class _RateColumn(ProgressColumn):
@@ -747,13 +851,19 @@ def run_scenarios(
     own = executor is None
     executor = executor or LocalExecutor(max(1, workers))
     try:
-        status, _ = run_jobs(jobs, executor, console, skipped)
+        status, failures = run_jobs(jobs, executor, console, skipped)
     finally:
         if own:
             executor.close()
-    summaries = [store.read_json(d / store.SUMMARY) for _, d, _ in planned
-                 if store.is_complete(d)]
-    return status, summaries
+    states = {d: store.inspect_run(d) for _, d, _ in planned}
+    if status != 130:
+        # A job that neither failed nor completed its run found it held by another process.
+        failed = {line.partition(": ")[0] for line in failures}
+        for config, run_dir in todo:
+            if not states[run_dir].complete and config["run_id"] not in failed:
+                console.print(f"[yellow]skipped:[/yellow] {run_dir}: held by another "
+                              "process; run the command again once it ends", markup=True)
+    return status, [s.summary for s in states.values() if s.summary is not None]
 
 
 # --------------------------------------------------------------------------- summary table

@@ -11,13 +11,28 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         summary.json        aggregates + provenance; written last: its presence with
                             "status": "complete" marks the run complete
         checkpoint.npz      resumable training state; only while the run is unfinished
+        .lock               the run's lock file (:func:`run_lock`); never removed
 
 ``run_id`` is ``<scenario>__<backend>__vt<V>-h<H>__<agent>__<safety>__seed<N>`` (V, H in
 ``%g`` format, e.g. ``quick__lti-thesis__vt900-h20000__q-learning__qpf__seed3``).
 
 Every file goes to a temporary file in the same folder first and then replaces its target in
 one ``os.replace`` (:func:`agents.base.atomic_write`), so a reader sees the old file or the
-new, never a truncated one. ``episodes.jsonl`` is rewritten whole at each checkpoint.
+new, never a truncated one. ``episodes.jsonl`` is rewritten whole before each checkpoint, so
+it holds at least the rows the checkpoint covers. A process killed mid-write leaves its
+temporary (``.NAME.*.tmp``) behind; the next writer of the run removes it.
+
+Concurrency: whoever writes a run holds its lock (:func:`run_lock`, an OS file lock on
+``.lock`` through :mod:`filelock`, released by the kernel even after ``kill -9``) and checks
+under it whether the run is complete, so two commands on one store never write one run at
+once, and a run one finished is not redone by the other.
+
+Classification (:func:`inspect_run`, :func:`scan_runs`): a run directory is ``complete``
+(a valid summary whose checksums match its files), ``incomplete`` (started or not, no
+summary) or ``corrupt`` (an unreadable ``config.json`` or ``summary.json``, a summary that
+is not a complete one, or a file that is missing or changed since the summary was written),
+with a one-line reason. ``flightbench run`` redoes corrupt runs from the start and resumes
+incomplete ones; the leaderboard averages complete runs only and lists the others.
 
 ``config.json`` (format ``flightbench.run-config/1``)
     ``format``, ``run_id``, ``scenario`` (name), ``grid`` (``backend``, ``vt_fps``,
@@ -56,7 +71,9 @@ Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line:
     ``"off"`` / ``"none"`` -> :func:`aggregate` of those eval rows), ``resumed_from_episode``
     (0 unless resumed), ``wall_time_s`` (the completing attempt), ``train_wall_time_s`` (sum
     of the episodes' ``wall_s``, across attempts), ``files`` (name -> file name, ``null``
-    where absent), ``telemetry`` (file name or ``null``), ``provenance``
+    where absent), ``sha256`` (file name -> hex SHA-256 of every file in ``files``, taken
+    when the summary was written; summaries without it, from older versions, are not
+    checked), ``telemetry`` (file name or ``null``), ``provenance``
     (:func:`scenarios.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
     ``python``, ``platform``, ``cpu``, ``cpu_count``, ``time_utc``).
 
@@ -70,32 +87,51 @@ are ``null``.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
 import os
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import filelock
 
 from agents.base import atomic_write
 
 __all__ = [
     "AGENT_FILES",
     "CHECKPOINT",
+    "COMPLETE",
     "CONFIG",
+    "CORRUPT",
     "DEFAULT_ROOT",
     "EPISODES",
     "EVAL",
+    "INCOMPLETE",
+    "LOCK",
     "SUMMARY",
     "SUMMARY_FORMAT",
     "TELEMETRY",
+    "RunHeld",
+    "RunState",
     "aggregate",
+    "checksums",
+    "clear_run",
+    "inspect_run",
     "is_complete",
-    "iter_runs",
     "normalise",
     "read_json",
     "read_jsonl",
+    "remove_temporaries",
+    "run_lock",
+    "scan_runs",
+    "sha256_of",
+    "warn",
     "write_json",
     "write_jsonl",
 ]
@@ -107,8 +143,14 @@ EVAL = "eval.jsonl"
 SUMMARY = "summary.json"
 CHECKPOINT = "checkpoint.npz"
 TELEMETRY = "telemetry.mcap"
+TELEMETRY_TRAIN = "telemetry-train.mcap"
+LOCK = ".lock"
 #: The trained agent's file by agent kind.
 AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip"}
+#: Every file a run writes (the lock file aside): what :func:`clear_run` may remove.
+RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_TRAIN,
+             *AGENT_FILES.values())
+COMPLETE, INCOMPLETE, CORRUPT = "complete", "incomplete", "corrupt"
 CONFIG_FORMAT = "flightbench.run-config/1"
 SUMMARY_FORMAT = "flightbench.run-summary/1"
 
@@ -155,24 +197,202 @@ def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
 
 
 def is_complete(run_dir: str | os.PathLike[str]) -> bool:
-    """Whether ``run_dir`` holds a finished run (its summary says so)."""
-    path = Path(run_dir) / SUMMARY
-    if not path.exists():
-        return False
+    """Whether ``run_dir``'s summary says it is complete (any summary format, unchecked).
+
+    The quick test the sweep tasks use; a run directory of this store is judged by
+    :func:`inspect_run`, which also checks the summary against the run's files.
+    """
+    summary, _ = _read_object(Path(run_dir) / SUMMARY)
+    return summary is not None and summary.get("status") == "complete"
+
+
+_log = logging.getLogger("scenarios.store")
+
+
+def warn(message: str) -> None:
+    """Report a problem with the store as one line on stderr (logger ``scenarios.store``)."""
+    _log.warning("warning: %s", message)
+
+
+# --------------------------------------------------------------------------- locking
+
+
+class RunHeld(Exception):
+    """Another process holds the run's lock: it is writing the run now."""
+
+
+@contextmanager
+def run_lock(run_dir: str | os.PathLike[str], wait: bool = True) -> Iterator[None]:
+    """Hold ``run_dir``'s lock for the body: only one process writes a run at a time.
+
+    An OS lock (``flock``) on the run's ``.lock`` file, so the kernel releases it when its
+    holder ends, however it ends; a stale lock cannot block a store. ``wait=False`` raises
+    :class:`RunHeld` at once when another process holds it.
+    """
+    lock = filelock.FileLock(Path(run_dir) / LOCK, timeout=-1 if wait else 0)
     try:
-        return read_json(path).get("status") == "complete"
-    except (OSError, json.JSONDecodeError):
-        return False
+        lock.acquire()
+    except filelock.Timeout:
+        raise RunHeld(f"{run_dir}: held by another process") from None
+    try:
+        yield
+    finally:
+        lock.release()
 
 
-def iter_runs(root: str | os.PathLike[str] = DEFAULT_ROOT) -> Iterator[dict[str, Any]]:
-    """The summaries of every complete run under ``root``, in run-id order."""
+def remove_temporaries(run_dir: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries that interrupted writers left in ``run_dir``; returns them.
+
+    Only call it holding the run's lock: a live writer's temporary is never stale then.
+    """
+    stale = sorted(p for p in Path(run_dir).glob(".*.tmp") if p.is_file())
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def clear_run(run_dir: str | os.PathLike[str], keep: Iterable[str] = ()) -> None:
+    """Remove every file a run writes from ``run_dir`` but those named in ``keep``.
+
+    Used to start a corrupt run again from nothing; only call it holding the run's lock.
+    """
+    kept = set(keep)
+    for name in RUN_FILES:
+        if name not in kept:
+            (Path(run_dir) / name).unlink(missing_ok=True)
+    remove_temporaries(run_dir)
+
+
+# --------------------------------------------------------------------------- checksums
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    """The hex SHA-256 of a file's bytes."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def checksums(run_dir: str | os.PathLike[str], names: Iterable[str | None]) -> dict[str, str]:
+    """``{name: sha256}`` of the named files of ``run_dir`` (``None`` names are skipped)."""
+    return {name: sha256_of(Path(run_dir) / name) for name in names if name is not None}
+
+
+# --------------------------------------------------------------------------- classification
+
+
+@dataclass(frozen=True)
+class RunState:
+    """What a run directory holds, as :func:`inspect_run` found it.
+
+    Attributes:
+        path: the run directory.
+        status: :data:`COMPLETE`, :data:`INCOMPLETE` or :data:`CORRUPT`.
+        reason: why it is not complete (one line, naming the file), ``None`` when complete.
+        config: the stored ``config.json``, when it is readable.
+        summary: the stored ``summary.json``, when the run is complete.
+    """
+
+    path: Path
+    status: str
+    reason: str | None = None
+    config: dict[str, Any] | None = None
+    summary: dict[str, Any] | None = None
+
+    @property
+    def complete(self) -> bool:
+        """Whether the run is complete and its files are those its summary describes."""
+        return self.status == COMPLETE
+
+    @property
+    def run_id(self) -> str:
+        """The run's id (its directory name)."""
+        return self.path.name
+
+
+def _read_object(path: Path) -> tuple[dict[str, Any] | None, str | None]:
+    """A JSON object file as ``(data, None)``, or ``(None, why not)``; missing: ``(None, None)``.
+
+    Reading never raises: a damaged file is a reason, not a crash of the whole command.
+    """
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        return None, None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        return None, f"{path.name} is unreadable ({type(exc).__name__}: {exc})"
+    if not isinstance(data, dict):
+        return None, f"{path.name} holds a JSON {type(data).__name__}, expected an object"
+    return data, None
+
+
+#: The summary fields every reader of the store relies on, with their types.
+_SUMMARY_FIELDS: dict[str, tuple[type, ...]] = {"grid": (dict,), "train": (dict,),
+                                                "eval": (dict,)}
+_GRID_FIELDS: dict[str, tuple[type, ...]] = {
+    "backend": (str,), "vt_fps": (int, float), "h_ft": (int, float), "agent": (str,),
+    "safety": (str,)}
+
+
+def _summary_problem(summary: Mapping[str, Any]) -> str | None:
+    if summary.get("status") != "complete":
+        return f"{SUMMARY} has status {summary.get('status')!r}, expected 'complete'"
+    # The top level first: a grid that is not an object is reported before its fields.
+    for fields, where, record in ((_SUMMARY_FIELDS, "", summary),
+                                  (_GRID_FIELDS, "grid.", summary.get("grid"))):
+        for key, kinds in fields.items():
+            value = record.get(key)
+            if not isinstance(value, kinds) or isinstance(value, bool):
+                expected = " or ".join(kind.__name__ for kind in kinds)
+                return f"{SUMMARY}: {where}{key} is {value!r}, expected {expected}"
+    return None
+
+
+def _checksum_problem(run: Path, summary: Mapping[str, Any]) -> str | None:
+    digests = summary.get("sha256")
+    if digests is None:
+        return None  # written before summaries carried checksums
+    if not isinstance(digests, dict):
+        return f"{SUMMARY}: sha256 is {digests!r}, expected a mapping file name -> digest"
+    for name, digest in sorted(digests.items()):
+        path = run / name
+        if Path(name).name != name or name in ("", ".", ".."):
+            return f"{SUMMARY}: sha256 names {name!r}, expected a file of the run directory"
+        if not path.is_file():
+            return f"{name} is missing"
+        if sha256_of(path) != digest:
+            return f"{name} changed after the run completed (sha256 mismatch)"
+    return None
+
+
+def inspect_run(run_dir: str | os.PathLike[str]) -> RunState:
+    """Classify one run directory as complete, incomplete or corrupt (the one loader of runs).
+
+    Never raises on what the directory holds: every damaged or missing file becomes the
+    ``reason`` of a corrupt or incomplete state.
+    """
+    run = Path(run_dir)
+    config, problem = _read_object(run / CONFIG)
+    if problem is not None:
+        return RunState(run, CORRUPT, problem)
+    summary, problem = _read_object(run / SUMMARY)
+    if summary is None and problem is None:
+        reason = "unfinished (no summary.json)" if config is not None else "no config.json"
+        return RunState(run, INCOMPLETE, reason, config)
+    if problem is None:
+        assert summary is not None
+        problem = _summary_problem(summary) or _checksum_problem(run, summary)
+    if problem is not None:
+        return RunState(run, CORRUPT, problem, config)
+    return RunState(run, COMPLETE, None, config, summary)
+
+
+def scan_runs(root: str | os.PathLike[str] = DEFAULT_ROOT) -> list[RunState]:
+    """:func:`inspect_run` of every run directory under ``root``, in run-id order."""
     base = Path(root)
     if not base.is_dir():
-        return
-    for run_dir in sorted(p for p in base.iterdir() if p.is_dir()):
-        if is_complete(run_dir):
-            yield read_json(run_dir / SUMMARY)
+        return []
+    return [inspect_run(p) for p in sorted(base.iterdir())
+            if p.is_dir() and not p.name.startswith(".")]
 
 
 def _mean(values: Sequence[float]) -> float | None:

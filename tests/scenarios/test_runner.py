@@ -97,7 +97,7 @@ def test_small_scenario_writes_the_documented_run_directories_and_reruns_skip(tm
     for name in dirs:
         run = tmp_path / name
         files = sorted(p.name for p in run.iterdir())
-        assert files == ["agent.npz", "config.json", "episodes.jsonl", "eval.jsonl",
+        assert files == [".lock", "agent.npz", "config.json", "episodes.jsonl", "eval.jsonl",
                          "summary.json", "telemetry.mcap"]
         rows = store.read_jsonl(run / "episodes.jsonl")
         assert [r["episode"] for r in rows] == list(range(10))
@@ -269,8 +269,11 @@ def test_a_run_written_before_an_agent_parameter_existed_still_counts(tmp_path):
     assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
     (run,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     stored = json.loads((run / "config.json").read_text())
-    del stored["agent"]["params"]["field_epsilon_factor"]  # as an older version wrote it
+    del stored["agent"]["params"]["field_epsilon_factor"]  # as an older version wrote it,
     (run / "config.json").write_text(json.dumps(stored))
+    summary = json.loads((run / "summary.json").read_text())
+    del summary["sha256"]  # with a summary of no checksums
+    (run / "summary.json").write_text(json.dumps(summary))
     stamp = (run / "summary.json").stat().st_mtime_ns
     assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
     assert (run / "summary.json").stat().st_mtime_ns == stamp  # complete: skipped, not redone
