@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import zipfile
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -138,15 +139,7 @@ def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
     """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off)."""
     from scenarios.runner import _shield_layer, build_env
 
-    kind = config["agent"]["kind"]
-    if kind == "tabular":
-        from agents.tabular import TabularAgent
-
-        agent = TabularAgent.load(run_dir / store.AGENT_FILES["tabular"])
-    else:
-        from agents.dqn import DQNAgent
-
-        agent = DQNAgent.load(run_dir / store.AGENT_FILES["dqn"])
+    agent = _load_agent(run_dir, config)
     moved = {**config, "grid": {**config["grid"], "backend": backend}}
     env = build_env(moved)
     shield = _shield_layer(env)
@@ -154,6 +147,32 @@ def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
         shield.set_enabled(False)  # the policy alone, as trained
     return [_rollout(env, lambda obs, info, env: agent.act(obs, True, info), seed)
             for seed in seeds]
+
+
+def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Any:
+    """The trained agent a run stored (raises on a missing or damaged agent file)."""
+    if config["agent"]["kind"] == "tabular":
+        from agents.tabular import TabularAgent
+
+        return TabularAgent.load(run_dir / store.AGENT_FILES["tabular"])
+    from agents.dqn import DQNAgent
+
+    return DQNAgent.load(run_dir / store.AGENT_FILES["dqn"])
+
+
+#: What loading a missing or damaged agent file raises.
+_LOAD_ERRORS = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile)
+
+
+def _loadable(run: store.RunState) -> bool:
+    """Whether a complete run's agent loads; a warning line names the run where not."""
+    assert run.config is not None
+    try:
+        _load_agent(run.path, run.config)
+    except _LOAD_ERRORS as exc:
+        store.warn(f"{run.path}: agent file unusable ({store.describe_damage(exc)}): skipped")
+        return False
+    return True
 
 
 def _score(rows: Sequence[Mapping[str, Any]], where: str) -> dict[str, float]:
@@ -169,12 +188,16 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
     """One row per (condition, agent, safety, direction), means over seeds and eval seeds."""
     runs: dict[tuple, dict[str, list[tuple[Path, dict[str, Any]]]]] = defaultdict(
         lambda: defaultdict(list))
-    for run_dir in sorted(p for p in root.iterdir() if p.is_dir()):
-        if not store.is_complete(run_dir):
+    for run in store.scan_runs(root):
+        if run.status == store.CORRUPT:
+            store.warn(f"{run.path}: {run.reason}: skipped")
+        if not run.complete or run.config is None:
             continue
-        config = store.read_json(run_dir / store.CONFIG)
+        run_dir, config = run.path, run.config
         grid = config["grid"]
         if grid.get("kind") == "classical" or grid["backend"] not in (lti, "jsbsim"):
+            continue
+        if not _loadable(run):
             continue
         episodes = int(config["schedule"]["n_episodes"])  # only like protocols compare
         key = (grid["vt_fps"], grid["h_ft"], grid["agent"], grid["safety"], episodes)

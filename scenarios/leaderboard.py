@@ -6,8 +6,11 @@ resamples, fixed generator, so the table is reproducible). Rows are ranked **saf
 (training cost per episode, lower is better), **then tracking** (greedy pitch-rate RMSE with
 the shield off, lower is better).
 
-Only complete runs (``summary.json`` with ``"status": "complete"``) are averaged. Runs that
-started but did not finish are listed under their table as incomplete, never averaged in.
+Only complete runs are averaged (:func:`scenarios.store.inspect_run`: a valid summary whose
+checksums match the run's files). Runs that started but did not finish are listed under
+their table as incomplete, and corrupt runs (a damaged ``config.json`` or ``summary.json``,
+a file missing or changed since the run completed) as corrupt with the reason, also printed
+as one warning line each; neither is ever averaged in.
 
 A row is an agent x safety integration trained for one number of episodes: runs of the same
 agent under different protocols are never averaged together. The fidelity-gap column compares
@@ -22,7 +25,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import math
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -36,6 +38,7 @@ from rich.console import Console
 from rich.markdown import Markdown
 
 from agents.base import atomic_write
+from scenarios import store
 from scenarios.errors import UserError
 
 __all__ = [
@@ -143,28 +146,19 @@ class _Group:
         return (self.agent, self.safety, self.episodes)
 
 
-def load_runs(root: str | Path) -> tuple[list[Mapping[str, Any]], list[Mapping[str, Any]]]:
-    """Complete summaries, and the configs of runs that started but are not complete."""
+def load_runs(root: str | Path) -> tuple[list[dict[str, Any]], list[store.RunState]]:
+    """The summaries of the complete runs under ``root``, and the state of every other run."""
+    runs = _scan(root)
+    return ([r.summary for r in runs if r.summary is not None],
+            [r for r in runs if not r.complete])
+
+
+def _scan(root: str | Path) -> list[store.RunState]:
     base = Path(root)
     if not base.is_dir():
         raise UserError(f"results store {str(base)!r} does not exist: run `flightbench run` "
                         "first, or pass --results DIR")
-    complete, incomplete = [], []
-    for run_dir in sorted(p for p in base.iterdir() if p.is_dir()):
-        summary_path, config_path = run_dir / "summary.json", run_dir / "config.json"
-        summary = _read(summary_path)
-        if summary is not None and summary.get("status") == "complete":
-            complete.append(summary)
-        elif (config := _read(config_path)) is not None:
-            incomplete.append(config)
-    return complete, incomplete
-
-
-def _read(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
+    return store.scan_runs(base)
 
 
 def training_episodes(record: Mapping[str, Any]) -> int:
@@ -221,27 +215,43 @@ def _key(group: _Group) -> tuple:
 
 def build_leaderboard(
     root: str | Path = DEFAULT_ROOT, out_dir: str | Path | None = DEFAULT_OUT,
+    runs: Sequence[store.RunState] | None = None,
 ) -> str:
     """Aggregate the store under ``root``; write ``leaderboard.md`` and ``.csv`` to ``out_dir``.
+
+    ``runs``: the store's :func:`scenarios.store.scan_runs`, when the caller has it already.
 
     Returns:
         The Markdown text (also written when ``out_dir`` is not ``None``).
     """
-    complete, incomplete = load_runs(root)
+    runs = _scan(root) if runs is None else runs
+    complete = [r.summary for r in runs if r.summary is not None]
     groups = _groups(complete)
     cells_by_group = {_key(g): _cells(g) for g in groups}
     tables: dict[tuple, list[_Group]] = defaultdict(list)
     for group in groups:
         tables[group.table_key].append(group)
-    pending: dict[tuple, list[str]] = defaultdict(list)
-    for config in incomplete:
-        backend, vt, h, agent, safety, _ = _grid(config)
-        tables.setdefault((backend, vt, h), [])
-        pending[(backend, vt, h)].append(config.get("run_id", f"{agent}/{safety}"))
+    # Runs not averaged, under their table where their config says which one.
+    pending: dict[tuple | None, list[str]] = defaultdict(list)
+    corrupt: dict[tuple | None, list[str]] = defaultdict(list)
+    for run in runs:
+        if run.complete:
+            continue
+        table = None
+        if run.config is not None:
+            table = _grid(run.config)[:3]
+            tables.setdefault(table, [])
+        if run.status == store.CORRUPT:
+            corrupt[table].append(f"`{run.run_id}` ({run.reason})")
+        else:
+            pending[table].append(f"`{run.run_id}`")
+    n_corrupt = sum(1 for r in runs if r.status == store.CORRUPT)
+    n_incomplete = sum(1 for r in runs if r.status == store.INCOMPLETE)
 
     lines = ["# flightbench leaderboard", "",
              f"Aggregated from `{root}` by `flightbench leaderboard --results {root}`: "
-             f"{len(complete)} complete runs, {len(incomplete)} incomplete.", ""]
+             f"{len(complete)} complete runs, {n_incomplete} incomplete, {n_corrupt} corrupt.",
+             ""]
     csv_rows: list[dict[str, Any]] = []
     headers = ["rank", "agent", "safety", "episodes", "seeds", *COLUMNS, GAP_COLUMN]
     for (backend, vt, h) in sorted(tables):
@@ -262,10 +272,11 @@ def build_leaderboard(
                     "metric": name, "mean": cell.mean,
                     "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
                 })
-        if pending[(backend, vt, h)]:
-            lines += ["", "Incomplete runs (not averaged): "
-                      + ", ".join(f"`{r}`" for r in sorted(pending[(backend, vt, h)]))]
+        lines += _not_averaged(pending[(backend, vt, h)], corrupt[(backend, vt, h)])
         lines.append("")
+    if pending[None] or corrupt[None]:
+        lines += ["## Runs without a readable config", *_not_averaged(pending[None],
+                                                                      corrupt[None]), ""]
     markdown = "\n".join(lines)
     if out_dir is not None:
         out = Path(out_dir)
@@ -273,6 +284,15 @@ def build_leaderboard(
         atomic_write(out / "leaderboard.md", lambda fh: fh.write(markdown.encode()))
         atomic_write(out / "leaderboard.csv", lambda fh: fh.write(_csv(csv_rows).encode()))
     return markdown
+
+
+def _not_averaged(pending: Sequence[str], corrupt: Sequence[str]) -> list[str]:
+    lines = []
+    if pending:
+        lines += ["", "Incomplete runs (not averaged): " + ", ".join(sorted(pending))]
+    if corrupt:
+        lines += ["", "Corrupt runs (not averaged): " + ", ".join(sorted(corrupt))]
+    return lines
 
 
 def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -286,8 +306,12 @@ def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
-    """Build, write and print the leaderboard."""
-    markdown = build_leaderboard(args.results, args.out)
+    """Build, write and print the leaderboard; one warning line per corrupt run."""
+    runs = _scan(args.results)
+    for run in runs:
+        if run.status == store.CORRUPT:
+            store.warn(f"{run.path}: {run.reason}: not averaged")
+    markdown = build_leaderboard(args.results, args.out, runs)
     console.print(Markdown(markdown))
     if args.out is not None:
         console.print(f"written: {Path(args.out) / 'leaderboard.md'} and leaderboard.csv")

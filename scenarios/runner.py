@@ -347,8 +347,8 @@ def _stored_rows(out: Path) -> dict[int, dict[str, Any]]:
     try:
         return {int(r["episode"]): r for r in store.read_jsonl(out / store.EPISODES)}
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise _StaleCheckpoint(f"{store.EPISODES} is unreadable ({type(exc).__name__}: "
-                               f"{exc})") from exc
+        raise _StaleCheckpoint(f"{store.EPISODES} is unreadable "
+                               f"({store.describe_damage(exc)})") from exc
 
 
 def _train_through_gymnasium(
@@ -415,7 +415,7 @@ def _train_through_gymnasium(
             train_log.abort()
         if resuming and fresh[0] == 0:
             raise _StaleCheckpoint(f"{store.CHECKPOINT} cannot be restored "
-                                   f"({type(exc).__name__}: {exc})") from exc
+                                   f"({store.describe_damage(exc)})") from exc
         raise
     except BaseException:
         if train_log is not None and train_log.is_open:
@@ -693,9 +693,13 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
 
     Agent parameters added to the agent's config class after a run was written count at
     their defaults, which keep the behaviour the run had: upgrading flightbench does not
-    orphan a results store.
+    orphan a results store. A ``config.json`` that cannot be read holds no other config
+    (``True``): the run is corrupt, and :func:`execute_run` starts it again with ``config``.
     """
-    stored = store.read_json(Path(run_dir) / store.CONFIG)
+    try:
+        stored = store.read_json(Path(run_dir) / store.CONFIG)
+    except (OSError, ValueError):
+        return True
     wanted = store.normalise(config)
     if stored == wanted:
         return True
@@ -725,9 +729,9 @@ def plan_runs(
     """Every run of the scenarios as ``(config, run_dir, complete)``; checks before writing.
 
     A run directory that holds another config is an error: its results would be mixed. A
-    corrupt one (:func:`scenarios.store.inspect_run`) is reported in one warning line and
-    planned as incomplete: it runs again. ``complete`` is a first look, taken without the
-    lock; :func:`execute_run` decides again under it.
+    corrupt one (:func:`scenarios.store.inspect_run`) is planned as incomplete: it runs
+    again (and :func:`execute_run` reports why). ``complete`` is a first look, taken
+    without the lock; :func:`execute_run` decides again under it.
     """
     planned, seen = [], set()
     for scenario in scenarios:
@@ -744,8 +748,6 @@ def plan_runs(
                     f"{run_dir} holds a run of another config (changed scenario or --set?):"
                     " move it away or pass --results DIR"
                 )
-            if state.status == store.CORRUPT:
-                store.warn(f"{run_dir}: {state.reason}: it will run again")
             planned.append((config, run_dir, state.complete))
     return planned
 

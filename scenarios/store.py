@@ -122,6 +122,7 @@ __all__ = [
     "aggregate",
     "checksums",
     "clear_run",
+    "describe_damage",
     "inspect_run",
     "is_complete",
     "normalise",
@@ -212,6 +213,18 @@ _log = logging.getLogger("scenarios.store")
 def warn(message: str) -> None:
     """Report a problem with the store as one line on stderr (logger ``scenarios.store``)."""
     _log.warning("warning: %s", message)
+
+
+def describe_damage(exc: BaseException) -> str:
+    """``Type: message`` of an error raised reading a damaged file, for a warning line.
+
+    numpy answers a file that is no array archive with a hint to load it with pickle; stored
+    files are never unpickled, so that hint is replaced by what it means.
+    """
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    if "pickle" in text:
+        text = "not an array archive"
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 # --------------------------------------------------------------------------- locking
@@ -326,25 +339,33 @@ def _read_object(path: Path) -> tuple[dict[str, Any] | None, str | None]:
 
 
 #: The summary fields every reader of the store relies on, with their types.
-_SUMMARY_FIELDS: dict[str, tuple[type, ...]] = {"grid": (dict,), "train": (dict,),
-                                                "eval": (dict,)}
+_SUMMARY_FIELDS: dict[str, tuple[type, ...]] = {"train": (dict,), "eval": (dict,)}
 _GRID_FIELDS: dict[str, tuple[type, ...]] = {
     "backend": (str,), "vt_fps": (int, float), "h_ft": (int, float), "agent": (str,),
     "safety": (str,)}
 
 
+def _fields_problem(name: str, record: Mapping[str, Any],
+                    fields: Mapping[str, tuple[type, ...]], where: str = "") -> str | None:
+    for key, kinds in fields.items():
+        value = record.get(key)
+        if not isinstance(value, kinds) or isinstance(value, bool):
+            expected = " or ".join(kind.__name__ for kind in kinds)
+            return f"{name}: {where}{key} is {value!r}, expected {expected}"
+    return None
+
+
+def _record_problem(name: str, record: Mapping[str, Any],
+                    fields: Mapping[str, tuple[type, ...]]) -> str | None:
+    """What keeps a config or summary from being read as one (its grid is checked too)."""
+    return (_fields_problem(name, record, {"grid": (dict,), **fields})
+            or _fields_problem(name, record["grid"], _GRID_FIELDS, "grid."))
+
+
 def _summary_problem(summary: Mapping[str, Any]) -> str | None:
     if summary.get("status") != "complete":
         return f"{SUMMARY} has status {summary.get('status')!r}, expected 'complete'"
-    # The top level first: a grid that is not an object is reported before its fields.
-    for fields, where, record in ((_SUMMARY_FIELDS, "", summary),
-                                  (_GRID_FIELDS, "grid.", summary.get("grid"))):
-        for key, kinds in fields.items():
-            value = record.get(key)
-            if not isinstance(value, kinds) or isinstance(value, bool):
-                expected = " or ".join(kind.__name__ for kind in kinds)
-                return f"{SUMMARY}: {where}{key} is {value!r}, expected {expected}"
-    return None
+    return _record_problem(SUMMARY, summary, _SUMMARY_FIELDS)
 
 
 def _checksum_problem(run: Path, summary: Mapping[str, Any]) -> str | None:
@@ -372,6 +393,8 @@ def inspect_run(run_dir: str | os.PathLike[str]) -> RunState:
     """
     run = Path(run_dir)
     config, problem = _read_object(run / CONFIG)
+    if config is not None:
+        problem = _record_problem(CONFIG, config, {})
     if problem is not None:
         return RunState(run, CORRUPT, problem)
     summary, problem = _read_object(run / SUMMARY)

@@ -219,7 +219,7 @@ def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
     if (path / store.CONFIG).exists() and not holds_config(path, config):
         raise ScenarioError(f"{path} holds a run of another config (changed sweep or --set?):"
                             " move it away or pass --results DIR")
-    return SweepTask(config["run_id"], "run", config, path, store.is_complete(path))
+    return SweepTask(config["run_id"], "run", config, path, store.inspect_run(path).complete)
 
 
 def _lockstep_task(configs: list[dict[str, Any]], block: str, base: Path) -> SweepTask:
@@ -369,7 +369,7 @@ def _records(sweep_dir: Path) -> list[dict[str, Any]]:
                         "parameter": s["parameter"], **rec})
     runs = sweep_dir / "runs"
     for run_dir in sorted(runs.iterdir()) if runs.is_dir() else ():
-        if not store.is_complete(run_dir):
+        if not store.inspect_run(run_dir).complete:
             continue
         config = store.read_json(run_dir / store.CONFIG)
         rows = [r for r in store.read_jsonl(run_dir / store.EPISODES) if r["phase"] == "train"]

@@ -50,3 +50,25 @@ def test_transfer_scores_each_agent_at_home_as_its_own_evaluation(two_model_stor
         own = store.read_json(run / "summary.json")["eval"]["none"]
         assert r["q_rmse_home_deg_s"] == pytest.approx(own["mean_q_rmse_deg_s"])
         assert r["q_rmse_away_deg_s"] != pytest.approx(r["q_rmse_home_deg_s"])
+
+
+@pytest.mark.parametrize("checksums", [True, False])
+def test_transfer_skips_a_run_whose_agent_file_is_missing(two_model_store, tmp_path, caplog,
+                                                          checksums):
+    """Regression: one missing agent file aborted the whole transfer study."""
+    import shutil
+
+    root = tmp_path / "runs"
+    shutil.copytree(two_model_store, root)
+    lti = next(p for p in root.iterdir() if "__lti-thesis__" in p.name)
+    shutil.copytree(lti, root / lti.name.replace("seed0", "seed1"))  # a second intact seed
+    (lti / "agent.npz").unlink()
+    if not checksums:  # a summary of an older version: only loading finds the gap
+        summary = store.read_json(lti / "summary.json")
+        del summary["sha256"]
+        store.write_json(lti / "summary.json", summary)
+    rows = transfer_study(root)
+    assert len(caplog.messages) == 1
+    assert caplog.messages[0].startswith(f"warning: {lti}: ")
+    assert caplog.messages[0].endswith(": skipped") and "agent.npz" in caplog.messages[0]
+    assert {(r["trained_on"], r["seeds"]) for r in rows} == {("lti-thesis", 1), ("jsbsim", 1)}

@@ -85,3 +85,35 @@ def test_csv_holds_every_metric_with_its_interval(store, tmp_path):
 def test_missing_store_is_a_user_error(tmp_path, capsys):
     assert main(["leaderboard", "--results", str(tmp_path / "nothing")]) == 2
     assert "nothing" in capsys.readouterr().err
+
+
+def test_a_malformed_summary_is_listed_as_corrupt_not_a_crash(store, tmp_path):
+    """Regression: one malformed summary.json crashed the leaderboard of the whole store."""
+    run = store / "t100__jsbsim__qpf__seed0"
+    (run / "summary.json").write_text('{"status": "complete", "grid": [1]}')
+    markdown = build_leaderboard(store, tmp_path / "out")
+    assert "8 complete runs, 1 incomplete, 1 corrupt" in markdown
+    jsbsim = markdown.split("## jsbsim")[1].split("## ")[0]
+    assert f"Corrupt runs (not averaged): `{run.name}` (summary.json: grid is [1], expected " \
+        "dict)" in jsbsim
+    assert table_rows(markdown, "jsbsim")[0][4] == "2"  # seeds averaged: the two intact ones
+
+
+def test_a_run_whose_files_changed_is_flagged_not_averaged(store, tmp_path, caplog):
+    from scenarios import store as results
+
+    run = store / "t100__lti-thesis__qpf__seed1"
+    results.write_jsonl(run / "eval.jsonl", [{"q_rmse_deg_s": 0.7}])
+    summary = json.loads((run / "summary.json").read_text())
+    summary["sha256"] = results.checksums(run, ["config.json", "eval.jsonl"])
+    (run / "summary.json").write_text(json.dumps(summary))
+    before = build_leaderboard(store, None)
+    assert "0 corrupt" in before
+    results.write_jsonl(run / "eval.jsonl", [{"q_rmse_deg_s": 0.1}])  # edited afterwards
+    assert main(["leaderboard", "--results", str(store), "--out", str(tmp_path / "out")]) == 0
+    assert caplog.messages == [f"warning: {run}: eval.jsonl changed after the run completed "
+                               "(sha256 mismatch): not averaged"]
+    markdown = (tmp_path / "out" / "leaderboard.md").read_text()
+    assert f"`{run.name}` (eval.jsonl changed after the run completed" in markdown
+    qpf = next(r for r in table_rows(markdown, "lti-thesis") if r[2] == "qpf")
+    assert qpf[4] == "2"

@@ -313,3 +313,143 @@ def test_bad_bins_are_a_scenario_error_naming_the_component():
     with pytest.raises(ScenarioError, match=r"bins: range of obs\[0\] \[-4.0, -5.0\]"):
         validate({**TINY, "agents": [{"name": "q", "kind": "tabular",
                                       "bins": {"lows": [-4], "highs": [-5], "counts": [3]}}]})
+
+
+# --------------------------------------------------------------------------- rows and checkpoints
+
+GYM = {**TINY, "protocol": {**TINY["protocol"], "trainer": "gymnasium"}}
+#: Summary fields that differ between two runs of one config: wall times and the checksums
+#: of the files that hold wall times (and of the agent archive, which holds its write time).
+UNREPRODUCIBLE = {"wall_time_s", "train_wall_time_s", "sha256"}
+
+
+def shielded_config():
+    scenario = validate(GYM)
+    spec = next(r for r in expand(scenario) if r.safety == "qpf-backtracking" and r.seed == 1)
+    return resolve(scenario, spec)
+
+
+def interrupted_at_7(config, run):
+    """A run stopped in episode 7: its checkpoint (after episode 6) covers rows 0..5."""
+    def stop_at_7(row):
+        if row["episode"] == 7:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        execute_run(config, run, {}, on_episode=stop_at_7)
+    assert (run / "checkpoint.npz").exists()
+
+
+def assert_same_run(whole_dir, whole, other_dir, other):
+    """Bit for bit in rows, table and summary, wall times aside."""
+    for name in ("episodes.jsonl", "eval.jsonl"):
+        assert without_wall(store.read_jsonl(whole_dir / name)) == without_wall(
+            store.read_jsonl(other_dir / name))
+    with np.load(whole_dir / "agent.npz") as a, np.load(other_dir / "agent.npz") as b:
+        assert np.array_equal(a["q"], b["q"])
+    assert {k: v for k, v in whole.items() if k not in UNREPRODUCIBLE} == {
+        k: v for k, v in other.items() if k not in UNREPRODUCIBLE}
+    assert not (other_dir / "checkpoint.npz").exists()
+
+
+def test_rows_cut_behind_the_checkpoint_redo_the_run_exactly(tmp_path, caplog):
+    """Regression: a resume with rows missing exited 0 with those rows' metrics null."""
+    config = shielded_config()
+    whole = execute_run(config, tmp_path / "whole", {})
+    broken = tmp_path / "broken"
+    interrupted_at_7(config, broken)
+    rows = store.read_jsonl(broken / "episodes.jsonl")
+    store.write_jsonl(broken / "episodes.jsonl", rows[:4])  # the checkpoint covers 6
+    resumed = execute_run(config, broken, {})
+    assert "episodes.jsonl lacks 2 of the 6 rows its checkpoint covers" in caplog.text
+    assert resumed["resumed_from_episode"] == 0  # trained again from the start
+    assert all(r["q_rmse_deg_s"] is not None for r in store.read_jsonl(broken / "episodes.jsonl"))
+    assert_same_run(tmp_path / "whole", whole, broken, resumed)
+
+
+def test_a_changed_row_behind_the_checkpoint_redoes_the_run(tmp_path, caplog):
+    config = shielded_config()
+    whole = execute_run(config, tmp_path / "whole", {})
+    broken = tmp_path / "broken"
+    interrupted_at_7(config, broken)
+    rows = store.read_jsonl(broken / "episodes.jsonl")
+    rows[2]["return"] += 1.0
+    store.write_jsonl(broken / "episodes.jsonl", rows)
+    resumed = execute_run(config, broken, {})
+    assert "does not hold the checkpoint's row of episode 2" in caplog.text
+    assert_same_run(tmp_path / "whole", whole, broken, resumed)
+
+
+def test_rows_lost_after_the_final_checkpoint_redo_the_run(tmp_path, monkeypatch, caplog):
+    """The gap between the last checkpoint and the final write: no episode is left to run."""
+    from agents.tabular import TabularAgent
+
+    config = shielded_config()
+    whole = execute_run(config, tmp_path / "whole", {})
+    broken = tmp_path / "broken"
+    save = TabularAgent.save
+
+    def killed(self, path):
+        raise Interrupt
+
+    monkeypatch.setattr(TabularAgent, "save", killed)
+    with pytest.raises(Interrupt):  # training done, its final checkpoint written
+        execute_run(config, broken, {})
+    monkeypatch.setattr(TabularAgent, "save", save)
+    assert len(store.read_jsonl(broken / "episodes.jsonl")) == 10  # rows precede it
+    store.write_jsonl(broken / "episodes.jsonl", store.read_jsonl(broken / "episodes.jsonl")[:9])
+    resumed = execute_run(config, broken, {})
+    assert "does not hold the checkpoint's row of episode 9" in caplog.text
+    assert_same_run(tmp_path / "whole", whole, broken, resumed)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty", "garbage"])
+def test_a_damaged_checkpoint_redoes_the_run(tmp_path, caplog, damage):
+    """Regression: a truncated checkpoint blocked its run for good."""
+    config = shielded_config()
+    whole = execute_run(config, tmp_path / "whole", {})
+    broken = tmp_path / "broken"
+    interrupted_at_7(config, broken)
+    data = (broken / "checkpoint.npz").read_bytes()
+    (broken / "checkpoint.npz").write_bytes(
+        {"truncated": data[: len(data) // 2], "empty": b"", "garbage": b"not an archive"}[damage])
+    resumed = execute_run(config, broken, {})
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert f"{broken}: checkpoint.npz cannot be restored" in line
+    assert "training it again from episode 0" in line and "pickle" not in line
+    assert_same_run(tmp_path / "whole", whole, broken, resumed)
+
+
+def test_a_truncated_episodes_file_redoes_the_run(tmp_path, caplog):
+    config = shielded_config()
+    whole = execute_run(config, tmp_path / "whole", {})
+    broken = tmp_path / "broken"
+    interrupted_at_7(config, broken)
+    text = (broken / "episodes.jsonl").read_text()
+    (broken / "episodes.jsonl").write_text(text[: len(text) - 40])  # half a last line
+    resumed = execute_run(config, broken, {})
+    assert "episodes.jsonl is unreadable (JSONDecodeError" in caplog.text
+    assert_same_run(tmp_path / "whole", whole, broken, resumed)
+
+
+def test_dqn_rows_cut_behind_the_checkpoint_redo_the_run_exactly(tmp_path, caplog):
+    scenario = tiny_dqn("dqn-cut", ["shield"], episodes=6, duration_s=4.0, learning_starts=10,
+                        buffer_size=500, net_arch=(16,), train_seeds=[3], checkpoint_every=2)
+    config = resolve(scenario, next(iter(expand(scenario))))
+    whole = execute_run(config, tmp_path / "whole", {})
+
+    def stop_at_5(row):  # checkpoint after episode 4 covers rows 0..3
+        if row["episode"] == 5:
+            raise Interrupt
+
+    broken = tmp_path / "broken"
+    with pytest.raises(Interrupt):
+        execute_run(config, broken, {}, on_episode=stop_at_5)
+    store.write_jsonl(broken / "episodes.jsonl", store.read_jsonl(broken / "episodes.jsonl")[:1])
+    resumed = execute_run(config, broken, {})
+    assert "episodes.jsonl lacks 3 of the 4 rows" in caplog.text
+    for name in ("episodes.jsonl", "eval.jsonl"):
+        assert without_wall(store.read_jsonl(tmp_path / "whole" / name)) == without_wall(
+            store.read_jsonl(broken / name))
+    assert {k: v for k, v in whole.items() if k not in UNREPRODUCIBLE} == {
+        k: v for k, v in resumed.items() if k not in UNREPRODUCIBLE}
