@@ -374,9 +374,11 @@ def _train_through_gymnasium(
     every = int(config["checkpoint_every"])
     last_time = [time.perf_counter()]
     fresh = [0]
+    restored = [False]  # the agent is past restoring its checkpoint
 
     def callback(m: Any) -> None:
-        if resuming and fresh[0] == 0:  # the first episode after the checkpoint's last
+        if resuming and not restored[0]:  # the first episode after the checkpoint's last
+            restored[0] = True
             lost = [k for k in range(m.episode) if k not in rows]
             if lost:
                 raise _StaleCheckpoint(
@@ -413,7 +415,7 @@ def _train_through_gymnasium(
     except _RESTORE_ERRORS as exc:
         if train_log is not None and train_log.is_open:
             train_log.abort()
-        if resuming and fresh[0] == 0:
+        if resuming and not restored[0]:
             raise _StaleCheckpoint(f"{store.CHECKPOINT} cannot be restored "
                                    f"({store.describe_damage(exc)})") from exc
         raise
@@ -423,8 +425,7 @@ def _train_through_gymnasium(
         raise
     if train_log is not None and train_log.is_open:
         train_log.close()
-    restored = history[:len(history) - fresh[0]]
-    for m in restored:
+    for m in history[:len(history) - fresh[0]]:  # the episodes the checkpoint brought back
         if m.episode not in rows or not _row_matches(rows[m.episode], m):
             raise _StaleCheckpoint(f"{store.EPISODES} does not hold the checkpoint's row of "
                                    f"episode {m.episode}")
