@@ -359,10 +359,14 @@ def test_cli_transfer_refuses_a_planted_agent_file(tmp_path, marker, kind):
         planted.append(agent_file)
     out = tmp_path / "report"
     proc = cli("transfer", "--results", str(root), "--out", str(out), cwd=tmp_path)
+    # Each planted run is skipped with a warning naming it; with none left, nothing to do.
     assert proc.returncode == 2, proc.stdout + proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr
-    assert any(str(p) in lines[0] for p in planted)
+    assert "Traceback" not in proc.stderr
+    *warnings, last = proc.stderr.strip().splitlines()
+    assert len(warnings) == len(planted)
+    for path in planted:
+        assert sum(str(path.parent) in w and "skipped" in w for w in warnings) == 1
+    assert "nothing to transfer" in last
     assert not out.exists()  # nothing written
     if kind == "dqn":
         control(marker, lambda: run_sb3_zip(planted[0]))
@@ -405,10 +409,14 @@ def test_cli_run_refuses_a_planted_checkpoint_of_an_unfinished_run(tmp_path, mar
     scenario_file.write_text(yaml.safe_dump(raw))
     proc = cli("run", str(scenario_file), "--results", str(root), "--workers", "1",
                cwd=tmp_path)
-    assert proc.returncode != 0, proc.stdout + proc.stderr
+    # The refused checkpoint is named in one warning and the run is trained again from the
+    # start, so the command still ends with a whole run.
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
     assert flat(str(checkpoint)) in flat(proc.stdout + proc.stderr)
-    assert "StoredFileError" in proc.stdout + proc.stderr
-    assert not (run / store.SUMMARY).exists()
+    assert flat("training it again from episode 0") in flat(proc.stdout + proc.stderr)
+    summary = store.read_json(run / store.SUMMARY)
+    assert summary["status"] == "complete" and summary["resumed_from_episode"] == 0
     control(marker, detonate)
 
 
