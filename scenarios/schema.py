@@ -38,15 +38,18 @@ checks have one source.
 from __future__ import annotations
 
 import ast
+import codecs
 import dataclasses
 import inspect
 import itertools
 import math
+import os
 import re
+import stat
 import textwrap
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -87,6 +90,7 @@ __all__ = [
     "apply_overrides",
     "expand",
     "load_scenario",
+    "read_yaml_file",
     "sweep_conditions",
     "sweep_points",
     "validate",
@@ -110,7 +114,30 @@ SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q
 SWEEP_CONDITION_PARAMETERS = ("vt_fps", "h_ft")
 
 _SLUG = r"^[a-z0-9][a-z0-9._-]*$"
-_STRICT = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
+# allow_inf_nan=False: no float field of a scenario has a meaning for NaN or an infinity (a
+# NaN airspeed would otherwise fail a range check with a message about the range).
+_STRICT = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True,
+                     allow_inf_nan=False)
+
+#: Largest scenario or study file read (a YAML file of a few kilobytes is typical).
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of mappings and lists in a file or a --set value (a scenario needs 4).
+MAX_NESTING = 32
+#: Most keys in one --set path.
+MAX_PATH_KEYS = 16
+#: Shortest and longest agent time step, s (JSBSim at the highest rate_hz steps 1e-4 s).
+DT_RANGE_S = (1e-4, 10.0)
+#: Most agent steps in one episode (the thesis task has 500).
+MAX_EPISODE_STEPS = 1_000_000
+#: Most training episodes of one run (the thesis trains 3000).
+MAX_EPISODES = 10_000_000
+#: Most values in one sweep range, and most points in a whole sweep.
+MAX_SWEEP_VALUES = 10_000
+MAX_SWEEP_POINTS = 100_000
+#: Most seeds in a seed list.
+MAX_SEEDS = 10_000
+#: Most training runs one scenario (or sweep) expands into.
+MAX_RUNS = 20_000
 
 
 class ScenarioError(UserError):
@@ -156,9 +183,14 @@ def _listify(hint: Any) -> Any:
 
 
 def _section_model(
-    cls: type, name: str, doc: str, exclude: tuple[str, ...] = ()
+    cls: type, name: str, doc: str, exclude: tuple[str, ...] = (),
+    bounds: Callable[[BaseModel], None] | None = None,
 ) -> type[BaseModel]:
-    """A strict pydantic model mirroring dataclass ``cls``; its own checks run after the types."""
+    """A strict pydantic model mirroring dataclass ``cls``; its own checks run after the types.
+
+    ``bounds`` runs first: limits the dataclass does not know (and that keep its own checks
+    from overflowing), raising ``ValueError`` naming the field.
+    """
     hints = typing.get_type_hints(cls)
     docs = _field_docs(cls)
     fields: dict[str, Any] = {}
@@ -172,6 +204,8 @@ def _section_model(
                           Field(default=default, description=docs.get(f.name)))
 
     def build(self: BaseModel) -> BaseModel:
+        if bounds is not None:
+            bounds(self)
         cls(**self.model_dump())  # raises ValueError naming the field and the bad value
         return self
 
@@ -184,8 +218,24 @@ def _section_model(
     )
 
 
+def _task_bounds(task: Any) -> None:
+    """A usable time step, and an episode of at least one and at most MAX_EPISODE_STEPS steps."""
+    low, high = DT_RANGE_S
+    if not low <= task.dt <= high:
+        raise ValueError(f"dt={task.dt!r}: expected a time step in [{low:g}, {high:g}] s")
+    steps = task.duration_s / task.dt
+    if not steps <= MAX_EPISODE_STEPS:
+        raise ValueError(f"duration_s={task.duration_s!r}: expected at most "
+                         f"{MAX_EPISODE_STEPS} steps of dt={task.dt!r} s per episode "
+                         f"(this is {steps:.3g})")
+    if round(steps) < 1:
+        raise ValueError(f"duration_s={task.duration_s!r}: expected at least one step of "
+                         f"dt={task.dt!r} s per episode")
+
+
 TaskSection = _section_model(
-    TaskConfig, "TaskSection", "Task parameters: overrides of envs.task.TaskConfig."
+    TaskConfig, "TaskSection", "Task parameters: overrides of envs.task.TaskConfig.",
+    bounds=_task_bounds,
 )
 TabularParams = _section_model(
     TabularConfig, "TabularParams", "Hyperparameters of the tabular agent (TabularConfig)."
@@ -266,16 +316,18 @@ class SafetySection(BaseModel):
     )
 
 
-_Seeds = Annotated[list[Annotated[int, Field(ge=0, lt=2**32)]], Field(min_length=1)]
+_Seeds = Annotated[list[Annotated[int, Field(ge=0, lt=2**32)]],
+                   Field(min_length=1, max_length=MAX_SEEDS)]
 
 
 class Protocol(BaseModel):
     """How long each run trains, when it is greedy, and on which seeds it trains and is scored."""
 
     model_config = _STRICT
-    episodes: int = Field(3000, ge=1, description="Training episodes per run (thesis 3000).")
+    episodes: int = Field(3000, ge=1, le=MAX_EPISODES,
+                          description="Training episodes per run (thesis 3000).")
     steps: int | None = Field(
-        None, ge=1,
+        None, ge=1, le=MAX_EPISODES * MAX_EPISODE_STEPS,
         description="Alternative to episodes: training steps per run, rounded up to whole "
         "episodes of the task's length. Set one of episodes and steps.",
     )
@@ -343,14 +395,20 @@ class SweepRange(BaseModel):
     def _ordered(self) -> SweepRange:
         if self.stop < self.start:
             raise ValueError(f"stop={self.stop!r} < start={self.start!r}: expected stop >= start")
-        if len(self.values()) > 10_000:
-            raise ValueError(f"step={self.step!r}: expected at most 10000 values in the range")
+        # Counted before any list is built: a range of 10**9 values is refused, not listed.
+        steps = (self.stop - self.start) / self.step
+        if not steps < MAX_SWEEP_VALUES:
+            raise ValueError(f"step={self.step!r}: expected at most {MAX_SWEEP_VALUES} values "
+                             f"in the range (this one has {steps + 1:.3g})")
         return self
+
+    def count(self) -> int:
+        """How many values the range holds (arithmetic; no list is built)."""
+        return math.floor((self.stop - self.start) / self.step + 1e-9) + 1
 
     def values(self) -> list[float]:
         """The values, rounded to 10 decimals: 0.05 steps give 0.15, not 0.15000000000000002."""
-        n = math.floor((self.stop - self.start) / self.step + 1e-9)
-        return [round(self.start + i * self.step, 10) for i in range(n + 1)]
+        return [round(self.start + i * self.step, 10) for i in range(self.count())]
 
 
 class SweepParameter(BaseModel):
@@ -387,6 +445,10 @@ class SweepParameter(BaseModel):
         """The swept values."""
         return list(self.values) if self.values is not None else self.range.values()
 
+    def count(self) -> int:
+        """How many values the parameter takes (arithmetic for a range)."""
+        return len(self.values) if self.values is not None else self.range.count()
+
 
 class SweepSection(BaseModel):
     """A parameter sweep over the scenario (see :mod:`scenarios.sweeps`)."""
@@ -417,7 +479,15 @@ class SweepSection(BaseModel):
         if self.integrations is not None and len(set(self.integrations)) != len(
                 self.integrations):
             raise ValueError(f"integrations={self.integrations!r}: expected distinct names")
+        if self.n_points() > MAX_SWEEP_POINTS:
+            raise ValueError(f"parameters {names!r} make {self.n_points():.3g} {self.mode} "
+                             f"points: expected at most {MAX_SWEEP_POINTS}")
         return self
+
+    def n_points(self) -> int:
+        """How many points the sweep has (arithmetic: the grid is not built)."""
+        counts = [p.count() for p in self.parameters]
+        return math.prod(counts) if self.mode == "grid" else sum(counts)
 
 
 class _AgentBase(BaseModel):
@@ -537,10 +607,35 @@ class Scenario(BaseModel):
                         "lti-thesis: expected one of the thesis conditions 900 ft/s @ 20000 ft "
                         "or 500 ft/s @ 10000 ft (use lti-jsbsim or jsbsim elsewhere)"
                     )
+        episodes = self.schedule_kwargs()["n_episodes"]
+        if episodes > MAX_EPISODES:
+            raise ValueError(f"protocol steps={self.protocol.steps!r} make {episodes} episodes "
+                             f"of {self.task_config().max_steps} steps: expected at most "
+                             f"{MAX_EPISODES}")
         Schedule(**self.schedule_kwargs())  # ValueError names the protocol field
         if self.sweep is not None:
             self._check_sweep(self.sweep)
+        runs = self.n_runs()
+        if runs > MAX_RUNS:
+            seeds = (self.sweep.seeds if self.sweep and self.sweep.seeds
+                     else self.protocol.train_seeds)
+            raise ValueError(
+                f"backends x conditions x agents' safety x {len(seeds)} train_seeds"
+                f"{' x sweep points' if self.sweep else ''} make {runs:.3g} runs: expected "
+                f"at most {MAX_RUNS} in one scenario")
         return self
+
+    def n_runs(self) -> int:
+        """Training runs of the grid (of the sweep when there is one), counted, not listed."""
+        if self.sweep is None:
+            per_agent = sum(len(a.safety) for a in self.agents)
+            return (len(self.backends) * len(self.conditions) * per_agent
+                    * len(self.protocol.train_seeds))
+        sweep = self.sweep
+        per_agent = sum(len(sweep.integrations or a.safety) for a in self.agents)
+        seeds = sweep.seeds or self.protocol.train_seeds
+        return (len(self.backends) * len(self.conditions) * per_agent * sweep.n_points()
+                * len(seeds))
 
     def _check_sweep(self, sweep: SweepSection) -> None:
         hyper = [p.name for p in sweep.parameters if not p.is_condition]
@@ -645,13 +740,125 @@ def expand(scenario: Scenario) -> list[RunSpec]:
 # --------------------------------------------------------------------------- loading
 
 
+class _ScenarioLoader(yaml.SafeLoader):
+    """PyYAML's safe loader (plain data only), stricter about what a config file may hold.
+
+    * A key given twice in one mapping is an error naming both lines (PyYAML keeps the last
+      one silently, and a duplicated section then shows defaults the user never wrote).
+    * Nesting deeper than :data:`MAX_NESTING` is an error (PyYAML's composer recurses and
+      would raise ``RecursionError`` at a few thousand levels).
+    * ``1e-3`` is a float, as in YAML 1.2 (YAML 1.1 reads a number without a dot as text).
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        """Compose one node, counting how deep the collections nest."""
+        self._depth += 1
+        try:
+            if self._depth > MAX_NESTING:
+                raise yaml.composer.ComposerError(
+                    problem=f"mappings and lists nested deeper than {MAX_NESTING} levels; "
+                    "expected a scenario's few levels",
+                    problem_mark=self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        """Build a mapping, refusing a key given twice."""
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag.endswith(":merge"):
+                    continue
+                key = self.construct_object(key_node)
+                line = key_node.start_mark.line + 1
+                if key in first_line:
+                    lines = (f"twice on line {line}" if first_line[key] == line
+                             else f"at lines {first_line[key]} and {line}")
+                    raise yaml.constructor.ConstructorError(
+                        problem=f"duplicate key {key!r} {lines}; expected each key once",
+                        problem_mark=key_node.start_mark)
+                first_line[key] = line
+        return super().construct_mapping(node, deep)
+
+
+_ScenarioLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    """Parse YAML text into plain data with :class:`_ScenarioLoader` (raises yaml.YAMLError)."""
+    loader = _ScenarioLoader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+    problem = getattr(exc, "problem", None) or str(exc).replace("\n", " ")
+    return f"not valid YAML{where}: {problem}"
+
+
+_OTHER_ENCODINGS = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
+                    (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16"))
+
+
+def read_yaml_file(path: str | Path, what: str = "scenario file") -> Any:
+    """Read a YAML config file into plain data; every problem is one :class:`ScenarioError`.
+
+    Only a regular file of at most :data:`MAX_FILE_BYTES` in UTF-8 is read (a device such as
+    ``/dev/zero`` would be read until memory runs out).
+    """
+    source = str(path)
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise ScenarioError(f"{source}: cannot read the {what}: it is {kind}; expected a "
+                                "YAML file")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read the {what} "
+                            f"({exc.strerror or exc})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{source}: the {what} is larger than {MAX_FILE_BYTES} bytes; "
+                            "expected a YAML file of a few kilobytes")
+    for bom, encoding in _OTHER_ENCODINGS:
+        if data.startswith(bom):
+            raise ScenarioError(f"{source}: the {what} is {encoding} text; expected UTF-8")
+    try:
+        text = data.removeprefix(codecs.BOM_UTF8).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise ScenarioError(f"{source}: byte {data[exc.start]:#04x} at line {line} is not "
+                            f"UTF-8 text; expected a UTF-8 {what}") from None
+    try:
+        return parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{source}: {_yaml_problem(exc)}") from None
+
+
 def _parse_path(path: str) -> tuple[str | int, ...]:
     """``agents[0].params.alpha`` or ``agents.0.params.alpha`` -> ``('agents', 0, ...)``."""
     parts: list[str | int] = []
-    for token in re.sub(r"\[(\d+)\]", r".\1", path).split("."):
+    for token in re.sub(r"\[(-?\d+)\]", r".\1", path).split("."):
         if not token:
             raise ValueError(f"key path {path!r}: expected dot-separated keys like a.b.c")
+        if re.fullmatch(r"-\d+", token):
+            raise ValueError(f"index {token}: negative indices are not supported; expected "
+                             "an index >= 0")
         parts.append(int(token) if token.isdigit() else token)
+    if len(parts) > MAX_PATH_KEYS:
+        raise ValueError(f"key path with {len(parts)} keys: expected at most {MAX_PATH_KEYS}")
     return tuple(parts)
 
 
@@ -677,9 +884,13 @@ def apply_overrides(
             raise ScenarioError(f"--set {text!r}: expected key.path=value")
         try:
             path = _parse_path(key.strip())
-            value = yaml.safe_load(value_text)
-        except (ValueError, yaml.YAMLError) as exc:
-            raise ScenarioError(f"--set {text!r}: {exc}") from None
+        except ValueError as exc:
+            raise ScenarioError(f"--set {_describe(text)}: {exc}") from None
+        try:
+            value = parse_yaml(value_text)
+        except yaml.YAMLError as exc:
+            raise ScenarioError(f"--set {_describe(text)}: the value is {_yaml_problem(exc)}"
+                                ) from None
         if len(path) > 1 and isinstance(path[1], int) and path[0] not in raw:
             # Overriding an entry of a list the file leaves out: start from the default list.
             raw[path[0]] = defaults[path[0]]
@@ -690,6 +901,8 @@ def apply_overrides(
                 node = node.setdefault(part, [] if isinstance(nxt, int) else {})
             elif isinstance(node, list) and isinstance(part, int) and part < len(node):
                 node = node[part]
+            elif isinstance(node, list) and isinstance(part, int):
+                raise ScenarioError(_index_error(text, path[:depth + 1], len(node)))
             else:
                 raise ScenarioError(
                     f"--set {text!r}: {_format_path(path[:depth + 1])} does not exist in the "
@@ -700,12 +913,19 @@ def apply_overrides(
             node[last] = value
         elif isinstance(node, list) and isinstance(last, int) and last < len(node):
             node[last] = value
+        elif isinstance(node, list) and isinstance(last, int):
+            raise ScenarioError(_index_error(text, path, len(node)))
         else:
             raise ScenarioError(
                 f"--set {text!r}: {_format_path(path)} does not exist in the scenario"
             )
         applied.append((path, text))
     return applied
+
+
+def _index_error(text: str, path: tuple[str | int, ...], length: int) -> str:
+    return (f"--set {_describe(text)}: {_format_path(path)}: index {path[-1]} is out of range; "
+            f"expected an index in [0, {length}) (the list has {length} entries)")
 
 
 def _value_at(raw: Any, loc: Sequence[str | int]) -> tuple[bool, Any]:
@@ -838,9 +1058,42 @@ def validate(
         if agent.kind == "dqn":
             loc = ("agents", i, "params")
             lines += _check_dqn_params(agent.params, raw, source, overrides, loc)
+    lines += _check_integration_steps(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
+
+
+def problem_line(
+    loc: Sequence[str | int], expected: str, raw: Any, source: str,
+    overrides: Sequence[tuple[tuple[str | int, ...], str]] = (),
+) -> str:
+    """One error line: the file (and the --set that wrote the key), the key path, the value."""
+    where = source
+    for path, text in overrides:
+        n = min(len(path), len(loc))
+        if tuple(path[:n]) == tuple(loc[:n]):
+            where = f"{source} (with --set {text})"
+    found, value = _value_at(raw, loc)
+    got = f"got {_describe(value)}; " if found and not isinstance(value, dict | list) else ""
+    return f"{where}: {_format_path(loc)}: {got}{expected}"
+
+
+def _check_integration_steps(
+    scenario: Scenario, raw: Any, source: str,
+    overrides: Sequence[tuple[tuple[str | int, ...], str]],
+) -> list[str]:
+    """JSBSim integrates at env.rate_hz: the agent step must be a whole number of its steps."""
+    if "jsbsim" not in scenario.backends:
+        return []
+    dt, rate = scenario.task.dt, scenario.env.rate_hz
+    substeps = dt * rate
+    if round(substeps) >= 1 and abs(substeps - round(substeps)) <= 1e-9 * max(1.0, substeps):
+        return []
+    return [problem_line(
+        ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
+        f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
+        {"task": {"dt": dt}}, source, overrides)]
 
 
 def _check_dqn_params(
@@ -879,19 +1132,13 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
     """Read, layer and validate one scenario file (``None``: the quick default)."""
     file = Path(path) if path is not None else DEFAULT_SCENARIO
     source = str(path) if path is not None else str(DEFAULT_SCENARIO)
-    try:
-        text = file.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{source}: cannot read the scenario file ({exc.strerror})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(f"{source}: not valid YAML{where}: {problem}") from None
-    if raw is None:
-        raw = {}
+    raw = read_yaml_file(file)
+    if raw is None or raw == {}:
+        # An empty file would otherwise run the whole built-in default grid (JSBSim, 3000
+        # episodes), which is never what an empty file means.
+        raise ScenarioError(f"{source}: (top level): the file holds no scenario keys (empty "
+                            "or only comments); expected a mapping such as 'backends: "
+                            "[lti-thesis]'")
     if isinstance(raw, dict) and "name" not in raw:
         raw["name"] = re.sub(r"[^a-z0-9._-]+", "-", file.stem.lower()).strip("-") or "scenario"
     applied = apply_overrides(raw, overrides) if isinstance(raw, dict) else []
