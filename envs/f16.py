@@ -26,6 +26,8 @@ Episode end
 
 from __future__ import annotations
 
+import math
+from numbers import Real
 from typing import Any
 
 import gymnasium as gym
@@ -80,6 +82,19 @@ def linear_model_of(aircraft: Any, pitch_mode: PitchMode, rate_hz: float) -> LTI
     return linearise(aircraft.trim.condition, pitch_mode, rate_hz)
 
 
+def _check_number(name: str, value: Any, what: str) -> None:
+    """``TypeError`` unless ``value`` is a real number, ``ValueError`` unless it is finite."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise TypeError(f"{name}={value!r}: expected a number ({what})")
+    if not math.isfinite(value):
+        raise ValueError(f"{name}={value!r}: expected a finite number ({what})")
+
+
+def _check_flag(name: str, value: Any) -> None:
+    if not isinstance(value, bool | np.bool_):
+        raise TypeError(f"{name}={value!r}: expected True or False")
+
+
 class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
     """Track a sinusoidal pitch-rate reference with the elevator while holding altitude.
 
@@ -114,9 +129,21 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         thesis_corrected: bool = False,
         lateral_hold: LateralHold | None = None,
     ) -> None:
+        # Every argument is checked here, by name, before it reaches a backend (gym.make
+        # passes keyword arguments straight through).
         check_backend(backend)
+        _check_number("vt_fps", vt_fps, "trim airspeed, ft/s")
+        _check_number("h_ft", h_ft, "trim altitude, ft")
+        _check_number("rate_hz", rate_hz, "JSBSim integration rate, Hz")
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz={rate_hz!r}: expected a value > 0 Hz")
         if not isinstance(continuous, bool):
             raise ValueError(f"continuous={continuous!r}: expected True or False")
+        _check_flag("thesis_corrected", thesis_corrected)
+        if pitch_mode not in ("direct", "fbw"):
+            raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
+        if lateral_hold is not None and not isinstance(lateral_hold, LateralHold):
+            raise TypeError(f"lateral_hold={lateral_hold!r}: expected a LateralHold or None")
         self.task = make_task_config(task)
         self.backend = backend
         self.continuous = continuous
