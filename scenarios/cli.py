@@ -137,13 +137,24 @@ def _count(minimum: int) -> Callable[[str], int]:
     return parse
 
 
+def _version() -> str:
+    """The installed distribution's version (the source tree's when it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("flightbench")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with one sub-command per job."""
     parser = argparse.ArgumentParser(
         prog="flightbench",
         description="Safe-RL benchmark: F-16 pitch-rate tracking in JSBSim and LTI models.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = parser.add_subparsers(dest="command")
 
     def with_condition(p: argparse.ArgumentParser) -> None:
         p.add_argument("--vt", type=float, default=900.0, help="true airspeed, ft/s")
@@ -182,7 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flightbench`` console script."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # a bare `flightbench`: say what it can do
+        parser.print_help()
+        return 0
     console = Console(width=max(120, Console().width))
     try:
         return args.handler(args, console)
