@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from agents.base import atomic_write
 from agents.schedule import Schedule
@@ -56,6 +55,7 @@ from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
 from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, MapError, load_map
 from scenarios.errors import UserError
 from scenarios.leaderboard import bootstrap_ci
+from scenarios.schema import MAX_EPISODE_STEPS, MAX_EPISODES, MAX_SEEDS, MAX_SWEEP_VALUES
 
 __all__ = [
     "PRESETS",
@@ -182,10 +182,36 @@ def _algorithm(entry: Any, source: str) -> Algorithm:
     return Algorithm(str(entry.get("label", preset)), config, stack)
 
 
-def _int(value: Any, name: str, source: str, low: int) -> int:
+def _int(value: Any, name: str, source: str, low: int, high: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise _fail(source, f"{name} must be an integer >= {low}, got {value!r}")
+    if high is not None and value > high:
+        raise _fail(source, f"{name} must be an integer <= {high}, got {value!r}")
     return value
+
+
+#: Per learner and episode, the batch history's arrays (return, raw return, length,
+#: termination, greedy, epsilon); per learner and cell, two float64 tables of four actions
+#: (Q and its field copy) and the visit counts.
+_EPISODE_BYTES = 6 * 8
+_CELL_BYTES = 2 * 4 * 8 + 8
+
+
+def _check_memory(study: StudyConfig, n_cells: int) -> None:
+    """Refuse a study whose one lock-step batch would not fit in the machine's memory."""
+    from scenarios.preflight import format_bytes, machine_memory_bytes
+
+    points = len(study.algorithms)
+    if study.kind == "sensitivity":
+        points *= len(study.sweep_parameters) * (round(1.0 / study.sweep_step) - 1)
+    learners = points * len(study.seeds)
+    need = learners * (study.schedule.n_episodes * _EPISODE_BYTES + n_cells * _CELL_BYTES)
+    have = machine_memory_bytes()
+    if need > have:
+        raise _fail(study.source, f"seeds x schedule.n_episodes: {learners} learners of "
+                    f"{study.schedule.n_episodes} episodes need about {format_bytes(need)} of "
+                    f"memory, the machine has {format_bytes(have)}; expected fewer seeds, "
+                    "episodes or sweep points")
 
 
 def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConfig:
@@ -205,22 +231,24 @@ def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConf
         base_dir / map_name, MAPS / map_name]
     map_path = next((p for p in candidates if p.exists()), candidates[0])
     try:
-        load_map(map_path)
+        grid = load_map(map_path)
     except MapError as exc:
         raise _fail(source, f"map: {exc}") from None
     sched = {"n_episodes": 350, "greedy_every": 0, "greedy_last": 50, "decay_at": ()}
     sched.update(_mapping(data.get("schedule"), "schedule", source))
+    _int(sched.get("n_episodes"), "schedule.n_episodes", source, 1, MAX_EPISODES)
     try:
         schedule = Schedule(**sched)
     except (TypeError, ValueError) as exc:
         raise _fail(source, f"schedule: {exc}") from None
     seeds_value = data.get("seeds", 20)
     if isinstance(seeds_value, list):
+        if not 1 <= len(seeds_value) <= MAX_SEEDS:
+            raise _fail(source, f"seeds must list 1 to {MAX_SEEDS} seeds, got "
+                                f"{len(seeds_value)}")
         seeds = tuple(_int(s, "each seed", source, 0) for s in seeds_value)
-        if not seeds:
-            raise _fail(source, "seeds must not be empty")
     else:
-        seeds = tuple(range(_int(seeds_value, "seeds", source, 1)))
+        seeds = tuple(range(_int(seeds_value, "seeds", source, 1, MAX_SEEDS)))
     hyper_in = _mapping(data.get("hyper"), "hyper", source)
     unknown = sorted(set(hyper_in) - set(HYPER))
     if unknown:
@@ -247,27 +275,32 @@ def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConf
     if not params or any(p not in HYPER for p in params):
         raise _fail(source, f"sweep.parameters must be some of {list(HYPER)}, got {list(params)}")
     step = sweep.get("step", 0.01)
-    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 0 < step < 1:
-        raise _fail(source, f"sweep.step must be a number in (0, 1), got {step!r}")
-    return StudyConfig(
+    smallest = 1.0 / MAX_SWEEP_VALUES
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not smallest <= step < 1:
+        raise _fail(source, f"sweep.step must be a number in [{smallest:g}, 1) (at most "
+                            f"{MAX_SWEEP_VALUES} values), got {step!r}")
+    study = StudyConfig(
         name=name, kind=kind, description=str(data.get("description", "")),
-        map_path=map_path, max_steps=_int(data.get("max_steps", 300), "max_steps", source, 1),
+        map_path=map_path,
+        max_steps=_int(data.get("max_steps", 300), "max_steps", source, 1, MAX_EPISODE_STEPS),
         schedule=schedule, seeds=seeds, hyper={k: float(v) for k, v in hyper.items()},
         algorithms=algorithms,
         collisions_after=_int(data.get("collisions_after", 75), "collisions_after", source, 0),
         sweep_parameters=params, sweep_step=float(step), source=source,
     )
+    _check_memory(study, grid.n_cells)
+    return study
 
 
 def load_study(path: str | Path) -> StudyConfig:
     """Read and validate a study file."""
+    from scenarios.schema import read_yaml_file
+
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UserError(f"{p}: cannot read the study file: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise UserError(f"{p}: not valid YAML: {exc}") from None
+    data = read_yaml_file(p, "study file")  # UTF-8, size-capped, no duplicate keys
+    if data is None or data == {}:
+        raise _fail(str(p), "the study file holds no keys (empty or only comments); expected "
+                            "a mapping with at least name")
     return parse_study(data, str(p), p.resolve().parent)
 
 
@@ -633,6 +666,9 @@ def cmd_gridworld(args: argparse.Namespace, console: Any) -> int:
             console.print(f"skipping sensitivity studies {skipped} (add --sensitivity)")
         studies = [s for s in studies if s.kind != "sensitivity"]
     out = Path(args.out)
+    from scenarios.preflight import check_results_root
+
+    check_results_root(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     drawn = set()
     for study in studies:
