@@ -826,6 +826,13 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
             raise UserError(f"{f}: the scenario has a sweep block: expected flightbench sweep "
                             f"{f} (sweeps have a results layout of their own)")
     root = Path(args.results)
+    from scenarios.preflight import check_runs
+    from scenarios.schema import DEFAULT_SCENARIO
+
+    sources = [str(f) if f is not None else str(DEFAULT_SCENARIO) for f in files]
+    # Everything checkable is checked before the first directory is made (trim included).
+    check_runs(list(zip(sources, scenarios, strict=True)), root,
+               1 if args.address else executor_workers(args))
     with executor_from_args(args, scenarios) as executor:
         status, summaries = run_scenarios(scenarios, root, executor_workers(args), console,
                                           executor=executor)

@@ -446,12 +446,16 @@ def write_sensitivity_csv(rows: Sequence[Mapping[str, Any]], path: str | Path) -
 
 def run_sweep(
     scenario: Scenario, root: str | Path, executor: Executor, console: Console,
+    tasks: Sequence[SweepTask] | None = None,
 ) -> tuple[int, list[SweepTask]]:
-    """Run every unfinished task of the sweep on ``executor``; returns (status, the plan)."""
+    """Run every unfinished task of the sweep on ``executor``; returns (status, the plan).
+
+    ``tasks`` is the sweep's :func:`plan_sweep` when the caller has already made it.
+    """
     from scenarios.provenance import collect
     from scenarios.runner import run_jobs
 
-    tasks = plan_sweep(scenario, root)
+    tasks = list(tasks) if tasks is not None else plan_sweep(scenario, root)
     base = Path(root) / scenario.name
     base.mkdir(parents=True, exist_ok=True)
     assert scenario.sweep is not None
@@ -496,7 +500,8 @@ def best_table(rows: Sequence[Mapping[str, Any]]) -> Table:
 
 def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
     """Validate the sweep files, then run (or with --dry-run list) their unfinished tasks."""
-    from scenarios.runner import executor_from_args
+    from scenarios.preflight import check_results_root, check_sweeps
+    from scenarios.runner import executor_from_args, executor_workers
 
     began = time.perf_counter()
     scenarios = [load_scenario(f, args.set or ()) for f in args.scenarios]
@@ -504,9 +509,13 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
         if s.sweep is None:
             raise UserError(f"{f}: no sweep block: expected a sweep file (or flightbench run)")
     root = Path(args.results)
+    check_results_root(root)
+    # Every sweep is planned and checked (trim, memory, names) before anything is written.
+    plans = [plan_sweep(s, root) for s in scenarios]
+    check_sweeps(list(zip(args.scenarios, scenarios, plans, strict=True)), root,
+                 1 if args.address else executor_workers(args))
     if args.dry_run:
-        for s in scenarios:
-            tasks = plan_sweep(s, root)
+        for s, tasks in zip(scenarios, plans, strict=True):
             kinds = defaultdict(int)
             for t in tasks:
                 kinds[t.kind] += 1
@@ -517,8 +526,8 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
         return 0
     status = 0
     with executor_from_args(args, scenarios) as executor:
-        for s in scenarios:
-            code, _ = run_sweep(s, root, executor, console)
+        for s, tasks in zip(scenarios, plans, strict=True):
+            code, _ = run_sweep(s, root, executor, console, tasks)
             status = status or code
             if code == 130:
                 break
