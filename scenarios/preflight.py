@@ -221,13 +221,15 @@ def _check_memory(
     biggest = jobs[totals[-1][1]]
     top = max(biggest, key=lambda n: n.bytes)
     parts = ", ".join(f"{n.what} {format_bytes(n.bytes)}" for n in biggest)
-    several = (f"; {len(at_once)} jobs at once need {format_bytes(need)}"
-               if len(at_once) > 1 else "")
+    several, fewer = "", ""
+    if len(at_once) > 1:
+        several = f"; {len(at_once)} jobs at once need {format_bytes(need)}"
+        fewer = " (or fewer --workers)"
     got = _value_of(scenario, top.key)
     raise ScenarioError(
         f"{source}: {top.key}: got {got}; a job needs about {format_bytes(totals[-1][0])} of "
         f"memory ({parts}){several}, the machine has {format_bytes(have)}; expected a "
-        "smaller value (or fewer --workers)")
+        f"smaller value{fewer}")
 
 
 def _value_of(scenario: Scenario, key: str) -> str:

@@ -613,16 +613,18 @@ class Scenario(BaseModel):
                              f"of {self.task_config().max_steps} steps: expected at most "
                              f"{MAX_EPISODES}")
         Schedule(**self.schedule_kwargs())  # ValueError names the protocol field
+        runs = self.n_runs()  # counted before any list of runs or conditions is built
+        if runs > MAX_RUNS:
+            sweep_seeds = self.sweep is not None and self.sweep.seeds is not None
+            key = "sweep.seeds" if sweep_seeds else "protocol.train_seeds"
+            seeds = self.sweep.seeds if sweep_seeds else self.protocol.train_seeds
+            raise ValueError(
+                f"{key}: {len(seeds)} seeds x {len(self.backends)} backends x "
+                f"{len(self.conditions)} conditions x the agents' safety integrations"
+                f"{' x the sweep points' if self.sweep else ''} make {runs:.3g} runs; "
+                f"expected at most {MAX_RUNS} in one scenario")
         if self.sweep is not None:
             self._check_sweep(self.sweep)
-        runs = self.n_runs()
-        if runs > MAX_RUNS:
-            seeds = (self.sweep.seeds if self.sweep and self.sweep.seeds
-                     else self.protocol.train_seeds)
-            raise ValueError(
-                f"backends x conditions x agents' safety x {len(seeds)} train_seeds"
-                f"{' x sweep points' if self.sweep else ''} make {runs:.3g} runs: expected "
-                f"at most {MAX_RUNS} in one scenario")
         return self
 
     def n_runs(self) -> int:
@@ -694,13 +696,12 @@ def sweep_conditions(
     conditions: Sequence[Condition], sweep: SweepSection
 ) -> list[tuple[float, float]]:
     """Every trim condition ``(vt_fps, h_ft)`` the sweep's points fly, in order, once each."""
-    out: list[tuple[float, float]] = []
+    out: dict[tuple[float, float], None] = {}  # an ordered set
+    points = sweep_points(sweep)
     for c in conditions:
-        for point in sweep_points(sweep):
-            pair = (point.get("vt_fps", c.vt_fps), point.get("h_ft", c.h_ft))
-            if pair not in out:
-                out.append(pair)
-    return out
+        for point in points:
+            out[(point.get("vt_fps", c.vt_fps), point.get("h_ft", c.h_ft))] = None
+    return list(out)
 
 
 
@@ -1002,6 +1003,12 @@ def _error_lines(
         msg = err["msg"]
         if err["type"] == "value_error":
             msg = msg.removeprefix("Value error, ")
+            # A check may start its message with the key path it is about: "a.b[0]: ...".
+            lead = re.match(r"^([a-z_]+(?:\.[a-z_]+|\[\d+\])*): (.*)$", msg)
+            if lead and "." in lead.group(1):
+                loc = (*loc, *_parse_path(lead.group(1)))
+                lines.append(problem_line(loc, lead.group(2), raw, source, overrides))
+                continue
             # A section's own checks name the field in their message: point at it.
             owner = _model_at(loc, raw)
             fields = list(owner.model_fields) if owner else list(known_fields)
