@@ -55,7 +55,13 @@ from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
 from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, MapError, load_map
 from scenarios.errors import UserError
 from scenarios.leaderboard import bootstrap_ci
-from scenarios.schema import MAX_EPISODE_STEPS, MAX_EPISODES, MAX_SEEDS, MAX_SWEEP_VALUES
+from scenarios.schema import (
+    MAX_EPISODE_STEPS,
+    MAX_EPISODES,
+    MAX_FILE_BYTES,
+    MAX_SEEDS,
+    MAX_SWEEP_VALUES,
+)
 
 __all__ = [
     "PRESETS",
@@ -224,12 +230,18 @@ def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConf
     if kind not in KINDS:
         raise _fail(source, f"kind must be one of {KINDS}, got {kind!r}")
     name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise _fail(source, f"name must be a non-empty string without '/', got {name!r}")
+    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
+        raise _fail(source, f"name must be a non-empty string without '/' (a directory "
+                            f"name), got {name!r}")
     map_name = data.get("map", "thesis14.txt")
     candidates = [Path(map_name)] if Path(map_name).is_absolute() else [
         base_dir / map_name, MAPS / map_name]
     map_path = next((p for p in candidates if p.exists()), candidates[0])
+    if map_path.exists() and not map_path.is_file():
+        raise _fail(source, f"map: {map_path} is not a regular file; expected a map text file")
+    if map_path.is_file() and map_path.stat().st_size > MAX_FILE_BYTES:
+        raise _fail(source, f"map: {map_path} is larger than {MAX_FILE_BYTES} bytes; expected "
+                            "a map text file")
     try:
         grid = load_map(map_path)
     except MapError as exc:
@@ -666,9 +678,11 @@ def cmd_gridworld(args: argparse.Namespace, console: Any) -> int:
             console.print(f"skipping sensitivity studies {skipped} (add --sensitivity)")
         studies = [s for s in studies if s.kind != "sensitivity"]
     out = Path(args.out)
-    from scenarios.preflight import check_results_root
+    from scenarios.preflight import check_names, check_results_root
 
     check_results_root(out, "--out")
+    for study in studies:
+        check_names(study.source, [study.name], out, "study name")
     out.mkdir(parents=True, exist_ok=True)
     drawn = set()
     for study in studies:

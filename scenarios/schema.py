@@ -25,6 +25,13 @@ before anything runs; a problem raises :class:`ScenarioError` (a
 :class:`~scenarios.errors.UserError`, exit status 2) whose lines name the file, the key path,
 the bad value and what was expected. Unknown keys are errors.
 
+Files are read strictly (:func:`read_yaml_file`): a regular UTF-8 file of at most
+:data:`MAX_FILE_BYTES`, plain YAML data only (a safe loader), no key twice in one mapping,
+nesting at most :data:`MAX_NESTING` deep, and not empty. No float may be NaN or infinite.
+Sizes are counted before anything is built (sweep ranges, grid points, runs: at most
+:data:`MAX_SWEEP_VALUES`, :data:`MAX_SWEEP_POINTS`, :data:`MAX_RUNS`). What needs more than
+the values (trim, memory, file-name lengths) is checked by :mod:`scenarios.preflight`.
+
 The task, tabular and field sections are generated from the dataclasses that use them
 (:class:`~envs.task.TaskConfig`, :class:`~agents.tabular.TabularConfig`,
 :class:`~envs.wrappers.PotentialField`), so their fields, defaults, descriptions and range
@@ -926,7 +933,8 @@ def apply_overrides(
 
 def _index_error(text: str, path: tuple[str | int, ...], length: int) -> str:
     return (f"--set {_describe(text)}: {_format_path(path)}: index {path[-1]} is out of range; "
-            f"expected an index in [0, {length}) (the list has {length} entries)")
+            f"expected an index in [0, {length}) (the list has {length} "
+            f"{'entry' if length == 1 else 'entries'})")
 
 
 def _value_at(raw: Any, loc: Sequence[str | int]) -> tuple[bool, Any]:
