@@ -95,6 +95,17 @@ def check_results_root(root: Path, option: str = "--results") -> None:
         return
 
 
+def _check_dirs_free(root: Path, names: Iterable[str]) -> None:
+    """No directory a command will make under ``root`` may already be a file."""
+    if not root.is_dir():
+        return
+    for name in names:
+        path = root / name
+        if path.exists() and not path.is_dir():
+            raise ScenarioError(f"--results {root}: {path} is a file, not a directory; "
+                                "expected it to be a run directory or absent (move it away)")
+
+
 def _name_limits(root: Path) -> tuple[int, int]:
     """``NAME_MAX`` and ``PATH_MAX`` of the file system ``root`` is (or will be) on."""
     existing = next((p for p in (root, *root.absolute().parents) if p.is_dir()), Path("/"))
@@ -260,6 +271,7 @@ def check_runs(
         jobs: list[list[MemoryNeed]] = []
         specs = expand(scenario)
         check_names(source, (s.run_id for s in specs), root)
+        _check_dirs_free(root, (s.run_id for s in specs))
         needs = {}
         for spec in specs:
             key = (spec.agent, _lockstep(scenario, spec))
@@ -281,6 +293,11 @@ def check_sweeps(
     for source, scenario, tasks in planned:
         check_names(source, [scenario.name, *(t.path.name for t in tasks)], root,
                     "sweep task id")
+        _check_dirs_free(root, [scenario.name])
+        for sub in ("tasks", "runs"):
+            _check_dirs_free(root / scenario.name / sub,
+                             [t.path.name for t in tasks if t.path.parent.name == sub])
+        _check_dirs_free(root / scenario.name, ["tasks", "runs"])
         jobs = []
         for t in tasks:
             if t.kind == "lockstep":

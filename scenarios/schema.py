@@ -454,7 +454,10 @@ class SweepParameter(BaseModel):
 
     def count(self) -> int:
         """How many values the parameter takes (arithmetic for a range)."""
-        return len(self.values) if self.values is not None else self.range.count()
+        if self.values is not None:
+            return len(self.values)
+        assert self.range is not None  # exactly one of the two, checked above
+        return self.range.count()
 
 
 class SweepSection(BaseModel):
@@ -622,9 +625,9 @@ class Scenario(BaseModel):
         Schedule(**self.schedule_kwargs())  # ValueError names the protocol field
         runs = self.n_runs()  # counted before any list of runs or conditions is built
         if runs > MAX_RUNS:
-            sweep_seeds = self.sweep is not None and self.sweep.seeds is not None
-            key = "sweep.seeds" if sweep_seeds else "protocol.train_seeds"
-            seeds = self.sweep.seeds if sweep_seeds else self.protocol.train_seeds
+            sweep_seeds = self.sweep.seeds if self.sweep is not None else None
+            key = "sweep.seeds" if sweep_seeds is not None else "protocol.train_seeds"
+            seeds = sweep_seeds if sweep_seeds is not None else self.protocol.train_seeds
             raise ValueError(
                 f"{key}: {len(seeds)} seeds x {len(self.backends)} backends x "
                 f"{len(self.conditions)} conditions x the agents' safety integrations"
@@ -1101,7 +1104,7 @@ def _check_integration_steps(
     """JSBSim integrates at env.rate_hz: the agent step must be a whole number of its steps."""
     if "jsbsim" not in scenario.backends:
         return []
-    dt, rate = scenario.task.dt, scenario.env.rate_hz
+    dt, rate = scenario.task_config().dt, scenario.env.rate_hz
     substeps = dt * rate
     if round(substeps) >= 1 and abs(substeps - round(substeps)) <= 1e-9 * max(1.0, substeps):
         return []

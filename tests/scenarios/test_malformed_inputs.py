@@ -219,6 +219,11 @@ CASES: dict[str, Case] = {
                                 ("name:", "expected at most 255")),
     "results is a file": Case(variant(RUN), ("--results", "is a file, not a directory"),
                               args=("--results", "{tmp}/res"), extra={"results_file": True}),
+    "a run directory is a file": Case(
+        variant(RUN), ("--results", "bad__lti-thesis__vt900-h20000__q__pure__seed0 is a file"),
+        extra={"results_file": "bad__lti-thesis__vt900-h20000__q__pure__seed0"}),
+    "sweep directory is a file": Case(variant(SWEEP), ("--results", "is a file"),
+                                      command="sweep", extra={"results_file": "bad"}),
     "results under a file": Case(variant(RUN), ("--results", "is a file, not a directory"),
                                  args=("--results", "{tmp}/res/sub"),
                                  extra={"results_file": True}),
@@ -393,8 +398,12 @@ def _run(case: Case, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> tupl
         target = str(tmp_path / "bad.yaml")
         data = case.text if isinstance(case.text, bytes) else str(case.text).encode()
         Path(target).write_bytes(data)
-    if case.extra.get("results_file"):
+    inside = case.extra.get("results_file")
+    if inside is True:
         (tmp_path / "res").write_text("not a directory\n")
+    elif inside:  # a file where the command would make a directory
+        (tmp_path / "res").mkdir()
+        (tmp_path / "res" / inside).write_text("not a directory\n")
     args = [a.replace("{tmp}", str(tmp_path)) for a in case.args]
     if not any(a in ("--results", "--out") for a in args):
         args += ["--out" if case.command == "gridworld" else "--results", str(tmp_path / "res")]
@@ -420,8 +429,12 @@ def test_malformed_input_is_refused_before_anything_is_written(tmp_path, capsys,
         assert "bad.yaml" in lines[0] or "--results" in lines[0] or "--out" in lines[0] or (
             "--set" in lines[0] or "--workers" in lines[0]), lines[0]
     res = tmp_path / "res"
-    if case.extra.get("results_file"):
-        assert res.read_text() == "not a directory\n"
+    inside = case.extra.get("results_file")
+    if inside:
+        blocker = res if inside is True else res / inside
+        assert blocker.read_text() == "not a directory\n"
+        if inside is not True:
+            assert [p.name for p in res.iterdir()] == [inside]
     else:
         assert not res.exists(), sorted(res.rglob("*"))
     assert sorted(p.name for p in tmp_path.iterdir()) in ([], ["bad.yaml"], ["bad.yaml", "res"],
