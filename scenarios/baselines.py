@@ -101,17 +101,20 @@ def write_baseline_run(
               "snapped to the 11 task levels", "eval_seeds": list(seeds)}
     began = time.perf_counter()
     rows = evaluate_lqr(backend, condition, seeds)
-    store.write_json(out / store.CONFIG, config)
-    store.write_jsonl(out / store.EVAL, rows)
-    summary = {
-        "format": store.SUMMARY_FORMAT, "status": "complete", "run_id": run_id,
-        "scenario": "classical", "grid": grid, "config": config,
-        "seeds": {"train": None, "eval": list(seeds)}, "train": {},
-        "eval": {"none": store.aggregate(rows, 500.0)},
-        "wall_time_s": time.perf_counter() - began, "train_wall_time_s": None,
-        "provenance": collect(),
-    }
-    store.write_json(out / store.SUMMARY, summary)
+    with store.run_lock(out):  # a second command rewriting the row waits, never interleaves
+        (out / store.SUMMARY).unlink(missing_ok=True)
+        store.write_json(out / store.CONFIG, config)
+        store.write_jsonl(out / store.EVAL, rows)
+        summary = {
+            "format": store.SUMMARY_FORMAT, "status": "complete", "run_id": run_id,
+            "scenario": "classical", "grid": grid, "config": config,
+            "seeds": {"train": None, "eval": list(seeds)}, "train": {},
+            "eval": {"none": store.aggregate(rows, 500.0)},
+            "wall_time_s": time.perf_counter() - began, "train_wall_time_s": None,
+            "sha256": store.checksums(out, [store.CONFIG, store.EVAL]),
+            "provenance": collect(),
+        }
+        store.write_json(out / store.SUMMARY, summary)
     return summary
 
 

@@ -34,6 +34,8 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
         tasks/<task_id>/        one lock-step task; ``task_id`` is
                                 ``<backend>__vt<V>-h<H>__<agent>__<integration>__<parameter>``
                                 (``grid`` in place of the parameter in grid mode)
+            .lock               the task's lock (:func:`scenarios.store.run_lock`), held
+                                while a process trains it
             config.json         flightbench.sweep-task/1: ``task_id``, ``backend``,
                                 ``vt_fps``, ``h_ft``, ``agent``, ``safety``, ``parameter``,
                                 ``task``, ``env``, ``schedule``, and ``learners``: per
@@ -277,15 +279,30 @@ def run_lockstep_task(
     config: Mapping[str, Any], task_dir: str, provenance: Mapping[str, Any],
     report: Callable[[int], None],
 ) -> dict[str, Any]:
-    """Train every learner of a lock-step task and store it (layout in the module docstring)."""
+    """Train every learner of a lock-step task and store it (layout in the module docstring).
+
+    The task holds its directory's lock throughout, as a run does: a second sweep on the
+    same store waits for it and then finds it complete instead of training it again.
+    """
+    out = Path(task_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with store.run_lock(out):
+        if store.is_complete(out):
+            return {"task_id": config["task_id"], "learners": len(config["learners"])}
+        store.remove_temporaries(out)
+        return _train_lockstep_task(config, out, provenance, report)
+
+
+def _train_lockstep_task(
+    config: Mapping[str, Any], out: Path, provenance: Mapping[str, Any],
+    report: Callable[[int], None],
+) -> dict[str, Any]:
     from agents.schedule import Schedule
     from agents.tabular import TabularConfig
     from agents.tabular.lockstep import LockstepTabular
     from scenarios.runner import lockstep_env, lockstep_stack
 
     began = time.perf_counter()
-    out = Path(task_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if (out / store.CONFIG).exists():
         if store.read_json(out / store.CONFIG) != store.normalise(config):
             raise UserError(f"{out} holds a sweep task with another config; move it away")

@@ -181,6 +181,36 @@ def test_a_sweep_learner_is_the_plain_run_with_that_value(tmp_path):
     assert not np.array_equal(returns[b], returns[int(np.flatnonzero(value[:, 0] == 0.05)[0])])
 
 
+def test_a_lockstep_task_held_by_another_process_is_waited_for_not_trained_again(tmp_path):
+    import threading
+
+    scenario = small()
+    task = next(t for t in plan_sweep(scenario, tmp_path)
+                if t.task_id.endswith("pure__epsilon"))
+    task.path.mkdir(parents=True)
+    # The kernels are compiled (and cached) first, so that the held task would finish well
+    # inside the hold below if the lock did not stop it.
+    run_lockstep_task(task.config, str(tmp_path / "warm"), {}, lambda n: None)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from scenarios import store\n"
+         "with store.run_lock(sys.argv[1]):\n    print('held', flush=True); sys.stdin.readline()",
+         str(task.path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    trained: list[int] = []
+    first = threading.Thread(target=run_lockstep_task,
+                             args=(task.config, str(task.path), {}, trained.append))
+    first.start()
+    first.join(5.0)
+    assert first.is_alive() and not trained  # waiting for the other process
+    assert not (task.path / store.SUMMARY).exists()
+    holder.communicate("release\n")
+    first.join()
+    assert sum(trained) == 4 * 12  # 4 learners x 12 episodes, once
+    again: list[int] = []
+    run_lockstep_task(task.config, str(task.path), {}, again.append)
+    assert again == []  # found complete under the lock: nothing trained twice
+
+
 def test_worker_count_changes_nothing_and_a_sweep_resumes_by_task(tmp_path):
     scenario = small()
     for workers in (1, 2):
@@ -193,8 +223,8 @@ def test_worker_count_changes_nothing_and_a_sweep_resumes_by_task(tmp_path):
     # The documented layout.
     assert sorted(p.name for p in base.iterdir()) == ["sensitivity.csv", "sweep.json", "tasks"]
     task_dir = base / "tasks" / "lti-thesis__vt900-h20000__q__pure__gamma"
-    assert sorted(p.name for p in task_dir.iterdir()) == ["config.json", "episodes.npz",
-                                                          "summary.json"]
+    assert sorted(p.name for p in task_dir.iterdir()) == [".lock", "config.json",
+                                                          "episodes.npz", "summary.json"]
     with np.load(task_dir / "episodes.npz") as z:
         assert set(z.files) == {*EPISODE_ARRAYS, "greedy", "seed", "value"}
         assert z["return"].shape == (4, 12) and z["value"][:, 0].tolist() == [0.2, 0.2, 0.9, 0.9]
