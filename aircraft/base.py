@@ -50,15 +50,15 @@ class Aircraft(Protocol):
 
     def reset(
         self, deviation: np.ndarray | None = None, *, seed: int | None = None,
-        fresh: bool = False,
     ) -> np.ndarray:
         """Place every aircraft at ``trim + deviation`` (zeros by default).
 
         Args:
             deviation: initial deviation state, shape ``(B, 5)`` or ``(5,)``.
             seed: seeds any randomness inside the backend (JSBSim's generators).
-            fresh: forget everything that flew before, at whatever cost (JSBSim reloads
-                and re-trims); stateless backends ignore it.
+
+        An episode depends only on its deviation, seed and inputs, never on the episodes
+        flown before it (JSBSim starts each one from a newly loaded model).
 
         Returns:
             The deviation state actually set, shape ``(B, 5)``.

@@ -43,6 +43,7 @@ class DivergenceReason(StrEnum):
     NON_FINITE = "non-finite state"
     GROUND_CONTACT = "ground contact"
     ALPHA_OUT_OF_TABLES = "angle of attack outside the aerodynamic tables"
+    ALTITUDE_OUT_OF_ATMOSPHERE = "altitude above the standard atmosphere"
 
 
 @dataclass(frozen=True)

@@ -24,16 +24,32 @@ Lateral hold
 
 Validity
     ``step`` checks the state after every agent step and returns a
-    :class:`~aircraft.errors.Divergence` for a non-finite state, ground contact (any
-    ground-reaction force), or an angle of attack outside the aerodynamic tables (-10 deg to
+    :class:`~aircraft.errors.Divergence` for ground contact (any ground-reaction force, or a
+    height above the ground <= 0, checked first), a non-finite state, an altitude above the
+    standard atmosphere, or an angle of attack outside the aerodynamic tables (-10 deg to
     45 deg); it never raises.
 
 Reset
-    ``reset`` re-initialises without re-trimming (about half a millisecond against a trim's
-    several): fuel is frozen so the mass is that of the trim, the FCS integrators are zeroed,
-    and the initial-condition pass is repeated until the flight-control outputs reach their
-    fixed point, so that no memory of the previous episode survives. The same seed and
-    inputs give bit-identical trajectories on a fresh or a reused aircraft.
+    Every ``reset`` starts from a newly loaded model (about 6 ms, against a trim's 6 and the
+    0.2 ms of re-initialising the model already in use), placed at the trim's controls and
+    ``trim + deviation``, with fuel frozen so the mass is that of the trim, and the
+    initial-condition pass repeated until the flight-control outputs reach their fixed
+    point. A model that has flown keeps memories of it that no initial-condition pass
+    clears (the positions of rate-limited surfaces such as the leading-edge flaps, the PID
+    controllers' past inputs, the engine's spool state, rounding residues of the initial
+    condition itself); they change the last bits of later episodes. On a new model an
+    episode depends only on its deviation, its seed and its inputs: the same ones give
+    bit-identical trajectories whatever flew before, in this process or another, which is
+    what lets an interrupted run resume exactly. The trim itself is done once per condition.
+
+Altitude range
+    JSBSim's standard atmosphere is tabulated up to 278 385 ft (:data:`ALTITUDE_RANGE_FT`,
+    the top of its temperature table, 86 km); above it the temperature is held constant and
+    the model flies on in an atmosphere nobody measured. A trim condition above it is
+    refused (:class:`~aircraft.errors.TrimFailureError`), and flight above it is a
+    divergence. A start below the ground (trim altitude plus deviation) is reported as
+    ground contact by the first ``step``, at t = 0, without flying into the terrain, where
+    JSBSim's gear forces would otherwise turn the state into NaN.
 """
 
 from __future__ import annotations
@@ -54,7 +70,10 @@ from aircraft.base import StepResult
 from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
 from aircraft.state import TrimCondition, TrimPoint
 
-__all__ = ["ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode", "STICK_LIMITS"]
+__all__ = [
+    "ALTITUDE_RANGE_FT", "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode",
+    "STICK_LIMITS",
+]
 
 #: Elevator travel at full stick: the model's 0.436 rad, in degrees.
 ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
@@ -62,6 +81,10 @@ ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
 STICK_LIMITS = (-1.0, 0.44)
 #: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
 ALPHA_TABLE_DEG = (-10.0, 45.0)
+#: Altitudes (ft above sea level) of JSBSim's standard-atmosphere temperature table: sea
+#: level to 278 385 ft. Below sea level the table is extrapolated, which is harmless; the
+#: ground is checked separately.
+ALTITUDE_RANGE_FT = (0.0, 278385.0)
 
 PitchMode = Literal["direct", "fbw"]
 
@@ -165,7 +188,6 @@ class JSBSimF16:
         self.substeps = int(substeps)
         self.pitch_mode: PitchMode = pitch_mode
         self.lateral_hold = lateral_hold or LateralHold()
-        self._load_model()
         self._controls: _TrimControls | None = None
         self._x = np.zeros((1, 5))
         self._t = 0.0
@@ -217,6 +239,12 @@ class JSBSimF16:
         return self._controls.point
 
     def _trim(self, condition: TrimCondition) -> _TrimControls:
+        if condition.h_ft > ALTITUDE_RANGE_FT[1]:
+            raise TrimFailureError(
+                f"trim altitude h_ft={condition.h_ft:g}: expected at most "
+                f"{ALTITUDE_RANGE_FT[1]:g} ft, the top of JSBSim's standard atmosphere"
+            )
+        self._load_model()  # a trim, too, depends only on its condition
         fdm = self.fdm
         for name, value in (
             ("ic/vt-fps", condition.vt_fps), ("ic/h-sl-ft", condition.h_ft),
@@ -254,36 +282,28 @@ class JSBSimF16:
     # --------------------------------------------------------------- episode
     def reset(
         self, deviation: np.ndarray | None = None, *, seed: int | None = None,
-        fresh: bool = False,
     ) -> np.ndarray:
-        """Re-initialise at ``trim + deviation``, by default without re-trimming.
+        """Start an episode at ``trim + deviation`` on a newly loaded model, without re-trimming.
 
         Args:
             deviation: ``(5,)`` or ``(1, 5)`` deviation state (zeros by default).
             seed: seeds both JSBSim generators (``simulation/randomseed`` and
                 ``atmosphere/randomseed``).
-            fresh: start from a newly loaded and trimmed model (about 12 ms instead of 0.5):
-                the episode is then bit-identical to any other fresh start with the same
-                seed and inputs, whatever flew before. A plain reset is deterministic given
-                the aircraft's history, which a seeded run always repeats.
         """
         assert self._controls is not None
-        if fresh:
-            self._load_model()
-            self._controls = self._trim(self._controls.point.condition)
         dev = np.zeros(5) if deviation is None else np.asarray(deviation, float).reshape(-1)
         if dev.shape != (5,):
             raise ValueError(f"deviation has shape {np.shape(deviation)}: expected (5,) or (1, 5)")
+        # The model that flew the last episode remembers it (module docstring, Reset).
+        self._load_model()
         fdm, controls = self.fdm, self._controls
         if seed is not None:
             fdm["simulation/randomseed"] = int(seed) % 2**31
             fdm["atmosphere/randomseed"] = int(seed) % 2**31
         vt, alpha, theta, q, h = controls.point.state + dev
-        # Every initial-condition value is set directly, never converted through the previous
-        # one: airspeed and alpha, or body-axis velocities, would be resolved against the
-        # stored state of the episode before and keep a last-bit memory of it. Velocity goes
-        # in as north/down components of the flight path (gamma = theta - alpha, wings level,
-        # heading north) in still air.
+        # Velocity goes in as north/down components of the flight path (gamma = theta - alpha,
+        # wings level, heading north) in still air, so that no airspeed or alpha has to be
+        # resolved against whatever the initial condition held before.
         gamma = theta - alpha
         for name, value in (
             ("ic/vw-mag-fps", 0.0),
@@ -304,8 +324,8 @@ class JSBSimF16:
             fdm[name] = value
         self._settle_initial_conditions()
         # The initial condition leaves its airspeed's rounding residue behind as a wind of
-        # ~1e-13 ft/s whose last bits depend on the previous episode: clear it, and let two
-        # frames without integration recompute the air-relative quantities in still air.
+        # ~1e-13 ft/s: clear it, and let two frames without integration recompute the
+        # air-relative quantities in still air.
         for name in _WIND_PROPERTIES:
             fdm[name] = 0.0
         fdm.suspend_integration()
@@ -313,18 +333,30 @@ class JSBSimF16:
         fdm.run()  # control laws that read the air data
         fdm.resume_integration()
         self._t = 0.0
-        self._divergence = None
         self.elevator_cmd_deg = 0.0
         self._x = self._read_state()
+        self._divergence = self._check_start()
         return self._x.copy()
+
+    def _check_start(self) -> Divergence | None:
+        """A start the model cannot fly from, reported by the first ``step`` at t = 0."""
+        agl = self._agl.get_double_value()
+        if not agl > 0.0:
+            return Divergence(DivergenceReason.GROUND_CONTACT, 0.0,
+                              f"starts at h_agl={agl:.1f} ft, below the ground")
+        h = self._state_readers[4]()
+        if h > ALTITUDE_RANGE_FT[1]:
+            return Divergence(DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE, 0.0,
+                              f"starts at h={h:.0f} ft")
+        return None
 
     def _settle_initial_conditions(self) -> None:
         """Repeat the initial-condition pass until the flight-control outputs stop changing.
 
         One ``run_ic`` evaluates the accelerations and control laws from the *previous*
         frame's values, and the loops surface -> acceleration -> law -> surface (the yaw
-        damper always, the pitch law in ``fbw`` mode) need several passes to forget them.
-        At the fixed point an episode no longer depends on the one before it.
+        damper always, the pitch law in ``fbw`` mode) need several passes to settle; an
+        episode starts from their fixed point rather than from a transient.
         """
         previous = None
         for _ in range(_MAX_IC_PASSES):
@@ -380,14 +412,23 @@ class JSBSimF16:
         return (np.array(absolute) - self._controls.trim_state)[None, :]
 
     def _check(self, absolute: list[float]) -> Divergence | None:
-        """Plain-float checks: this runs every agent step."""
-        if not all(map(math.isfinite, absolute)):
-            return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute}")
+        """Plain-float checks: this runs every agent step.
+
+        Ground contact comes first: flown into the terrain, JSBSim's gear forces can turn
+        the rest of the state into NaN in the same step.
+        """
         agl, gear_force = self._agl.get_double_value(), self._gear_force.get_double_value()
-        if not agl > 0.0 or gear_force != 0.0:
+        if agl <= 0.0 or gear_force != 0.0:
             return Divergence(
                 DivergenceReason.GROUND_CONTACT, self._t,
                 f"h_agl={agl:.1f} ft, ground reaction {gear_force:.0f} lbf",
+            )
+        if not all(map(math.isfinite, absolute)):
+            return Divergence(DivergenceReason.NON_FINITE, self._t, f"state={absolute}")
+        if absolute[4] > ALTITUDE_RANGE_FT[1]:
+            return Divergence(
+                DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE, self._t,
+                f"h={absolute[4]:.0f} ft",
             )
         alpha_deg = math.degrees(absolute[1])
         if not ALPHA_TABLE_DEG[0] <= alpha_deg <= ALPHA_TABLE_DEG[1]:

@@ -191,7 +191,6 @@ class LTIAircraft:
 
     def reset(
         self, deviation: np.ndarray | None = None, *, seed: int | None = None,
-        fresh: bool = False,
     ) -> np.ndarray:
         """Set every aircraft to ``trim + deviation``; a linear model has no memory to forget."""
         if deviation is None:

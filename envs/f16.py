@@ -151,8 +151,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             if deviation.shape != (5,) or not np.all(np.isfinite(deviation)):
                 raise ValueError(f"reset option deviation={options['deviation']!r}: expected "
                                  "5 finite numbers [Vt ft/s, alpha rad, theta rad, q rad/s, h ft]")
-        # An explicit seed asks for an episode that depends on nothing before it.
-        self._deviation = self.aircraft.reset(deviation, seed=backend_seed, fresh=seed is not None)
+        self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._steps = 0
         signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
         return signals.obs[0], self._info(signals, 0.0, None, cost=0.0)

@@ -64,14 +64,13 @@ def run_aircraft_benchmarks(
     over JSBSim's own integration loop.
     """
     plane = JSBSimF16(condition)
-    fdm = plane.fdm
     # One 100 s episode per repeat: longer raw runs would spiral into NaN territory.
     agent_steps = round(100.0 / plane.dt)
     raw_iterations = agent_steps * plane.substeps
 
     def raw_loop() -> int:
         plane.reset()
-        run = fdm.run
+        run = plane.fdm.run  # each reset loads a new model
         for _ in range(raw_iterations):
             run()
         return raw_iterations

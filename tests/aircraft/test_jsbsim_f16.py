@@ -14,7 +14,7 @@ from aircraft import (
     UnknownBackendError,
     make_aircraft,
 )
-from aircraft.jsbsim_f16 import ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
+from aircraft.jsbsim_f16 import ALTITUDE_RANGE_FT, ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
 
 from ..conftest import NOMINAL, VALIDATION
 
@@ -158,3 +158,60 @@ def test_ground_contact_is_a_typed_event_not_a_crash():
     np.testing.assert_array_equal(frozen, state)
     plane.reset()
     assert plane.step(0.0).divergence is None
+
+
+def _tracking_episode(plane, seed=3, steps=300):
+    plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=seed)
+    return np.array([plane.step(0.5 * math.sin(0.3 * k)).state[0] for k in range(steps)])
+
+
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+def test_an_episode_depends_only_on_its_seed_and_inputs(pitch_mode):
+    """Regression: the Nth episode of an aircraft differed from a fresh one's first in the
+    last bits (1e-14 relative), which broke bit-identical resumes of JSBSim runs.
+
+    The episodes in between start elsewhere and fly hard enough to deploy the leading-edge
+    flaps and spool the engine, whose states a re-initialisation of the same model kept.
+    """
+    first = _tracking_episode(JSBSimF16(NOMINAL, pitch_mode=pitch_mode))
+    used = JSBSimF16(NOMINAL, pitch_mode=pitch_mode)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        np.testing.assert_array_equal(_tracking_episode(used), first)
+        used.reset(rng.uniform(-1, 1, 5) * np.array([5.0, 0.01, 0.01, 0.01, 50.0]))
+        for _ in range(300):
+            used.step(float(rng.uniform(-2.0, 2.0)))
+
+
+def test_a_start_below_the_ground_is_ground_contact_at_t0():
+    """Regression: flown from below the terrain, the state went NaN and the step reported a
+    non-finite state instead of the ground."""
+    plane = JSBSimF16(NOMINAL)
+    start = plane.reset(np.array([0.0, 0.0, 0.0, 0.0, -25000.0]))
+    state, divergence = plane.step(0.0)
+    assert divergence is not None and divergence.reason is DivergenceReason.GROUND_CONTACT
+    assert divergence.time_s == 0.0
+    np.testing.assert_array_equal(state, start)
+    assert plane.reset()[0, StateIndex.H] == 0.0 and plane.step(0.0).divergence is None
+
+
+def test_altitude_above_the_standard_atmosphere_is_refused_or_a_divergence():
+    """Regression: above JSBSim's atmosphere tables the model flew on without a check."""
+    top = ALTITUDE_RANGE_FT[1]
+    with pytest.raises(TrimFailureError, match=f"h_ft=300000.*{top:g} ft"):
+        JSBSimF16(TrimCondition(900.0, 300000.0))
+    plane = JSBSimF16(NOMINAL)
+    plane.reset(np.array([0.0, 0.0, 0.0, 0.0, top + 1000.0 - NOMINAL.h_ft]))
+    divergence = plane.step(0.0).divergence
+    assert divergence is not None
+    assert divergence.reason is DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE
+    assert divergence.time_s == 0.0
+    # Climbing through the top in flight: steeply nose-up just below it.
+    plane.reset(np.array([0.0, 0.0, 0.5, 0.0, top - 100.0 - NOMINAL.h_ft]))
+    for _ in range(10):
+        state, divergence = plane.step(0.0)
+        if divergence is not None:
+            break
+    assert divergence is not None
+    assert divergence.reason is DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE
+    assert divergence.time_s > 0.0 and np.all(np.isfinite(state))
