@@ -98,8 +98,11 @@ _QUEUE: Any = None
 def _init_worker(q: Any) -> None:
     global _QUEUE
     _QUEUE = q
-    # The parent handles Ctrl-C; a worker dies with the pool instead of printing tracebacks.
+    # The parent alone handles Ctrl-C and SIGTERM, which a terminal or a batch system sends
+    # to the whole process group: a worker that died of them first would break the pool and
+    # show up as a failed job with a traceback. The parent kills the workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _queue_report(n: int) -> None:
@@ -122,7 +125,11 @@ class LocalExecutor(_Closing):
 
     def run(self, jobs: Sequence[Job], on_done: DoneCallback,
             progress: Callable[[int], None] | None = None) -> None:
-        """Run the jobs; exceptions of a job go to ``on_done``, Ctrl-C stops the pool."""
+        """Run the jobs; a job's ``Exception`` goes to ``on_done``.
+
+        Anything else (``KeyboardInterrupt``, the runner's SIGTERM interrupt) is not a job's
+        failure: it stops every job and propagates.
+        """
         progress = progress or _nothing
         if self.workers <= 1 or len(jobs) <= 1:
             for job in jobs:
@@ -148,9 +155,13 @@ class LocalExecutor(_Closing):
                     on_done(futures[fut], None if error else fut.result(), error)
             _drain(q, progress)
         except BaseException:
-            # Stop the workers now: their jobs keep only what their atomic files already hold.
-            for child in multiprocessing.active_children():
-                child.terminate()
+            # Stop the workers now (SIGKILL: they ignore SIGTERM); their jobs keep only what
+            # their atomic files already hold, and resume from there.
+            workers = multiprocessing.active_children()
+            for child in workers:
+                child.kill()
+            for child in workers:
+                child.join(timeout=5)
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown()

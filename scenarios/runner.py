@@ -670,8 +670,12 @@ class _RateColumn(ProgressColumn):
         return Text("-- ep/s" if speed is None else f"{speed:.1f} ep/s")
 
 
-class _Interrupted(Exception):
-    pass
+class _Interrupted(BaseException):
+    """SIGTERM, raised in the main thread the way Ctrl-C raises ``KeyboardInterrupt``.
+
+    A ``BaseException``, like ``KeyboardInterrupt``: a job's error handling
+    (``except Exception``) must not take it for that job's failure and carry on.
+    """
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -713,9 +717,10 @@ def run_jobs(
                     failures.append(f"{job.key}: {type(error).__name__}: {error}")
 
             executor.run(jobs, finished, lambda n: progress.advance(task, n))
-    except (KeyboardInterrupt, _Interrupted):
-        console.print(f"[yellow]interrupted:[/yellow] finished {unit} are stored; run the same "
-                      "command again (with any executor) to resume the others")
+    except (KeyboardInterrupt, _Interrupted) as stop:
+        name = str(stop) if isinstance(stop, _Interrupted) else "SIGINT"
+        console.print(f"[yellow]interrupted ({name}):[/yellow] finished {unit} are stored; run "
+                      "the same command again (with any executor) to resume the others")
         status = 130
     finally:
         signal.signal(signal.SIGTERM, old_term)

@@ -1,14 +1,27 @@
-"""Executors: the local process pool and a real local Ray runtime give the same results."""
+"""Executors: the local process pool and a real local Ray runtime give the same results;
+Ctrl-C and SIGTERM stop a command on every path, and the same command resumes it."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
 import pytest
+import yaml
 from rich.console import Console
 
+from scenarios import store
 from scenarios.errors import UserError
 from scenarios.executors import Job, LocalExecutor, _square, make_executor
 from scenarios.runner import run_scenarios
+from scenarios.schema import validate
 from scenarios.sweeps import plan_sweep, run_sweep
+from tests.scenarios.test_runner import REPO, without_wall
 from tests.scenarios.test_sweeps import assert_same_results, small, task_results
 
 
@@ -98,3 +111,90 @@ def test_runs_on_ray_write_the_same_store_as_the_pool(tmp_path, ray_executor):
         for name in ("episodes.jsonl", "eval.jsonl"):
             assert without_wall(store.read_jsonl(tmp_path / "ray" / run / name)) == without_wall(
                 store.read_jsonl(tmp_path / "pool" / run / name))
+
+
+# --------------------------------------------------------------------------- signals
+
+#: Two checkpointed runs, each a few seconds long: a signal sent once the first checkpoint
+#: exists finds them mid-run, on the in-process path and in the pool alike.
+SIGNALLED = {
+    "name": "signalled", "backends": ["lti-thesis"], "task": {"duration_s": 40.0},
+    "agents": [{"name": "q", "kind": "tabular", "params": {"k_qpf": 0.05},
+                "safety": ["qpf-backtracking"]}],
+    "protocol": {"episodes": 30, "greedy_every": 4, "greedy_last": 2, "decay_at": [15],
+                 "train_seeds": [0, 1], "eval_seeds": [100], "checkpoint_every": 2,
+                 "trainer": "gymnasium"},
+    "log": {"telemetry": "eval"},
+}
+
+
+def run_results(root: Path) -> dict[str, dict]:
+    """Every run's rows (wall times left out), summary results and Q-table."""
+    out = {}
+    for run in sorted(root.iterdir()):
+        summary = store.read_json(run / store.SUMMARY)
+        with np.load(run / "agent.npz") as npz:
+            q = npz["q"]
+        out[run.name] = {
+            "rows": {name: without_wall(store.read_jsonl(run / name))
+                     for name in (store.EPISODES, store.EVAL)},
+            "results": (summary["train"], summary["eval"]), "q": q,
+        }
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("uninterrupted")
+    status, _ = run_scenarios([validate(SIGNALLED)], root, 1, quiet())
+    assert status == 0
+    return run_results(root)
+
+
+def cli_run(scenario: Path, results: Path, workers: int) -> subprocess.Popen:
+    # Its own session: the signal goes to the whole process group, workers included, as a
+    # terminal's Ctrl-C or a batch system's SIGTERM does.
+    return subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--workers",
+         str(workers), "--results", str(results)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=scenario.parent,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+    )
+
+
+def wait_for_a_checkpoint(proc: subprocess.Popen, results: Path, timeout_s: float = 120.0):
+    deadline = time.monotonic() + timeout_s
+    while not any(results.glob("*/checkpoint.npz")):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "no checkpoint was written"
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "pool"])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
+        tmp_path, uninterrupted, signum, workers):
+    """Regression: SIGTERM on one worker was taken for the run's failure (a traceback, the
+    other runs carried on, exit 1) instead of stopping the command like Ctrl-C."""
+    scenario = tmp_path / "signalled.yaml"
+    scenario.write_text(yaml.safe_dump(SIGNALLED))
+    results = tmp_path / "res"
+    proc = cli_run(scenario, results, workers)
+    wait_for_a_checkpoint(proc, results)
+    os.killpg(proc.pid, signum)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output and "failed" not in output
+    assert "interrupted" in output and "run the same command again" in output
+    runs = sorted(results.iterdir())
+    assert not all((run / store.SUMMARY).exists() for run in runs)  # stopped mid-way
+
+    again = cli_run(scenario, results, workers)
+    output, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, output
+    resumed = run_results(results)
+    assert sorted(resumed) == sorted(uninterrupted)
+    for name, run in resumed.items():
+        assert run["rows"] == uninterrupted[name]["rows"]
+        assert run["results"] == uninterrupted[name]["results"]
+        np.testing.assert_array_equal(run["q"], uninterrupted[name]["q"])
