@@ -22,6 +22,7 @@ from scenarios.runner import run_scenarios
 from scenarios.schema import validate
 from scenarios.sweeps import plan_sweep, run_sweep
 from tests.scenarios.test_runner import REPO, without_wall
+from tests.scenarios.test_sweeps import SMALL as SMALL_SWEEP
 from tests.scenarios.test_sweeps import assert_same_results, small, task_results
 
 
@@ -198,3 +199,40 @@ def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
         assert run["rows"] == uninterrupted[name]["rows"]
         assert run["results"] == uninterrupted[name]["results"]
         np.testing.assert_array_equal(run["q"], uninterrupted[name]["q"])
+
+
+def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_path):
+    """``flightbench sweep`` shares ``run_jobs``: the same stop, the same resume."""
+    # A lock-step task per integration, run one after the other.
+    raw = {**SMALL_SWEEP, "task": {"duration_s": 20.0},
+           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 20}}
+    scenario = tmp_path / "small.yaml"
+    scenario.write_text(yaml.safe_dump(raw))
+    reference = tmp_path / "reference"
+    status, _ = run_sweep(validate(raw), reference, LocalExecutor(1), quiet())
+    assert status == 0
+
+    def cli_sweep() -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "scenarios.cli", "sweep", str(scenario), "--workers", "1",
+             "--results", str(tmp_path / "res")],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+            env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+        )
+
+    proc = cli_sweep()
+    deadline = time.monotonic() + 120.0
+    while not any((tmp_path / "res").glob("small/tasks/*/summary.json")):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "no task finished"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGTERM)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output and "interrupted (SIGTERM)" in output
+    tasks = sorted((tmp_path / "res" / "small" / "tasks").iterdir())
+    assert not all((task / "summary.json").exists() for task in tasks)
+    again = cli_sweep()
+    output, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, output
+    assert_same_results(task_results(tmp_path / "res"), task_results(reference))
