@@ -73,8 +73,8 @@ import argparse
 import json
 import math
 import os
+import secrets
 import struct
-import tempfile
 from collections import defaultdict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -259,10 +259,11 @@ class McapEpisodeLog:
         """Create the temporary file and write the header, schemas and channels."""
         if self._writer is not None:
             raise ValueError(f"McapEpisodeLog({self.path}) is already open")
-        fd, tmp = tempfile.mkstemp(
-            dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp"
-        )
-        self._fh, self._tmp = os.fdopen(fd, "wb"), Path(tmp)
+        # Not mkstemp, whose 0600 the file would keep: created with 0666 less the umask,
+        # like every other results file.
+        tmp = self.path.parent / f".{self.path.name}.{secrets.token_hex(8)}.tmp"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        self._fh, self._tmp = os.fdopen(fd, "wb"), tmp
         try:
             writer = Writer(self._fh, compression=CompressionType.ZSTD)
             writer.start(profile="", library="flightbench")

@@ -1,5 +1,7 @@
 import json
 import math
+import os
+import stat
 import subprocess
 import sys
 from collections import defaultdict
@@ -462,3 +464,17 @@ def test_read_traces_returns_the_logged_series(tmp_path):
     np.testing.assert_allclose(trace.h_err_ft, seen_h)
     np.testing.assert_allclose(trace.q_deg_s, seen_q)
     assert np.all(np.isfinite(trace.apf))
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+def test_the_log_file_follows_the_umask_like_every_results_file(tmp_path, umask):
+    """Regression: telemetry.mcap kept mkstemp's 0600 whatever the umask."""
+    saved = os.umask(umask)
+    try:
+        with McapEpisodeLog(tmp_path / "run.mcap", DURATION):
+            pass
+        (tmp_path / "plain.json").write_text("{}")
+    finally:
+        os.umask(saved)
+    mode = stat.S_IMODE((tmp_path / "run.mcap").stat().st_mode)
+    assert mode == 0o666 & ~umask == stat.S_IMODE((tmp_path / "plain.json").stat().st_mode)
