@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zipfile
+
 import numpy as np
 import pytest
 
@@ -50,6 +52,7 @@ def test_resumed_jsbsim_tabular_run_is_bit_identical_to_an_uninterrupted_one(tmp
         execute_run(config, broken, {}, on_episode=_stop_at(7))
     resumed = execute_run(config, broken, {})
     assert resumed["resumed_from_episode"] == 6
+    # The rows are rounded; the Q-table is not.
     with np.load(tmp_path / "whole" / "agent.npz") as a, np.load(broken / "agent.npz") as b:
         np.testing.assert_array_equal(a["q"], b["q"])
     _assert_same_run(tmp_path / "whole", broken, whole, resumed)
@@ -74,3 +77,7 @@ def test_resumed_jsbsim_dqn_run_equals_an_uninterrupted_one(tmp_path):
     resumed = execute_run(config, broken, {})
     assert resumed["resumed_from_episode"] == 4
     _assert_same_run(tmp_path / "whole", broken, whole, resumed)
+    # The rows are rounded; the network's weights are not.
+    with zipfile.ZipFile(tmp_path / "whole" / "agent.zip") as a, zipfile.ZipFile(
+            broken / "agent.zip") as b:
+        assert a.read("policy.pth") == b.read("policy.pth")
