@@ -670,11 +670,13 @@ class _RateColumn(ProgressColumn):
         return Text("-- ep/s" if speed is None else f"{speed:.1f} ep/s")
 
 
-class _Interrupted(BaseException):
+class _Interrupted(KeyboardInterrupt):
     """SIGTERM, raised in the main thread the way Ctrl-C raises ``KeyboardInterrupt``.
 
-    A ``BaseException``, like ``KeyboardInterrupt``: a job's error handling
-    (``except Exception``) must not take it for that job's failure and carry on.
+    A subclass of it, so that everything that treats Ctrl-C as a stop treats SIGTERM alike:
+    a job's error handling (``except Exception``) does not take it for that job's failure,
+    and Ray's blocking calls, which turn only a ``KeyboardInterrupt`` from a signal handler
+    into a clean return, raise it instead of a ``SystemError``.
     """
 
 
@@ -701,7 +703,13 @@ def run_jobs(
     """
     failures: list[str] = []
     total = skipped + len(jobs)
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    received: list[str] = []  # what stopped the command: Ray re-raises a plain Ctrl-C
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        received.append(signal.Signals(signum).name)
+        _raise_interrupt(signum, frame)
+
+    old_term = signal.signal(signal.SIGTERM, on_sigterm)
     status = 0
     try:
         with progress_bar(console) as progress:
@@ -717,8 +725,8 @@ def run_jobs(
                     failures.append(f"{job.key}: {type(error).__name__}: {error}")
 
             executor.run(jobs, finished, lambda n: progress.advance(task, n))
-    except (KeyboardInterrupt, _Interrupted) as stop:
-        name = str(stop) if isinstance(stop, _Interrupted) else "SIGINT"
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM as _Interrupted
+        name = received[0] if received else "SIGINT"
         console.print(f"[yellow]interrupted ({name}):[/yellow] finished {unit} are stored; run "
                       "the same command again (with any executor) to resume the others")
         status = 130

@@ -152,12 +152,12 @@ def uninterrupted(tmp_path_factory):
     return run_results(root)
 
 
-def cli_run(scenario: Path, results: Path, workers: int) -> subprocess.Popen:
+def cli_run(scenario: Path, results: Path, executor_args: list[str]) -> subprocess.Popen:
     # Its own session: the signal goes to the whole process group, workers included, as a
     # terminal's Ctrl-C or a batch system's SIGTERM does.
     return subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "run", str(scenario), "--workers",
-         str(workers), "--results", str(results)],
+        [sys.executable, "-m", "scenarios.cli", "run", str(scenario), *executor_args,
+         "--results", str(results)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=scenario.parent,
         env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
     )
@@ -171,26 +171,43 @@ def wait_for_a_checkpoint(proc: subprocess.Popen, results: Path, timeout_s: floa
         time.sleep(0.02)
 
 
-@pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "pool"])
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+IN_PROCESS, POOL, RAY = ["--workers", "1"], ["--workers", "2"], ["--executor", "ray",
+                                                                  "--workers", "2"]
+
+
+@pytest.mark.parametrize(("signum", "executor_args"), [
+    pytest.param(signal.SIGINT, IN_PROCESS, id="SIGINT-in-process"),
+    pytest.param(signal.SIGTERM, IN_PROCESS, id="SIGTERM-in-process"),
+    pytest.param(signal.SIGINT, POOL, id="SIGINT-pool"),
+    pytest.param(signal.SIGTERM, POOL, id="SIGTERM-pool"),
+    pytest.param(signal.SIGTERM, RAY, id="SIGTERM-ray"),
+])
 def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
-        tmp_path, uninterrupted, signum, workers):
+        tmp_path, uninterrupted, signum, executor_args):
     """Regression: SIGTERM on one worker was taken for the run's failure (a traceback, the
-    other runs carried on, exit 1) instead of stopping the command like Ctrl-C."""
+    other runs carried on, exit 1) instead of stopping the command like Ctrl-C; on Ray it
+    surfaced as a SystemError from ``ray.wait``.
+
+    The command that resumes runs on the same executor, except after Ray: the local one
+    (any executor resumes any other's store), which saves starting Ray twice.
+    """
+    if executor_args is RAY:
+        pytest.importorskip("ray")
     scenario = tmp_path / "signalled.yaml"
     scenario.write_text(yaml.safe_dump(SIGNALLED))
     results = tmp_path / "res"
-    proc = cli_run(scenario, results, workers)
+    proc = cli_run(scenario, results, executor_args)
     wait_for_a_checkpoint(proc, results)
     os.killpg(proc.pid, signum)
     output, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, output
     assert "Traceback" not in output and "failed" not in output
-    assert "interrupted" in output and "run the same command again" in output
+    assert f"interrupted ({signal.Signals(signum).name})" in output
+    assert "run the same command again" in output
     runs = sorted(results.iterdir())
     assert not all((run / store.SUMMARY).exists() for run in runs)  # stopped mid-way
 
-    again = cli_run(scenario, results, workers)
+    again = cli_run(scenario, results, POOL if executor_args is RAY else executor_args)
     output, _ = again.communicate(timeout=300)
     assert again.returncode == 0, output
     resumed = run_results(results)
