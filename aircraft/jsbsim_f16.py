@@ -30,26 +30,33 @@ Validity
     45 deg); it never raises.
 
 Reset
-    Every ``reset`` starts from a newly loaded model (about 6 ms, against a trim's 6 and the
-    0.2 ms of re-initialising the model already in use), placed at the trim's controls and
-    ``trim + deviation``, with fuel frozen so the mass is that of the trim, and the
+    Every ``reset`` starts from a newly loaded model (about 5 ms; re-initialising the model
+    in use took 0.3, a trim takes 6), placed at the trim's controls and ``trim +
+    deviation``, with fuel frozen so the mass is that of the trim, and the
     initial-condition pass repeated until the flight-control outputs reach their fixed
-    point. A model that has flown keeps memories of it that no initial-condition pass
-    clears (the positions of rate-limited surfaces such as the leading-edge flaps, the PID
-    controllers' past inputs, the engine's spool state, rounding residues of the initial
-    condition itself); they change the last bits of later episodes. On a new model an
-    episode depends only on its deviation, its seed and its inputs: the same ones give
-    bit-identical trajectories whatever flew before, in this process or another, which is
-    what lets an interrupted run resume exactly. The trim itself is done once per condition.
+    point. The trim itself is done once per condition, on a model of its own.
+
+    Why a new model: one that has flown keeps state that no initial-condition pass clears.
+    The leading-edge flaps move at a limited rate (3 s for full travel) and were left where
+    the last episode put them (deployed at alpha above 5 deg, -2 deg above Mach 0.9); the
+    engine's spool state and the PID controllers' past inputs carried over too. They changed
+    later episodes in the last bits (about 1e-14 relative), so a run resumed mid-way in a
+    new process drifted from the uninterrupted one. JSBSim's own
+    ``reset_to_initial_conditions`` re-initialises its models but also shuts the engine
+    down. On a new model an episode depends only on its deviation, its seed and its inputs:
+    the same ones give bit-identical trajectories whatever flew before, in this process or
+    another.
 
 Altitude range
-    JSBSim's standard atmosphere is tabulated up to 278 385 ft (:data:`ALTITUDE_RANGE_FT`,
-    the top of its temperature table, 86 km); above it the temperature is held constant and
-    the model flies on in an atmosphere nobody measured. A trim condition above it is
-    refused (:class:`~aircraft.errors.TrimFailureError`), and flight above it is a
-    divergence. A start below the ground (trim altitude plus deviation) is reported as
-    ground contact by the first ``step``, at t = 0, without flying into the terrain, where
-    JSBSim's gear forces would otherwise turn the state into NaN.
+    JSBSim's standard atmosphere is tabulated up to 278 385 ft geopotential
+    (:data:`ALTITUDE_RANGE_FT`, the 86 km top of the 1976 US Standard Atmosphere); above it
+    JSBSim extrapolates (the temperature settles at a constant 336.5 R) and the model would
+    fly on in an atmosphere nobody measured. A trim condition above it is refused
+    (:class:`~aircraft.errors.TrimFailureError`), and flight above it (checked on the
+    geometric altitude, so slightly early) is a divergence. A start below the ground (trim
+    altitude plus deviation) is reported as ground contact by the first ``step``, at t = 0,
+    without flying into the terrain, where JSBSim's gear forces would otherwise turn the
+    state into NaN.
 """
 
 from __future__ import annotations
@@ -81,9 +88,9 @@ ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
 STICK_LIMITS = (-1.0, 0.44)
 #: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
 ALPHA_TABLE_DEG = (-10.0, 45.0)
-#: Altitudes (ft above sea level) of JSBSim's standard-atmosphere temperature table: sea
-#: level to 278 385 ft. Below sea level the table is extrapolated, which is harmless; the
-#: ground is checked separately.
+#: Altitudes (ft) of JSBSim's standard-atmosphere temperature table, sea level to 278 385 ft
+#: (geopotential). Below sea level it is extrapolated, which is harmless; the ground is
+#: checked separately.
 ALTITUDE_RANGE_FT = (0.0, 278385.0)
 
 PitchMode = Literal["direct", "fbw"]
