@@ -777,8 +777,14 @@ class _RateColumn(ProgressColumn):
         return Text("-- ep/s" if speed is None else f"{speed:.1f} ep/s")
 
 
-class _Interrupted(Exception):
-    pass
+class _Interrupted(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread the way Ctrl-C raises ``KeyboardInterrupt``.
+
+    A subclass of it, so that everything that treats Ctrl-C as a stop treats SIGTERM alike:
+    a job's error handling (``except Exception``) does not take it for that job's failure,
+    and Ray's blocking calls, which turn only a ``KeyboardInterrupt`` from a signal handler
+    into a clean return, raise it instead of a ``SystemError``.
+    """
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -804,7 +810,13 @@ def run_jobs(
     """
     failures: list[str] = []
     total = skipped + len(jobs)
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    received: list[str] = []  # what stopped the command: Ray re-raises a plain Ctrl-C
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        received.append(signal.Signals(signum).name)
+        _raise_interrupt(signum, frame)
+
+    old_term = signal.signal(signal.SIGTERM, on_sigterm)
     status = 0
     try:
         with progress_bar(console) as progress:
@@ -820,9 +832,10 @@ def run_jobs(
                     failures.append(f"{job.key}: {type(error).__name__}: {error}")
 
             executor.run(jobs, finished, lambda n: progress.advance(task, n))
-    except (KeyboardInterrupt, _Interrupted):
-        console.print(f"[yellow]interrupted:[/yellow] finished {unit} are stored; run the same "
-                      "command again (with any executor) to resume the others")
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM as _Interrupted
+        name = received[0] if received else "SIGINT"
+        console.print(f"[yellow]interrupted ({name}):[/yellow] finished {unit} are stored; run "
+                      "the same command again (with any executor) to resume the others")
         status = 130
     finally:
         signal.signal(signal.SIGTERM, old_term)

@@ -1,14 +1,28 @@
-"""Executors: the local process pool and a real local Ray runtime give the same results."""
+"""Executors: the local process pool and a real local Ray runtime give the same results;
+Ctrl-C and SIGTERM stop a command on every path, and the same command resumes it."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
 import pytest
+import yaml
 from rich.console import Console
 
+from scenarios import store
 from scenarios.errors import UserError
 from scenarios.executors import Job, LocalExecutor, _square, make_executor
 from scenarios.runner import run_scenarios
+from scenarios.schema import validate
 from scenarios.sweeps import plan_sweep, run_sweep
+from tests.scenarios.test_runner import REPO, without_wall
+from tests.scenarios.test_sweeps import SMALL as SMALL_SWEEP
 from tests.scenarios.test_sweeps import assert_same_results, small, task_results
 
 
@@ -98,3 +112,144 @@ def test_runs_on_ray_write_the_same_store_as_the_pool(tmp_path, ray_executor):
         for name in ("episodes.jsonl", "eval.jsonl"):
             assert without_wall(store.read_jsonl(tmp_path / "ray" / run / name)) == without_wall(
                 store.read_jsonl(tmp_path / "pool" / run / name))
+
+
+# --------------------------------------------------------------------------- signals
+
+#: Two checkpointed runs, each a few seconds long: a signal sent once the first checkpoint
+#: exists finds them mid-run, on the in-process path and in the pool alike.
+SIGNALLED = {
+    "name": "signalled", "backends": ["lti-thesis"], "task": {"duration_s": 40.0},
+    "agents": [{"name": "q", "kind": "tabular", "params": {"k_qpf": 0.05},
+                "safety": ["qpf-backtracking"]}],
+    "protocol": {"episodes": 30, "greedy_every": 4, "greedy_last": 2, "decay_at": [15],
+                 "train_seeds": [0, 1], "eval_seeds": [100], "checkpoint_every": 2,
+                 "trainer": "gymnasium"},
+    "log": {"telemetry": "eval"},
+}
+
+
+def run_results(root: Path) -> dict[str, dict]:
+    """Every run's rows (wall times left out), summary results and Q-table."""
+    out = {}
+    for run in sorted(root.iterdir()):
+        summary = store.read_json(run / store.SUMMARY)
+        with np.load(run / "agent.npz") as npz:
+            q = npz["q"]
+        out[run.name] = {
+            "rows": {name: without_wall(store.read_jsonl(run / name))
+                     for name in (store.EPISODES, store.EVAL)},
+            "results": (summary["train"], summary["eval"]), "q": q,
+        }
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("uninterrupted")
+    status, _ = run_scenarios([validate(SIGNALLED)], root, 1, quiet())
+    assert status == 0
+    return run_results(root)
+
+
+def cli_run(scenario: Path, results: Path, executor_args: list[str]) -> subprocess.Popen:
+    # Its own session: the signal goes to the whole process group, workers included, as a
+    # terminal's Ctrl-C or a batch system's SIGTERM does.
+    return subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", "run", str(scenario), *executor_args,
+         "--results", str(results)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=scenario.parent,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+    )
+
+
+def wait_for_a_checkpoint(proc: subprocess.Popen, results: Path, timeout_s: float = 120.0):
+    deadline = time.monotonic() + timeout_s
+    while not any(results.glob("*/checkpoint.npz")):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "no checkpoint was written"
+        time.sleep(0.02)
+
+
+IN_PROCESS, POOL, RAY = ["--workers", "1"], ["--workers", "2"], ["--executor", "ray",
+                                                                  "--workers", "2"]
+
+
+@pytest.mark.parametrize(("signum", "executor_args"), [
+    pytest.param(signal.SIGINT, IN_PROCESS, id="SIGINT-in-process"),
+    pytest.param(signal.SIGTERM, IN_PROCESS, id="SIGTERM-in-process"),
+    pytest.param(signal.SIGINT, POOL, id="SIGINT-pool"),
+    pytest.param(signal.SIGTERM, POOL, id="SIGTERM-pool"),
+    pytest.param(signal.SIGTERM, RAY, id="SIGTERM-ray"),
+])
+def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
+        tmp_path, uninterrupted, signum, executor_args):
+    """Regression: SIGTERM on one worker was taken for the run's failure (a traceback, the
+    other runs carried on, exit 1) instead of stopping the command like Ctrl-C; on Ray it
+    surfaced as a SystemError from ``ray.wait``.
+
+    The command that resumes runs on the same executor, except after Ray: the local one
+    (any executor resumes any other's store), which saves starting Ray twice.
+    """
+    if executor_args is RAY:
+        pytest.importorskip("ray")
+    scenario = tmp_path / "signalled.yaml"
+    scenario.write_text(yaml.safe_dump(SIGNALLED))
+    results = tmp_path / "res"
+    proc = cli_run(scenario, results, executor_args)
+    wait_for_a_checkpoint(proc, results)
+    os.killpg(proc.pid, signum)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output and "failed" not in output
+    assert f"interrupted ({signal.Signals(signum).name})" in output
+    assert "run the same command again" in output
+    runs = sorted(results.iterdir())
+    assert not all((run / store.SUMMARY).exists() for run in runs)  # stopped mid-way
+
+    again = cli_run(scenario, results, POOL if executor_args is RAY else executor_args)
+    output, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, output
+    resumed = run_results(results)
+    assert sorted(resumed) == sorted(uninterrupted)
+    for name, run in resumed.items():
+        assert run["rows"] == uninterrupted[name]["rows"]
+        assert run["results"] == uninterrupted[name]["results"]
+        np.testing.assert_array_equal(run["q"], uninterrupted[name]["q"])
+
+
+def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_path):
+    """``flightbench sweep`` shares ``run_jobs``: the same stop, the same resume."""
+    # A lock-step task per integration, run one after the other.
+    raw = {**SMALL_SWEEP, "task": {"duration_s": 20.0},
+           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 20}}
+    scenario = tmp_path / "small.yaml"
+    scenario.write_text(yaml.safe_dump(raw))
+    reference = tmp_path / "reference"
+    status, _ = run_sweep(validate(raw), reference, LocalExecutor(1), quiet())
+    assert status == 0
+
+    def cli_sweep() -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "scenarios.cli", "sweep", str(scenario), "--workers", "1",
+             "--results", str(tmp_path / "res")],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+            env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+        )
+
+    proc = cli_sweep()
+    deadline = time.monotonic() + 120.0
+    while not any((tmp_path / "res").glob("small/tasks/*/summary.json")):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "no task finished"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGTERM)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output and "interrupted (SIGTERM)" in output
+    tasks = sorted((tmp_path / "res" / "small" / "tasks").iterdir())
+    assert not all((task / "summary.json").exists() for task in tasks)
+    again = cli_sweep()
+    output, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, output
+    assert_same_results(task_results(tmp_path / "res"), task_results(reference))
