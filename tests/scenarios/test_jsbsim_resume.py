@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import zipfile
-
 import numpy as np
 import pytest
 
@@ -78,6 +76,10 @@ def test_resumed_jsbsim_dqn_run_equals_an_uninterrupted_one(tmp_path):
     assert resumed["resumed_from_episode"] == 4
     _assert_same_run(tmp_path / "whole", broken, whole, resumed)
     # The rows are rounded; the network's weights are not.
-    with zipfile.ZipFile(tmp_path / "whole" / "agent.zip") as a, zipfile.ZipFile(
-            broken / "agent.zip") as b:
-        assert a.read("policy.pth") == b.read("policy.pth")
+    from agents.dqn import DQNAgent
+
+    weights = [DQNAgent.load(run / "agent.zip").model.policy.state_dict()
+               for run in (tmp_path / "whole", broken)]
+    assert weights[0].keys() == weights[1].keys()
+    for name in weights[0]:
+        assert weights[0][name].equal(weights[1][name]), name
