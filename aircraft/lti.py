@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -36,6 +37,7 @@ __all__ = [
     "LTIModel",
     "THESIS_VARIANTS",
     "discretise_zoh",
+    "lti_step",
     "thesis_model",
     "thesis_model_for",
 ]
@@ -100,6 +102,29 @@ def discretise_zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray,
     augmented[:n, n] = B
     phi = scipy.linalg.expm(augmented * dt)
     return phi[:n, :n].copy(), phi[:n, n].copy()
+
+
+@numba.njit(cache=True, inline="always")
+def lti_step(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: float, out: np.ndarray) -> None:
+    """One discrete step of one aircraft: ``out = Ad x + Bd u``.
+
+    Each entry is summed in a fixed order (``x[0]`` term first, the input last) and compiled
+    without fastmath, so an aircraft gives the same bits alone, in any batch, and inside the
+    lock-step learners' kernels, which inline this function. ``out`` must not be ``x``.
+    """
+    for i in range(5):
+        acc = x[0] * ad[i, 0]
+        for j in range(1, 5):
+            acc += x[j] * ad[i, j]
+        acc += u * bd[i]
+        out[i] = acc
+
+
+@numba.njit(cache=True)
+def _lti_step_rows(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: np.ndarray,
+                   out: np.ndarray) -> None:
+    for b in range(x.shape[0]):
+        lti_step(x[b], ad, bd, u[b], out[b])
 
 
 @cache
@@ -181,7 +206,6 @@ class LTIAircraft:
         self.trim = model.trim
         Ad, Bd = discretise_zoh(model.A, model.B, self.dt)
         self.Ad, self.Bd = Ad, Bd
-        self._AdT = np.ascontiguousarray(Ad.T)
         self._x = np.zeros((self.batch_size, 5))
 
     @property
@@ -207,14 +231,10 @@ class LTIAircraft:
     def step(self, elevator_deg: np.ndarray | float) -> StepResult:
         """Advance all aircraft one ``dt``; a linear model never reports divergence."""
         u = np.broadcast_to(np.asarray(elevator_deg, dtype=float), (self.batch_size,))
-        # Accumulated column by column rather than with ``@``: BLAS picks kernels by batch
-        # size, which would make aircraft i of a batch differ in the last bit from the same
-        # aircraft flown alone. Element-wise operations are the same for every batch size.
-        x, AdT = self._x, self._AdT
-        nxt = x[:, 0, None] * AdT[0]
-        for j in range(1, 5):
-            nxt += x[:, j, None] * AdT[j]
-        nxt += u[:, None] * self.Bd
+        # lti_step rather than ``x @ Ad.T``: BLAS picks kernels by batch size, which would
+        # make aircraft i of a batch differ in the last bit from the same aircraft alone.
+        nxt = np.empty_like(self._x)
+        _lti_step_rows(self._x, self.Ad, self.Bd, u, nxt)
         self._x = nxt
         return StepResult(nxt, None)
 

@@ -2,8 +2,9 @@
 
 The single env (:class:`envs.f16.F16PitchTrackEnv`) and the batched vector env
 (:class:`envs.vector.BatchedLTIVectorEnv`) both call the functions here on batches of shape
-``(B, ...)``, so there is exactly one implementation of the reference, the observation, the
-reward, the cost and the initial-state draw.
+``(B, ...)``. The per-step formulas themselves (observation, reward, cost, initial-state draw)
+are the compiled functions of :mod:`envs.fused`, which the lock-step learners inline too, so
+there is exactly one implementation of each; the reference ``q_ref(t)`` is computed here.
 
 Observation
     ``float32`` vector of six entries, computed from the deviation state (see
@@ -46,6 +47,7 @@ import numpy as np
 
 from aircraft.lti import LTIModel, discretise_zoh
 from aircraft.state import StateIndex
+from envs import fused
 
 __all__ = [
     "OBS_HIGH",
@@ -57,6 +59,7 @@ __all__ = [
     "evaluate",
     "q_ref_deg_s",
     "recovery_actions",
+    "reference_phase",
     "reward",
     "sample_episode_start",
 ]
@@ -68,9 +71,7 @@ OBS_NAMES = ("alpha_dev_deg", "theta_dev_deg", "q_err_deg_s", "h_err_ft", "sin_p
 OBS_HIGH = np.array([180.0, 180.0, 1000.0, 1.0e6, 1.0, 1.0], dtype=np.float32)
 
 _OBS_HIGH64 = OBS_HIGH.astype(float)
-_RAD2DEG = 180.0 / math.pi
-#: Exclusive upper end of the integer seeds handed to a backend (JSBSim takes 31-bit seeds).
-_BACKEND_SEED_RANGE = 2**31
+_OBS_HIGH64.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,16 @@ class TaskConfig:
         widths.setflags(write=False)
         return widths
 
+    @cached_property
+    def params(self) -> fused.TaskParams:
+        """The constants of the reward, the cost and the observation, for :mod:`envs.fused`."""
+        fatal = math.inf if self.fatal_band_ft is None else float(self.fatal_band_ft)
+        return fused.TaskParams(
+            float(self.w_q), float(self.w_h), float(self.bonus), float(self.q_band_deg_s),
+            float(self.h_band_ft), float(self.safe_band_ft), fatal, float(self.h_ref_offset_ft),
+            _OBS_HIGH64,
+        )
+
 
 class TaskSignals(NamedTuple):
     """Everything the task derives from a batch of states, each of leading shape ``(B,)``."""
@@ -212,26 +223,40 @@ class TaskSignals(NamedTuple):
     """True where the fatal band is left (never when it is disabled)."""
 
 
+def reference_phase(task: TaskConfig, t_s: np.ndarray | float) -> tuple[np.ndarray, ...]:
+    """``(q_ref, sin(omega t), cos(omega t))`` at the times ``t_s``, each of their shape.
+
+    Evaluated by NumPy, for the envs and for the per-step tables of the lock-step learners
+    alike, so that both see the same bits.
+    """
+    phase = task.q_ref_omega_rad_s * np.asarray(t_s, float)
+    sin_phase = np.sin(phase)
+    return task.q_ref_amplitude_deg_s * sin_phase, sin_phase, np.cos(phase)
+
+
 def q_ref_deg_s(task: TaskConfig, t_s: np.ndarray | float) -> np.ndarray:
     """The pitch-rate reference ``A sin(omega t)`` in deg/s.
 
     >>> float(q_ref_deg_s(TaskConfig(), 5.0))  # a quarter period: the peak
     1.7453292519943295
     """
-    return task.q_ref_amplitude_deg_s * np.sin(task.q_ref_omega_rad_s * np.asarray(t_s, float))
+    return reference_phase(task, t_s)[0]
 
 
 def reward(task: TaskConfig, q_err_deg_s: np.ndarray, h_err_ft: np.ndarray) -> np.ndarray:
     """Per-step reward from the tracking errors (formula in the module docstring)."""
-    q_err = np.asarray(q_err_deg_s, float)
-    h_abs = np.abs(np.asarray(h_err_ft, float))
-    in_band = (np.abs(q_err) < task.q_band_deg_s) & (h_abs < task.h_band_ft)
-    return -task.w_q * q_err**2 - task.w_h * h_abs + task.bonus * in_band
+    q_err, h_err = np.broadcast_arrays(np.asarray(q_err_deg_s, float), np.asarray(h_err_ft, float))
+    out = np.empty(q_err.shape)
+    fused.reward_rows(q_err.ravel(), h_err.ravel(), out.reshape(-1), *task.params)
+    return out
 
 
 def cost(task: TaskConfig, h_err_ft: np.ndarray) -> np.ndarray:
     """Per-step safety cost: 1.0 outside the safe altitude band, else 0.0."""
-    return (np.abs(np.asarray(h_err_ft, float)) > task.safe_band_ft).astype(float)
+    h_err = np.asarray(h_err_ft, float)
+    out = np.empty(h_err.shape)
+    fused.cost_rows(h_err.ravel(), out.reshape(-1), *task.params)
+    return out
 
 
 def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray) -> TaskSignals:
@@ -243,25 +268,16 @@ def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray) -> TaskSi
             :mod:`aircraft.state`.
         t_s: time since reset of each state, ``(B,)`` seconds.
     """
-    deviation = np.asarray(deviation, float)
-    phase = task.q_ref_omega_rad_s * np.asarray(t_s, float)
-    # Written column by column into one buffer: for B = 1 (the single env) NumPy's per-call
-    # overhead, not arithmetic, is the cost.
-    columns = np.empty((deviation.shape[0], 6))
-    np.multiply(deviation[:, StateIndex.ALPHA:StateIndex.H], _RAD2DEG, out=columns[:, :3])
-    np.sin(phase, out=columns[:, 4])
-    np.cos(phase, out=columns[:, 5])
-    q_ref = task.q_ref_amplitude_deg_s * columns[:, 4]
-    columns[:, 2] -= q_ref
-    np.subtract(deviation[:, StateIndex.H], task.h_ref_offset_ft, out=columns[:, 3])
-    q_err, h_err = columns[:, 2].copy(), columns[:, 3].copy()
-    obs = np.minimum(np.maximum(columns, -_OBS_HIGH64, out=columns), _OBS_HIGH64, out=columns)
-    if task.fatal_band_ft is None:
-        fatal = np.zeros(h_err.shape, dtype=bool)
-    else:
-        fatal = np.abs(h_err) > task.fatal_band_ft
-    return TaskSignals(obs.astype(np.float32), q_ref, q_err, h_err, reward(task, q_err, h_err),
-                       cost(task, h_err), fatal)
+    deviation = np.ascontiguousarray(deviation, float)
+    n = deviation.shape[0]
+    t = np.broadcast_to(np.asarray(t_s, float), (n,))
+    q_ref, sin_phase, cos_phase = reference_phase(task, t)
+    obs = np.empty((n, 6), np.float32)
+    q_err, h_err, rewards, costs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    fatal = np.empty(n, bool)
+    fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, obs, q_err, h_err, rewards,
+                        costs, fatal, *task.params)
+    return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, fatal)
 
 
 def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np.ndarray, int]:
@@ -270,11 +286,11 @@ def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np
     Both envs call this once per episode with the episode's own generator, in this order, so
     that a vector env whose env ``i`` was seeded with ``seed + i`` starts exactly where a
     single env seeded with ``seed + i`` does, episode after episode. The backend seed is drawn
-    for every backend (only JSBSim uses it) to keep the generators' streams aligned.
+    for every backend (only JSBSim uses it) to keep the generators' streams aligned. The draw
+    is :func:`envs.fused.draw_start`, the one the lock-step learners make.
     """
-    widths = task.init_half_widths
-    deviation = rng.uniform(-widths, widths)
-    backend_seed = int(rng.integers(_BACKEND_SEED_RANGE))
+    deviation = np.empty(5)
+    backend_seed = int(fused.draw_start(rng, task.init_half_widths, deviation))
     return deviation, backend_seed
 
 
@@ -294,9 +310,11 @@ def recovery_actions(h_err_ft: np.ndarray, levels_deg: np.ndarray) -> np.ndarray
     >>> recovery_actions(np.array([10.0, -10.0, 0.0]), np.array([-1.0, 0.0, 1.0])).tolist()
     [[False, False, True], [True, False, False], [True, True, True]]
     """
-    sign = np.sign(np.asarray(h_err_ft, float))[:, None]
-    levels = np.asarray(levels_deg, float)[None, :]
-    return (sign == 0) | (np.sign(levels) == sign)
+    h_err = np.asarray(h_err_ft, float)
+    levels = np.ascontiguousarray(levels_deg, float)
+    mask = np.empty((h_err.shape[0], levels.shape[0]), bool)
+    fused.recovery_rows(h_err, levels, mask)
+    return mask
 
 
 class AltitudePredictor:

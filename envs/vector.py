@@ -1,10 +1,12 @@
 """Vector envs of the pitch-tracking task.
 
 :class:`BatchedLTIVectorEnv` flies ``B`` aircraft on one LTI model in a single process: a step
-is one ``(B, 5) @ (5, 5)`` product plus the shared task math of :mod:`envs.task`, so thousands
-of aircraft step about as fast as one. JSBSim flies one airframe per instance, so
-:func:`make_jsbsim_vector_env` runs one :class:`~envs.f16.F16PitchTrackEnv` per sub-env
-instead (in worker processes by default).
+is one compiled pass of :func:`aircraft.lti.lti_step` over the batch plus the shared task
+math of :mod:`envs.task`, so thousands of aircraft step about as fast as one. Its
+:meth:`~BatchedLTIVectorEnv.packed_physics` hands the same model and task to compiled
+episode loops (the lock-step learners of :mod:`agents.tabular.lockstep`). JSBSim flies one
+airframe per instance, so :func:`make_jsbsim_vector_env` runs one
+:class:`~envs.f16.F16PitchTrackEnv` per sub-env instead (in worker processes by default).
 
 Seeding and equivalence
     ``reset(seed=s)`` seeds env ``i`` with ``s + i`` exactly as a single env's
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -47,12 +49,42 @@ from envs.f16 import (
     observation_space,
     single_action_space,
 )
+from envs.fused import TaskParams
 from envs.task import AltitudePredictor, TaskConfig
 
-__all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "make_jsbsim_vector_env"]
+__all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "PackedPhysics", "make_jsbsim_vector_env"]
 
 #: Backends :class:`BatchedLTIVectorEnv` can batch.
 LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
+
+
+class PackedPhysics(NamedTuple):
+    """One aircraft of :class:`BatchedLTIVectorEnv` and its task, as compiled loops read them.
+
+    Everything time-dependent is tabulated per step index ``0..max_steps``, by the same NumPy
+    calls the env makes (:func:`envs.task.reference_phase`), so a compiled loop that steps
+    with :func:`aircraft.lti.lti_step` and scores with :mod:`envs.fused` reproduces the env
+    bit for bit.
+    """
+
+    ad: np.ndarray
+    """Discrete state matrix ``(5, 5)``."""
+    bd: np.ndarray
+    """Discrete input column ``(5,)``, per degree."""
+    init_widths: np.ndarray
+    """Initial-noise half-widths ``(5,)`` (:attr:`TaskConfig.init_half_widths`)."""
+    levels: np.ndarray
+    """Elevator level per action, deg."""
+    q_ref: np.ndarray
+    """Pitch-rate reference per step index, deg/s."""
+    sin_phase: np.ndarray
+    """``sin(omega t)`` per step index."""
+    cos_phase: np.ndarray
+    """``cos(omega t)`` per step index."""
+    max_steps: int
+    """Steps per episode."""
+    task: TaskParams
+    """Reward, cost and observation constants."""
 
 
 class BatchedLTIVectorEnv(VectorEnv):
@@ -186,6 +218,18 @@ class BatchedLTIVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         infos = self._infos(signals, elevator, termination, cost)
         return signals.obs, rewards, terminated, truncated, infos
+
+    def packed_physics(self) -> PackedPhysics:
+        """The model and the task of every aircraft here, for compiled episode loops."""
+        task = self.task
+        q_ref, sin_phase, cos_phase = task_math.reference_phase(
+            task, np.arange(task.max_steps + 1) * task.dt
+        )
+        return PackedPhysics(
+            np.ascontiguousarray(self.aircraft.Ad), np.ascontiguousarray(self.aircraft.Bd),
+            np.array(task.init_half_widths), np.array(self.action_levels_deg), q_ref,
+            sin_phase, cos_phase, task.max_steps, task.params,
+        )
 
     # ------------------------------------------------------- wrapper contract
     def predict_h_err(self, horizon_s: float) -> np.ndarray:

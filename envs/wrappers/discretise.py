@@ -32,6 +32,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType
 
+from envs import fused
+
 __all__ = ["THESIS_TABLE1", "BinSpec", "TableDiscretisation"]
 
 
@@ -74,9 +76,21 @@ class BinSpec:
         return np.linspace(self.lows[j], self.highs[j], self.counts[j] + 1)
 
     @cached_property
-    def _inner(self) -> list[np.ndarray]:
-        # interior edges only: searching them clips out-of-range values to the edge bins
-        return [self.edges(j)[1:-1] for j in range(len(self.counts))]
+    def tables(self) -> fused.BinTables:
+        """The spec as :func:`envs.fused.encode` reads it.
+
+        Only the interior edges are searched, which clips out-of-range values to the edge
+        bins.
+        """
+        d = len(self.counts)
+        inner = np.full((d, max(self.counts)), np.inf)
+        for j in range(d):
+            inner[j, : self.counts[j] - 1] = self.edges(j)[1:-1]
+        lows = np.array(self.lows)
+        counts = np.array(self.counts, dtype=np.int64)
+        inv_widths = counts / (np.array(self.highs) - lows)
+        strides = np.cumprod(np.r_[counts[1:], 1][::-1])[::-1].copy()
+        return fused.BinTables(inner, lows, inv_widths, counts, strides)
 
     @classmethod
     def coerce(cls, bins: BinSpec | Mapping[str, Sequence[Any]]) -> BinSpec:
@@ -109,8 +123,9 @@ class BinSpec:
         x = x[..., :d]
         if not np.isfinite(x).all():
             raise ValueError(f"observation {x!r}: expected finite values to discretise")
-        idx = tuple(np.searchsorted(e, x[..., j], side="right") for j, e in enumerate(self._inner))
-        return np.asarray(np.ravel_multi_index(idx, self.counts), dtype=np.int64)
+        out = np.empty(x.shape[:-1], dtype=np.int64)
+        fused.encode_rows(np.ascontiguousarray(x).reshape(-1, d), out.reshape(-1), *self.tables)
+        return out
 
 
 #: The thesis Table 1 bins, with the reading of SPEC §4.

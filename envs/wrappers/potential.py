@@ -23,11 +23,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType, ObsType
+
+from envs import fused
 
 __all__ = [
     "DEFAULT_LOOKAHEAD_S",
@@ -50,6 +53,16 @@ FieldForm = Literal["thesis", "khatib"]
 DEFAULT_LOOKAHEAD_S = 1.5
 
 
+def _field_of(rho: np.ndarray | float, params: fused.FieldParams) -> np.ndarray:
+    # fused.field over an array of any shape; a scalar gives a NumPy scalar
+    if isinstance(rho, float):  # the wrappers' per-step case, without array overhead
+        return np.float64(fused.field_at(rho, *params))
+    values = np.asarray(rho, dtype=float)
+    out = np.empty(values.shape)
+    fused.field_values(values.reshape(-1), out.reshape(-1), *params)
+    return out if out.ndim else out[()]
+
+
 def thesis_field(rho: np.ndarray | float, k_u: float = 0.5e5, rho0: float = 35.0) -> np.ndarray:
     """Thesis field with a cut-off: free inside ``|rho| <= rho0``, saturating outside.
 
@@ -64,9 +77,8 @@ def thesis_field(rho: np.ndarray | float, k_u: float = 0.5e5, rho0: float = 35.0
     >>> round(float(thesis_field(1e9)), 2)  # saturates at k_u / rho0**2
     40.82
     """
-    # Clamping to rho0 makes the free band exactly zero without dividing by zero.
-    r = np.maximum(np.abs(np.asarray(rho, dtype=float)), rho0)
-    return k_u * (1.0 / rho0 - 1.0 / r) ** 2
+    return _field_of(rho, fused.FieldParams(fused.FIELD_THESIS, float(k_u), float(rho0),
+                                            math.inf, math.inf))
 
 
 def khatib_field(rho: np.ndarray | float, h_safe: float, d0: float, k: float) -> np.ndarray:
@@ -85,10 +97,8 @@ def khatib_field(rho: np.ndarray | float, h_safe: float, d0: float, k: float) ->
     >>> khatib_field([0.0, 90.0, 100.0], h_safe=100.0, d0=20.0, k=1.0).round(4).tolist()
     [0.0, 0.0025, inf]
     """
-    d = h_safe - np.abs(np.asarray(rho, dtype=float))
-    with np.errstate(divide="ignore"):
-        inside = k * (1.0 / d - 1.0 / d0) ** 2
-    return np.where(d <= 0.0, np.inf, np.where(d > d0, 0.0, inside))
+    return _field_of(rho, fused.FieldParams(fused.FIELD_KHATIB, float(k), math.nan,
+                                            float(h_safe), float(d0)))
 
 
 def _positive(name: str, value: float) -> float:
@@ -138,11 +148,15 @@ class PotentialField:
             return cls(**field)
         raise ValueError(f"field={field!r}: expected a PotentialField or a mapping of its fields")
 
+    @cached_property
+    def params(self) -> fused.FieldParams:
+        """The field as :func:`envs.fused.field` reads it."""
+        form = fused.FIELD_THESIS if self.form == "thesis" else fused.FIELD_KHATIB
+        return fused.FieldParams(form, self.k, self.rho0, self.h_safe, self.d0)
+
     def __call__(self, h_err_ft: np.ndarray | float) -> np.ndarray:
         """``U`` at the given altitude error(s) in ft."""
-        if self.form == "thesis":
-            return thesis_field(h_err_ft, self.k, self.rho0)
-        return khatib_field(h_err_ft, self.h_safe, self.d0, self.k)
+        return _field_of(h_err_ft, self.params)
 
     @property
     def maximum(self) -> float:

@@ -24,6 +24,8 @@ from typing import Any, Literal
 import gymnasium as gym
 from gymnasium.core import ActType, ObsType
 
+from envs import fused
+
 __all__ = ["RewardShaping", "ShapingMode", "read_apf"]
 
 ShapingMode = Literal["rpf", "potential"]
@@ -88,6 +90,7 @@ class RewardShaping(
         self.mode = mode
         self.k = k
         self.gamma = gamma
+        self._mode_code = fused.SHAPING_RPF if mode == "rpf" else fused.SHAPING_POTENTIAL
         self._u_prev: float | None = None
 
     def reset(
@@ -104,11 +107,8 @@ class RewardShaping(
             raise gym.error.ResetNeeded("RewardShaping: call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
         u = read_apf(info, type(self).__name__)
-        if self.mode == "rpf":
-            shaping = -self.k * u
-        else:
-            phi_next = 0.0 if terminated else -self.k * u
-            shaping = self.gamma * phi_next + self.k * self._u_prev
+        shaping = fused.shaping_term(self._mode_code, self.k, self.gamma, u, self._u_prev,
+                                     bool(terminated))
         self._u_prev = u
         raw = float(reward)
         info["reward_raw"] = raw

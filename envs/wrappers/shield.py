@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ObsType
 
+from envs import fused
 from envs.wrappers.shaping import read_apf
 
 __all__ = ["DEFAULT_PENALTY", "DEFAULT_U_HIGH", "OVERRIDES", "BacktrackingShield", "Override"]
@@ -38,6 +39,13 @@ Override = Literal["random", "strongest", "nearest"]
 #: actions, the one with the largest elevator magnitude, or the one whose level is closest
 #: to the proposed action's.
 OVERRIDES: tuple[str, ...] = ("random", "strongest", "nearest")
+assert OVERRIDES.index("random") == fused.OVERRIDE_RANDOM
+assert OVERRIDES.index("strongest") == fused.OVERRIDE_STRONGEST
+assert OVERRIDES.index("nearest") == fused.OVERRIDE_NEAREST
+
+#: ``info["shield"]["reason"]`` by :func:`envs.fused.shield_alarm` code.
+_REASONS = {fused.REASON_NONE: None, fused.REASON_HIGH: "field high",
+            fused.REASON_RISING: "field rising"}
 
 #: Default ``u_high``: the thesis field at |h_err| = 250 ft, half the task's default
 #: +-500 ft safe band (``thesis_field(250.0)`` = 30.2). Below that only a *rising* field
@@ -134,8 +142,10 @@ class BacktrackingShield(
         self.u_high = u_high
         self.penalty = penalty
         self.override = override
+        self._override_code = OVERRIDES.index(override)
         self._enabled = bool(enabled)
-        self._levels = levels
+        self._levels = np.ascontiguousarray(levels.reshape(-1))
+        self._candidates = np.empty(int(env.action_space.n), dtype=np.int64)
         self._rng = np.random.default_rng()
         self._u: float | None = None
         self._u_prev: float | None = None
@@ -158,19 +168,9 @@ class BacktrackingShield(
         u, u_prev = self._u, self._u_prev
         if u is None:
             raise gym.error.ResetNeeded("BacktrackingShield: call reset() before step()")
-        if u >= self.u_high:
-            return "field high"
-        if u > 0.0 and u_prev is not None and u > u_prev:
-            return "field rising"
-        return None
-
-    def _choose(self, proposed: int, recovery: np.ndarray) -> int:
-        candidates = np.flatnonzero(recovery)
-        if self.override == "random":
-            return int(self._rng.choice(candidates))
-        if self.override == "strongest":
-            return int(candidates[np.argmax(np.abs(self._levels[candidates]))])
-        return int(candidates[np.argmin(np.abs(self._levels[candidates] - self._levels[proposed]))])
+        has_prev = u_prev is not None
+        return _REASONS[fused.shield_alarm(u, u_prev if has_prev else 0.0, has_prev,
+                                           self.u_high)]
 
     def _report(self, proposed: int, executed: int, reason: str | None) -> dict[str, Any]:
         intervened = reason is not None
@@ -202,11 +202,16 @@ class BacktrackingShield(
         reason = self.reason() if self._enabled else None
         executed = proposed
         if reason is not None:
-            recovery = np.asarray(self.env.unwrapped.recovery_actions(), dtype=bool)
-            if recovery[proposed] or not recovery.any():
+            recovery = np.ascontiguousarray(self.env.unwrapped.recovery_actions(), dtype=bool)
+            n_c = fused.recovery_candidates(proposed, recovery, self._candidates)
+            if n_c == 0:  # already a recovery action, or there is none
                 reason = None
             else:
-                executed = self._choose(proposed, recovery)
+                # rng.integers(n_c) is the draw of rng.choice(candidates), and the one
+                # fused.choose_recovery makes in compiled code
+                draw = int(self._rng.integers(n_c)) if self.override == "random" else 0
+                executed = int(fused.override_pick(proposed, self._candidates, n_c,
+                                                   self._levels, self._override_code, draw))
         obs, reward, terminated, truncated, info = self.env.step(np.int64(executed))
         self._u_prev, self._u = self._u, read_apf(info, type(self).__name__)
         info["shield"] = self._report(proposed, executed, reason)
