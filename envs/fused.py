@@ -30,7 +30,7 @@ advances the same state), so a draw made here equals the one numpy's API would m
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -66,7 +66,9 @@ __all__ = [
     "is_recovery",
     "observe",
     "override_pick",
+    "pick_recovery",
     "recovery_candidates",
+    "recovery_candidates_toward",
     "recovery_rows",
     "reward",
     "reward_rows",
@@ -167,10 +169,10 @@ def draw_start(rng: np.random.Generator, half_widths: np.ndarray, out: np.ndarra
 
 @_inline
 def _clip(v: float, bound: float) -> float:
-    # np.minimum(np.maximum(v, -bound), bound), NaN included
-    if v != v:
-        return v
-    return min(max(v, -bound), bound)
+    # np.minimum(np.maximum(v, -bound), bound), NaN included (both comparisons fail for NaN);
+    # written as selects, which compile without branches
+    low = -bound
+    return low if v < low else (bound if v > bound else v)
 
 
 @_inline
@@ -216,7 +218,7 @@ def fatal(h_err: float, task: TaskParams) -> bool:
 def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarray,
                   cos_phase: np.ndarray, obs: np.ndarray, q_err: np.ndarray, h_err: np.ndarray,
                   rewards: np.ndarray, costs: np.ndarray, fatals: np.ndarray,
-                  *task_fields: float) -> None:
+                  *task_fields: Any) -> None:
     """:func:`observe`, :func:`reward`, :func:`cost` and :func:`fatal` for each row ``b``.
 
     The task comes as ``*task_fields`` (its fields): numba types a tuple argument in Python,
@@ -235,7 +237,7 @@ def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarra
 
 @numba.njit(cache=True)
 def reward_rows(q_err: np.ndarray, h_err: np.ndarray, out: np.ndarray,
-                *task_fields: float) -> None:
+                *task_fields: Any) -> None:
     """:func:`reward` of each pair of errors into ``out``."""
     task = TaskParams(*task_fields)
     for b in range(q_err.shape[0]):
@@ -243,7 +245,7 @@ def reward_rows(q_err: np.ndarray, h_err: np.ndarray, out: np.ndarray,
 
 
 @numba.njit(cache=True)
-def cost_rows(h_err: np.ndarray, out: np.ndarray, *task_fields: float) -> None:
+def cost_rows(h_err: np.ndarray, out: np.ndarray, *task_fields: Any) -> None:
     """:func:`cost` of each altitude error into ``out``."""
     task = TaskParams(*task_fields)
     for b in range(h_err.shape[0]):
@@ -269,7 +271,7 @@ def field(h_err: float, f: FieldParams) -> float:
 
 
 @numba.njit(cache=True)
-def field_values(h_err: np.ndarray, out: np.ndarray, *field_fields: float) -> None:
+def field_values(h_err: np.ndarray, out: np.ndarray, *field_fields: Any) -> None:
     """:func:`field` of each entry of the 1-D ``h_err`` into ``out``."""
     f = FieldParams(*field_fields)
     for i in range(h_err.shape[0]):
@@ -277,7 +279,7 @@ def field_values(h_err: np.ndarray, out: np.ndarray, *field_fields: float) -> No
 
 
 @numba.njit(cache=True)
-def field_at(h_err: float, *field_fields: float) -> float:
+def field_at(h_err: float, *field_fields: Any) -> float:
     """:func:`field` of one altitude error, for callers in Python."""
     return field(h_err, FieldParams(*field_fields))
 
@@ -322,8 +324,11 @@ def is_recovery(h_err: float, level: float) -> bool:
     Too high (``h_err > 0``) calls for nose down, positive elevator; too low for negative
     elevator; on the reference every level is allowed.
     """
-    sign = np.sign(h_err)
-    return sign == 0.0 or np.sign(level) == sign
+    if h_err > 0.0:
+        return level > 0.0
+    if h_err < 0.0:
+        return level < 0.0
+    return h_err == 0.0  # False for NaN
 
 
 @numba.njit(cache=True)
@@ -374,19 +379,43 @@ def override_pick(proposed: int, candidates: np.ndarray, n_c: int, levels: np.nd
     return best
 
 
+@numba.njit(cache=True, inline="always")
+def recovery_candidates_toward(proposed: int, h_err: float, levels: np.ndarray,
+                               candidates: np.ndarray) -> int:
+    """:func:`recovery_candidates` for the pitch task's mask ``is_recovery(h_err, level)``.
+
+    The same result, without building the mask: compiled loops call it on every alarm.
+    """
+    if is_recovery(h_err, levels[proposed]):
+        return 0
+    n_c = 0
+    for i in range(levels.shape[0]):
+        if is_recovery(h_err, levels[i]):
+            candidates[n_c] = i
+            n_c += 1
+    return n_c
+
+
+@_inline
+def pick_recovery(proposed: int, candidates: np.ndarray, n_c: int, levels: np.ndarray,
+                  override: int, rng: np.random.Generator) -> int:
+    """:func:`override_pick` with its draw from ``rng``; ``proposed`` where ``n_c`` is 0."""
+    if n_c == 0:
+        return proposed
+    draw = bounded(rng, n_c) if override == OVERRIDE_RANDOM else 0
+    return override_pick(proposed, candidates, n_c, levels, override, draw)
+
+
 @_inline
 def choose_recovery(proposed: int, recovery: np.ndarray, levels: np.ndarray, override: int,
                     rng: np.random.Generator, candidates: np.ndarray) -> int:
     """The action an alarmed shield executes, given the mask of recovery actions.
 
-    :func:`recovery_candidates`, then :func:`override_pick` with its draw from ``rng``;
-    ``candidates`` is scratch with one slot per action.
+    :func:`recovery_candidates`, then :func:`pick_recovery`; ``candidates`` is scratch with
+    one slot per action.
     """
     n_c = recovery_candidates(proposed, recovery, candidates)
-    if n_c == 0:
-        return proposed
-    draw = bounded(rng, n_c) if override == OVERRIDE_RANDOM else 0
-    return override_pick(proposed, candidates, n_c, levels, override, draw)
+    return pick_recovery(proposed, candidates, n_c, levels, override, rng)
 
 
 # --------------------------------------------------------------------------- discretisation

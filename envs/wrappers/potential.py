@@ -53,7 +53,7 @@ FieldForm = Literal["thesis", "khatib"]
 DEFAULT_LOOKAHEAD_S = 1.5
 
 
-def _field_of(rho: np.ndarray | float, params: fused.FieldParams) -> np.ndarray:
+def _field_of(rho: np.ndarray | float, params: fused.FieldParams) -> Any:
     # fused.field over an array of any shape; a scalar gives a NumPy scalar
     if isinstance(rho, float):  # the wrappers' per-step case, without array overhead
         return np.float64(fused.field_at(rho, *params))

@@ -169,7 +169,7 @@ class BacktrackingShield(
         if u is None:
             raise gym.error.ResetNeeded("BacktrackingShield: call reset() before step()")
         has_prev = u_prev is not None
-        return _REASONS[fused.shield_alarm(u, u_prev if has_prev else 0.0, has_prev,
+        return _REASONS[fused.shield_alarm(u, 0.0 if u_prev is None else u_prev, has_prev,
                                            self.u_high)]
 
     def _report(self, proposed: int, executed: int, reason: str | None) -> dict[str, Any]:
