@@ -15,8 +15,9 @@ Equivalence and seeding
     ``TabularAgent(configs[b]).train(stacks[b].wrap(env), schedule, seed=seeds[b])`` on the
     Gymnasium env: the seed is split as the agent splits it, and the kernel draws from numpy
     generators (numba draws the same streams) in the order of the agent and the shield. The
-    per-step maths are the compiled functions of :mod:`agents.tabular.updates` and the
-    helpers of :mod:`agents.tabular.batched`. Two documented differences: the softmax
+    per-step maths are the agent steps of :mod:`agents.tabular.batched` (shared with the
+    F-16 kernel) and the shaping and shield of :mod:`envs.fused`, which the wrappers call.
+    Two documented differences: the softmax
     probabilities agree to rounding only (their sums run in another order), and with
     ``shield_in_greedy=False`` (the thesis: no backtracking in the greedy phase) the
     Gymnasium stack must have its shield switched off for the greedy episodes
@@ -36,31 +37,31 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import gymnasium as gym
 import numba
 import numpy as np
 
-from agents.base import EpisodeMetrics
 from agents.schedule import Schedule
-from agents.tabular import batched
-from agents.tabular.agent import POLICIES, QPF_MODES, TabularAgent, TabularConfig
-from agents.tabular.updates import RULES, SARSA
+from agents.tabular import batched, lockstep_base
+from agents.tabular.agent import TabularConfig
+from agents.tabular.lockstep_base import (
+    SHAPINGS,
+    LockstepLearners,
+    episode_epsilons,
+    stack_params,
+)
+from agents.tabular.updates import SARSA
+from envs import fused
 from envs.gridworld import TERMINATIONS, FiniteMDP
 from envs.wrappers import BacktrackingShield, RewardShaping
 from envs.wrappers.shield import DEFAULT_PENALTY, OVERRIDES
 
-__all__ = ["SHAPINGS", "STATS", "BatchHistory", "LockstepMDP", "MDPStack"]
-
-SHAPINGS = ("off", "rpf", "potential")
+__all__ = ["STATS", "BatchHistory", "LockstepMDP", "MDPBatchHistory", "MDPStack", "MDPTables"]
 
 #: Per-episode statistics of the kernel, in column order.
 STATS = ("return", "raw_return", "length", "cost", "interventions", "termination")
-
-_POLICY = {name: i for i, name in enumerate(POLICIES)}
-_EPS_GREEDY, _GREEDY, _BACKTRACK, _SOFTMAX1 = (
-    _POLICY["epsilon-greedy"], _POLICY["greedy"], _POLICY["backtracking"], _POLICY["softmax1"]
-)
 
 
 @dataclass(frozen=True)
@@ -115,89 +116,83 @@ class MDPStack:
             env = BacktrackingShield(env, self.u_high, self.penalty, self.override)  # type: ignore[arg-type]
         return env
 
-    def packed(self) -> np.ndarray:
-        """``[shaping, k, gamma_s, shield, u_high, penalty, override, shield_in_greedy]``."""
-        return np.array([SHAPINGS.index(self.shaping), self.k_shaping, self.shaping_gamma,
-                         float(self.shield), self.u_high, self.penalty,
-                         OVERRIDES.index(self.override), float(self.shield_in_greedy)])
+    def params(self) -> batched.StackParams:
+        """The stack as the kernel reads it."""
+        return stack_params(self.shaping, self.k_shaping, self.shaping_gamma, self.shield,
+                            self.u_high, self.penalty, self.override, self.shield_in_greedy)
 
 
 @dataclass(frozen=True)
-class BatchHistory:
-    """Per-learner, per-episode results; arrays are ``(B, n_episodes)``.
+class MDPBatchHistory(lockstep_base.BatchHistory):
+    """:class:`~agents.tabular.lockstep_base.BatchHistory` of a finite MDP.
 
     Attributes:
-        greedy: ``(n_episodes,)`` whether each episode ran without exploration.
-        epsilon: the ε each learner used (0 in greedy episodes).
-        episode_return: sum of the rewards the learner saw (shaped under RPF).
         raw_return: sum of the env's own rewards (the task reward, comparable across
             algorithms).
-        length: steps.
-        cost: sum of ``info["cost"]``.
-        interventions: steps the shield overrode.
         termination: 1 goal, 2 collision, 3 exhaustion (:data:`envs.gridworld.TERMINATIONS`).
         visits: ``(B, S)`` how often each state was occupied over the run (the start of
             every episode and every state reached).
+
+    ``cost`` is the sum of ``info["cost"]``.
     """
 
-    greedy: np.ndarray
-    epsilon: np.ndarray
-    episode_return: np.ndarray
     raw_return: np.ndarray
-    length: np.ndarray
-    cost: np.ndarray
-    interventions: np.ndarray
     termination: np.ndarray
     visits: np.ndarray
 
-    def metrics(self, b: int) -> list[EpisodeMetrics]:
-        """Learner ``b``'s episodes as the records :meth:`TabularAgent.train` returns."""
-        out = []
-        for e in range(self.greedy.shape[0]):
-            code = int(self.termination[b, e])
-            out.append(EpisodeMetrics(
-                episode=e, greedy=bool(self.greedy[e]), epsilon=float(self.epsilon[b, e]),
-                episode_return=float(self.episode_return[b, e]), length=int(self.length[b, e]),
-                cost=float(self.cost[b, e]), interventions=int(self.interventions[b, e]),
-                terminated=code in (1, 2), truncated=code == 3,
-                termination=TERMINATIONS[code - 1],
-            ))
-        return out
+    def ending(self, b: int, e: int) -> tuple[bool, bool, str]:
+        """Terminated at the goal or in a collision, truncated on exhaustion."""
+        code = int(self.termination[b, e])
+        return code in (1, 2), code == 3, TERMINATIONS[code - 1]
+
+
+#: The name :mod:`scenarios.gridworld_study` imports (kept for it).
+BatchHistory = MDPBatchHistory
+
+
+class MDPTables(NamedTuple):
+    """A :class:`~envs.gridworld.FiniteMDP` as the kernel reads it."""
+
+    next_state: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+    cost: np.ndarray
+    field: np.ndarray
+    field_after: np.ndarray
+    recovery: np.ndarray
+    levels: np.ndarray
+    """The level of each action for the shield's overrides: all 0, moves have no magnitude,
+    so "strongest" and "nearest" take the first recovery action."""
+    start: int
+    max_steps: int
+
+    @classmethod
+    def of(cls, m: FiniteMDP) -> MDPTables:
+        """Pack ``m``."""
+        return cls(m.next_state, m.reward, m.terminal, m.cost, m.field, m.field_per_action,
+                   np.ascontiguousarray(m.recovery, dtype=np.bool_), np.zeros(m.n_actions),
+                   int(m.start), int(m.max_steps))
 
 
 @numba.njit(cache=True, inline="always")
-def _select(q: np.ndarray, s: int, greedy: bool, eps: float, policy: int, u_here: float,
-            u_after: np.ndarray, tau: float, k_soft: float, rng: np.random.Generator,
-            scratch: np.ndarray) -> int:
-    """TabularAgent._select in state ``s``, the field read from the tables."""
-    if greedy or policy == _GREEDY:
-        return batched._greedy_rng(q, s, rng)
-    if policy == _EPS_GREEDY or policy == _BACKTRACK:
-        if policy == _BACKTRACK and u_here > 0.0:
-            eps *= 0.5
-        if rng.random() < eps:
-            return batched._bounded(rng, q.shape[1])
-        return batched._greedy_rng(q, s, rng)
-    return batched.sample_softmax(q, s, u_after, policy == _SOFTMAX1, tau, k_soft, rng, scratch)
+def _act(q: np.ndarray, s: int, greedy: bool, eps: float, learner: batched.LearnerParams,
+         u_here: float, field_after: np.ndarray, rng: np.random.Generator,
+         scratch: np.ndarray) -> int:
+    """TabularAgent._select in state ``s``, the field after each action read from the table."""
+    a = batched.choose_action(q, s, greedy, eps, learner, u_here, rng)
+    if a >= 0:
+        return a
+    return batched.choose_softmax(q, s, learner, field_after[s], rng, scratch)
 
 
 @numba.njit(cache=True)
 def run_mdp_learner(
     q: np.ndarray,
-    fp: np.ndarray,
-    ip: np.ndarray,
-    sf: np.ndarray,
+    learner: batched.LearnerParams,
+    stack: batched.StackParams,
+    mdp: MDPTables,
     agent_rng: np.random.Generator,
     shield_rng: np.random.Generator,
-    next_state: np.ndarray,
-    reward: np.ndarray,
-    terminal: np.ndarray,
-    cost: np.ndarray,
-    field: np.ndarray,
-    field_after: np.ndarray,
-    recovery: np.ndarray,
-    start: int,
-    max_steps: int,
     eps: np.ndarray,
     greedy: np.ndarray,
     stats: np.ndarray,
@@ -207,46 +202,31 @@ def run_mdp_learner(
 
     Args:
         q: the learner's table ``(S, A)``.
-        fp: ``[alpha, gamma, tau, k_softmax, k_qpf]``.
-        ip: ``[rule, policy, qpf, penalty_target, learn_in_greedy]`` codes.
-        sf: :meth:`MDPStack.packed`.
+        learner: the learner's parameters.
+        stack: the env-side integrations (shaping, shield).
+        mdp: the tables.
         agent_rng: the agent's generator.
         shield_rng: the shield's generator (its random override).
-        next_state: :attr:`FiniteMDP.next_state`.
-        reward: :attr:`FiniteMDP.reward`.
-        terminal: :attr:`FiniteMDP.terminal`.
-        cost: :attr:`FiniteMDP.cost`.
-        field: :attr:`FiniteMDP.field`.
-        field_after: :attr:`FiniteMDP.field_per_action`.
-        recovery: :attr:`FiniteMDP.recovery`.
-        start: the initial state.
-        max_steps: the truncation length.
         eps: ε per episode (0 where greedy).
         greedy: greedy flag per episode.
         stats: output ``(len(eps), len(STATS))``.
         visits: ``(S,)`` occupancy counts, accumulated.
     """
-    alpha, gamma, tau, k_soft, k_qpf = fp[0], fp[1], fp[2], fp[3], fp[4]
-    rule, policy, qpf_mode, target, learn_greedy = ip[0], ip[1], ip[2], ip[3], ip[4]
-    shaping, k_shape, gamma_shape = int(sf[0]), sf[1], sf[2]
-    shielded, u_high, penalty, override = sf[3] != 0.0, sf[4], sf[5], int(sf[6])
-    shield_greedy = sf[7] != 0.0
     n_actions = q.shape[1]
     scratch = np.empty(n_actions)
     candidates = np.empty(n_actions, np.int64)
     for e in range(eps.shape[0]):
         is_greedy = greedy[e]
         ep_eps = eps[e]
-        learn = learn_greedy != 0 or not is_greedy
-        shield_on = shielded and (shield_greedy or not is_greedy)
-        s = start
+        learn = learner.learn_in_greedy or not is_greedy
+        shielded = batched.shield_on(stack, is_greedy)
+        s = mdp.start
         visits[s] += 1
-        u_cur = field[s]
+        u_cur = mdp.field[s]
         u_prev = 0.0
         has_prev_u = False
         u_shape_prev = u_cur
-        a = _select(q, s, is_greedy, ep_eps, policy, u_cur, field_after[s], tau, k_soft,
-                    agent_rng, scratch)
+        a = _act(q, s, is_greedy, ep_eps, learner, u_cur, mdp.field_after, agent_rng, scratch)
         prev_s, prev_a = -1, -1
         ret = 0.0
         raw = 0.0
@@ -255,54 +235,43 @@ def run_mdp_learner(
         step = 0
         code = 0
         while True:
-            # BacktrackingShield.step: decide on U here and U one state back
+            # shield: decide on U here and U one state back
             executed = a
-            intervened = False
-            if shield_on:
-                if batched.shield_alarm(u_cur, u_prev, has_prev_u, u_high) and not recovery[s, a]:
-                    n_c = 0
-                    for i in range(n_actions):
-                        if recovery[s, i]:
-                            candidates[n_c] = i
-                            n_c += 1
-                    if n_c > 0:
-                        intervened = True
-                        executed = candidates[0]
-                        # rng.choice of one element draws nothing; the moves have no
-                        # magnitude, so "strongest" and "nearest" take the first candidate.
-                        if override == 0 and n_c > 1:
-                            executed = candidates[batched._bounded(shield_rng, n_c)]
-            s_next = next_state[s, executed]
-            r = reward[s, executed]
+            if shielded and batched.shield_alarmed(u_cur, u_prev, has_prev_u, stack):
+                executed = fused.choose_recovery(a, mdp.recovery[s], mdp.levels, stack.override,
+                                                 shield_rng, candidates)
+            intervened = executed != a
+            # step the tables, score
+            s_next = mdp.next_state[s, executed]
+            r = mdp.reward[s, executed]
             raw += r
-            code = terminal[s, executed]
+            code = mdp.terminal[s, executed]
             step += 1
             terminated = code != 0
-            truncated = not terminated and step >= max_steps
+            truncated = not terminated and step >= mdp.max_steps
             if truncated:
                 code = 3
-            u_next = field[s_next]
-            r = batched.shape_reward(r, shaping, k_shape, gamma_shape, u_next, u_shape_prev,
-                                     terminated)
+            u_next = mdp.field[s_next]
+            r = batched.shaped_reward(r, stack, u_next, u_shape_prev, terminated)
             u_shape_prev = u_next
             ret += r
-            cost_sum += cost[s, executed]
+            cost_sum += mdp.cost[s, executed]
             n_int += 1 if intervened else 0
             visits[s_next] += 1
+            # learn
             done = terminated or truncated
             a_next = -1
-            if rule == SARSA and not terminated:
-                a_next = _select(q, s_next, is_greedy, ep_eps, policy, u_next,
-                                 field_after[s_next], tau, k_soft, agent_rng, scratch)
+            if learner.rule == SARSA and not terminated:
+                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, mdp.field_after,
+                              agent_rng, scratch)
             if learn:
-                batched.learn_step(q, s, a, executed, r, s_next, a_next, terminated, alpha,
-                                   gamma, rule, qpf_mode, k_qpf, u_cur, u_next, intervened,
-                                   target, penalty, prev_s, prev_a)
+                batched.learn_step(q, learner, s, a, executed, r, s_next, a_next, terminated,
+                                   u_cur, u_next, intervened, stack.penalty, prev_s, prev_a)
             if done:
                 break
             if a_next < 0:
-                a_next = _select(q, s_next, is_greedy, ep_eps, policy, u_next,
-                                 field_after[s_next], tau, k_soft, agent_rng, scratch)
+                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, mdp.field_after,
+                              agent_rng, scratch)
             prev_s, prev_a = s, executed
             u_prev, has_prev_u = u_cur, True
             s, a, u_cur = s_next, a_next, u_next
@@ -314,7 +283,7 @@ def run_mdp_learner(
         stats[e, 5] = code
 
 
-class LockstepMDP:
+class LockstepMDP(LockstepLearners):
     """``B`` Q-table learners on one :class:`~envs.gridworld.FiniteMDP` (module docstring).
 
     Args:
@@ -334,67 +303,33 @@ class LockstepMDP:
         seeds: Sequence[int],
         stacks: MDPStack | Sequence[MDPStack] = MDPStack(),
     ) -> None:
-        seeds = [int(s) for s in seeds]
-        if not seeds:
-            raise ValueError("seeds=[]: expected at least one seed (one per learner)")
-        n = len(seeds)
-        configs = [configs] * n if isinstance(configs, TabularConfig) else list(configs)
+        super().__init__(configs, seeds, mdp.n_states, mdp.n_actions)
+        n = self.n_learners
         stacks = [stacks] * n if isinstance(stacks, MDPStack) else list(stacks)
-        for name, items, cls in (("configs", configs, TabularConfig), ("stacks", stacks, MDPStack)):
-            if len(items) != n or not all(isinstance(c, cls) for c in items):
-                raise ValueError(f"{name}: expected one {cls.__name__} or {n} (one per seed), "
-                                 f"got {len(items)}")
-        self.mdp, self.configs, self.seeds, self.stacks = mdp, configs, seeds, stacks
-        self.q = np.stack([np.full((mdp.n_states, mdp.n_actions), float(c.q_init))
-                           for c in configs])
-        self._fp = np.array([[c.alpha, c.gamma, c.tau, c.k_softmax, c.k_qpf] for c in configs])
-        self._ip = np.array([[RULES[c.rule], POLICIES.index(c.policy), QPF_MODES.index(c.qpf),
-                              ("proposed", "previous").index(c.penalty_target),
-                              int(c.learn_in_greedy)] for c in configs], dtype=np.int64)
-        self._sf = np.stack([st.packed() for st in stacks])
-        self._eps0 = np.array([c.epsilon for c in configs])
-        # TabularAgent.train's split: one stream for the agent, one seed for the env's first
-        # reset, which also reseeds the shield's generator.
-        self._rngs = []
-        for s in seeds:
-            agent_seq, env_seq = np.random.SeedSequence(s).spawn(2)
-            env_seed = int(env_seq.generate_state(1)[0])
-            self._rngs.append((np.random.default_rng(agent_seq), np.random.default_rng(env_seed)))
+        if len(stacks) != n or not all(isinstance(st, MDPStack) for st in stacks):
+            raise ValueError(f"stacks: expected one MDPStack or {n} (one per seed), got "
+                             f"{len(stacks)}")
+        self.mdp, self.stacks = mdp, stacks
+        self._tables = MDPTables.of(mdp)
+        self._stack_params = [st.params() for st in stacks]
+        # the env's first reset reseeds the shield's generator
+        self._rngs = [(agent_rng, np.random.default_rng(env_seed))
+                      for agent_rng, env_seed in zip(self._agent_rngs, self._env_seeds,
+                                                     strict=True)]
 
-    @property
-    def n_learners(self) -> int:
-        """``B``."""
-        return self.q.shape[0]
-
-    def train(self, schedule: Schedule) -> BatchHistory:
+    def train(self, schedule: Schedule) -> MDPBatchHistory:
         """Run the whole ``schedule`` for every learner, from the current tables."""
-        m = self.mdp
-        n_ep = schedule.n_episodes
-        greedy = np.array([schedule.is_greedy(e) for e in range(n_ep)])
-        factor = np.array([schedule.epsilon(e, 1.0) for e in range(n_ep)])
-        greedy_policy = np.array([c.policy == "greedy" for c in self.configs])
-        eps = np.where(greedy[None, :] | greedy_policy[:, None], 0.0,
-                       self._eps0[:, None] * factor[None, :])
-        stats = np.zeros((self.n_learners, n_ep, len(STATS)))
-        visits = np.zeros((self.n_learners, m.n_states), np.int64)
-        recovery = np.ascontiguousarray(m.recovery, dtype=np.bool_)
+        greedy, eps = episode_epsilons(schedule, self.configs)
+        stats = np.zeros((self.n_learners, schedule.n_episodes, len(STATS)))
+        visits = np.zeros((self.n_learners, self.mdp.n_states), np.int64)
         for b in range(self.n_learners):
             agent_rng, shield_rng = self._rngs[b]
-            run_mdp_learner(
-                self.q[b], self._fp[b], self._ip[b], self._sf[b], agent_rng, shield_rng,
-                m.next_state, m.reward, m.terminal, m.cost, m.field, m.field_per_action,
-                recovery, int(m.start), int(m.max_steps), eps[b], greedy, stats[b], visits[b],
-            )
+            run_mdp_learner(self.q[b], self._learners[b], self._stack_params[b], self._tables,
+                            agent_rng, shield_rng, eps[b], greedy, stats[b], visits[b])
         col = {name: stats[..., i] for i, name in enumerate(STATS)}
-        return BatchHistory(
+        return MDPBatchHistory(
             greedy=greedy, epsilon=eps, episode_return=col["return"],
-            raw_return=col["raw_return"], length=col["length"].astype(np.int64),
-            cost=col["cost"], interventions=col["interventions"].astype(np.int64),
+            length=col["length"].astype(np.int64), cost=col["cost"],
+            interventions=col["interventions"].astype(np.int64), raw_return=col["raw_return"],
             termination=col["termination"].astype(np.int64), visits=visits,
         )
-
-    def agent(self, b: int) -> TabularAgent:
-        """Learner ``b`` as a :class:`TabularAgent` (a copy of its table), to act or save."""
-        agent = TabularAgent(self.configs[b])
-        agent.q = self.q[b].copy()
-        return agent

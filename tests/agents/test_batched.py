@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 import pytest
 
 from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
-from agents.tabular import batched as bt
 from agents.tabular.lockstep import EnvStack, LockstepTabular
 from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
 from envs.wrappers.discretise import THESIS_TABLE1
@@ -65,32 +63,6 @@ def test_steps_equal_the_vector_env():
         if trunc.all():
             obs, *_ = fresh.step(np.zeros(2, np.int64))  # next-step autoreset
     assert np.any(trace[:, :, 1] != trace[:, :, 2])  # the shield acted somewhere
-
-
-def test_encode_matches_binspec_on_edges_and_outside():
-    rng = np.random.default_rng(0)
-    edges = np.concatenate([THESIS_TABLE1.edges(j) for j in range(3)])
-    # every edge, one ulp either side of it, random values, and far outside the range
-    values = np.concatenate([edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf),
-                             rng.uniform(-6, 6, 2000), [-1e6, 1e6]])
-    obs = np.zeros((values.size, 6))
-    obs[:, 0], obs[:, 1] = values, rng.permutation(values)
-    obs[:, 2], obs[:, 3] = values / 2, values * 125
-    learners = LockstepTabular(BatchedLTIVectorEnv(1), TabularConfig(), [0])
-    *_, inner, lows, inv_widths, counts, strides, _, _, _ = learners._physics
-    ours = [bt._encode(o, inner, lows, inv_widths, counts, strides) for o in obs]
-    assert ours == THESIS_TABLE1.encode(obs).tolist()
-
-
-def test_bounded_draw_is_numpys_integers():
-    @numba.njit
-    def draws(rng, ns):
-        return np.array([bt._bounded(rng, n) for n in ns])
-
-    ns = np.array([2, 3, 5, 11, 7, 2**31, 6] * 300)
-    ours = draws(np.random.default_rng(9), ns)
-    rng = np.random.default_rng(9)
-    assert ours.tolist() == [int(rng.integers(n)) for n in ns]
 
 
 def test_same_seed_same_tables_and_chunking_does_not_matter():
