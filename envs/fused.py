@@ -25,6 +25,10 @@ written; each keeps the order of operations the NumPy formulas had.
 
 Random draws take a numpy ``Generator``: numba draws the same streams as numpy from it (and
 advances the same state), so a draw made here equals the one numpy's API would make.
+
+Numba's on-disk cache of a compiled function is checked against its own source file only:
+after editing this module, delete the ``__pycache__`` entries of the kernels that inline it
+(``agents/tabular/__pycache__/*.nb[ic]``), or they keep the old formulas.
 """
 
 from __future__ import annotations
