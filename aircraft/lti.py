@@ -123,8 +123,15 @@ def lti_step(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: float, out: np.nd
 @numba.njit(cache=True)
 def _lti_step_rows(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: np.ndarray,
                    out: np.ndarray) -> None:
+    # rows go through small buffers: a view per row costs more than the row's arithmetic
+    row = np.empty(5)
+    nxt = np.empty(5)
     for b in range(x.shape[0]):
-        lti_step(x[b], ad, bd, u[b], out[b])
+        for j in range(5):
+            row[j] = x[b, j]
+        lti_step(row, ad, bd, u[b], nxt)
+        for j in range(5):
+            out[b, j] = nxt[j]
 
 
 @cache

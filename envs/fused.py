@@ -5,7 +5,10 @@ here once, as a numba function over scalars and small arrays:
 
 - the observation and the tracking errors (:func:`observe`), the reward (:func:`reward`), the
   cost (:func:`cost`) and the fatal band (:func:`fatal`) of :mod:`envs.task`;
-- the initial-state draw (:func:`draw_start`) of :func:`envs.task.sample_episode_start`;
+- the initial-state draw (:func:`draw_start`), the compiled twin of NumPy's draws in
+  :func:`envs.task.sample_episode_start` (a ``Generator`` argument is slow to pass from
+  Python, so the envs draw with NumPy's API and compiled loops with this one; a test holds
+  them equal);
 - the potential field (:func:`field`) of :mod:`envs.wrappers.potential`;
 - the reward shaping (:func:`shaping_term`) of :mod:`envs.wrappers.shaping`;
 - the shield's trigger (:func:`shield_alarm`), the recovery rule (:func:`is_recovery`) and
@@ -159,9 +162,8 @@ def bounded(rng: np.random.Generator, n: int) -> int:
 def draw_start(rng: np.random.Generator, half_widths: np.ndarray, out: np.ndarray) -> int:
     """One episode start: ``out = rng.uniform(-w, w)``, then the backend seed, returned.
 
-    ``uniform(low, high)`` is ``low + (high - low) * random()`` in numpy; the seed is
-    ``rng.integers(2**31)`` (JSBSim takes 31-bit seeds), drawn for every backend so that the
-    streams stay aligned.
+    The draws of :func:`envs.task.sample_episode_start`: ``uniform(low, high)`` is
+    ``low + (high - low) * random()`` in numpy, and the seed ``rng.integers(2**31)``.
     """
     for j in range(half_widths.shape[0]):
         w = half_widths[j]
@@ -230,8 +232,15 @@ def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarra
     holds for every ``*_rows`` and ``*_values`` entry point here.
     """
     task = TaskParams(*task_fields)
+    # rows go through small buffers: a view per row costs more than the row's arithmetic
+    x = np.empty(deviation.shape[1])
+    row = np.empty(obs.shape[1], obs.dtype)
     for b in range(deviation.shape[0]):
-        qe, he = observe(deviation[b], q_ref[b], sin_phase[b], cos_phase[b], task, obs[b])
+        for j in range(x.shape[0]):
+            x[j] = deviation[b, j]
+        qe, he = observe(x, q_ref[b], sin_phase[b], cos_phase[b], task, row)
+        for j in range(row.shape[0]):
+            obs[b, j] = row[j]
         q_err[b] = qe
         h_err[b] = he
         rewards[b] = reward(qe, he, task)

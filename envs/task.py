@@ -72,6 +72,8 @@ OBS_HIGH = np.array([180.0, 180.0, 1000.0, 1.0e6, 1.0, 1.0], dtype=np.float32)
 
 _OBS_HIGH64 = OBS_HIGH.astype(float)
 _OBS_HIGH64.setflags(write=False)
+#: Exclusive upper end of the integer seeds handed to a backend (JSBSim takes 31-bit seeds).
+_BACKEND_SEED_RANGE = 2**31
 
 
 @dataclass(frozen=True)
@@ -286,11 +288,15 @@ def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np
     Both envs call this once per episode with the episode's own generator, in this order, so
     that a vector env whose env ``i`` was seeded with ``seed + i`` starts exactly where a
     single env seeded with ``seed + i`` does, episode after episode. The backend seed is drawn
-    for every backend (only JSBSim uses it) to keep the generators' streams aligned. The draw
-    is :func:`envs.fused.draw_start`, the one the lock-step learners make.
+    for every backend (only JSBSim uses it) to keep the generators' streams aligned.
+
+    The draw goes through NumPy's own API here (a compiled call that takes a ``Generator``
+    costs about 20 us to dispatch, too much for a vector env's resets);
+    :func:`envs.fused.draw_start` makes the same draws, value for value, in compiled loops.
     """
-    deviation = np.empty(5)
-    backend_seed = int(fused.draw_start(rng, task.init_half_widths, deviation))
+    widths = task.init_half_widths
+    deviation = rng.uniform(-widths, widths)
+    backend_seed = int(rng.integers(_BACKEND_SEED_RANGE))
     return deviation, backend_seed
 
 

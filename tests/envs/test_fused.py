@@ -44,6 +44,22 @@ def test_bounded_draw_is_numpys_integers():
     assert ours.tolist() == [int(rng.integers(n)) for n in ns]
 
 
+def test_draw_start_equals_sample_episode_start():
+    @numba.njit
+    def starts(rng, widths, n):
+        out = np.empty((n, 6))
+        for i in range(n):
+            out[i, 5] = fused.draw_start(rng, widths, out[i, :5])
+        return out
+
+    task = TaskConfig(init_h_ft=0.0)
+    ours = starts(np.random.default_rng(11), np.array(task.init_half_widths), 40)
+    rng = np.random.default_rng(11)
+    for row in ours:
+        deviation, seed = task_math.sample_episode_start(task, rng)
+        assert np.array_equal(row[:5], deviation) and row[5] == seed
+
+
 def test_override_with_one_candidate_draws_nothing_as_numpys_choice():
     """Regression: a single recovery candidate must not advance the shield's generator."""
     @numba.njit
