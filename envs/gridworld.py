@@ -5,7 +5,7 @@ The grid is read from a plain-text map, one row per line:
 - ``.`` free cell, ``#`` obstacle, ``S`` start (free), ``G`` goal (free);
 - blank lines and lines starting with ``;`` are comments and are skipped.
 
-The shipped map is ``scenarios/maps/thesis14.txt`` (14 x 14, start in the top-left corner).
+The shipped map is ``envs/maps/thesis14.txt``, package data (14 x 14, start in the top-left corner).
 
 Moves and rewards
     Four moves: 0 up, 1 right, 2 down, 3 left. Each step costs ``-1``; a move into the outer
@@ -53,6 +53,7 @@ import math
 import os
 from collections import deque
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +63,7 @@ import numpy as np
 __all__ = [
     "ACTIONS",
     "DEFAULT_MAP",
+    "MAPS",
     "FIELD_INNER",
     "FIELD_OBSTACLE",
     "FIELD_OUTER",
@@ -75,8 +77,10 @@ __all__ = [
     "parse_map",
 ]
 
+#: The shipped maps, package data of ``envs`` (a folder when installed from a directory).
+MAPS = Path(str(resources.files("envs") / "maps"))
 #: The shipped map (SPEC §6).
-DEFAULT_MAP = Path(__file__).resolve().parent.parent / "scenarios" / "maps" / "thesis14.txt"
+DEFAULT_MAP = MAPS / "thesis14.txt"
 
 #: Moves as (d_row, d_col): up, right, down, left.
 ACTIONS = ((-1, 0), (0, 1), (1, 0), (0, -1))

@@ -26,14 +26,14 @@ __all__ = ["main"]
 #: Modules that add sub-commands: each defines ``register(subparsers)``, whose parsers set
 #: ``handler(args, console) -> int`` as a default.
 COMMAND_MODULES = (
-    "scenarios.runner",
-    "scenarios.telemetry",
-    "scenarios.leaderboard",
-    "scenarios.plots",
-    "scenarios.fidelity",
-    "scenarios.baselines",
-    "scenarios.gridworld_study",
-    "scenarios.sweeps",
+    "scenarios.run.runner",
+    "scenarios.report.telemetry",
+    "scenarios.report.leaderboard",
+    "scenarios.report.plots",
+    "scenarios.studies.fidelity",
+    "scenarios.studies.baselines",
+    "scenarios.studies.gridworld",
+    "scenarios.studies.sweeps",
 )
 
 
@@ -92,7 +92,7 @@ def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
-    from scenarios import bench
+    from scenarios.bench import timing as bench
 
     results = []
     if not args.learners_only:
@@ -100,7 +100,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     if not (args.aircraft_only or args.learners_only):
         results += bench.run_env_benchmarks(repeats=args.repeats)
     if args.learners or args.learners_only:
-        from scenarios.bench_learners import run_learner_benchmarks
+        from scenarios.bench.learners import run_learner_benchmarks
 
         results += run_learner_benchmarks(repeats=args.repeats,
                                           protocol_repeats=args.protocol_repeats,

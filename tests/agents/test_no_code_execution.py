@@ -338,9 +338,9 @@ def tiny_scenario(name: str, kind: str, backends: list[str], episodes: int = 3) 
 @pytest.mark.parametrize("kind", ["dqn", "tabular"])
 def test_cli_transfer_refuses_a_planted_agent_file(tmp_path, marker, kind):
     # A store of complete runs on both models, whose agent files were swapped for payloads.
-    from scenarios import store
-    from scenarios.runner import resolve
-    from scenarios.schema import expand, validate
+    from scenarios.config.schema import expand, validate
+    from scenarios.results import store
+    from scenarios.run.runner import resolve
 
     scenario = validate(tiny_scenario("planted", kind, ["lti-thesis", "jsbsim"]))
     root = tmp_path / "runs"
@@ -376,9 +376,9 @@ def test_cli_transfer_refuses_a_planted_agent_file(tmp_path, marker, kind):
 
 @pytest.mark.parametrize("plant", ["torch-object-in-policy", "old-format-sb3-zip"])
 def test_cli_run_refuses_a_planted_checkpoint_of_an_unfinished_run(tmp_path, marker, plant):
-    from scenarios import store
-    from scenarios.runner import execute_run, resolve
-    from scenarios.schema import expand, validate
+    from scenarios.config.schema import expand, validate
+    from scenarios.results import store
+    from scenarios.run.runner import execute_run, resolve
 
     raw = tiny_scenario("unfinished", "dqn", ["lti-thesis"], episodes=4)
     scenario = validate(raw)

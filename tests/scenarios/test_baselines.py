@@ -2,11 +2,11 @@ import pytest
 from rich.console import Console
 
 from aircraft import TrimCondition
-from scenarios import store
-from scenarios.baselines import evaluate_lqr, transfer_study, write_baseline_run
-from scenarios.leaderboard import build_leaderboard
-from scenarios.runner import run_scenarios
-from scenarios.schema import validate
+from scenarios.config.schema import validate
+from scenarios.report.leaderboard import build_leaderboard
+from scenarios.results import store
+from scenarios.run.runner import run_scenarios
+from scenarios.studies.baselines import evaluate_lqr, transfer_study, write_baseline_run
 
 NOMINAL = TrimCondition(900.0, 20000.0)
 

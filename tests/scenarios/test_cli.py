@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from scenarios.bench import run_aircraft_benchmarks
+from scenarios.bench.timing import run_aircraft_benchmarks
 from scenarios.cli import main
 
 
@@ -51,7 +51,7 @@ def test_bench_measures_every_row_against_raw_jsbsim():
 
 
 def test_env_bench_compares_the_full_stack_with_the_bare_env():
-    from scenarios.bench import run_env_benchmarks
+    from scenarios.bench.timing import run_env_benchmarks
 
     results = run_env_benchmarks(repeats=1, backends=("lti-thesis",), vector_batch=8)
     bare, stacked, vector = results
@@ -61,7 +61,7 @@ def test_env_bench_compares_the_full_stack_with_the_bare_env():
 
 def test_learner_bench_times_early_learning_and_the_whole_protocol():
     from agents.schedule import Schedule
-    from scenarios.bench_learners import run_learner_benchmarks
+    from scenarios.bench.learners import run_learner_benchmarks
 
     protocol = Schedule(n_episodes=3, greedy_every=2, greedy_last=1, decay_at=(1,))
     gym, early, protocol_rate, wall = run_learner_benchmarks(

@@ -15,12 +15,12 @@ import pytest
 import yaml
 from rich.console import Console
 
-from scenarios import store
+from scenarios.config.schema import validate
 from scenarios.errors import UserError
-from scenarios.executors import Job, LocalExecutor, _square, make_executor
-from scenarios.runner import run_scenarios
-from scenarios.schema import validate
-from scenarios.sweeps import plan_sweep, run_sweep
+from scenarios.results import store
+from scenarios.run.executors import Job, LocalExecutor, _square, make_executor
+from scenarios.run.runner import run_scenarios
+from scenarios.studies.sweeps import plan_sweep, run_sweep
 from tests.scenarios.test_runner import REPO, without_wall
 from tests.scenarios.test_sweeps import SMALL as SMALL_SWEEP
 from tests.scenarios.test_sweeps import assert_same_results, small, task_results
@@ -62,7 +62,7 @@ def test_make_executor_checks_its_arguments():
 @pytest.fixture(scope="module")
 def ray_executor():
     pytest.importorskip("ray")
-    from scenarios.executors import RayExecutor
+    from scenarios.run.executors import RayExecutor
 
     executor = RayExecutor(workers=2)
     yield executor
@@ -99,8 +99,8 @@ def test_ray_and_the_local_pool_give_identical_sweeps_and_resume_each_other(
 
 
 def test_runs_on_ray_write_the_same_store_as_the_pool(tmp_path, ray_executor):
-    from scenarios import store
-    from scenarios.schema import validate
+    from scenarios.config.schema import validate
+    from scenarios.results import store
     from tests.scenarios.test_runner import TINY, without_wall
 
     scenario = validate({**TINY, "log": {"telemetry": "none"}})

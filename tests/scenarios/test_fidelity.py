@@ -6,7 +6,7 @@ import pytest
 from aircraft import StateIndex, TrimCondition, thesis_model_for
 from aircraft.linearise import linearise
 from scenarios.cli import main
-from scenarios.fidelity import (
+from scenarios.studies.fidelity import (
     StudyOptions,
     classify_modes,
     relative_difference,

@@ -5,7 +5,7 @@ import yaml
 
 from scenarios.cli import main
 from scenarios.errors import UserError
-from scenarios.gridworld_study import SCENARIOS, load_study, parse_study, sweep_values
+from scenarios.studies.gridworld import STUDIES, load_study, parse_study, sweep_values
 
 
 def write(tmp_path, data, name="study.yaml"):
@@ -15,9 +15,9 @@ def write(tmp_path, data, name="study.yaml"):
 
 
 def test_shipped_studies_load():
-    names = {load_study(p).name for p in sorted(SCENARIOS.glob("gridworld-*.yaml"))}
+    names = {load_study(p).name for p in sorted(STUDIES.glob("*.yaml"))}
     assert names == {"field-integration", "policies", "softmax-nominal", "sensitivity"}
-    study = load_study(SCENARIOS / "gridworld-policies.yaml")
+    study = load_study(STUDIES / "policies.yaml")
     assert study.hyper == {"alpha": 0.8, "gamma": 0.95, "epsilon": 0.1}
     assert len(study.seeds) == 20 and study.schedule.n_episodes == 350
     assert [a.label for a in study.algorithms] == ["qpf-epsilon-greedy", "backtracking",

@@ -7,9 +7,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from scenarios import store
-from scenarios.runner import execute_run, resolve
-from scenarios.schema import expand, validate
+from scenarios.config.schema import expand, validate
+from scenarios.results import store
+from scenarios.run.runner import execute_run, resolve
 from tests.scenarios.test_runner import Interrupt, without_wall
 
 #: Short episodes flown hard (a wide epsilon, large levels): the resume point is reached

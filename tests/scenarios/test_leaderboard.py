@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from scenarios.cli import main
-from scenarios.leaderboard import bootstrap_ci, build_leaderboard
+from scenarios.report.leaderboard import bootstrap_ci, build_leaderboard
 
 
 def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100):
@@ -100,7 +100,7 @@ def test_a_malformed_summary_is_listed_as_corrupt_not_a_crash(store, tmp_path):
 
 
 def test_a_run_whose_files_changed_is_flagged_not_averaged(store, tmp_path, caplog):
-    from scenarios import store as results
+    from scenarios.results import store as results
 
     run = store / "t100__lti-thesis__qpf__seed1"
     results.write_jsonl(run / "eval.jsonl", [{"q_rmse_deg_s": 0.7}])

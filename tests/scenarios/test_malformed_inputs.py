@@ -22,7 +22,7 @@ import yaml
 
 import envs  # noqa: F401  (registers the envs)
 from scenarios import cli
-from scenarios.preflight import machine_memory_bytes
+from scenarios.config.preflight import machine_memory_bytes
 
 REPO = Path(__file__).resolve().parents[2]
 

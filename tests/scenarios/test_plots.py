@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from rich.console import Console
 
-from scenarios.plots import _runs, figure_groups, plot_store
-from scenarios.runner import run_scenarios
-from scenarios.schema import validate
+from scenarios.config.schema import validate
+from scenarios.report.plots import _runs, figure_groups, plot_store
+from scenarios.run.runner import run_scenarios
 
 
 def tiny(name: str, episodes: int) -> dict:

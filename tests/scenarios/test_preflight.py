@@ -7,12 +7,11 @@ from pathlib import Path
 import pytest
 
 from aircraft.linearise import linearise
-from scenarios import preflight
-from scenarios.schema import DEFAULT_SCENARIO, ScenarioError, load_scenario, validate
-from scenarios.sweeps import plan_sweep
+from scenarios.config import preflight
+from scenarios.config.schema import DEFAULT_SCENARIO, ScenarioError, load_scenario, validate
+from scenarios.studies.sweeps import plan_sweep
 
-SHIPPED = sorted(p for p in Path(DEFAULT_SCENARIO).parent.glob("*.yaml")
-                 if not p.name.startswith("gridworld-"))
+SHIPPED = sorted(Path(DEFAULT_SCENARIO).parent.glob("*.yaml"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)

@@ -13,9 +13,9 @@ import yaml
 from rich.console import Console
 
 from agents.base import atomic_write
-from scenarios import store
-from scenarios.runner import execute_run, resolve, run_scenarios
-from scenarios.schema import expand, validate
+from scenarios.config.schema import expand, validate
+from scenarios.results import store
+from scenarios.run.runner import execute_run, resolve, run_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -182,7 +182,7 @@ def test_a_changed_config_in_the_same_store_is_an_error(tmp_path):
     assert run_scenarios([scenario], tmp_path, 1, quiet())[0] == 0
     changed = validate({**TINY, "agents": [{"name": "q", "kind": "tabular"}],
                         "protocol": {**TINY["protocol"], "train_seeds": [0], "episodes": 11}})
-    from scenarios.schema import ScenarioError
+    from scenarios.config.schema import ScenarioError
 
     with pytest.raises(ScenarioError, match="another config"):
         run_scenarios([changed], tmp_path, 1, quiet())
@@ -279,7 +279,7 @@ def test_a_run_written_before_an_agent_parameter_existed_still_counts(tmp_path):
     assert (run / "summary.json").stat().st_mtime_ns == stamp  # complete: skipped, not redone
     stored["agent"]["params"]["learning_rate"] = 0.5  # a real difference is still refused
     (run / "config.json").write_text(json.dumps(stored))
-    from scenarios.schema import ScenarioError
+    from scenarios.config.schema import ScenarioError
 
     with pytest.raises(ScenarioError, match="another config"):
         run_scenarios([scenario], tmp_path, 1, quiet())
@@ -308,7 +308,7 @@ def test_scenario_bins_reach_both_trainers_alike(tmp_path):
 
 
 def test_bad_bins_are_a_scenario_error_naming_the_component():
-    from scenarios.schema import ScenarioError
+    from scenarios.config.schema import ScenarioError
 
     with pytest.raises(ScenarioError, match=r"bins: range of obs\[0\] \[-4.0, -5.0\]"):
         validate({**TINY, "agents": [{"name": "q", "kind": "tabular",

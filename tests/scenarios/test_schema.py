@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from scenarios.schema import (
+from scenarios.config.schema import (
     DEFAULT_SCENARIO,
     Scenario,
     ScenarioError,
@@ -18,9 +18,8 @@ from scenarios.schema import (
     validate,
 )
 
-# Flight scenarios; the gridworld study's files (gridworld-*.yaml) have a schema of their own.
-SHIPPED = sorted(p for p in Path(DEFAULT_SCENARIO).parent.glob("*.yaml")
-                 if not p.name.startswith("gridworld-"))
+# Flight scenarios; the gridworld study's files (scenarios/gridworld/) have a schema of their own.
+SHIPPED = sorted(Path(DEFAULT_SCENARIO).parent.glob("*.yaml"))
 REPO = Path(__file__).resolve().parents[2]
 
 

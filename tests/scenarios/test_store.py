@@ -14,10 +14,10 @@ import pytest
 import yaml
 from rich.console import Console
 
-from scenarios import store
-from scenarios.leaderboard import build_leaderboard
-from scenarios.runner import execute_run, resolve, run_scenarios
-from scenarios.schema import expand, validate
+from scenarios.config.schema import expand, validate
+from scenarios.report.leaderboard import build_leaderboard
+from scenarios.results import store
+from scenarios.run.runner import execute_run, resolve, run_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
@@ -168,7 +168,7 @@ def test_leaderboard_flags_a_run_whose_eval_changed_and_run_redoes_it(small):
 
 HOLD = """
 import sys, time
-from scenarios import store
+from scenarios.results import store
 with store.run_lock(sys.argv[1]):
     print("held", flush=True)
     time.sleep(600)

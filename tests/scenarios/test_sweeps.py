@@ -11,10 +11,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from scenarios import store
-from scenarios.executors import LocalExecutor
-from scenarios.runner import execute_run, resolve
-from scenarios.schema import (
+from scenarios.config.schema import (
     ScenarioError,
     expand,
     load_scenario,
@@ -22,7 +19,10 @@ from scenarios.schema import (
     sweep_points,
     validate,
 )
-from scenarios.sweeps import (
+from scenarios.results import store
+from scenarios.run.executors import LocalExecutor
+from scenarios.run.runner import execute_run, resolve
+from scenarios.studies.sweeps import (
     EPISODE_ARRAYS,
     plan_sweep,
     run_lockstep_task,
@@ -192,7 +192,7 @@ def test_a_lockstep_task_held_by_another_process_is_waited_for_not_trained_again
     # inside the hold below if the lock did not stop it.
     run_lockstep_task(task.config, str(tmp_path / "warm"), {}, lambda n: None)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from scenarios import store\n"
+        [sys.executable, "-c", "import sys; from scenarios.results import store\n"
          "with store.run_lock(sys.argv[1]):\n    print('held', flush=True); sys.stdin.readline()",
          str(task.path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
@@ -266,7 +266,7 @@ def test_sensitivity_rows_are_totals_over_the_training_run_per_value(tmp_path):
 
 
 def test_plot_draws_the_sensitivity_curves(tmp_path):
-    from scenarios.plots import plot_sensitivity
+    from scenarios.report.plots import plot_sensitivity
 
     run_sweep(small(), tmp_path / "sweeps", LocalExecutor(1), quiet())
     written = plot_sensitivity(tmp_path / "sweeps", tmp_path / "figures")

@@ -35,8 +35,8 @@ from rich.markdown import Markdown
 from agents.base import atomic_write
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from aircraft.control import design_lqr
-from scenarios import store
 from scenarios.errors import UserError
+from scenarios.results import store
 
 __all__ = ["evaluate_lqr", "register", "transfer_study"]
 
@@ -69,7 +69,7 @@ def evaluate_lqr(
 ) -> list[dict[str, Any]]:
     """Evaluation rows of the LQR on ``backend`` at ``condition`` (one per seed)."""
     from envs import F16PitchTrackEnv
-    from scenarios.runner import EpisodeStats
+    from scenarios.run.runner import EpisodeStats
 
     env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft))
     base = env.unwrapped
@@ -89,7 +89,7 @@ def write_baseline_run(
     root: Path, backend: str, condition: TrimCondition, seeds: Sequence[int],
 ) -> dict[str, Any]:
     """Store the LQR's evaluation as a complete run the leaderboard reads."""
-    from scenarios.provenance import collect
+    from scenarios.results.provenance import collect
 
     grid = {"backend": backend, "vt_fps": condition.vt_fps, "h_ft": condition.h_ft,
             "agent": "lqr", "kind": "classical", "safety": "classical", "seed": 0}
@@ -140,7 +140,7 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
 def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
                      seeds: Sequence[int]) -> list[dict[str, Any]]:
     """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off)."""
-    from scenarios.runner import _shield_layer, build_env
+    from scenarios.run.runner import _shield_layer, build_env
 
     agent = _load_agent(run_dir, config)
     moved = {**config, "grid": {**config["grid"], "backend": backend}}

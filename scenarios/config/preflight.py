@@ -1,6 +1,6 @@
 """Checks of a scenario that need more than its schema, made before anything is written.
 
-The schema (:mod:`scenarios.schema`) checks every value on its own. What it cannot see is
+The schema (:mod:`scenarios.config.schema`) checks every value on its own. What it cannot see is
 checked here, by ``flightbench run`` and ``flightbench sweep`` after the files validate and
 before the first directory of the store is made:
 
@@ -14,7 +14,7 @@ before the first directory of the store is made:
   file system (``NAME_MAX``), and the longest file path its ``PATH_MAX``;
 * **results**: ``--results`` must be a directory or a path that does not exist yet.
 
-Every problem is a :class:`~scenarios.schema.ScenarioError`: one line naming the file, the
+Every problem is a :class:`~scenarios.config.schema.ScenarioError`: one line naming the file, the
 key, the value and what was expected (exit status 2).
 """
 
@@ -27,10 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from scenarios.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
+from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
 
 if TYPE_CHECKING:
-    from scenarios.sweeps import SweepTask
+    from scenarios.studies.sweeps import SweepTask
 
 __all__ = [
     "JSBSIM_BACKENDS",
@@ -256,7 +256,7 @@ def _value_of(scenario: Scenario, key: str) -> str:
 
 
 def _lockstep(scenario: Scenario, spec: RunSpec) -> bool:
-    from scenarios.runner import LOCKSTEP_BACKENDS
+    from scenarios.run.runner import LOCKSTEP_BACKENDS
 
     return (spec.kind == "tabular" and spec.backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
@@ -287,7 +287,7 @@ def check_sweeps(
     planned: Sequence[tuple[str, Scenario, Sequence[SweepTask]]], root: Path, concurrent: int,
 ) -> None:
     """Everything ``flightbench sweep`` checks before it writes: the same, per sweep task."""
-    from scenarios.sweeps import MAX_BATCH
+    from scenarios.studies.sweeps import MAX_BATCH
 
     check_results_root(root)
     for source, scenario, tasks in planned:

@@ -17,7 +17,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from scenarios.bench import machine_description
+from scenarios.bench.timing import machine_description
 
 __all__ = ["PACKAGES", "collect"]
 
@@ -25,7 +25,7 @@ __all__ = ["PACKAGES", "collect"]
 PACKAGES = ("flightbench", "jsbsim", "gymnasium", "stable-baselines3", "torch", "numpy",
             "numba", "scipy", "pydantic")
 
-_REPO = Path(__file__).resolve().parent.parent
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def _git(*args: str) -> str | None:

@@ -6,7 +6,7 @@ resamples, fixed generator, so the table is reproducible). Rows are ranked **saf
 (training cost per episode, lower is better), **then tracking** (greedy pitch-rate RMSE with
 the shield off, lower is better).
 
-Only complete runs are averaged (:func:`scenarios.store.inspect_run`: a valid summary whose
+Only complete runs are averaged (:func:`scenarios.results.store.inspect_run`: a valid summary whose
 checksums match the run's files). Runs that started but did not finish are listed under
 their table as incomplete, and corrupt runs (a damaged ``config.json`` or ``summary.json``,
 a file missing or changed since the run completed) as corrupt with the reason, also printed
@@ -38,8 +38,8 @@ from rich.console import Console
 from rich.markdown import Markdown
 
 from agents.base import atomic_write
-from scenarios import store
 from scenarios.errors import UserError
+from scenarios.results import store
 
 __all__ = [
     "Cell", "build_leaderboard", "bootstrap_ci", "load_runs", "register", "training_episodes",
@@ -219,7 +219,7 @@ def build_leaderboard(
 ) -> str:
     """Aggregate the store under ``root``; write ``leaderboard.md`` and ``.csv`` to ``out_dir``.
 
-    ``runs``: the store's :func:`scenarios.store.scan_runs`, when the caller has it already.
+    ``runs``: the store's :func:`scenarios.results.store.scan_runs`, when the caller has it already.
 
     Returns:
         The Markdown text (also written when ``out_dir`` is not ``None``).

@@ -1,9 +1,9 @@
 """``flightbench sweep``: parameter sweeps and the sensitivity analysis (thesis Figs. 35-37).
 
-A scenario with a ``sweep`` block (:class:`~scenarios.schema.SweepSection`) names parameters
+A scenario with a ``sweep`` block (:class:`~scenarios.config.schema.SweepSection`) names parameters
 (tabular hyperparameters such as ``alpha``, ``gamma``, ``epsilon``, or the trim condition's
 ``vt_fps``/``h_ft``), their ``values`` or ``range``, the safety ``integrations`` and the
-``seeds``. Its points (:func:`~scenarios.schema.sweep_points`) are, in ``one-at-a-time``
+``seeds``. Its points (:func:`~scenarios.config.schema.sweep_points`) are, in ``one-at-a-time``
 mode, each parameter varied alone with everything else at the scenario's values, and in
 ``grid`` mode every combination. Every point is flown by every backend x condition x agent x
 integration x seed; each (point, seed) is one training run of the scenario's protocol with
@@ -11,7 +11,7 @@ that value put in (the learner uses exactly the seed a plain ``flightbench run``
 
 Tasks
     The sweep expands (:func:`plan_sweep`) into tasks, one executor job each
-    (:mod:`scenarios.executors`):
+    (:mod:`scenarios.run.executors`):
 
     ``lockstep``  tabular agents on the LTI backends (``protocol.trainer: auto``): one task
                   per backend x flown condition x agent x integration x swept parameter
@@ -21,7 +21,7 @@ Tasks
                   :data:`MAX_BATCH` learners that share an env stack. Each learner is
                   independent of the others, of ``B`` and of the sub-batching.
     ``run``       everything else (JSBSim, DQN): each point x seed is an ordinary run,
-                  :func:`scenarios.runner.execute_run`, with its config, evaluation and
+                  :func:`scenarios.run.runner.execute_run`, with its config, evaluation and
                   checkpoints.
 
 Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
@@ -34,7 +34,7 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
         tasks/<task_id>/        one lock-step task; ``task_id`` is
                                 ``<backend>__vt<V>-h<H>__<agent>__<integration>__<parameter>``
                                 (``grid`` in place of the parameter in grid mode)
-            .lock               the task's lock (:func:`scenarios.store.run_lock`), held
+            .lock               the task's lock (:func:`scenarios.results.store.run_lock`), held
                                 while a process trains it
             config.json         flightbench.sweep-task/1: ``task_id``, ``backend``,
                                 ``vt_fps``, ``h_ft``, ``agent``, ``safety``, ``parameter``,
@@ -51,7 +51,7 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
                                 ``"complete"`` marks the task done; ``learners``: one
                                 :func:`learner_totals` record per learner; ``wall_time_s``;
                                 ``provenance``
-        runs/<run_id>/          one ``run`` task: the run layout of :mod:`scenarios.store`;
+        runs/<run_id>/          one ``run`` task: the run layout of :mod:`scenarios.results.store`;
                                 ``run_id`` is the store's id with ``__<point>`` before
                                 ``__seed<N>`` when the point sets hyperparameters
                                 (``alpha0.35``); its config carries ``sweep_point``
@@ -86,10 +86,7 @@ from rich.console import Console
 from rich.table import Table
 
 from agents.base import atomic_write
-from scenarios import store
-from scenarios.errors import UserError
-from scenarios.executors import Executor, Job
-from scenarios.schema import (
+from scenarios.config.schema import (
     RunSpec,
     Scenario,
     ScenarioError,
@@ -97,6 +94,9 @@ from scenarios.schema import (
     load_scenario,
     sweep_points,
 )
+from scenarios.errors import UserError
+from scenarios.results import store
+from scenarios.run.executors import Executor, Job
 
 __all__ = [
     "DEFAULT_ROOT",
@@ -158,7 +158,7 @@ def _point_config(
     scenario: Scenario, spec: RunSpec, point: Mapping[str, float], block: str
 ) -> dict[str, Any]:
     """The resolved run config of one point and seed (the value put into the agent)."""
-    from scenarios.runner import resolve
+    from scenarios.run.runner import resolve
 
     hyper = {k: v for k, v in point.items() if k not in ("vt_fps", "h_ft")}
     agents = []
@@ -176,7 +176,7 @@ def _point_config(
 
 
 def _lockstep(scenario: Scenario, backend: str, kind: str) -> bool:
-    from scenarios.runner import LOCKSTEP_BACKENDS
+    from scenarios.run.runner import LOCKSTEP_BACKENDS
 
     return (kind == "tabular" and backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
@@ -216,7 +216,7 @@ def plan_sweep(scenario: Scenario, root: str | Path = DEFAULT_ROOT) -> list[Swee
 
 def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
     path = base / "runs" / config["run_id"]
-    from scenarios.runner import holds_config
+    from scenarios.run.runner import holds_config
 
     if (path / store.CONFIG).exists() and not holds_config(path, config):
         raise ScenarioError(f"{path} holds a run of another config (changed sweep or --set?):"
@@ -300,7 +300,7 @@ def _train_lockstep_task(
     from agents.schedule import Schedule
     from agents.tabular import TabularConfig
     from agents.tabular.lockstep import LockstepTabular
-    from scenarios.runner import lockstep_env, lockstep_stack
+    from scenarios.run.runner import lockstep_env, lockstep_stack
 
     began = time.perf_counter()
     if (out / store.CONFIG).exists():
@@ -358,7 +358,7 @@ def _train_lockstep_task(
 
 def _run_point(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
                report: Callable[[int], None]) -> dict[str, Any]:
-    from scenarios.runner import execute_run
+    from scenarios.run.runner import execute_run
 
     summary = execute_run(config, run_dir, provenance, report=report)
     return {"task_id": config["run_id"], "status": summary["status"]}
@@ -469,8 +469,8 @@ def run_sweep(
 
     ``tasks`` is the sweep's :func:`plan_sweep` when the caller has already made it.
     """
-    from scenarios.provenance import collect
-    from scenarios.runner import run_jobs
+    from scenarios.results.provenance import collect
+    from scenarios.run.runner import run_jobs
 
     tasks = list(tasks) if tasks is not None else plan_sweep(scenario, root)
     base = Path(root) / scenario.name
@@ -517,8 +517,8 @@ def best_table(rows: Sequence[Mapping[str, Any]]) -> Table:
 
 def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
     """Validate the sweep files, then run (or with --dry-run list) their unfinished tasks."""
-    from scenarios.preflight import check_results_root, check_sweeps
-    from scenarios.runner import executor_from_args, executor_workers
+    from scenarios.config.preflight import check_results_root, check_sweeps
+    from scenarios.run.runner import executor_from_args, executor_workers
 
     began = time.perf_counter()
     scenarios = [load_scenario(f, args.set or ()) for f in args.scenarios]
@@ -557,7 +557,7 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench sweep``."""
-    from scenarios.runner import add_executor_arguments
+    from scenarios.run.runner import add_executor_arguments
 
     p = subparsers.add_parser(
         "sweep", help="run the sweep block of scenario files (sensitivity analyses, grids)",

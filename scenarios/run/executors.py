@@ -33,8 +33,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from scenarios.config.schema import EXECUTORS
 from scenarios.errors import UserError
-from scenarios.schema import EXECUTORS
 
 __all__ = ["EXECUTORS", "Executor", "Job", "LocalExecutor", "RayExecutor", "make_executor"]
 

@@ -863,7 +863,7 @@ def _rate_figure(study: Study) -> Any:
 # -------------------------------------------------------------------------------- writing
 def provenance() -> dict[str, Any]:
     """Git commit (``unknown`` outside a checkout) and the versions that produced a report."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root,
                                 capture_output=True, text=True, check=True).stdout.strip()

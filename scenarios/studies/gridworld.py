@@ -1,6 +1,6 @@
 """The gridworld study of the thesis (SPEC §6, chapter 4): comparisons and sensitivity sweep.
 
-A study file (``scenarios/gridworld-*.yaml``) names a map, a hyperparameter point, seeds and
+A study file (``scenarios/gridworld/*.yaml``) names a map, a hyperparameter point, seeds and
 the algorithms to compare. Every learner of a study runs in one
 :class:`~agents.tabular.mdp_lockstep.LockstepMDP` batch over the env's tables (bit-equal to
 :class:`~agents.tabular.TabularAgent` on the Gymnasium env), so a 20-seed comparison takes
@@ -22,7 +22,7 @@ on one scale.
 
 Study file keys
     ``name``, ``kind`` (``comparison`` | ``sensitivity``), ``description``, ``map`` (a file
-    under ``scenarios/maps/`` or a path relative to the study file), ``max_steps``,
+    under ``envs/maps/`` or a path relative to the study file), ``max_steps``,
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``seeds`` (a count ``n`` for
     seeds ``0..n-1``, or a list), ``hyper`` (``alpha``, ``gamma``, ``epsilon``),
     ``algorithms`` (a list of preset names from :data:`PRESETS`, or mappings with
@@ -43,6 +43,7 @@ import subprocess
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -52,16 +53,16 @@ from agents.base import atomic_write
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
 from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
-from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, MapError, load_map
-from scenarios.errors import UserError
-from scenarios.leaderboard import bootstrap_ci
-from scenarios.schema import (
+from envs.gridworld import MAPS, TERMINATIONS, GridMap, GridworldEnv, MapError, load_map
+from scenarios.config.schema import (
     MAX_EPISODE_STEPS,
     MAX_EPISODES,
     MAX_FILE_BYTES,
     MAX_SEEDS,
     MAX_SWEEP_VALUES,
 )
+from scenarios.errors import UserError
+from scenarios.report.leaderboard import bootstrap_ci
 
 __all__ = [
     "PRESETS",
@@ -74,8 +75,8 @@ __all__ = [
     "run_study",
 ]
 
-SCENARIOS = Path(__file__).resolve().parent
-MAPS = SCENARIOS / "maps"
+#: The shipped study files, package data of ``scenarios``.
+STUDIES = Path(str(resources.files("scenarios") / "gridworld"))
 DEFAULT_OUT = Path("results/gridworld")
 ROLLING = 10
 KINDS = ("comparison", "sensitivity")
@@ -205,7 +206,7 @@ _CELL_BYTES = 2 * 4 * 8 + 8
 
 def _check_memory(study: StudyConfig, n_cells: int) -> None:
     """Refuse a study whose one lock-step batch would not fit in the machine's memory."""
-    from scenarios.preflight import format_bytes, machine_memory_bytes
+    from scenarios.config.preflight import format_bytes, machine_memory_bytes
 
     points = len(study.algorithms)
     if study.kind == "sensitivity":
@@ -220,7 +221,7 @@ def _check_memory(study: StudyConfig, n_cells: int) -> None:
                     "episodes or sweep points")
 
 
-def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConfig:
+def parse_study(data: Any, source: str, base_dir: Path = STUDIES) -> StudyConfig:
     """Validate a study mapping (as read from YAML); errors are :class:`UserError`."""
     data = _mapping(data, "the study file", source)
     unknown = sorted(set(data) - _TOP_KEYS)
@@ -306,7 +307,7 @@ def parse_study(data: Any, source: str, base_dir: Path = SCENARIOS) -> StudyConf
 
 def load_study(path: str | Path) -> StudyConfig:
     """Read and validate a study file."""
-    from scenarios.schema import read_yaml_file
+    from scenarios.config.schema import read_yaml_file
 
     p = Path(path)
     data = read_yaml_file(p, "study file")  # UTF-8, size-capped, no duplicate keys
@@ -483,7 +484,7 @@ def run_study(study: StudyConfig, out: Path) -> dict[str, Any]:
 
 def _provenance() -> dict[str, Any]:
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=SCENARIOS, text=True,
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=STUDIES, text=True,
                                 capture_output=True, timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = None
@@ -662,8 +663,8 @@ def _plot_sensitivity(result: Mapping[str, Any], study: StudyConfig, metric: str
 
 
 def shipped_studies(include_sensitivity: bool) -> list[Path]:
-    """The shipped ``scenarios/gridworld-*.yaml`` files (sensitivity ones only on request)."""
-    paths = sorted(SCENARIOS.glob("gridworld-*.yaml"))
+    """The shipped ``scenarios/gridworld/*.yaml`` files (sensitivity ones only on request)."""
+    paths = sorted(STUDIES.glob("*.yaml"))
     return [p for p in paths
             if include_sensitivity or load_study(p).kind != "sensitivity"]
 
@@ -678,7 +679,7 @@ def cmd_gridworld(args: argparse.Namespace, console: Any) -> int:
             console.print(f"skipping sensitivity studies {skipped} (add --sensitivity)")
         studies = [s for s in studies if s.kind != "sensitivity"]
     out = Path(args.out)
-    from scenarios.preflight import check_names, check_results_root
+    from scenarios.config.preflight import check_names, check_results_root
 
     check_results_root(out, "--out")
     for study in studies:
@@ -700,7 +701,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "gridworld", help="run the thesis gridworld study (comparisons, sensitivity sweep)")
     p.add_argument("configs", nargs="*", metavar="CONFIG.yaml",
-                   help="study files (default: every scenarios/gridworld-*.yaml)")
+                   help="study files (default: every scenarios/gridworld/*.yaml)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder")
     p.add_argument("--sensitivity", action="store_true",
                    help="also run sensitivity studies (3 x 99 points x algorithms x seeds)")

@@ -30,7 +30,7 @@ Files are read strictly (:func:`read_yaml_file`): a regular UTF-8 file of at mos
 nesting at most :data:`MAX_NESTING` deep, and not empty. No float may be NaN or infinite.
 Sizes are counted before anything is built (sweep ranges, grid points, runs: at most
 :data:`MAX_SWEEP_VALUES`, :data:`MAX_SWEEP_POINTS`, :data:`MAX_RUNS`). What needs more than
-the values (trim, memory, file-name lengths) is checked by :mod:`scenarios.preflight`.
+the values (trim, memory, file-name lengths) is checked by :mod:`scenarios.config.preflight`.
 
 The task, tabular and field sections are generated from the dataclasses that use them
 (:class:`~envs.task.TaskConfig`, :class:`~agents.tabular.TabularConfig`,
@@ -59,6 +59,7 @@ import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -104,7 +105,7 @@ __all__ = [
 ]
 
 #: The quick scenario ``flightbench run`` uses when given no file.
-DEFAULT_SCENARIO = Path(__file__).with_name("default.yaml")
+DEFAULT_SCENARIO = Path(str(resources.files("scenarios") / "default.yaml"))
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
@@ -113,7 +114,7 @@ TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 #: shield with backtracking's halved ε in the field.
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
 
-#: Executors of :mod:`scenarios.executors`.
+#: Executors of :mod:`scenarios.run.executors`.
 EXECUTORS = ("local", "ray")
 #: Tabular hyperparameters a sweep may vary (the numeric fields of TabularConfig).
 SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
@@ -385,7 +386,7 @@ class LogSection(BaseModel):
     model_config = _STRICT
     telemetry: Literal["none", "eval", "all"] = Field(
         "eval",
-        description="Per-step telemetry (scenarios.telemetry, MCAP): none, the evaluation "
+        description="Per-step telemetry (scenarios.report.telemetry, MCAP): none, the evaluation "
         "episodes, or every episode. ('none', not 'off': YAML reads off as false.)",
     )
 
@@ -461,7 +462,7 @@ class SweepParameter(BaseModel):
 
 
 class SweepSection(BaseModel):
-    """A parameter sweep over the scenario (see :mod:`scenarios.sweeps`)."""
+    """A parameter sweep over the scenario (see :mod:`scenarios.studies.sweeps`)."""
 
     model_config = _STRICT
     mode: Literal["one-at-a-time", "grid"] = Field(

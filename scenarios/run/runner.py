@@ -1,11 +1,11 @@
 """``flightbench run``: expand scenarios into runs, execute them, store them.
 
-Runs execute on an executor (:mod:`scenarios.executors`): the local process pool by default,
+Runs execute on an executor (:mod:`scenarios.run.executors`): the local process pool by default,
 or Ray (``--executor ray``, ``--address`` for an existing cluster). Each run is one job that
 writes its own directory of the store, so a grid interrupted on one executor resumes on the
 other.
 
-Each grid point (:class:`~scenarios.schema.RunSpec`) is first *resolved* into a plain
+Each grid point (:class:`~scenarios.config.schema.RunSpec`) is first *resolved* into a plain
 JSON-able config (:func:`resolve`): the task, the env stack of its safety integration, the
 agent config after the integration, the schedule and the evaluation seeds. That config is
 all a worker needs, it is saved as ``config.json``, and a run can be rebuilt from it alone.
@@ -30,14 +30,14 @@ dqn ``backtracking``      as ``shield``, and ``field_epsilon_factor`` = 0.5 (unl
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
 default). The runner adds
-:class:`EpisodeStats` on top (and ``scenarios.telemetry.TelemetryRecorder`` when telemetry
+:class:`EpisodeStats` on top (and ``scenarios.report.telemetry.TelemetryRecorder`` when telemetry
 is logged); neither changes what passes through.
 
 A run trains on its seed, checkpointing every ``protocol.checkpoint_every`` episodes where
 the agent supports it (``train(checkpoint_path=, checkpoint_every=)``: the tabular and DQN
 agents on the Gymnasium path; a lock-step batch is not checkpointed), then
 plays greedy evaluation episodes on the fixed ``protocol.eval_seeds``, with the shield on and
-off when the stack has one, and writes the files described in :mod:`scenarios.store`. A run
+off when the stack has one, and writes the files described in :mod:`scenarios.results.store`. A run
 whose ``summary.json`` is complete (and matches its files) is skipped; an unfinished one
 resumes from its checkpoint (a lock-step run, about a second, is repeated), or starts again
 when its checkpoint cannot be resumed exactly; a corrupt one starts again. Interrupting
@@ -45,7 +45,7 @@ loses only the runs in progress. Each run is written under its lock: a second co
 the same store skips the runs the first holds (``skipped: ... held by another process``)
 and never redoes one the first completed.
 
-Telemetry seam: when ``log.telemetry`` is ``eval`` or ``all`` and :mod:`scenarios.telemetry`
+Telemetry seam: when ``log.telemetry`` is ``eval`` or ``all`` and :mod:`scenarios.report.telemetry`
 is importable, the evaluation env (and with ``all`` the training env) is wrapped in its
 ``TelemetryRecorder`` writing ``telemetry.mcap`` (``telemetry-train.mcap``) through
 ``McapEpisodeLog``. The eval rows' ``episode`` index is the telemetry episode index.
@@ -81,10 +81,10 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from scenarios import store
+from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, load_scenario
 from scenarios.errors import UserError
-from scenarios.executors import EXECUTORS, Executor, Job, LocalExecutor, make_executor
-from scenarios.schema import RunSpec, Scenario, ScenarioError, expand, load_scenario
+from scenarios.results import store
+from scenarios.run.executors import EXECUTORS, Executor, Job, LocalExecutor, make_executor
 
 __all__ = [
     "EpisodeStats",
@@ -158,7 +158,7 @@ def _dqn_settings(
 
 
 def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
-    """The plain config of one run (saved as ``config.json``; see :mod:`scenarios.store`)."""
+    """The plain config of one run (``config.json``; see :mod:`scenarios.results.store`)."""
     agent = next(a for a in scenario.agents if a.name == spec.agent)
     params = agent.params.model_dump() if agent.kind == "tabular" else dict(agent.params)
     settings = _tabular_settings if agent.kind == "tabular" else _dqn_settings
@@ -190,8 +190,8 @@ class EpisodeStats(gym.Wrapper):
     """Tallies the task metrics of each episode from ``info``; changes nothing it passes on.
 
     ``last`` holds the metrics of the most recently finished episode (keys as the episode
-    rows of :mod:`scenarios.store`, less ``phase``/``episode``/``seed``/``shield``/``greedy``
-    /``epsilon``/``wall_s``). It survives the next reset, so a vector env that resets on
+    rows of :mod:`scenarios.results.store`, less ``phase``/``episode``/``seed``/``shield``/
+    ``greedy``/``epsilon``/``wall_s``). It survives the next reset, so a vector env that resets on
     ``done`` before the agent's callback runs still leaves it readable.
     """
 
@@ -289,9 +289,9 @@ def _shield_layer(env: gym.Env) -> Any:
 
 
 def _telemetry_module() -> Any:
-    if importlib.util.find_spec("scenarios.telemetry") is None:
+    if importlib.util.find_spec("scenarios.report.telemetry") is None:
         return None
-    return importlib.import_module("scenarios.telemetry")
+    return importlib.import_module("scenarios.report.telemetry")
 
 
 # --------------------------------------------------------------------------- one run
@@ -536,9 +536,9 @@ def execute_run(
 ) -> dict[str, Any]:
     """Train, evaluate and store one run; resume it if it was interrupted.
 
-    The whole run happens under the run's lock (:func:`scenarios.store.run_lock`), and
+    The whole run happens under the run's lock (:func:`scenarios.results.store.run_lock`), and
     whether it is complete is decided under it: a run another process finished meanwhile is
-    returned as stored, not redone. A corrupt run (:func:`scenarios.store.inspect_run`) is
+    returned as stored, not redone. A corrupt run (:func:`scenarios.results.store.inspect_run`) is
     cleared and run again from the start; an interrupted one loses the temporaries its
     writers left and resumes from its checkpoint, or from episode 0 if the checkpoint
     cannot be resumed exactly (each reported as one warning line).
@@ -546,12 +546,12 @@ def execute_run(
     Args:
         config: a config from :func:`resolve`.
         run_dir: the run's directory (created if missing).
-        provenance: :func:`scenarios.provenance.collect` of the calling process.
+        provenance: :func:`scenarios.results.provenance.collect` of the calling process.
         report: called with a count of episodes as they finish (progress display).
         on_episode: called with each training row before it is stored (a test seam: raise
             from it to simulate an interruption).
         wait: wait for another process's lock on the run; ``False``: raise
-            :class:`scenarios.store.RunHeld` at once.
+            :class:`scenarios.results.store.RunHeld` at once.
 
     Returns:
         The summary written to ``summary.json`` (or already there).
@@ -730,7 +730,7 @@ def plan_runs(
     """Every run of the scenarios as ``(config, run_dir, complete)``; checks before writing.
 
     A run directory that holds another config is an error: its results would be mixed. A
-    corrupt one (:func:`scenarios.store.inspect_run`) is planned as incomplete: it runs
+    corrupt one (:func:`scenarios.results.store.inspect_run`) is planned as incomplete: it runs
     again (and :func:`execute_run` reports why). ``complete`` is a first look, taken
     without the lock; :func:`execute_run` decides again under it.
     """
@@ -761,7 +761,7 @@ def _episodes_of(config: Mapping[str, Any]) -> int:
 
 def _run_job(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
              report: Callable[[int], None]) -> dict[str, Any] | None:
-    """One run as an executor job (:mod:`scenarios.executors`).
+    """One run as an executor job (:mod:`scenarios.run.executors`).
 
     Returns ``None`` when another process holds the run: this command leaves it to that one.
     """
@@ -854,7 +854,7 @@ def run_scenarios(
 
     ``executor`` defaults to the local process pool with ``workers`` processes.
     """
-    from scenarios.provenance import collect
+    from scenarios.results.provenance import collect
 
     planned = plan_runs(scenarios, root)
     todo = [(c, d) for c, d, complete in planned if not complete]
@@ -927,8 +927,8 @@ def summary_table(summaries: Sequence[Mapping[str, Any]]) -> Table:
 def _print_leaderboard(
     summaries: Sequence[Mapping[str, Any]], root: Path, console: Console
 ) -> None:
-    if importlib.util.find_spec("scenarios.leaderboard") is not None:
-        leaderboard = importlib.import_module("scenarios.leaderboard")
+    if importlib.util.find_spec("scenarios.report.leaderboard") is not None:
+        leaderboard = importlib.import_module("scenarios.report.leaderboard")
         build = getattr(leaderboard, "build_leaderboard", None)
         if build is not None:
             # out_dir=None: print only; committed leaderboards are written by their own command.
@@ -952,8 +952,8 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
             raise UserError(f"{f}: the scenario has a sweep block: expected flightbench sweep "
                             f"{f} (sweeps have a results layout of their own)")
     root = Path(args.results)
-    from scenarios.preflight import check_runs
-    from scenarios.schema import DEFAULT_SCENARIO
+    from scenarios.config.preflight import check_runs
+    from scenarios.config.schema import DEFAULT_SCENARIO
 
     sources = [str(f) if f is not None else str(DEFAULT_SCENARIO) for f in files]
     # Everything checkable is checked before the first directory is made (trim included).

@@ -24,7 +24,7 @@ from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
 from agents.tabular.lockstep import EnvStack, LockstepTabular
 from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
-from scenarios.bench import BenchResult
+from scenarios.bench.timing import BenchResult
 
 __all__ = ["run_learner_benchmarks"]
 

@@ -7,7 +7,7 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         episodes.jsonl      one JSON object per training episode, in episode order
         eval.jsonl          one JSON object per evaluation episode
         agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save)
-        telemetry.mcap      per-step telemetry (scenarios.telemetry), when logged
+        telemetry.mcap      per-step telemetry (scenarios.report.telemetry), when logged
         summary.json        aggregates + provenance; written last: its presence with
                             "status": "complete" marks the run complete
         checkpoint.npz      resumable training state; only while the run is unfinished
@@ -74,7 +74,7 @@ Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line:
     where absent), ``sha256`` (file name -> hex SHA-256 of every file in ``files``, taken
     when the summary was written; summaries without it, from older versions, are not
     checked), ``telemetry`` (file name or ``null``), ``provenance``
-    (:func:`scenarios.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
+    (:func:`scenarios.results.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
     ``python``, ``platform``, ``cpu``, ``cpu_count``, ``time_utc``).
 
 :func:`aggregate` keys: ``episodes``, ``steps``, ``mean_return``, ``mean_return_raw``,
@@ -207,11 +207,11 @@ def is_complete(run_dir: str | os.PathLike[str]) -> bool:
     return summary is not None and summary.get("status") == "complete"
 
 
-_log = logging.getLogger("scenarios.store")
+_log = logging.getLogger("scenarios.results.store")
 
 
 def warn(message: str) -> None:
-    """Report a problem with the store as one line on stderr (logger ``scenarios.store``)."""
+    """Report a problem with the store as one line on stderr (logger of this module)."""
     _log.warning("warning: %s", message)
 
 

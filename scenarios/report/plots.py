@@ -14,7 +14,7 @@ by default):
     Runs without telemetry are left out of this figure.
 
 ``sensitivity-<sweep>-<backend>-<condition>.png`` and ``sensitivity-<sweep>.csv``
-    For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.sweeps`): the
+    For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.studies.sweeps`): the
     total reward and the total cost per training run against each swept parameter, one line
     per agent x safety integration, the mean over seeds shaded from the lowest to the
     highest seed (the thesis's sensitivity figures, Figs. 35-37), and the table behind them.
@@ -66,7 +66,7 @@ def rolling_mean(values: Sequence[float], window: int = ROLLING_WINDOW) -> np.nd
 
 
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
-    from scenarios.leaderboard import load_runs
+    from scenarios.report.leaderboard import load_runs
 
     complete, _ = load_runs(root)
     return [(root / s["run_id"], s) for s in complete]
@@ -100,7 +100,7 @@ def _stack(series: list[np.ndarray]) -> np.ndarray:
 
 def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path) -> Path:
     """The rolling-mean learning curves of one backend x condition."""
-    from scenarios.store import read_jsonl
+    from scenarios.results.store import read_jsonl
 
     by_label: dict[str, list[list[dict[str, Any]]]] = defaultdict(list)
     for run_dir, summary in runs:
@@ -125,7 +125,7 @@ def plot_responses(
     title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
-    from scenarios.telemetry import read_traces
+    from scenarios.report.telemetry import read_traces
 
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
@@ -174,7 +174,7 @@ def figure_groups(
     would cut a long one down to its length; runs that train nothing (the LQR rows) have
     no curve and are left out.
     """
-    from scenarios.leaderboard import training_episodes
+    from scenarios.report.leaderboard import training_episodes
 
     groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
         defaultdict(list))
@@ -252,7 +252,7 @@ def plot_sensitivity_figure(
 
 def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
     """The sensitivity figures and tables of every sweep under ``sweeps_root``."""
-    from scenarios.sweeps import sensitivity_rows, write_sensitivity_csv
+    from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv
 
     root, out, written = Path(sweeps_root), Path(out_dir), []
     for sweep_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else ():

@@ -1,0 +1,1 @@
+"""What a run is asked to be: schema, YAML reader, integration table, pre-run checks."""

@@ -1,0 +1,1 @@
+"""Reading the store back: the leaderboard, the figures and the flight telemetry."""

@@ -1,0 +1,1 @@
+"""How runs execute: resolving, training, evaluating and storing one run; executors; progress."""

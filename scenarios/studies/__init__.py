@@ -1,0 +1,1 @@
+"""Studies beside the run grid: model fidelity, the thesis gridworld, sweeps and baselines."""
