@@ -6,7 +6,6 @@ back to back on the same machine, so that machine noise affects both sides alike
 
 from __future__ import annotations
 
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -15,11 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from aircraft import JSBSimF16, TrimCondition, make_aircraft
+from scenarios.config.names import NOMINAL
+from scenarios.results.provenance import machine_description
 
-__all__ = ["BenchResult", "run_aircraft_benchmarks", "run_env_benchmarks"]
+__all__ = ["BenchResult", "machine_description", "run_aircraft_benchmarks", "run_env_benchmarks"]
 
-#: The thesis's nominal condition, where every benchmark flies unless told otherwise.
-NOMINAL = TrimCondition(900.0, 20000.0)
 
 
 @dataclass(frozen=True)
@@ -179,17 +178,3 @@ def run_env_benchmarks(
         median_rate(vector_loop, repeats), "aircraft-steps/s",
     ))
     return results
-
-
-def machine_description() -> str:
-    """CPU and Python, for the header of a benchmark report."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as info:
-            for line in info:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{cpu}; Python {platform.python_version()}; numpy {np.__version__}"

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from scenarios.config.names import JSBSIM_BACKENDS, LOCKSTEP_BACKENDS
 from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
 
 if TYPE_CHECKING:
@@ -45,7 +46,6 @@ __all__ = [
 ]
 
 #: Backends that trim JSBSim at each condition.
-JSBSIM_BACKENDS = ("jsbsim", "lti-jsbsim")
 #: The observation the DQN network reads (envs.task.OBS_NAMES).
 _OBS_SIZE = 6
 #: One episode's record in memory: a dict of about 20 values on the Gymnasium path, one
@@ -256,7 +256,6 @@ def _value_of(scenario: Scenario, key: str) -> str:
 
 
 def _lockstep(scenario: Scenario, spec: RunSpec) -> bool:
-    from scenarios.run.runner import LOCKSTEP_BACKENDS
 
     return (spec.kind == "tabular" and spec.backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")

@@ -80,6 +80,7 @@ from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
+from scenarios.config.names import THESIS_CONDITIONS, condition_slug
 from scenarios.errors import UserError
 
 __all__ = [
@@ -266,7 +267,7 @@ class Condition(BaseModel):
     @property
     def label(self) -> str:
         """The condition in a run id: ``vt900-h20000``."""
-        return f"vt{self.vt_fps:g}-h{self.h_ft:g}"
+        return condition_slug(self.vt_fps, self.h_ft)
 
 
 class EnvSection(BaseModel):
@@ -610,7 +611,7 @@ class Scenario(BaseModel):
         if len(set(names)) != len(names):
             raise ValueError(f"agents names {names!r}: expected distinct names")
         if "lti-thesis" in self.backends:
-            thesis = {(900.0, 20000.0), (500.0, 10000.0)}
+            thesis = {(t.vt_fps, t.h_ft) for t in THESIS_CONDITIONS}
             for c in self.conditions:
                 if (c.vt_fps, c.h_ft) not in thesis:
                     raise ValueError(
@@ -732,7 +733,7 @@ class RunSpec:
     @property
     def run_id(self) -> str:
         """Directory name: ``scenario__backend__vtV-hH__agent__safety__seedN``."""
-        condition = f"vt{self.vt_fps:g}-h{self.h_ft:g}"
+        condition = condition_slug(self.vt_fps, self.h_ft)
         return "__".join((self.scenario, self.backend, condition, self.agent, self.safety,
                           f"seed{self.seed}"))
 

@@ -32,68 +32,26 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import scipy.stats
 from rich.console import Console
 from rich.markdown import Markdown
 
 from agents.base import atomic_write
+from scenarios.config.names import LTI_BACKENDS
 from scenarios.errors import UserError
 from scenarios.results import store
+from scenarios.results.stats import Cell, bootstrap_ci
 
 __all__ = [
-    "Cell", "build_leaderboard", "bootstrap_ci", "load_runs", "register", "training_episodes",
+    "build_leaderboard", "load_runs", "register", "training_episodes",
 ]
 
 DEFAULT_ROOT = Path("results/runs")
 DEFAULT_OUT = Path("results")
-LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
 RANKING_RULE = (
     "Ranked safety first (training cost per episode, lower is better), then tracking "
     "(greedy pitch-rate RMSE with the shield off, lower is better). Cells: mean over seeds "
     "[95 % bootstrap CI]."
 )
-
-
-@dataclass(frozen=True)
-class Cell:
-    """A mean over seeds with its 95 % bootstrap interval (``None`` where undefined)."""
-
-    mean: float | None
-    low: float | None = None
-    high: float | None = None
-    n: int = 0
-
-    def format(self, digits: int = 3) -> str:
-        """``mean [low, high]`` with ``digits`` significant digits, ``—`` for no data."""
-        if self.mean is None:
-            return "—"
-        text = f"{self.mean:.{digits}g}"
-        if self.low is not None and self.high is not None and self.n > 1:
-            text += f" [{self.low:.{digits}g}, {self.high:.{digits}g}]"
-        return text
-
-
-def bootstrap_ci(values: Sequence[float | None]) -> Cell:
-    """Mean and 95 % percentile-bootstrap interval of the finite ``values``.
-
-    >>> bootstrap_ci([1.0, 1.0, 1.0]).format()
-    '1 [1, 1]'
-    >>> bootstrap_ci([]).mean is None
-    True
-    """
-    data = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if data.size == 0:
-        return Cell(None)
-    mean = float(data.mean())
-    if data.size == 1 or np.ptp(data) == 0.0:
-        return Cell(mean, mean, mean, int(data.size))
-    result = scipy.stats.bootstrap(
-        (data,), np.mean, confidence_level=0.95, n_resamples=10_000, method="percentile",
-        random_state=np.random.default_rng(0),
-    )
-    interval = result.confidence_interval
-    return Cell(mean, float(interval.low), float(interval.high), int(data.size))
 
 
 def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:

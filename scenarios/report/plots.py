@@ -43,26 +43,14 @@ from rich.console import Console  # noqa: E402
 
 from agents.base import atomic_write  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
+from scenarios.results.stats import rolling_mean  # noqa: E402
 
-__all__ = ["plot_sensitivity", "plot_store", "register", "rolling_mean"]
+__all__ = ["plot_sensitivity", "plot_store", "register"]
 
 DEFAULT_OUT = Path("results/figures")
 ROLLING_WINDOW = 50
 LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
                     ("h_rmse_ft", "altitude RMSE (ft)"))
-
-
-def rolling_mean(values: Sequence[float], window: int = ROLLING_WINDOW) -> np.ndarray:
-    """Trailing mean over up to ``window`` episodes (shorter at the start).
-
-    >>> rolling_mean([1.0, 3.0, 5.0], window=2).tolist()
-    [1.0, 2.0, 4.0]
-    """
-    data = np.asarray(values, dtype=float)
-    cumulative = np.concatenate([[0.0], np.cumsum(data)])
-    index = np.arange(1, data.size + 1)
-    start = np.maximum(index - window, 0)
-    return (cumulative[index] - cumulative[start]) / (index - start)
 
 
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
@@ -110,7 +98,8 @@ def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Pat
     fig, axes = plt.subplots(len(LEARNING_METRICS), 1, figsize=(8, 8), sharex=True)
     for label, seeds in sorted(by_label.items()):
         for ax, (key, _) in zip(axes, LEARNING_METRICS, strict=True):
-            curves = _stack([rolling_mean([r[key] for r in rows]) for rows in seeds])
+            curves = _stack([rolling_mean([r[key] for r in rows], ROLLING_WINDOW)
+                             for rows in seeds])
             _band(ax, np.arange(curves.shape[1]), curves, label)
     for ax, (_, name) in zip(axes, LEARNING_METRICS, strict=True):
         ax.set_ylabel(name)

@@ -17,9 +17,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from scenarios.bench.timing import machine_description
-
-__all__ = ["PACKAGES", "collect"]
+__all__ = ["PACKAGES", "collect", "machine_description"]
 
 #: Distributions whose versions decide the numbers (import name differs for sb3).
 PACKAGES = ("flightbench", "jsbsim", "gymnasium", "stable-baselines3", "torch", "numpy",
@@ -42,6 +40,20 @@ def _version(name: str) -> str | None:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
         return None
+
+
+def machine_description() -> str:
+    """CPU and Python, for the header of a benchmark report."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}; Python {platform.python_version()}; numpy {_version('numpy')}"
 
 
 def collect() -> dict[str, Any]:

@@ -101,7 +101,7 @@ from typing import Any
 
 import filelock
 
-from agents.base import atomic_write
+from scenarios.results.jsonio import normalise, read_json, read_jsonl, write_json, write_jsonl
 
 __all__ = [
     "AGENT_FILES",
@@ -154,47 +154,6 @@ RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_T
 COMPLETE, INCOMPLETE, CORRUPT = "complete", "incomplete", "corrupt"
 CONFIG_FORMAT = "flightbench.run-config/1"
 SUMMARY_FORMAT = "flightbench.run-summary/1"
-
-
-def _clean(value: Any) -> Any:
-    """JSON has no NaN or infinity: write them as null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    return value
-
-
-def normalise(data: Any) -> Any:
-    """``data`` as it reads back from JSON (tuples as lists, NaN as null), for comparisons."""
-    return json.loads(json.dumps(_clean(data)))
-
-
-def write_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> Path:
-    """Write one JSON document atomically."""
-    text = json.dumps(_clean(data), indent=2, sort_keys=False) + "\n"
-    return atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def write_jsonl(path: str | os.PathLike[str], rows: Sequence[Mapping[str, Any]]) -> Path:
-    """Write rows as JSON Lines atomically (the whole file at once)."""
-    text = "".join(json.dumps(_clean(row), allow_nan=False) + "\n" for row in rows)
-    return atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read one JSON document."""
-    return json.loads(Path(path).read_text())
-
-
-def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Read JSON Lines; a missing file is no rows."""
-    p = Path(path)
-    if not p.exists():
-        return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
 
 
 def is_complete(run_dir: str | os.PathLike[str]) -> bool:

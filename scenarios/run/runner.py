@@ -81,6 +81,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from scenarios.config.names import LOCKSTEP_BACKENDS
 from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, load_scenario
 from scenarios.errors import UserError
 from scenarios.results import store
@@ -433,8 +434,6 @@ def _train_through_gymnasium(
     return train_rows, agent, history, fresh
 
 
-#: Backends whose tabular runs train on the fused lock-step kernel instead of the env stack.
-LOCKSTEP_BACKENDS = ("lti-thesis", "lti-jsbsim")
 
 
 def uses_lockstep(config: Mapping[str, Any]) -> bool:

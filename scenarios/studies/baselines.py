@@ -35,13 +35,13 @@ from rich.markdown import Markdown
 from agents.base import atomic_write
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from aircraft.control import design_lqr
+from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.errors import UserError
 from scenarios.results import store
 
 __all__ = ["evaluate_lqr", "register", "transfer_study"]
 
 DEFAULT_SEEDS = tuple(range(10_000, 10_010))
-BACKENDS = ("lti-thesis", "lti-jsbsim", "jsbsim")
 
 
 def _design_model(condition: TrimCondition):
@@ -272,7 +272,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     tr = subparsers.add_parser("transfer", help="score stored agents on the other model")
     tr.add_argument("--results", default="results/runs", help="results store to read")
-    tr.add_argument("--lti", default="lti-thesis", choices=("lti-thesis", "lti-jsbsim"))
+    tr.add_argument("--lti", default="lti-thesis", choices=LTI_BACKENDS)
     tr.add_argument("--seeds", nargs="+", type=int, default=None,
                     help="evaluation seeds (default: each run's own)")
     tr.add_argument("--out", default="results/fidelity", help="folder for transfer.md/.json")

@@ -28,14 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import shlex
 import statistics
-import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +53,10 @@ from aircraft import (
 )
 from aircraft.control import LQRController, PitchReference, design_lqr
 from aircraft.linearise import linearise
+from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
+from scenarios.results.jsonio import write_json
+from scenarios.results.provenance import collect
 
 __all__ = [
     "THESIS_CONDITIONS",
@@ -71,8 +71,6 @@ __all__ = [
     "write_report",
 ]
 
-#: The two conditions the thesis published models for: nominal and validation.
-THESIS_CONDITIONS = (TrimCondition(900.0, 20000.0), TrimCondition(500.0, 10000.0))
 
 #: State labels in report units (angles in degrees), and the factors from state units.
 REPORT_LABELS = ("Vt (ft/s)", "alpha (deg)", "theta (deg)", "q (deg/s)", "h (ft)")
@@ -621,6 +619,14 @@ _MODEL_TITLES = {"thesis": "thesis LTI", "jsbsim-direct": "JSBSim linearisation,
                  "jsbsim-fbw": "JSBSim linearisation, FBW on"}
 
 
+def _commit(provenance: Mapping[str, Any]) -> str:
+    """The commit a report came from, short, as ``git describe`` would flag local changes."""
+    commit = provenance.get("git_commit")
+    if commit is None:
+        return "unknown"
+    return commit[:12] + (" (with uncommitted changes)" if provenance.get("git_dirty") else "")
+
+
 def render_markdown(study: Study, command: str, provenance: dict[str, Any],
                     transfer: dict[str, Any] | None = None,
                     figures: dict[str, str] | None = None) -> str:
@@ -630,8 +636,9 @@ def render_markdown(study: Study, command: str, provenance: dict[str, Any],
     has_thesis = "thesis" in n["matrices"]
     out = [f"# Fidelity study — {study.condition}", ""]
     out += [f"Regenerate with `{command}`.", "",
-            f"Code: commit `{provenance['commit']}`. Versions: "
-            + ", ".join(f"{k} {v}" for k, v in provenance["versions"].items()) + ".", ""]
+            f"Code: commit `{_commit(provenance)}`. Versions: python {provenance['python']}, "
+            + ", ".join(f"{k} {v or 'not installed'}"
+                        for k, v in provenance["packages"].items()) + ".", ""]
     if not has_thesis:
         out += ["**No thesis model** exists at this condition: the thesis columns are absent "
                 "and the comparison is lti-jsbsim against jsbsim.", ""]
@@ -861,27 +868,6 @@ def _rate_figure(study: Study) -> Any:
 
 
 # -------------------------------------------------------------------------------- writing
-def provenance() -> dict[str, Any]:
-    """Git commit (``unknown`` outside a checkout) and the versions that produced a report."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root,
-                                capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        if dirty:
-            commit += " (with uncommitted changes)"
-    except (OSError, subprocess.CalledProcessError):
-        commit = "unknown"
-    versions = {"python": platform.python_version()}
-    for package in ("flightbench", "jsbsim", "numpy", "scipy", "matplotlib"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = "not installed"
-    return {"commit": commit, "versions": versions}
-
-
 def write_report(study: Study, out_dir: str | Path, command: str,
                  transfer: dict[str, Any] | None = None) -> Path:
     """Write ``report.md``, ``report.json`` and the figures into ``out_dir``; return the .md."""
@@ -899,12 +885,11 @@ def write_report(study: Study, out_dir: str | Path, command: str,
     for key, fig in figures.items():
         names[key] = f"{key}.png"
         atomic_write(out / names[key], lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=90))
-    prov = provenance()
+    prov = collect()
     markdown = render_markdown(study, command, prov, transfer, names)
     payload = {"command": command, **prov, "options": _options_dict(o), **study.numbers,
                "transfer": transfer}
-    atomic_write(out / "report.json",
-                 lambda fh: fh.write(json.dumps(payload, indent=1).encode()))
+    write_json(out / "report.json", payload, indent=1)
     atomic_write(out / "report.md", lambda fh: fh.write(markdown.encode()))
     for name in (*names.values(), "report.json", "report.md"):
         (out / name).chmod(0o644)  # the temporary file's private mode is not meant for a report

@@ -37,9 +37,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
-import json
-import math
-import subprocess
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -62,7 +59,9 @@ from scenarios.config.schema import (
     MAX_SWEEP_VALUES,
 )
 from scenarios.errors import UserError
-from scenarios.report.leaderboard import bootstrap_ci
+from scenarios.results.jsonio import write_json
+from scenarios.results.provenance import collect as provenance
+from scenarios.results.stats import bootstrap_ci, rolling_mean
 
 __all__ = [
     "PRESETS",
@@ -412,10 +411,10 @@ def run_comparison(study: StudyConfig, out: Path) -> dict[str, Any]:
     folder = out / study.name
     folder.mkdir(parents=True, exist_ok=True)
     payload = {"study": study.name, "description": study.description,
-               "wall_time_s": wall, "provenance": _provenance(), "algorithms": results}
-    _write_json(folder / "results.json", payload)
-    _write_json(folder / "config.json", study.to_dict())
-    _write_json(folder / "curves.json", _curves(study, history, first))
+               "wall_time_s": wall, "provenance": provenance(), "algorithms": results}
+    write_json(folder / "results.json", payload, indent=1)
+    write_json(folder / "config.json", study.to_dict(), indent=1)
+    write_json(folder / "curves.json", _curves(study, history, first), indent=1)
     grid = load_map(study.map_path)
     labels = [a.label for a in study.algorithms]
     blocks = [slice(i, i + n) for i in first]
@@ -463,9 +462,9 @@ def run_sensitivity(study: StudyConfig, out: Path) -> dict[str, Any]:
     payload = {"study": study.name, "description": study.description,
                "learners": len(points) * n, "episodes": len(points) * n
                * study.schedule.n_episodes, "steps": int(total_steps.sum()),
-               "wall_time_s": wall, "provenance": _provenance(), "results": result}
-    _write_json(folder / "sensitivity.json", payload)
-    _write_json(folder / "config.json", study.to_dict())
+               "wall_time_s": wall, "provenance": provenance(), "results": result}
+    write_json(folder / "sensitivity.json", payload, indent=1)
+    write_json(folder / "config.json", study.to_dict(), indent=1)
     for metric, name in (("reward_per_run", "sensitivity_reward.png"),
                          ("steps_per_run", "sensitivity_steps.png")):
         _plot_sensitivity(result, study, metric, folder / name)
@@ -480,47 +479,6 @@ def run_study(study: StudyConfig, out: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- outputs
-
-
-def _provenance() -> dict[str, Any]:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=STUDIES, text=True,
-                                capture_output=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    import numba
-
-    return {"git_commit": commit, "numpy": np.__version__, "numba": numba.__version__}
-
-
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.generic):
-        return _clean(value.item())
-    return value
-
-
-def _write_json(path: Path, data: Mapping[str, Any]) -> None:
-    text = json.dumps(_clean(dict(data)), indent=1) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def rolling_mean(values: np.ndarray, window: int = ROLLING) -> np.ndarray:
-    """Trailing mean over up to ``window`` entries along the last axis (shorter at the start).
-
-    >>> rolling_mean(np.array([1.0, 3.0, 5.0]), window=2).tolist()
-    [1.0, 2.0, 4.0]
-    """
-    data = np.asarray(values, dtype=float)
-    cum = np.concatenate([np.zeros(data.shape[:-1] + (1,)), np.cumsum(data, axis=-1)], axis=-1)
-    idx = np.arange(1, data.shape[-1] + 1)
-    lo = np.maximum(idx - window, 0)
-    return (cum[..., idx] - cum[..., lo]) / (idx - lo)
 
 
 def _curves(study: StudyConfig, history: BatchHistory, first: list[int]) -> dict[str, Any]:
@@ -568,7 +526,7 @@ def _plot_curves(data: np.ndarray, greedy: np.ndarray, labels: list[str], blocks
     fig, ax = plt.subplots(figsize=(8, 4))
     x = np.arange(data.shape[1]) + 1
     for label, rows in zip(labels, blocks, strict=True):
-        curves = rolling_mean(data[rows])
+        curves = rolling_mean(data[rows], ROLLING)
         mean = curves.mean(axis=0)
         (line,) = ax.plot(x, mean, label=label, lw=1.3)
         lo, hi = np.percentile(curves, [25, 75], axis=0)

@@ -86,6 +86,7 @@ from rich.console import Console
 from rich.table import Table
 
 from agents.base import atomic_write
+from scenarios.config.names import LOCKSTEP_BACKENDS, condition_slug
 from scenarios.config.schema import (
     RunSpec,
     Scenario,
@@ -142,10 +143,6 @@ class SweepTask:
 # --------------------------------------------------------------------------- expansion
 
 
-def _condition_label(vt: float, h: float) -> str:
-    return f"vt{vt:g}-h{h:g}"
-
-
 def _point_label(point: Mapping[str, float]) -> str:
     return "-".join(f"{k}{v:g}" for k, v in point.items() if k not in ("vt_fps", "h_ft"))
 
@@ -176,7 +173,6 @@ def _point_config(
 
 
 def _lockstep(scenario: Scenario, backend: str, kind: str) -> bool:
-    from scenarios.run.runner import LOCKSTEP_BACKENDS
 
     return (kind == "tabular" and backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
@@ -227,7 +223,7 @@ def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
 def _lockstep_task(configs: list[dict[str, Any]], block: str, base: Path) -> SweepTask:
     first = configs[0]
     grid = first["grid"]
-    task_id = "__".join((grid["backend"], _condition_label(grid["vt_fps"], grid["h_ft"]),
+    task_id = "__".join((grid["backend"], condition_slug(grid["vt_fps"], grid["h_ft"]),
                          grid["agent"], grid["safety"], block))
     config = {
         "format": TASK_FORMAT, "task_id": task_id, "scenario": first["scenario"],

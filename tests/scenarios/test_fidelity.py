@@ -21,7 +21,7 @@ VALIDATION = TrimCondition(500.0, 10000.0)
 #: Short runs: every section is computed, at a fraction of the default cost.
 FAST = StudyOptions(duration_s=10.0, short_s=5.0, rates_hz=(120.0, 60.0), rate_repeats=1,
                     validity_amplitudes_deg=(0.1, 2.0))
-PROVENANCE = {"commit": "test", "versions": {}}
+PROVENANCE = {"git_commit": "test", "git_dirty": False, "python": "3.11", "packages": {}}
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from scenarios.cli import main
-from scenarios.report.leaderboard import bootstrap_ci, build_leaderboard
+from scenarios.report.leaderboard import build_leaderboard
+from scenarios.results.stats import bootstrap_ci
 
 
 def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100):
