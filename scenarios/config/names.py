@@ -12,6 +12,7 @@ from envs.vector import LTI_BACKENDS
 
 __all__ = [
     "BACKENDS",
+    "EXECUTORS",
     "JSBSIM_BACKENDS",
     "LOCKSTEP_BACKENDS",
     "LTI_BACKENDS",
@@ -20,6 +21,8 @@ __all__ = [
     "condition_slug",
 ]
 
+#: Executors of :mod:`scenarios.run.executors`: the local process pool and Ray.
+EXECUTORS = ("local", "ray")
 #: Backends that need a JSBSim trim before a run (the nonlinear model and its linearisation).
 JSBSIM_BACKENDS = ("jsbsim", "lti-jsbsim")
 #: Backends whose tabular runs train on the fused lock-step kernel instead of the env stack.

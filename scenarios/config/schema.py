@@ -80,14 +80,12 @@ from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
-from scenarios.config.names import THESIS_CONDITIONS, condition_slug
+from scenarios.config.integrations import DQN_SAFETY, TABULAR_SAFETY
+from scenarios.config.names import EXECUTORS, THESIS_CONDITIONS, condition_slug
 from scenarios.errors import UserError
 
 __all__ = [
     "DEFAULT_SCENARIO",
-    "DQN_SAFETY",
-    "TABULAR_SAFETY",
-    "EXECUTORS",
     "SWEEP_CONDITION_PARAMETERS",
     "SWEEP_PARAMETERS",
     "RunSpec",
@@ -108,15 +106,6 @@ __all__ = [
 #: The quick scenario ``flightbench run`` uses when given no file.
 DEFAULT_SCENARIO = Path(str(resources.files("scenarios") / "default.yaml"))
 
-#: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
-#: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
-TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
-#: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
-#: shield with backtracking's halved ε in the field.
-DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
-
-#: Executors of :mod:`scenarios.run.executors`.
-EXECUTORS = ("local", "ray")
 #: Tabular hyperparameters a sweep may vary (the numeric fields of TabularConfig).
 SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
 #: Trim-condition fields a sweep may vary.

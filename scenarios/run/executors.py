@@ -17,13 +17,16 @@ started, and the numbers do not depend on which executor ran them or on how many
     ``workers`` CPUs and shuts it down on :meth:`RayExecutor.close`. Progress is reported as
     each task finishes.
 
+>>> def square(x, report):  # one worker: the job runs here, so it need not be importable
+...     return x * x
 >>> with make_executor("local", workers=1) as ex:
-...     ex.run([Job("a", _square, (3,))], on_done=lambda job, value, err: print(value))
+...     ex.run([Job("a", square, (3,))], on_done=lambda job, value, err: print(value))
 9
 """
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures as cf
 import multiprocessing
 import os
@@ -31,12 +34,18 @@ import queue as queue_mod
 import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from scenarios.config.schema import EXECUTORS
+from scenarios.config.names import EXECUTORS
 from scenarios.errors import UserError
 
-__all__ = ["EXECUTORS", "Executor", "Job", "LocalExecutor", "RayExecutor", "make_executor"]
+if TYPE_CHECKING:
+    from scenarios.config.schema import Scenario
+
+__all__ = [
+    "EXECUTORS", "Executor", "Job", "LocalExecutor", "RayExecutor", "add_executor_arguments",
+    "executor_from_args", "executor_workers", "make_executor",
+]
 
 #: ``on_done(job, value, error)``: called in the calling process once per finished job.
 DoneCallback = Callable[["Job", Any, "BaseException | None"], None]
@@ -84,10 +93,6 @@ class _Closing:
 
 def _nothing(n: int) -> None:
     pass
-
-
-def _square(x: int, report: Callable[[int], None]) -> int:
-    return x * x
 
 
 # --------------------------------------------------------------------------- local pool
@@ -268,3 +273,40 @@ def make_executor(kind: str, workers: int = 1, address: str | None = None) -> Ex
     if address is not None:
         raise UserError(f"--address {address!r}: only the ray executor connects to a cluster")
     return LocalExecutor(workers)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--executor`` and ``--address`` (shared by run and sweep)."""
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel jobs: pool processes, or CPUs of a local Ray runtime "
+                   "(default: the number of cores)")
+    p.add_argument("--executor", choices=EXECUTORS, default=None,
+                   help="local process pool or Ray (default: the scenario's executor field, "
+                   "else local)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to connect to (with --executor ray; default: start a "
+                   "local Ray runtime)")
+
+
+def executor_workers(args: argparse.Namespace) -> int:
+    """``--workers`` checked, defaulting to the number of cores."""
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: expected an integer >= 1")
+    return args.workers or os.cpu_count() or 1
+
+
+def executor_from_args(args: argparse.Namespace, scenarios: Sequence[Scenario]) -> Executor:
+    """The executor ``--executor`` names, else the one the scenario files agree on."""
+    kind = args.executor
+    if kind is None:
+        kinds = sorted({s.executor for s in scenarios})
+        if len(kinds) > 1:
+            raise UserError(f"the scenario files ask for executors {kinds}: expected one; "
+                            "choose with --executor")
+        kind = kinds[0] if kinds else "local"
+    if args.address is not None and kind != "ray":
+        raise UserError(f"--address {args.address!r}: expected --executor ray with it")
+    return make_executor(kind, executor_workers(args), args.address)

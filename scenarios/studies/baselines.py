@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import zipfile
 from collections import defaultdict
@@ -38,6 +37,8 @@ from aircraft.control import design_lqr
 from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.errors import UserError
 from scenarios.results import store
+from scenarios.run.configs import build_env
+from scenarios.run.episodes import EpisodeRow, EpisodeStats, evaluate
 
 __all__ = ["evaluate_lqr", "register", "transfer_study"]
 
@@ -53,36 +54,22 @@ def _design_model(condition: TrimCondition):
         return linearise(condition)
 
 
-def _rollout(env: Any, policy: Any, seed: int) -> dict[str, Any]:
-    """One greedy episode; ``policy(obs, info, env)`` returns the action."""
-    start = time.perf_counter()
-    obs, info = env.reset(seed=int(seed))
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs, info, env))
-        done = terminated or truncated
-    return {**env.last, "wall_s": time.perf_counter() - start}
-
-
 def evaluate_lqr(
     backend: str, condition: TrimCondition, seeds: Sequence[int] = DEFAULT_SEEDS,
-) -> list[dict[str, Any]]:
+) -> list[EpisodeRow]:
     """Evaluation rows of the LQR on ``backend`` at ``condition`` (one per seed)."""
     from envs import F16PitchTrackEnv
-    from scenarios.run.runner import EpisodeStats
 
     env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft))
     base = env.unwrapped
     controller = design_lqr(_design_model(condition), base.task.dt,
                             levels_deg=base.action_levels_deg)
 
-    def policy(obs: Any, info: Mapping[str, Any], env: Any) -> int:
+    def policy(obs: Any, info: Mapping[str, Any]) -> int:
         return int(controller.nearest_level(
-            controller.command(env.unwrapped.deviation, info["time_s"]))[0])
+            controller.command(base.deviation, info["time_s"]))[0])
 
-    return [{"phase": "eval", "episode": k, "seed": int(seed), "shield": "none",
-             "greedy": True, "epsilon": 0.0, **_rollout(env, policy, seed)}
-            for k, seed in enumerate(seeds)]
+    return evaluate(env, policy, seeds)
 
 
 def write_baseline_run(
@@ -96,7 +83,7 @@ def write_baseline_run(
     run_id = f"classical__{backend}__{condition.slug}__lqr__classical__seed0"
     out = root / run_id
     out.mkdir(parents=True, exist_ok=True)
-    config = {"format": "flightbench.run-config/1", "run_id": run_id, "scenario": "classical",
+    config = {"format": store.CONFIG_FORMAT, "run_id": run_id, "scenario": "classical",
               "grid": grid, "controller": "aircraft.control.design_lqr, default weights, "
               "snapped to the 11 task levels", "eval_seeds": list(seeds)}
     began = time.perf_counter()
@@ -140,16 +127,11 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
 def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
                      seeds: Sequence[int]) -> list[dict[str, Any]]:
     """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off)."""
-    from scenarios.run.runner import _shield_layer, build_env
-
     agent = _load_agent(run_dir, config)
     moved = {**config, "grid": {**config["grid"], "backend": backend}}
-    env = build_env(moved)
-    shield = _shield_layer(env)
-    if shield is not None:
-        shield.set_enabled(False)  # the policy alone, as trained
-    return [_rollout(env, lambda obs, info, env: agent.act(obs, True, info), seed)
-            for seed in seeds]
+    # Shield off: the policy alone, as trained.
+    return evaluate(build_env(moved), lambda obs, info: agent.act(obs, True, info), seeds,
+                    shield_modes=("off",))
 
 
 def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Any:
@@ -253,8 +235,7 @@ def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
             f"transfer --results {args.results} --lti {args.lti}`. Greedy evaluation, shield "
             "off, each agent's own evaluation seeds; home = the model it was trained on.\n\n"
             + body + "\n")
-    atomic_write(out / "transfer.json", lambda fh: fh.write(
-        json.dumps({"rows": rows}, indent=2).encode()))
+    store.write_json(out / "transfer.json", {"rows": rows})
     atomic_write(out / "transfer.md", lambda fh: fh.write(text.encode()))
     console.print(Markdown(text))
     return 0

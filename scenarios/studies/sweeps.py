@@ -97,7 +97,17 @@ from scenarios.config.schema import (
 )
 from scenarios.errors import UserError
 from scenarios.results import store
-from scenarios.run.executors import Executor, Job
+from scenarios.run.configs import holds_config, resolve
+from scenarios.run.executors import (
+    Executor,
+    Job,
+    add_executor_arguments,
+    executor_from_args,
+    executor_workers,
+)
+from scenarios.run.progress import run_jobs
+from scenarios.run.runner import execute_run
+from scenarios.run.training import lockstep_env, lockstep_stack
 
 __all__ = [
     "DEFAULT_ROOT",
@@ -155,8 +165,6 @@ def _point_config(
     scenario: Scenario, spec: RunSpec, point: Mapping[str, float], block: str
 ) -> dict[str, Any]:
     """The resolved run config of one point and seed (the value put into the agent)."""
-    from scenarios.run.runner import resolve
-
     hyper = {k: v for k, v in point.items() if k not in ("vt_fps", "h_ft")}
     agents = []
     for agent in scenario.agents:
@@ -212,8 +220,6 @@ def plan_sweep(scenario: Scenario, root: str | Path = DEFAULT_ROOT) -> list[Swee
 
 def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
     path = base / "runs" / config["run_id"]
-    from scenarios.run.runner import holds_config
-
     if (path / store.CONFIG).exists() and not holds_config(path, config):
         raise ScenarioError(f"{path} holds a run of another config (changed sweep or --set?):"
                             " move it away or pass --results DIR")
@@ -296,8 +302,6 @@ def _train_lockstep_task(
     from agents.schedule import Schedule
     from agents.tabular import TabularConfig
     from agents.tabular.lockstep import LockstepTabular
-    from scenarios.run.runner import lockstep_env, lockstep_stack
-
     began = time.perf_counter()
     if (out / store.CONFIG).exists():
         if store.read_json(out / store.CONFIG) != store.normalise(config):
@@ -354,8 +358,6 @@ def _train_lockstep_task(
 
 def _run_point(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
                report: Callable[[int], None]) -> dict[str, Any]:
-    from scenarios.run.runner import execute_run
-
     summary = execute_run(config, run_dir, provenance, report=report)
     return {"task_id": config["run_id"], "status": summary["status"]}
 
@@ -466,8 +468,6 @@ def run_sweep(
     ``tasks`` is the sweep's :func:`plan_sweep` when the caller has already made it.
     """
     from scenarios.results.provenance import collect
-    from scenarios.run.runner import run_jobs
-
     tasks = list(tasks) if tasks is not None else plan_sweep(scenario, root)
     base = Path(root) / scenario.name
     base.mkdir(parents=True, exist_ok=True)
@@ -514,8 +514,6 @@ def best_table(rows: Sequence[Mapping[str, Any]]) -> Table:
 def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
     """Validate the sweep files, then run (or with --dry-run list) their unfinished tasks."""
     from scenarios.config.preflight import check_results_root, check_sweeps
-    from scenarios.run.runner import executor_from_args, executor_workers
-
     began = time.perf_counter()
     scenarios = [load_scenario(f, args.set or ()) for f in args.scenarios]
     for f, s in zip(args.scenarios, scenarios, strict=True):
@@ -553,8 +551,6 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench sweep``."""
-    from scenarios.run.runner import add_executor_arguments
-
     p = subparsers.add_parser(
         "sweep", help="run the sweep block of scenario files (sensitivity analyses, grids)",
         description="Expand each file's sweep block into tasks (lock-step batches of tabular "

@@ -340,7 +340,7 @@ def test_cli_transfer_refuses_a_planted_agent_file(tmp_path, marker, kind):
     # A store of complete runs on both models, whose agent files were swapped for payloads.
     from scenarios.config.schema import expand, validate
     from scenarios.results import store
-    from scenarios.run.runner import resolve
+    from scenarios.run.configs import resolve
 
     scenario = validate(tiny_scenario("planted", kind, ["lti-thesis", "jsbsim"]))
     root = tmp_path / "runs"
@@ -378,7 +378,8 @@ def test_cli_transfer_refuses_a_planted_agent_file(tmp_path, marker, kind):
 def test_cli_run_refuses_a_planted_checkpoint_of_an_unfinished_run(tmp_path, marker, plant):
     from scenarios.config.schema import expand, validate
     from scenarios.results import store
-    from scenarios.run.runner import execute_run, resolve
+    from scenarios.run.configs import resolve
+    from scenarios.run.runner import execute_run
 
     raw = tiny_scenario("unfinished", "dqn", ["lti-thesis"], episodes=4)
     scenario = validate(raw)

@@ -18,7 +18,7 @@ from rich.console import Console
 from scenarios.config.schema import validate
 from scenarios.errors import UserError
 from scenarios.results import store
-from scenarios.run.executors import Job, LocalExecutor, _square, make_executor
+from scenarios.run.executors import Job, LocalExecutor, make_executor
 from scenarios.run.runner import run_scenarios
 from scenarios.studies.sweeps import plan_sweep, run_sweep
 from tests.scenarios.test_runner import REPO, without_wall
@@ -35,6 +35,11 @@ def collect(executor, jobs):
     executor.run(jobs, lambda job, value, err: results.__setitem__(job.key, (value, err)),
                  progress.append)
     return results, progress
+
+
+def _square(x, report):
+    """A job for the executors (top level, so a spawned worker can import it)."""
+    return x * x
 
 
 JOBS = [Job("three", _square, (3,), weight=5), Job("bad", _square, ("x",), weight=2),

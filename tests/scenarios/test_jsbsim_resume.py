@@ -9,7 +9,8 @@ import pytest
 
 from scenarios.config.schema import expand, validate
 from scenarios.results import store
-from scenarios.run.runner import execute_run, resolve
+from scenarios.run.configs import resolve
+from scenarios.run.runner import execute_run
 from tests.scenarios.test_runner import Interrupt, without_wall
 
 #: Short episodes flown hard (a wide epsilon, large levels): the resume point is reached

@@ -15,7 +15,8 @@ from rich.console import Console
 from agents.base import atomic_write
 from scenarios.config.schema import expand, validate
 from scenarios.results import store
-from scenarios.run.runner import execute_run, resolve, run_scenarios
+from scenarios.run.configs import resolve
+from scenarios.run.runner import execute_run, run_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
 

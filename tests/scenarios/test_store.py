@@ -17,7 +17,8 @@ from rich.console import Console
 from scenarios.config.schema import expand, validate
 from scenarios.report.leaderboard import build_leaderboard
 from scenarios.results import store
-from scenarios.run.runner import execute_run, resolve, run_scenarios
+from scenarios.run.configs import resolve
+from scenarios.run.runner import execute_run, run_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}

@@ -20,8 +20,9 @@ from scenarios.config.schema import (
     validate,
 )
 from scenarios.results import store
+from scenarios.run.configs import resolve
 from scenarios.run.executors import LocalExecutor
-from scenarios.run.runner import execute_run, resolve
+from scenarios.run.runner import execute_run
 from scenarios.studies.sweeps import (
     EPISODE_ARRAYS,
     plan_sweep,

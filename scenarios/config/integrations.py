@@ -1,0 +1,108 @@
+"""The benchmark's central definition: safety integration -> env stack and agent settings.
+
+A scenario names, per agent, the safety integrations to compare; :func:`integration` turns
+one into the wrapper stack the run's env is built with (bottom to top, each an
+:mod:`envs.wrappers` class and its keyword arguments) and the agent config it trains with.
+This table is the whole of it:
+
+============================  =====================================================  ======
+tabular ``pure``              (none)
+tabular ``rpf``               PotentialFieldWrapper, RewardShaping(rpf, k=safety.rpf_k)
+tabular ``qpf``               PotentialFieldWrapper; agent ``qpf`` = current (unless set)
+tabular ``qpf-backtracking``  PotentialFieldWrapper, BacktrackingShield; agent policy
+                              ``backtracking`` and QPF
+tabular ``qpf-softmax``       PotentialFieldWrapper; agent policy ``softmax2`` and QPF
+dqn ``none``                  (none); DQNConfig.integration = none
+dqn ``shaping``               PotentialFieldWrapper, RewardShaping(safety.dqn_shaping);
+                              integration = rpf | potential
+dqn ``q-modifier``            PotentialFieldWrapper; integration = q-modifier
+dqn ``shield``                PotentialFieldWrapper, BacktrackingShield; integration = shield
+dqn ``backtracking``          as ``shield``, and ``field_epsilon_factor`` = 0.5 (unless
+                              set): the tabular backtracking policy's halved ε in the field
+============================  =====================================================  ======
+
+Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
+default). The runner adds its episode tally (and the telemetry recorder when telemetry is
+logged) on top; neither changes what passes through.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from scenarios.config.schema import Scenario
+
+__all__ = ["DQN_SAFETY", "TABULAR_SAFETY", "integration"]
+
+#: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
+#: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
+TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
+#: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
+#: shield with backtracking's halved ε in the field.
+DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
+
+#: One layer of a resolved stack: ``{"wrapper": class name, "kwargs": {...}}``.
+Layer = dict[str, Any]
+
+
+def _wrapper(name: str, **kwargs: Any) -> Layer:
+    return {"wrapper": name, "kwargs": kwargs}
+
+
+def _tabular(
+    safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
+) -> tuple[dict[str, Any], list[Layer]]:
+    s = scenario.safety
+    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
+    shield = _wrapper("BacktrackingShield", **s.shield.model_dump())
+    params = dict(params)
+    qpf = params["qpf"] if params["qpf"] != "off" else "current"
+    stacks = {
+        "pure": [],
+        "rpf": [field, _wrapper("RewardShaping", mode="rpf", k=s.rpf_k, gamma=params["gamma"])],
+        "qpf": [field],
+        "qpf-backtracking": [field, shield],
+        "qpf-softmax": [field],
+    }
+    # The integration decides where the field enters: only the QPF variants touch the table,
+    # and only backtracking and softmax change the policy.
+    params["qpf"] = qpf if safety.startswith("qpf") else "off"
+    params["policy"] = {"qpf-backtracking": "backtracking", "qpf-softmax": "softmax2"}.get(
+        safety, "epsilon-greedy")
+    table = _wrapper("TableDiscretisation", bins=asdict(agent.bins.spec()))
+    return params, [*stacks[safety], table]
+
+
+def _dqn(
+    safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
+) -> tuple[dict[str, Any], list[Layer]]:
+    from agents.dqn import DQNConfig  # the config only: no torch import
+
+    s = scenario.safety
+    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
+    integration = {"none": "none", "shaping": s.dqn_shaping, "q-modifier": "q-modifier",
+                   "shield": "shield", "backtracking": "shield"}[safety]
+    if safety == "backtracking":  # the tabular policy's halved ε in the field, unless set
+        params = {"field_epsilon_factor": 0.5, **params}
+    config = DQNConfig.from_dict({**params, "integration": integration})
+    stacks = {
+        "none": [],
+        "shaping": [field, _wrapper(
+            "RewardShaping", mode=s.dqn_shaping,
+            k=s.rpf_k if s.dqn_shaping == "rpf" else s.potential_k, gamma=config.gamma)],
+        "q-modifier": [field],
+        "shield": [field, _wrapper("BacktrackingShield", **s.shield.model_dump())],
+    }
+    stacks["backtracking"] = stacks["shield"]
+    return config.to_dict(), stacks[safety]
+
+
+def integration(
+    safety: str, scenario: Scenario, agent: Any
+) -> tuple[dict[str, Any], list[Layer]]:
+    """The agent parameters and the wrapper stack of ``agent`` under integration ``safety``."""
+    if agent.kind == "tabular":
+        return _tabular(safety, agent.params.model_dump(), scenario, agent)
+    return _dqn(safety, dict(agent.params), scenario, agent)

@@ -1,0 +1,133 @@
+"""A run's resolved config: made from a scenario, compared with the stored one, built from.
+
+Each grid point (:class:`~scenarios.config.schema.RunSpec`) is first *resolved* into a plain
+JSON-able config (:func:`resolve`): the task, the env stack of its safety integration
+(:mod:`scenarios.config.integrations`), the agent config after the integration, the
+schedule and the evaluation seeds. That config is all a worker needs, it is saved as
+``config.json``, and a run can be rebuilt from it alone (:func:`build_env`,
+:func:`build_agent`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from scenarios.config.integrations import integration
+from scenarios.config.schema import RunSpec, Scenario
+from scenarios.results import store
+from scenarios.run.episodes import EpisodeStats
+
+__all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "resolve"]
+
+
+def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
+    """The plain config of one run (``config.json``; see :mod:`scenarios.results.store`)."""
+    agent = next(a for a in scenario.agents if a.name == spec.agent)
+    params, wrappers = integration(spec.safety, scenario, agent)
+    schedule = scenario.schedule_kwargs()
+    schedule["decay_at"] = list(schedule["decay_at"])
+    return {
+        "format": store.CONFIG_FORMAT,
+        "run_id": spec.run_id,
+        "scenario": scenario.name,
+        "grid": asdict(spec),
+        "task": asdict(scenario.task_config()),
+        "env": scenario.env.model_dump(),
+        "safety": scenario.safety.model_dump(),
+        "agent": {"name": agent.name, "kind": agent.kind, "params": params},
+        "wrappers": wrappers,
+        "schedule": schedule,
+        "eval_seeds": list(scenario.protocol.eval_seeds),
+        "checkpoint_every": scenario.protocol.checkpoint_every,
+        "trainer": scenario.protocol.trainer,
+        "log": scenario.log.model_dump(),
+    }
+
+
+def _wrapper_classes() -> dict[str, type]:
+    from envs import wrappers
+
+    return {name: getattr(wrappers, name) for name in (
+        "PotentialFieldWrapper", "RewardShaping", "BacktrackingShield", "TableDiscretisation")}
+
+
+def build_env(
+    config: Mapping[str, Any], telemetry: Callable[[gym.Env], gym.Env] | None = None
+) -> EpisodeStats:
+    """The env stack of a resolved config, topped by :class:`EpisodeStats`."""
+    from envs.f16 import F16PitchTrackEnv
+
+    grid, env_cfg = config["grid"], config["env"]
+    env: gym.Env = F16PitchTrackEnv(
+        backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
+        task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
+        rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
+    )
+    classes = _wrapper_classes()
+    for layer in config["wrappers"]:
+        env = classes[layer["wrapper"]](env, **layer["kwargs"])
+    if telemetry is not None:
+        env = telemetry(env)
+    return EpisodeStats(env)
+
+
+def _config_class(kind: str) -> Any:
+    """The agent config class of ``kind`` (no torch import for DQN's)."""
+    if kind == "tabular":
+        from agents.tabular import TabularConfig
+
+        return TabularConfig
+    from agents.dqn import DQNConfig
+
+    return DQNConfig
+
+
+def build_agent(config: Mapping[str, Any]) -> Any:
+    """A fresh agent for a resolved config (DQN imported only when needed)."""
+    agent = config["agent"]
+    if agent["kind"] == "tabular":
+        from agents.tabular import TabularAgent
+
+        return TabularAgent(_config_class("tabular").from_dict(agent["params"]))
+    from agents.dqn import DQNAgent
+
+    return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
+
+
+def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
+    """Whether ``run_dir``'s stored config is ``config``.
+
+    Agent parameters added to the agent's config class after a run was written count at
+    their defaults, which keep the behaviour the run had: upgrading flightbench does not
+    orphan a results store. A ``config.json`` that cannot be read holds no other config
+    (``True``): the run is corrupt, and the runner starts it again with ``config``.
+    """
+    try:
+        stored = store.read_json(Path(run_dir) / store.CONFIG)
+    except (OSError, ValueError):
+        return True
+    wanted = store.normalise(config)
+    if stored == wanted:
+        return True
+    agent = stored.get("agent") if isinstance(stored, dict) else None
+    if not isinstance(agent, dict) or not isinstance(agent.get("params"), dict):
+        return False
+    if agent.get("kind") not in ("dqn", "tabular"):
+        return False
+    try:
+        params = _config_class(agent["kind"]).from_dict(agent["params"]).to_dict()
+    except (TypeError, ValueError):
+        return False
+    return store.normalise({**stored, "agent": {**agent, "params": params}}) == wanted
+
+
+def episodes_of(config: Mapping[str, Any]) -> int:
+    """How many episodes a run plays, training and evaluation (its progress-bar weight)."""
+    seeds = len(config["eval_seeds"])
+    shielded = any(w["wrapper"] == "BacktrackingShield" for w in config["wrappers"])
+    return int(config["schedule"]["n_episodes"]) + seeds * (2 if shielded else 1)
