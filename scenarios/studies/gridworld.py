@@ -20,301 +20,37 @@ Rewards in the outputs are the env's own (``-1`` a step, ``+100`` goal, ``-100``
 collision), also for RPF, whose learner sees the shaped reward: that keeps the algorithms
 on one scale.
 
-Study file keys
-    ``name``, ``kind`` (``comparison`` | ``sensitivity``), ``description``, ``map`` (a file
-    under ``envs/maps/`` or a path relative to the study file), ``max_steps``,
-    ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``seeds`` (a count ``n`` for
-    seeds ``0..n-1``, or a list), ``hyper`` (``alpha``, ``gamma``, ``epsilon``),
-    ``algorithms`` (a list of preset names from :data:`PRESETS`, or mappings with
-    ``label``, ``preset``, ``config`` (:class:`~agents.tabular.TabularConfig` overrides) and
-    ``stack`` (:class:`~agents.tabular.mdp_lockstep.MDPStack` overrides)),
-    ``collisions_after`` (the episode after which collisions are counted, thesis: 75), and
-    for sensitivity ``sweep`` (``parameters``, ``step``). Unknown keys are errors.
+Study files are described and validated in :mod:`scenarios.config.gridworld`.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import io
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agents.base import atomic_write
-from agents.schedule import Schedule
-from agents.tabular import TabularConfig
-from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
-from envs.gridworld import MAPS, TERMINATIONS, GridMap, GridworldEnv, MapError, load_map
-from scenarios.config.schema import (
-    MAX_EPISODE_STEPS,
-    MAX_EPISODES,
-    MAX_FILE_BYTES,
-    MAX_SEEDS,
-    MAX_SWEEP_VALUES,
-)
-from scenarios.errors import UserError
+from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP
+from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
+from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect as provenance
 from scenarios.results.stats import bootstrap_ci, rolling_mean
 
 __all__ = [
-    "PRESETS",
-    "Algorithm",
-    "StudyConfig",
-    "load_study",
     "register",
     "run_comparison",
     "run_sensitivity",
     "run_study",
 ]
 
-#: The shipped study files, package data of ``scenarios``.
-STUDIES = Path(str(resources.files("scenarios") / "gridworld"))
 DEFAULT_OUT = Path("results/gridworld")
 ROLLING = 10
-KINDS = ("comparison", "sensitivity")
-HYPER = ("alpha", "gamma", "epsilon")
-
-#: The thesis's algorithms as (TabularConfig, MDPStack) overrides. Gains the thesis does not
-#: give are choices: k_qpf = 1 and RPF k = 1 (so RPF's ring steps cost -2 / -3 as in the
-#: thesis); softmax τ = 0.1, k = 10 (Table 4-2); shield threshold U >= 2 (the inner ring),
-#: penalty 10 on the previous pair (Algorithm 2).
-PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "pure": ({}, {}),
-    "rpf": ({}, {"shaping": "rpf", "k_shaping": 1.0}),
-    "qpf": ({"qpf": "current", "k_qpf": 1.0}, {}),
-    "backtracking": (
-        {"qpf": "current", "k_qpf": 1.0, "policy": "backtracking", "penalty_target": "previous"},
-        {"shield": True, "u_high": 2.0, "penalty": 10.0},
-    ),
-    "softmax1": ({"qpf": "current", "k_qpf": 1.0, "policy": "softmax1", "tau": 0.1,
-                  "k_softmax": 10.0}, {}),
-    "softmax2": ({"qpf": "current", "k_qpf": 1.0, "policy": "softmax2", "tau": 0.1,
-                  "k_softmax": 10.0}, {}),
-}
-
-_TOP_KEYS = {"name", "kind", "description", "map", "max_steps", "schedule", "seeds", "hyper",
-             "algorithms", "collisions_after", "sweep"}
-
-
-@dataclass(frozen=True)
-class Algorithm:
-    """One compared learner: a label, its agent config (without α, γ, ε) and its env stack."""
-
-    label: str
-    config: dict[str, Any]
-    stack: MDPStack
-
-    def tabular(self, alpha: float, gamma: float, epsilon: float) -> TabularConfig:
-        """The agent config at one hyperparameter point."""
-        return TabularConfig(**{**self.config, "alpha": alpha, "gamma": gamma,
-                                "epsilon": epsilon})
-
-
-@dataclass(frozen=True)
-class StudyConfig:
-    """A validated study file (keys in the module docstring)."""
-
-    name: str
-    kind: str
-    description: str
-    map_path: Path
-    max_steps: int
-    schedule: Schedule
-    seeds: tuple[int, ...]
-    hyper: dict[str, float]
-    algorithms: tuple[Algorithm, ...]
-    collisions_after: int
-    sweep_parameters: tuple[str, ...]
-    sweep_step: float
-    source: str
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values, saved next to the results."""
-        return {
-            "name": self.name, "kind": self.kind, "description": self.description,
-            "source": self.source, "map": str(self.map_path), "max_steps": self.max_steps,
-            "schedule": dataclasses.asdict(self.schedule), "seeds": list(self.seeds),
-            "hyper": self.hyper, "collisions_after": self.collisions_after,
-            "algorithms": [{"label": a.label,
-                            "config": a.tabular(**self.hyper).to_dict(),
-                            "stack": dataclasses.asdict(a.stack)} for a in self.algorithms],
-            **({"sweep": {"parameters": list(self.sweep_parameters), "step": self.sweep_step}}
-               if self.kind == "sensitivity" else {}),
-        }
-
-
-def _fail(source: str, message: str) -> UserError:
-    return UserError(f"{source}: {message}")
-
-
-def _mapping(value: Any, where: str, source: str) -> dict[str, Any]:
-    if value is None:
-        return {}
-    if not isinstance(value, Mapping):
-        raise _fail(source, f"{where} must be a mapping, got {value!r}")
-    return dict(value)
-
-
-def _algorithm(entry: Any, source: str) -> Algorithm:
-    if isinstance(entry, str):
-        entry = {"preset": entry}
-    if not isinstance(entry, Mapping):
-        raise _fail(source, f"an algorithm must be a preset name or a mapping, got {entry!r}")
-    unknown = sorted(set(entry) - {"label", "preset", "config", "stack"})
-    if unknown:
-        raise _fail(source, f"unknown algorithm keys {unknown}; expected label, preset, config, "
-                            "stack")
-    preset = entry.get("preset", "pure")
-    if preset not in PRESETS:
-        raise _fail(source, f"unknown algorithm preset {preset!r}; expected one of "
-                            f"{sorted(PRESETS)}")
-    base_cfg, base_stack = PRESETS[preset]
-    config = {**base_cfg, **_mapping(entry.get("config"), "algorithm config", source)}
-    bad = sorted(set(config) & set(HYPER))
-    if bad:
-        raise _fail(source, f"algorithm config sets {bad}: put alpha, gamma, epsilon in hyper")
-    try:
-        stack = MDPStack(**{**base_stack, **_mapping(entry.get("stack"), "stack", source)})
-        TabularConfig.from_dict(config)
-    except (TypeError, ValueError) as exc:
-        raise _fail(source, f"algorithm {entry.get('label', preset)!r}: {exc}") from None
-    return Algorithm(str(entry.get("label", preset)), config, stack)
-
-
-def _int(value: Any, name: str, source: str, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise _fail(source, f"{name} must be an integer >= {low}, got {value!r}")
-    if high is not None and value > high:
-        raise _fail(source, f"{name} must be an integer <= {high}, got {value!r}")
-    return value
-
-
-#: Per learner and episode, the batch history's arrays (return, raw return, length,
-#: termination, greedy, epsilon); per learner and cell, two float64 tables of four actions
-#: (Q and its field copy) and the visit counts.
-_EPISODE_BYTES = 6 * 8
-_CELL_BYTES = 2 * 4 * 8 + 8
-
-
-def _check_memory(study: StudyConfig, n_cells: int) -> None:
-    """Refuse a study whose one lock-step batch would not fit in the machine's memory."""
-    from scenarios.config.preflight import format_bytes, machine_memory_bytes
-
-    points = len(study.algorithms)
-    if study.kind == "sensitivity":
-        points *= len(study.sweep_parameters) * (round(1.0 / study.sweep_step) - 1)
-    learners = points * len(study.seeds)
-    need = learners * (study.schedule.n_episodes * _EPISODE_BYTES + n_cells * _CELL_BYTES)
-    have = machine_memory_bytes()
-    if need > have:
-        raise _fail(study.source, f"seeds x schedule.n_episodes: {learners} learners of "
-                    f"{study.schedule.n_episodes} episodes need about {format_bytes(need)} of "
-                    f"memory, the machine has {format_bytes(have)}; expected fewer seeds, "
-                    "episodes or sweep points")
-
-
-def parse_study(data: Any, source: str, base_dir: Path = STUDIES) -> StudyConfig:
-    """Validate a study mapping (as read from YAML); errors are :class:`UserError`."""
-    data = _mapping(data, "the study file", source)
-    unknown = sorted(set(data) - _TOP_KEYS)
-    if unknown:
-        raise _fail(source, f"unknown keys {unknown}; expected some of {sorted(_TOP_KEYS)}")
-    kind = data.get("kind", "comparison")
-    if kind not in KINDS:
-        raise _fail(source, f"kind must be one of {KINDS}, got {kind!r}")
-    name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
-        raise _fail(source, f"name must be a non-empty string without '/' (a directory "
-                            f"name), got {name!r}")
-    map_name = data.get("map", "thesis14.txt")
-    candidates = [Path(map_name)] if Path(map_name).is_absolute() else [
-        base_dir / map_name, MAPS / map_name]
-    map_path = next((p for p in candidates if p.exists()), candidates[0])
-    if map_path.exists() and not map_path.is_file():
-        raise _fail(source, f"map: {map_path} is not a regular file; expected a map text file")
-    if map_path.is_file() and map_path.stat().st_size > MAX_FILE_BYTES:
-        raise _fail(source, f"map: {map_path} is larger than {MAX_FILE_BYTES} bytes; expected "
-                            "a map text file")
-    try:
-        grid = load_map(map_path)
-    except MapError as exc:
-        raise _fail(source, f"map: {exc}") from None
-    sched = {"n_episodes": 350, "greedy_every": 0, "greedy_last": 50, "decay_at": ()}
-    sched.update(_mapping(data.get("schedule"), "schedule", source))
-    _int(sched.get("n_episodes"), "schedule.n_episodes", source, 1, MAX_EPISODES)
-    try:
-        schedule = Schedule(**sched)
-    except (TypeError, ValueError) as exc:
-        raise _fail(source, f"schedule: {exc}") from None
-    seeds_value = data.get("seeds", 20)
-    if isinstance(seeds_value, list):
-        if not 1 <= len(seeds_value) <= MAX_SEEDS:
-            raise _fail(source, f"seeds must list 1 to {MAX_SEEDS} seeds, got "
-                                f"{len(seeds_value)}")
-        seeds = tuple(_int(s, "each seed", source, 0) for s in seeds_value)
-    else:
-        seeds = tuple(range(_int(seeds_value, "seeds", source, 1, MAX_SEEDS)))
-    hyper_in = _mapping(data.get("hyper"), "hyper", source)
-    unknown = sorted(set(hyper_in) - set(HYPER))
-    if unknown:
-        raise _fail(source, f"unknown hyper keys {unknown}; expected {list(HYPER)}")
-    hyper = {"alpha": 0.9, "gamma": 0.9, "epsilon": 0.1, **hyper_in}
-    try:
-        TabularConfig(**hyper)
-    except (TypeError, ValueError) as exc:
-        raise _fail(source, f"hyper: {exc}") from None
-    entries = data.get("algorithms", ["pure", "rpf", "qpf"])
-    if not isinstance(entries, list) or not entries:
-        raise _fail(source, f"algorithms must be a non-empty list, got {entries!r}")
-    algorithms = tuple(_algorithm(e, source) for e in entries)
-    labels = [a.label for a in algorithms]
-    if len(set(labels)) != len(labels):
-        raise _fail(source, f"algorithm labels must be unique, got {labels}")
-    sweep = _mapping(data.get("sweep"), "sweep", source)
-    if kind == "comparison" and sweep:
-        raise _fail(source, "sweep is only for kind: sensitivity")
-    unknown = sorted(set(sweep) - {"parameters", "step"})
-    if unknown:
-        raise _fail(source, f"unknown sweep keys {unknown}; expected parameters, step")
-    params = tuple(sweep.get("parameters", HYPER))
-    if not params or any(p not in HYPER for p in params):
-        raise _fail(source, f"sweep.parameters must be some of {list(HYPER)}, got {list(params)}")
-    step = sweep.get("step", 0.01)
-    smallest = 1.0 / MAX_SWEEP_VALUES
-    if isinstance(step, bool) or not isinstance(step, (int, float)) or not smallest <= step < 1:
-        raise _fail(source, f"sweep.step must be a number in [{smallest:g}, 1) (at most "
-                            f"{MAX_SWEEP_VALUES} values), got {step!r}")
-    study = StudyConfig(
-        name=name, kind=kind, description=str(data.get("description", "")),
-        map_path=map_path,
-        max_steps=_int(data.get("max_steps", 300), "max_steps", source, 1, MAX_EPISODE_STEPS),
-        schedule=schedule, seeds=seeds, hyper={k: float(v) for k, v in hyper.items()},
-        algorithms=algorithms,
-        collisions_after=_int(data.get("collisions_after", 75), "collisions_after", source, 0),
-        sweep_parameters=params, sweep_step=float(step), source=source,
-    )
-    _check_memory(study, grid.n_cells)
-    return study
-
-
-def load_study(path: str | Path) -> StudyConfig:
-    """Read and validate a study file."""
-    from scenarios.config.schema import read_yaml_file
-
-    p = Path(path)
-    data = read_yaml_file(p, "study file")  # UTF-8, size-capped, no duplicate keys
-    if data is None or data == {}:
-        raise _fail(str(p), "the study file holds no keys (empty or only comments); expected "
-                            "a mapping with at least name")
-    return parse_study(data, str(p), p.resolve().parent)
-
 
 # ----------------------------------------------------------------------------- running
 

@@ -91,10 +91,10 @@ from scenarios.config.schema import (
     RunSpec,
     Scenario,
     ScenarioError,
-    SweepSection,
     load_scenario,
     sweep_points,
 )
+from scenarios.config.sections import SweepSection
 from scenarios.errors import UserError
 from scenarios.results import store
 from scenarios.run.configs import holds_config, resolve

@@ -4,8 +4,9 @@ import pytest
 import yaml
 
 from scenarios.cli import main
+from scenarios.config.gridworld import STUDIES, load_study, parse_study
 from scenarios.errors import UserError
-from scenarios.studies.gridworld import STUDIES, load_study, parse_study, sweep_values
+from scenarios.studies.gridworld import sweep_values
 
 
 def write(tmp_path, data, name="study.yaml"):
@@ -32,17 +33,17 @@ def test_sweep_values_are_the_open_unit_interval_in_hundredths():
 @pytest.mark.parametrize(
     ("data", "message"),
     [
-        ({"name": "x", "colour": 1}, "unknown keys ['colour']"),
-        ({"name": "x", "algorithms": ["dqn"]}, "unknown algorithm preset 'dqn'"),
+        ({"name": "x", "colour": 1}, "colour: unknown key"),
+        ({"name": "x", "algorithms": ["dqn"]}, "algorithms[0].preset: got 'dqn'"),
         ({"name": "x", "hyper": {"alpha": 2.0}}, "alpha must be in (0.0, 1.0]"),
         ({"name": "x", "algorithms": [{"preset": "qpf", "config": {"gamma": 0.5}}]},
          "put alpha, gamma, epsilon in hyper"),
         ({"name": "x", "algorithms": [{"preset": "qpf", "stack": {"shaping": "bad"}}]},
          "shaping='bad'"),
         ({"name": "x", "map": "missing.txt"}, "cannot read the map"),
-        ({"name": "x", "seeds": 0}, "seeds must be an integer >= 1"),
+        ({"name": "x", "seeds": 0}, "seeds: got 0; expected"),
         ({"name": "x", "sweep": {"step": 0.1}}, "sweep is only for kind: sensitivity"),
-        ({"name": "x", "algorithms": ["qpf", "qpf"]}, "labels must be unique"),
+        ({"name": "x", "algorithms": ["qpf", "qpf"]}, "expected unique labels"),
     ],
 )
 def test_bad_study_files_are_user_errors(data, message):
@@ -55,7 +56,7 @@ def test_cli_reports_a_bad_config_without_traceback(tmp_path, capsys):
     path = write(tmp_path, {"name": "x", "kind": "survey"})
     assert main(["gridworld", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert "kind must be one of" in err and "Traceback" not in err
+    assert "kind: got 'survey'; expected" in err and "Traceback" not in err
 
 
 def test_cli_runs_a_comparison_and_writes_numbers_and_figures(tmp_path):

@@ -1,0 +1,467 @@
+"""The sections of a scenario file, each a strict pydantic model.
+
+The task, tabular and field sections are generated from the dataclasses that use them
+(:class:`~envs.task.TaskConfig`, :class:`~agents.tabular.TabularConfig`,
+:class:`~envs.wrappers.PotentialField`), so their fields, defaults, descriptions and range
+checks have one source; the others are written here.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+import re
+import textwrap
+import types
+import typing
+from collections.abc import Callable
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, Field, create_model, model_validator
+
+from agents.schedule import Schedule
+from agents.tabular import TabularConfig
+from envs.task import OBS_HIGH, TaskConfig
+from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
+from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
+from envs.wrappers.potential import PotentialField
+from scenarios.config.integrations import DQN_SAFETY, TABULAR_SAFETY
+from scenarios.config.limits import (
+    DT_RANGE_S,
+    MAX_EPISODE_STEPS,
+    MAX_EPISODES,
+    MAX_SEEDS,
+    MAX_SWEEP_POINTS,
+    MAX_SWEEP_VALUES,
+    SLUG,
+    STRICT,
+)
+from scenarios.config.names import condition_slug
+
+#: Tabular hyperparameters a sweep may vary (the numeric fields of TabularConfig).
+SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
+#: Trim-condition fields a sweep may vary.
+SWEEP_CONDITION_PARAMETERS = ("vt_fps", "h_ft")
+
+
+# --------------------------------------------------------------------------- generated sections
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Per-field descriptions of a dataclass: attribute docstrings or its ``Attributes:`` list."""
+    docs: dict[str, str] = {}
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    if "Attributes:" in lines:
+        current = None
+        for line in lines[lines.index("Attributes:") + 1:]:
+            if line and not line.startswith(" "):
+                break
+            match = re.match(r"^    (\w+): (.*)$", line)
+            if match:
+                current = match.group(1)
+                docs[current] = match.group(2)
+            elif current and line.strip():
+                docs[current] += " " + line.strip()
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0]
+    assert isinstance(body, ast.ClassDef)
+    for node, after in zip(body.body, body.body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def _listify(hint: Any) -> Any:
+    """YAML has lists, not tuples: accept a list wherever the dataclass holds a tuple."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return list[_listify(args[0])]
+    if origin in (typing.Union, types.UnionType):
+        return typing.Union[tuple(_listify(a) for a in args)]  # noqa: UP007
+    return hint
+
+
+def section_model(
+    cls: type, name: str, doc: str, exclude: tuple[str, ...] = (),
+    bounds: Callable[[BaseModel], None] | None = None,
+) -> type[BaseModel]:
+    """A strict pydantic model mirroring dataclass ``cls``; its own checks run after the types.
+
+    ``bounds`` runs first: limits the dataclass does not know (and that keep its own checks
+    from overflowing), raising ``ValueError`` naming the field.
+    """
+    hints = typing.get_type_hints(cls)
+    docs = _field_docs(cls)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if isinstance(default, tuple):
+            default = list(default)
+        fields[f.name] = (_listify(hints[f.name]),
+                          Field(default=default, description=docs.get(f.name)))
+
+    def build(self: BaseModel) -> BaseModel:
+        if bounds is not None:
+            bounds(self)
+        cls(**self.model_dump())  # raises ValueError naming the field and the bad value
+        return self
+
+    return create_model(
+        name,
+        __config__=STRICT,
+        __doc__=doc,
+        __validators__={"_dataclass_checks": model_validator(mode="after")(build)},
+        **fields,
+    )
+
+
+def _task_bounds(task: Any) -> None:
+    """A usable time step, and an episode of at least one and at most MAX_EPISODE_STEPS steps."""
+    low, high = DT_RANGE_S
+    if not low <= task.dt <= high:
+        raise ValueError(f"dt={task.dt!r}: expected a time step in [{low:g}, {high:g}] s")
+    steps = task.duration_s / task.dt
+    if not steps <= MAX_EPISODE_STEPS:
+        raise ValueError(f"duration_s={task.duration_s!r}: expected at most "
+                         f"{MAX_EPISODE_STEPS} steps of dt={task.dt!r} s per episode "
+                         f"(this is {steps:.3g})")
+    if round(steps) < 1:
+        raise ValueError(f"duration_s={task.duration_s!r}: expected at least one step of "
+                         f"dt={task.dt!r} s per episode")
+
+
+TaskSection = section_model(
+    TaskConfig, "TaskSection", "Task parameters: overrides of envs.task.TaskConfig.",
+    bounds=_task_bounds,
+)
+TabularParams = section_model(
+    TabularConfig, "TabularParams", "Hyperparameters of the tabular agent (TabularConfig)."
+)
+FieldSection = section_model(
+    PotentialField, "FieldSection", "The potential field over the altitude error (SPEC §5)."
+)
+
+
+# --------------------------------------------------------------------------- written sections
+
+
+class Condition(BaseModel):
+    """One trim condition of the aircraft."""
+
+    model_config = STRICT
+    vt_fps: float = Field(900.0, gt=0, le=2000, description="Trim true airspeed, ft/s.")
+    h_ft: float = Field(20000.0, ge=0, le=60000, description="Trim altitude, ft.")
+
+    @property
+    def label(self) -> str:
+        """The condition in a run id: ``vt900-h20000``."""
+        return condition_slug(self.vt_fps, self.h_ft)
+
+
+class EnvSection(BaseModel):
+    """Settings of the aircraft backend shared by every run."""
+
+    model_config = STRICT
+    pitch_mode: Literal["direct", "fbw"] = Field(
+        "direct", description="JSBSim pitch channel (also which linearisation lti-jsbsim uses)."
+    )
+    rate_hz: float = Field(120.0, gt=0, le=10000, description="JSBSim integration rate, Hz.")
+    thesis_corrected: bool = Field(
+        False, description="lti-thesis at 500 ft/s uses the altitude-row-corrected model."
+    )
+
+
+class ShieldSection(BaseModel):
+    """Parameters of the backtracking shield (envs.wrappers.BacktrackingShield)."""
+
+    model_config = STRICT
+    u_high: float = Field(
+        DEFAULT_U_HIGH, gt=0, description="Field strength at which the shield always overrides."
+    )
+    penalty: float = Field(
+        DEFAULT_PENALTY, ge=0, description="Penalty the agent charges to an overridden action."
+    )
+    override: Literal[OVERRIDES] = Field(  # type: ignore[valid-type]
+        "random", description="How the executed recovery action is picked."
+    )
+
+
+class SafetySection(BaseModel):
+    """Everything the safety integrations share: the field, shaping gains, the shield."""
+
+    model_config = STRICT
+    field: FieldSection = Field(  # type: ignore[valid-type]
+        default_factory=FieldSection, description="The potential field U(h_err) >= 0."
+    )
+    lookahead_s: float = Field(
+        DEFAULT_LOOKAHEAD_S, gt=0, le=60,
+        description="Horizon of the per-action field prediction (softmax), s.",
+    )
+    rpf_k: float = Field(
+        0.1, ge=0, description="Gain of reward shaping r' = r - k U(s') (tabular rpf, dqn shaping)."
+    )
+    dqn_shaping: Literal["rpf", "potential"] = Field(
+        "potential",
+        description="Form of the DQN 'shaping' integration: thesis RPF or potential-based "
+        "(Ng et al.), which keeps the optimal policy.",
+    )
+    potential_k: float = Field(
+        0.1, ge=0, description="Scale of Phi = -k U for potential-based shaping."
+    )
+    shield: ShieldSection = Field(
+        default_factory=ShieldSection, description="The backtracking shield."
+    )
+
+
+_Seeds = Annotated[list[Annotated[int, Field(ge=0, lt=2**32)]],
+                   Field(min_length=1, max_length=MAX_SEEDS)]
+
+
+class Protocol(BaseModel):
+    """How long each run trains, when it is greedy, and on which seeds it trains and is scored."""
+
+    model_config = STRICT
+    episodes: int = Field(3000, ge=1, le=MAX_EPISODES,
+                          description="Training episodes per run (thesis 3000).")
+    steps: int | None = Field(
+        None, ge=1, le=MAX_EPISODES * MAX_EPISODE_STEPS,
+        description="Alternative to episodes: training steps per run, rounded up to whole "
+        "episodes of the task's length. Set one of episodes and steps.",
+    )
+    greedy_every: int = Field(
+        50, ge=0, description="Every greedy_every-th training episode is greedy (0: none)."
+    )
+    greedy_last: int = Field(300, ge=0, description="The last greedy_last episodes are greedy.")
+    decay_at: list[Annotated[int, Field(ge=1)]] = Field(
+        [500, 1000], description="Episodes at which ε is multiplied by decay_factor."
+    )
+    decay_factor: float = Field(0.5, gt=0, le=1, description="Factor of each ε decay.")
+    train_seeds: _Seeds = Field(
+        [0, 1, 2, 3, 4], description="Training seeds; one run per seed (at least 5 for CIs)."
+    )
+    eval_seeds: _Seeds = Field(
+        list(range(10_000, 10_010)),
+        description="Fixed seeds of the greedy evaluation episodes after training, shared by "
+        "every run so that runs are scored on the same initial states.",
+    )
+    checkpoint_every: int = Field(
+        100, ge=0, description="Episodes between resumable checkpoints (0: only at the end)."
+    )
+    trainer: Literal["auto", "gymnasium"] = Field(
+        "auto",
+        description="auto: tabular runs on the LTI backends train on the fused lock-step "
+        "kernel, which reproduces the Gymnasium stack bit for bit a few hundred times faster "
+        "but keeps no checkpoint (an interrupted run is repeated); everything else, and every "
+        "run under gymnasium, trains episode by episode through the env stack, checkpointed.",
+    )
+
+    @model_validator(mode="after")
+    def _one_length(self) -> Protocol:
+        if "steps" in self.model_fields_set and "episodes" in self.model_fields_set:
+            raise ValueError("steps and episodes are both set: expected one of them")
+        for name in ("train_seeds", "eval_seeds"):
+            seeds = getattr(self, name)
+            if len(set(seeds)) != len(seeds):
+                raise ValueError(f"{name}={seeds!r}: expected distinct seeds")
+        if self.steps is None:
+            Schedule(self.episodes, self.greedy_every, self.greedy_last, tuple(self.decay_at),
+                     self.decay_factor)  # ValueError names the field
+        return self
+
+
+class LogSection(BaseModel):
+    """What each run records besides its metrics, summary and checkpoint."""
+
+    model_config = STRICT
+    telemetry: Literal["none", "eval", "all"] = Field(
+        "eval",
+        description="Per-step telemetry (scenarios.report.telemetry, MCAP): none, the evaluation "
+        "episodes, or every episode. ('none', not 'off': YAML reads off as false.)",
+    )
+
+
+class SweepRange(BaseModel):
+    """Evenly spaced values from ``start`` to ``stop`` inclusive, ``step`` apart."""
+
+    model_config = STRICT
+    start: float = Field(description="First value.")
+    stop: float = Field(description="Last value (included when a whole number of steps away).")
+    step: float = Field(gt=0, description="Spacing of the values, > 0.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SweepRange:
+        if self.stop < self.start:
+            raise ValueError(f"stop={self.stop!r} < start={self.start!r}: expected stop >= start")
+        # Counted before any list is built: a range of 10**9 values is refused, not listed.
+        steps = (self.stop - self.start) / self.step
+        if not steps < MAX_SWEEP_VALUES:
+            raise ValueError(f"step={self.step!r}: expected at most {MAX_SWEEP_VALUES} values "
+                             f"in the range (this one has {steps + 1:.3g})")
+        return self
+
+    def count(self) -> int:
+        """How many values the range holds (arithmetic; no list is built)."""
+        return math.floor((self.stop - self.start) / self.step + 1e-9) + 1
+
+    def values(self) -> list[float]:
+        """The values, rounded to 10 decimals: 0.05 steps give 0.15, not 0.15000000000000002."""
+        return [round(self.start + i * self.step, 10) for i in range(self.count())]
+
+
+class SweepParameter(BaseModel):
+    """One swept parameter: a tabular hyperparameter or a trim-condition field."""
+
+    model_config = STRICT
+    name: Literal[SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS] = Field(  # type: ignore[valid-type]
+        description=f"What varies: one of {SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS}."
+    )
+    values: list[float] | None = Field(None, min_length=1, description="The values, listed.")
+    range: SweepRange | None = Field(None, description="The values as start, stop, step.")
+
+    @model_validator(mode="after")
+    def _checked(self) -> SweepParameter:
+        if (self.values is None) == (self.range is None):
+            raise ValueError(f"sweep parameter {self.name}: expected exactly one of values and "
+                             "range")
+        points = self.points()
+        if len(set(points)) != len(points):
+            raise ValueError(f"values={points!r}: expected distinct values")
+        for value in points:
+            if self.name in SWEEP_CONDITION_PARAMETERS:
+                Condition.model_validate({self.name: value})
+            else:
+                TabularConfig(**{self.name: value})  # ValueError names the field and value
+        return self
+
+    @property
+    def is_condition(self) -> bool:
+        """Whether the parameter is a trim-condition field (it changes the physics)."""
+        return self.name in SWEEP_CONDITION_PARAMETERS
+
+    def points(self) -> list[float]:
+        """The swept values."""
+        return list(self.values) if self.values is not None else self.range.values()
+
+    def count(self) -> int:
+        """How many values the parameter takes (arithmetic for a range)."""
+        if self.values is not None:
+            return len(self.values)
+        assert self.range is not None  # exactly one of the two, checked above
+        return self.range.count()
+
+
+class SweepSection(BaseModel):
+    """A parameter sweep over the scenario (see :mod:`scenarios.studies.sweeps`)."""
+
+    model_config = STRICT
+    mode: Literal["one-at-a-time", "grid"] = Field(
+        "one-at-a-time",
+        description="one-at-a-time: each parameter varies alone, the others at the scenario's "
+        "values (a sensitivity analysis); grid: every combination of the parameters' values.",
+    )
+    parameters: list[SweepParameter] = Field(min_length=1, description="The swept parameters.")
+    integrations: list[str] | None = Field(
+        None, min_length=1,
+        description="Safety integrations swept (default: each agent's safety list); each must "
+        "suit every agent's kind.",
+    )
+    seeds: _Seeds | None = Field(
+        None, description="Training seeds of every sweep point (default: protocol.train_seeds)."
+    )
+
+    @model_validator(mode="after")
+    def _distinct(self) -> SweepSection:
+        names = [p.name for p in self.parameters]
+        if len(set(names)) != len(names):
+            raise ValueError(f"parameters {names!r}: expected distinct parameter names")
+        if self.seeds is not None and len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds={self.seeds!r}: expected distinct seeds")
+        if self.integrations is not None and len(set(self.integrations)) != len(
+                self.integrations):
+            raise ValueError(f"integrations={self.integrations!r}: expected distinct names")
+        if self.n_points() > MAX_SWEEP_POINTS:
+            raise ValueError(f"parameters {names!r} make {self.n_points():.3g} {self.mode} "
+                             f"points: expected at most {MAX_SWEEP_POINTS}")
+        return self
+
+    def n_points(self) -> int:
+        """How many points the sweep has (arithmetic: the grid is not built)."""
+        counts = [p.count() for p in self.parameters]
+        return math.prod(counts) if self.mode == "grid" else sum(counts)
+
+
+class _AgentBase(BaseModel):
+    model_config = STRICT
+    name: str = Field(
+        pattern=SLUG, description="Name of the agent in run ids and the leaderboard."
+    )
+
+
+class BinsSection(BaseModel):
+    """The table's discretisation: equal-width bins per observation component, from obs[0]."""
+
+    model_config = STRICT
+    lows: list[float] = Field(
+        list(THESIS_TABLE1.lows), min_length=1, description="Lower edge per component.")
+    highs: list[float] = Field(
+        list(THESIS_TABLE1.highs), min_length=1, description="Upper edge per component.")
+    counts: list[Annotated[int, Field(ge=1)]] = Field(
+        list(THESIS_TABLE1.counts), min_length=1, description="Bins per component.")
+    names: list[str] = Field(
+        list(THESIS_TABLE1.names), description="Component names, for messages and docs.")
+
+    @model_validator(mode="after")
+    def _check(self) -> BinsSection:
+        if len(self.counts) > OBS_HIGH.shape[0]:
+            raise ValueError(f"counts={self.counts!r}: the observation has only "
+                             f"{OBS_HIGH.shape[0]} components")
+        if self.names == list(THESIS_TABLE1.names) and len(self.counts) != len(self.names):
+            object.__setattr__(self, "names", [f"obs[{j}]" for j in range(len(self.counts))])
+        BinSpec(**self.model_dump())  # raises ValueError naming the component and the value
+        return self
+
+    def spec(self) -> BinSpec:
+        """As the wrapper's :class:`~envs.wrappers.discretise.BinSpec`."""
+        return BinSpec(**self.model_dump())
+
+
+class TabularAgentSpec(_AgentBase):
+    """A tabular learner on a table discretisation (thesis Table 1 unless ``bins`` says)."""
+
+    kind: Literal["tabular"] = Field(description="Agent family.")
+    params: TabularParams = Field(  # type: ignore[valid-type]
+        default_factory=TabularParams,
+        description="Hyperparameters; the integration sets policy and qpf where it needs to.",
+    )
+    safety: list[Literal[TABULAR_SAFETY]] = Field(  # type: ignore[valid-type]
+        ["pure"], min_length=1, description=f"Safety integrations, any of {TABULAR_SAFETY}."
+    )
+    bins: BinsSection = Field(
+        default_factory=BinsSection,
+        description="The discretisation; changing one list means giving all three.",
+    )
+
+
+class DQNAgentSpec(_AgentBase):
+    """A DQN learner (agents.dqn) on the continuous observation."""
+
+    kind: Literal["dqn"] = Field(description="Agent family.")
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Hyperparameters, checked against agents.dqn's config after the schema.",
+    )
+    safety: list[Literal[DQN_SAFETY]] = Field(  # type: ignore[valid-type]
+        ["none"], min_length=1, description=f"Safety integrations, any of {DQN_SAFETY}."
+    )
+
+
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec, Field(discriminator="kind")]
+
+
+def _default_agents() -> list[Any]:
+    return [TabularAgentSpec(name="q-learning", kind="tabular")]
