@@ -30,7 +30,7 @@ COMMAND_MODULES = (
     "scenarios.report.telemetry",
     "scenarios.report.leaderboard",
     "scenarios.report.plots",
-    "scenarios.studies.fidelity",
+    "scenarios.studies.fidelity_report",
     "scenarios.studies.baselines",
     "scenarios.studies.gridworld",
     "scenarios.studies.sweeps",

@@ -18,30 +18,24 @@ typed in):
 Section 6, policy transfer, is produced by a later command; this one only renders its
 results file when given one (``--transfer-results``).
 
-:func:`run_study` returns a :class:`Study` (numbers and traces); :func:`write_report` writes
+:func:`run_study` returns a :class:`Study` (numbers and traces);
+:func:`scenarios.studies.fidelity_report.write_report` writes
 ``report.md``, ``report.json`` and PNG figures under ``<out>/<condition slug>/``, each file
 atomically.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import shlex
 import statistics
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.console import Console
 
-from agents.base import atomic_write
 from aircraft import (
-    AircraftError,
     JSBSimF16,
     LTIAircraft,
     LTIModel,
@@ -53,29 +47,23 @@ from aircraft import (
 )
 from aircraft.control import LQRController, PitchReference, design_lqr
 from aircraft.linearise import linearise
-from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
-from scenarios.results.jsonio import write_json
-from scenarios.results.provenance import collect
 
 __all__ = [
-    "THESIS_CONDITIONS",
     "StudyOptions",
     "Study",
     "Trace",
     "classify_modes",
-    "register",
     "relative_difference",
     "run_study",
     "thesis_quirks",
-    "write_report",
 ]
 
 
 #: State labels in report units (angles in degrees), and the factors from state units.
 REPORT_LABELS = ("Vt (ft/s)", "alpha (deg)", "theta (deg)", "q (deg/s)", "h (ft)")
 REPORT_SCALE = np.array([1.0, 180.0 / math.pi, 180.0 / math.pi, 180.0 / math.pi, 1.0])
-_SHORT_NAMES = ("Vt", "alpha", "theta", "q", "h")
+SHORT_NAMES = ("Vt", "alpha", "theta", "q", "h")
 
 #: Natural frequency (rad/s) separating short-period-like roots from phugoid-like ones. The
 #: F-16 short period sits near 1-3 rad/s and its phugoid near 0.03-0.1 rad/s at both thesis
@@ -220,8 +208,8 @@ def thesis_quirks(model: LTIModel, published: Sequence[LTIModel] = ()) -> list[d
     expected[StateIndex.ALPHA], expected[StateIndex.THETA] = -vt, vt
     if np.max(np.abs(h_row - expected)) > _H_ROW_TOLERANCE * vt:
         found.append({"id": "h-row", "text": (
-            f"altitude row is {_vector(h_row)}, but h_dot = Vt (theta - alpha) at the trim "
-            f"airspeed of {vt:g} ft/s gives {_vector(expected)}: altitude rates are "
+            f"altitude row is {vector(h_row)}, but h_dot = Vt (theta - alpha) at the trim "
+            f"airspeed of {vt:g} ft/s gives {vector(expected)}: altitude rates are "
             f"{h_row[StateIndex.THETA] / vt:.3g}x the kinematic ones"
         )})
     for other in published:
@@ -239,7 +227,8 @@ def thesis_quirks(model: LTIModel, published: Sequence[LTIModel] = ()) -> list[d
     return found
 
 
-def _vector(values: np.ndarray) -> str:
+def vector(values: np.ndarray) -> str:
+    """A vector in a report: ``[a, b, ...]`` at four significant digits."""
     return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
 
@@ -307,7 +296,7 @@ def _rmse(a: Trace, b: Trace, window_s: float) -> dict[str, Any]:
     keep = a.t[:n] <= window_s + 1e-9
     diff = (a.x[:n][keep] - b.x[:n][keep]) * REPORT_SCALE
     row: dict[str, Any] = {name: float(np.sqrt(np.mean(diff[:, i] ** 2)))
-                           for i, name in enumerate(_SHORT_NAMES)}
+                           for i, name in enumerate(SHORT_NAMES)}
     m = min(len(a.u), len(b.u), int(keep.sum()) - 1)
     row["elevator"] = float(np.sqrt(np.mean((a.u[:m] - b.u[:m]) ** 2))) if m > 0 else None
     row["window_s"] = float(min(window_s, a.t[n - 1]))
@@ -383,7 +372,17 @@ def run_study(
             thesis = None
     numbers: dict[str, Any] = {"condition": {"vt_fps": condition.vt_fps,
                                              "h_ft": condition.h_ft, "slug": condition.slug}}
+    jsb = _linear_models(condition, thesis, numbers)
+    study = Study(condition, options, numbers)
+    controller = _time_responses(study, thesis, jsb)
+    numbers["rates"] = _rate_study(condition, options, controller, study)
+    numbers["headline"] = _headline(numbers)
+    return study
 
+
+def _linear_models(condition: TrimCondition, thesis: LTIModel | None,
+                   numbers: dict[str, Any]) -> dict[str, LTIModel]:
+    """Sections 1 to 3 into ``numbers``: trim, matrices, modes; returns JSBSim's models."""
     # 1. trim
     numbers["trim"] = {mode: JSBSimF16(condition, pitch_mode=mode).trim.as_row()
                        for mode in ("direct", "fbw")}
@@ -412,7 +411,13 @@ def run_study(
     numbers["eigenvalues"] = {name: [[float(e.real), float(e.imag)] for e in m.eigenvalues]
                               for name, m in models.items()}
 
-    # 4. time responses
+    return jsb
+
+
+def _time_responses(study: Study, thesis: LTIModel | None,
+                    jsb: dict[str, LTIModel]) -> LQRController:
+    """Section 4 into the study: doublet and LQR traces, RMSEs, validity; returns the LQR."""
+    condition, options, numbers = study.condition, study.options, study.numbers
     mode = options.pitch_mode
     linear: dict[str, LTIModel] = {}
     if thesis is not None:
@@ -431,7 +436,6 @@ def run_study(
     controller = design_lqr(design_model, options.dt, limit_deg=options.lqr_limit_deg)
     numbers["lqr"] = _lqr_numbers(controller)
     x0 = _initial_deviation(options)
-    study = Study(condition, options, numbers)
     experiments = {
         "doublet": (options.doublet(options.doublet_deg), None),
         "lqr": (lambda x, t: float(controller.command(x, t)[0]), x0),
@@ -453,10 +457,7 @@ def run_study(
         for label, tr in study.traces["lqr"].items()}
     numbers["validity"] = _validity_sweep(condition, options, jsb[mode])
 
-    # 5. integration rate
-    numbers["rates"] = _rate_study(condition, options, controller, study)
-    numbers["headline"] = _headline(numbers)
-    return study
+    return controller
 
 
 def _nan_to_none(array: np.ndarray) -> list:
@@ -499,7 +500,7 @@ def _validity_sweep(condition: TrimCondition, options: StudyOptions,
         for i in (StateIndex.ALPHA, StateIndex.THETA, StateIndex.Q, StateIndex.H):
             scale = float(np.sqrt(np.mean(nonlin.x[:n, i] ** 2)))
             err = float(np.sqrt(np.mean((lin.x[:n, i] - nonlin.x[:n, i]) ** 2)))
-            row[_SHORT_NAMES[i]] = err / scale if scale > 0 else None
+            row[SHORT_NAMES[i]] = err / scale if scale > 0 else None
         rows.append(row)
     return rows
 
@@ -555,7 +556,7 @@ def _rate_study(condition: TrimCondition, options: StudyOptions, controller: LQR
 def _max_abs(a: Trace, b: Trace) -> dict[str, float]:
     n = min(len(a.t), len(b.t))
     diff = np.abs(a.x[:n] - b.x[:n]) * REPORT_SCALE
-    return {name: float(diff[:, i].max()) for i, name in enumerate(_SHORT_NAMES)}
+    return {name: float(diff[:, i].max()) for i, name in enumerate(SHORT_NAMES)}
 
 
 def _headline(numbers: dict[str, Any]) -> dict[str, Any]:
@@ -572,429 +573,11 @@ def _headline(numbers: dict[str, Any]) -> dict[str, Any]:
     for row in numbers["rmse"]["lqr"]:
         if row["a"] == reference and row["b"] == JSBSIM and row["window_s"] > 0:
             head[f"lqr_rmse_{reference}_vs_jsbsim_{row['window_s']:g}s"] = {
-                k: row[k] for k in (*_SHORT_NAMES, "elevator")}
+                k: row[k] for k in (*SHORT_NAMES, "elevator")}
     if len(numbers["rates"]) > 1:
         second = numbers["rates"][1]
         head["rate"] = {"rate_hz": second["rate_hz"], "speed_up": second["speed_up"],
                         "replay_rmse_full": {k: second["replay_rmse"]["full"][k]
-                                             for k in _SHORT_NAMES},
+                                             for k in SHORT_NAMES},
                         "replay_max_abs": second["replay_max_abs"]}
     return head
-
-
-# ----------------------------------------------------------------------------- rendering
-def _fmt(value: Any, digits: int = 4) -> str:
-    if value is None:
-        return "—"
-    if isinstance(value, float) and not math.isfinite(value):
-        return "—"
-    if isinstance(value, float) and abs(value) < 1e-12:
-        return "0"  # round-off of the elevator's stick round trip, not a difference
-    return f"{value:.{digits}g}"
-
-
-def _pct(value: float | None) -> str:
-    return "thesis 0" if value is None else f"{100 * value:+.1f} %"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def _eig(pair: Sequence[float]) -> str:
-    re, im = pair
-    return f"{re:.4g}" if im == 0 else f"{re:.4g} ± {abs(im):.4g}j"
-
-
-def _matrix_md(A: Sequence[Sequence[float]], B: Sequence[float],
-               cell: Callable[[Any], str] = _fmt) -> str:
-    rows = [[f"**{name}**", *(cell(v) for v in a_row), cell(b)]
-            for name, a_row, b in zip(_SHORT_NAMES, A, B, strict=True)]
-    return _table(["", *_SHORT_NAMES, "B (per deg)"], rows)
-
-
-_MODEL_TITLES = {"thesis": "thesis LTI", "jsbsim-direct": "JSBSim linearisation, direct elevator",
-                 "jsbsim-fbw": "JSBSim linearisation, FBW on"}
-
-
-def _commit(provenance: Mapping[str, Any]) -> str:
-    """The commit a report came from, short, as ``git describe`` would flag local changes."""
-    commit = provenance.get("git_commit")
-    if commit is None:
-        return "unknown"
-    return commit[:12] + (" (with uncommitted changes)" if provenance.get("git_dirty") else "")
-
-
-def render_markdown(study: Study, command: str, provenance: dict[str, Any],
-                    transfer: dict[str, Any] | None = None,
-                    figures: dict[str, str] | None = None) -> str:
-    """The report as Markdown (figures referenced by file name)."""
-    n, o = study.numbers, study.options
-    figures = figures or {}
-    has_thesis = "thesis" in n["matrices"]
-    out = [f"# Fidelity study — {study.condition}", ""]
-    out += [f"Regenerate with `{command}`.", "",
-            f"Code: commit `{_commit(provenance)}`. Versions: python {provenance['python']}, "
-            + ", ".join(f"{k} {v or 'not installed'}"
-                        for k, v in provenance["packages"].items()) + ".", ""]
-    if not has_thesis:
-        out += ["**No thesis model** exists at this condition: the thesis columns are absent "
-                "and the comparison is lti-jsbsim against jsbsim.", ""]
-
-    out += ["## 1. Trim (JSBSim)", ""]
-    out.append(_table(["pitch mode", "alpha (deg)", "theta (deg)", "elevator (deg)",
-                       "throttle"],
-                      [[mode, *(f"{row[k]:.4f}" for k in
-                                ("alpha_deg", "theta_deg", "elevator_deg", "throttle"))]
-                       for mode, row in n["trim"].items()]))
-    if has_thesis:
-        out += ["", "The thesis gives no trim point: its models are deviations about an "
-                "unstated trim; the lti-thesis backend reports deviations only."]
-
-    out += ["", "## 2. Linear models", "",
-            "States `[Vt ft/s, alpha rad, theta rad, q rad/s, h ft]`, input elevator in deg. "
-            "JSBSim's linearisation keeps the 12 airframe states only, so with FBW on the "
-            "control law's own states (integrator, actuator) are folded away.", ""]
-    for name, m in n["matrices"].items():
-        out += [f"### {_MODEL_TITLES.get(name, name)} — {m['source']}", "",
-                _matrix_md(m["A"], m["B"]), ""]
-    if has_thesis:
-        for name, rel in n["relative_difference"].items():
-            out += [f"### Relative difference: ({_MODEL_TITLES[name]} − thesis) / |thesis|", "",
-                    _matrix_md(rel["A"], rel["B"], _pct), ""]
-        out += ["### Thesis model quirks (detected from the numbers)", ""]
-        out += [f"- **{q['id']}**: {q['text']}" for q in n["quirks"]] or ["- none detected"]
-        if n["documented_quirks"]:
-            out += ["", "Published with the model: "
-                    + "; ".join(n["documented_quirks"]) + "."]
-        out.append("")
-
-    out += ["## 3. Modes", "",
-            f"Complex pairs above {MODE_SPLIT_RAD_S} rad/s are the short period, below it the "
-            "phugoid; real roots are listed as they are. ωn = |λ|, ζ = −Re λ/|λ|, "
-            "τ = 1/|Re λ|, period = 2π/|Im λ|.", ""]
-    rows = []
-    for name, entries in n["modes"].items():
-        for e in entries:
-            rows.append([_MODEL_TITLES.get(name, name), e["kind"], _eig(e["eigenvalue"]),
-                         _fmt(e["wn_rad_s"]), _fmt(e["zeta"]), _fmt(e["time_constant_s"]),
-                         _fmt(e["period_s"]), _stability(e["stable"])])
-    out.append(_table(["model", "mode", "λ (1/s)", "ωn (rad/s)", "ζ", "τ (s)", "period (s)",
-                       "stable"], rows))
-    for name, entries in n["modes"].items():
-        if not any(e["kind"] == "phugoid" for e in entries):
-            out += ["", f"{_MODEL_TITLES.get(name, name)}: **no phugoid pair** — its slow roots "
-                    "are real: " + ", ".join(_eig(e["eigenvalue"]) for e in entries
-                                             if not e["kind"].startswith("short")) + "."]
-    out.append("")
-
-    lqr = n["lqr"]
-    out += ["## 4. Time responses", "",
-            f"Models: {', '.join(study.traces['lqr'])}; JSBSim in the `{o.pitch_mode}` pitch "
-            f"mode at {o.rates_hz[0]:g} Hz; agent step {o.dt:g} s.", "",
-            f"### 4a. Elevator doublet (+{o.doublet_deg:g} deg for {o.doublet_half_s:g} s from "
-            f"t = {o.doublet_start_s:g} s, then −{o.doublet_deg:g} deg), open loop", ""]
-    if "doublet" in figures:
-        out += [f"![doublet]({figures['doublet']})", ""]
-    out += [_rmse_table(n["rmse"]["doublet"]), ""]
-    out += _divergence_lines(n["divergence"]["doublet"])
-
-    out += [f"### 4b. Closed loop under the LQR ({o.duration_s:g} s)", "",
-            f"Designed on `{lqr['design_model']}` "
-            f"({'the thesis LTI' if has_thesis else 'no thesis model here'}) "
-            f"by `aircraft.control.design_lqr`: weights {lqr['weights']}, command saturated at "
-            f"±{lqr['limit_deg']:g} deg (the thesis agent's authority). "
-            f"Gains K_x = {_vector(np.array(lqr['K_x']))}, K_r = "
-            f"{_vector(np.array(lqr['K_r']))}. Reference q_ref = "
-            f"{lqr['reference']['amplitude_deg_s']:.4g} "
-            f"sin({lqr['reference']['omega_rad_s']:.4g} t) "
-            f"deg/s, h_ref = trim + {lqr['reference']['h_ref_ft']:g} ft. Start: "
-            + ("trim." if o.init_seed is None else
-               f"thesis initial noise, seed {o.init_seed}."), ""]
-    if "lqr" in figures:
-        out += [f"![lqr]({figures['lqr']})", ""]
-    out.append(_table(
-        ["model", "q RMSE vs q_ref (deg/s)", "max abs h_err (ft)", "steps outside ±500 ft",
-         "saturated share", "flown (s)"],
-        [[label, _fmt(p["q_rmse_deg_s"]), _fmt(p["max_abs_h_err_ft"]),
-          str(p["steps_outside_safe_band"]), _fmt(p["saturated_fraction"], 3),
-          _fmt(p["flown_s"])] for label, p in lqr["performance"].items()]))
-    out += ["", "RMSE between models:", "", _rmse_table(n["rmse"]["lqr"]), ""]
-    out += _divergence_lines(n["divergence"]["lqr"])
-
-    out += ["### 4c. Linearisation validity", "",
-            f"Doublets of growing size on lti-jsbsim and jsbsim over {o.short_s:g} s: "
-            "rmse(linear − jsbsim) / rms(jsbsim) per state.", ""]
-    out.append(_table(["doublet (deg)", "alpha", "theta", "q", "h", "jsbsim diverged"],
-                      [[_fmt(r["amplitude_deg"]), *(_pct_abs(r[k]) for k in
-                                                     ("alpha", "theta", "q", "h")),
-                        r["divergence"] or "no"] for r in n["validity"]]))
-    out.append("")
-
-    out += ["## 5. Integration rate", "",
-            f"The jsbsim backend at {', '.join(f'{r:g}' for r in o.rates_hz)} Hz. *Replay*: the "
-            f"elevator sequence of the {o.rates_hz[0]:g} Hz closed-loop LQR run, fed open loop "
-            f"at every rate (pure integration error). *Closed loop*: the LQR flying at each "
-            f"rate. Wall time: median of {o.rate_repeats} runs of {o.duration_s:g} s "
-            "(step loop only, this machine).", ""]
-    if "rates" in figures:
-        out += [f"![rates]({figures['rates']})", ""]
-    rows = []
-    for r in n["rates"]:
-        full, short = r["replay_rmse"]["full"], r["replay_rmse"]["short"]
-        rows.append([f"{r['rate_hz']:g}", str(r["substeps"]), f"{r['wall_s_per_run']:.3f}",
-                     f"{r['speed_up']:.2f}", _fmt(short["q"]), _fmt(short["h"]),
-                     _fmt(full["q"]), _fmt(full["theta"]), _fmt(full["h"]),
-                     _fmt(r["replay_max_abs"]["h"]), _fmt(r["closed_loop_rmse"]["h"]),
-                     _fmt(r["closed_loop_q_rmse_deg_s"])])
-    out.append(_table(["rate (Hz)", "substeps", "wall (s/run)", "speed-up",
-                       f"replay q RMSE {o.short_s:g} s (deg/s)",
-                       f"replay h RMSE {o.short_s:g} s (ft)", f"replay q RMSE {o.duration_s:g} s",
-                       f"replay theta RMSE {o.duration_s:g} s (deg)",
-                       f"replay h RMSE {o.duration_s:g} s", "replay max abs h (ft)",
-                       "closed-loop h RMSE (ft)", "closed-loop q RMSE vs q_ref"], rows))
-    out.append("")
-
-    out += ["## 6. Policy transfer", ""]
-    if transfer is None:
-        out += ["Not produced by this command. A later command scores trained policies on "
-                "lti-thesis, lti-jsbsim and jsbsim; pass its results file with "
-                "`flightbench fidelity --transfer-results FILE` to include it here.", ""]
-    else:
-        here = study.condition
-        rows = [r for r in transfer["rows"]
-                if (r.get("vt_fps"), r.get("h_ft")) in ((None, None), (here.vt_fps, here.h_ft))]
-        out += [f"From `{transfer['path']}` (this condition's rows).", "",
-                _transfer_table(rows) if rows else "No transfer rows at this condition.", ""]
-    return "\n".join(out)
-
-
-def _stability(stable: bool | str) -> str:
-    if isinstance(stable, str):
-        return stable
-    return "yes" if stable else "**no**"
-
-
-def _pct_abs(value: float | None) -> str:
-    return "—" if value is None else f"{100 * value:.1f} %"
-
-
-def _rmse_table(rows: Sequence[dict[str, Any]]) -> str:
-    body = [[f"{r['a']} vs {r['b']}", f"{r['window_s']:g}" + ("" if r["complete"] else " (cut)"),
-             *(_fmt(r[k]) for k in (*_SHORT_NAMES, "elevator"))] for r in rows]
-    return _table(["models", "window (s)", *REPORT_LABELS, "elevator (deg)"], body)
-
-
-def _divergence_lines(divergence: dict[str, str]) -> list[str]:
-    return [f"- {label} stopped early: {why}" for label, why in divergence.items()] + (
-        [""] if divergence else [])
-
-
-def _transfer_table(rows: Sequence[dict[str, Any]]) -> str:
-    keys = list(dict.fromkeys(k for row in rows for k in row))
-    return _table(keys, [[_fmt(row.get(k)) if isinstance(row.get(k), float)
-                          else str(row.get(k, "—")) for k in keys] for row in rows])
-
-
-def load_transfer(path: str | None) -> dict[str, Any] | None:
-    """Read a policy-transfer results file: JSON ``{"rows": [{column: value}, ...]}``."""
-    if path is None:
-        return None
-    try:
-        payload = json.loads(Path(path).read_text())
-        rows = payload["rows"]
-        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-            raise TypeError("rows is not a list of objects")
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"transfer results {path!r}: expected a JSON file with "
-                        f"{{\"rows\": [{{...}}, ...]}} ({exc})") from exc
-    return {"path": str(path), "rows": rows}
-
-
-# ------------------------------------------------------------------------------- figures
-def _response_figure(traces: dict[str, Trace], title: str, windows: Sequence[float]) -> Any:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6 * len(windows), 11), layout="constrained")
-    axes = fig.subplots(5, len(windows), squeeze=False, sharex="col")
-    panels = ((StateIndex.Q, "q (deg/s)"), (StateIndex.ALPHA, "alpha (deg)"),
-              (StateIndex.THETA, "theta (deg)"), (StateIndex.H, "h (ft)"), (None, "elevator (deg)"))
-    for col, window in enumerate(windows):
-        for row, (index, label) in enumerate(panels):
-            ax = axes[row, col]
-            for name, tr in traces.items():
-                keep = tr.t <= window + 1e-9
-                if index is None:
-                    m = max(int(keep.sum()) - 1, 0)
-                    ax.step(tr.t[:m], tr.u[:m], where="post", label=name)
-                else:
-                    ax.plot(tr.t[keep], tr.x[keep, index] * REPORT_SCALE[index], label=name)
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        axes[-1, col].set_xlabel(f"t (s), first {window:g} s")
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle(title)
-    return fig
-
-
-def _rate_figure(study: Study) -> Any:
-    from matplotlib.figure import Figure
-
-    rows = study.numbers["rates"]
-    fig = Figure(figsize=(12, 4.5), layout="constrained")
-    left, right = fig.subplots(1, 2)
-    for r in rows:
-        point = (r["wall_s_per_run"], r["replay_rmse"]["full"]["h"])
-        left.scatter(*point)
-        left.annotate(f"{r['rate_hz']:g} Hz", point)
-    left.set_xlabel(f"wall time per {study.options.duration_s:g} s run (s)")
-    left.set_ylabel(f"h RMSE vs {rows[0]['rate_hz']:g} Hz (ft)")
-    left.grid(alpha=0.3)
-    reference = study.rate_traces[rows[0]["rate_hz"]]
-    for r in rows[1:]:
-        tr = study.rate_traces[r["rate_hz"]]
-        n = min(len(tr.t), len(reference.t))
-        right.plot(tr.t[:n], tr.x[:n, StateIndex.H] - reference.x[:n, StateIndex.H],
-                   label=f"{r['rate_hz']:g} Hz")
-    right.set_xlabel("t (s)")
-    right.set_ylabel(f"h − h({rows[0]['rate_hz']:g} Hz) (ft), replayed inputs")
-    right.grid(alpha=0.3)
-    if len(rows) > 1:
-        right.legend()
-    fig.suptitle(f"JSBSim integration rate — {study.condition}")
-    return fig
-
-
-# -------------------------------------------------------------------------------- writing
-def write_report(study: Study, out_dir: str | Path, command: str,
-                 transfer: dict[str, Any] | None = None) -> Path:
-    """Write ``report.md``, ``report.json`` and the figures into ``out_dir``; return the .md."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    o = study.options
-    figures = {
-        "doublet": _response_figure(study.traces["doublet"], f"Elevator doublet — "
-                                    f"{study.condition}", (o.short_s, o.duration_s)),
-        "lqr": _response_figure(study.traces["lqr"], f"LQR closed loop — {study.condition}",
-                                (o.short_s, o.duration_s)),
-        "rates": _rate_figure(study),
-    }
-    names = {}
-    for key, fig in figures.items():
-        names[key] = f"{key}.png"
-        atomic_write(out / names[key], lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=90))
-    prov = collect()
-    markdown = render_markdown(study, command, prov, transfer, names)
-    payload = {"command": command, **prov, "options": _options_dict(o), **study.numbers,
-               "transfer": transfer}
-    write_json(out / "report.json", payload, indent=1)
-    atomic_write(out / "report.md", lambda fh: fh.write(markdown.encode()))
-    for name in (*names.values(), "report.json", "report.md"):
-        (out / name).chmod(0o644)  # the temporary file's private mode is not meant for a report
-    return out / "report.md"
-
-
-def _options_dict(options: StudyOptions) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in vars(options).items()}
-
-
-# ------------------------------------------------------------------------------------ CLI
-def _command_line(args: argparse.Namespace, condition: TrimCondition) -> str:
-    parts = ["flightbench", "fidelity", "--vt", f"{condition.vt_fps:g}", "--h",
-             f"{condition.h_ft:g}"]
-    defaults = StudyOptions()
-    for flag, value, default in (
-        ("--duration", args.duration, defaults.duration_s),
-        ("--doublet-deg", args.doublet_deg, defaults.doublet_deg),
-        ("--lqr-limit", args.lqr_limit, defaults.lqr_limit_deg),
-        ("--repeats", args.repeats, defaults.rate_repeats),
-        ("--pitch-mode", args.pitch_mode, defaults.pitch_mode),
-    ):
-        if value != default:
-            parts += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
-    if tuple(args.rates) != defaults.rates_hz:
-        parts += ["--rates", *(f"{r:g}" for r in args.rates)]
-    if args.init_seed is not None:
-        parts += ["--init-seed", str(args.init_seed)]
-    if args.out != DEFAULT_OUT:
-        parts += ["--out", args.out]
-    if args.transfer_results:
-        parts += ["--transfer-results", args.transfer_results]
-    return shlex.join(parts)
-
-
-#: Where reports go by default, one folder per condition.
-DEFAULT_OUT = "results/fidelity"
-
-
-def cmd_fidelity(args: argparse.Namespace, console: Console) -> int:
-    """Run the study for each requested condition and write its report."""
-    if (args.vt is None) != (args.h is None):
-        raise UserError("give both --vt and --h for one condition, or neither for the two "
-                        "thesis conditions")
-    try:
-        conditions = (THESIS_CONDITIONS if args.vt is None
-                      else (TrimCondition(args.vt, args.h),))
-        options = StudyOptions(duration_s=args.duration, short_s=min(10.0, args.duration),
-                               doublet_deg=args.doublet_deg, rates_hz=tuple(args.rates),
-                               rate_repeats=args.repeats, lqr_limit_deg=args.lqr_limit,
-                               init_seed=args.init_seed, pitch_mode=args.pitch_mode)
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
-    transfer = load_transfer(args.transfer_results)
-    for condition in conditions:
-        try:
-            study = run_study(condition, options)
-        except AircraftError:
-            raise
-        except ValueError as exc:
-            raise UserError(f"fidelity study at {condition}: {exc}") from exc
-        path = write_report(study, Path(args.out) / condition.slug,
-                            _command_line(args, condition), transfer)
-        console.print(f"[bold]{condition}[/bold]: wrote {path}")
-        _print_headline(console, study.numbers["headline"])
-    return 0
-
-
-def _print_headline(console: Console, head: dict[str, Any]) -> None:
-    for name, ev in head["short_period"].items():
-        console.print(f"  short period {name}: {_eig(ev) if ev else 'none'}")
-    for key, value in head.items():
-        if key.startswith("lqr_rmse"):
-            console.print(f"  {key}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in value.items()))
-    if "rate" in head:
-        rate = head["rate"]
-        console.print(f"  {rate['rate_hz']:g} Hz: speed-up {rate['speed_up']:.2f}, replay RMSE "
-                      + ", ".join(f"{k} {_fmt(v)}" for k, v in rate["replay_rmse_full"].items()))
-
-
-def register(subparsers: Any) -> None:
-    """Add ``flightbench fidelity`` to the CLI."""
-    p = subparsers.add_parser(
-        "fidelity", help="compare thesis LTI, JSBSim linearisation and JSBSim; write a report")
-    p.add_argument("--vt", type=float, help="true airspeed, ft/s (default: both thesis "
-                   "conditions)")
-    p.add_argument("--h", type=float, help="altitude, ft (with --vt)")
-    p.add_argument("--out", default=DEFAULT_OUT,
-                   help="output folder; each condition writes to OUT/<condition slug>/")
-    p.add_argument("--duration", type=float, default=StudyOptions.duration_s,
-                   help="length of the doublet and LQR runs, s")
-    p.add_argument("--doublet-deg", type=float, default=StudyOptions.doublet_deg,
-                   help="doublet amplitude, deg of elevator about trim")
-    p.add_argument("--rates", type=float, nargs="+", default=list(StudyOptions.rates_hz),
-                   help="JSBSim integration rates, Hz; the first is the reference")
-    p.add_argument("--repeats", type=int, default=StudyOptions.rate_repeats,
-                   help="timed repeats per integration rate")
-    p.add_argument("--lqr-limit", type=float, default=StudyOptions.lqr_limit_deg,
-                   help="LQR elevator authority about trim, deg (thesis agent: 0.75)")
-    p.add_argument("--init-seed", type=int, default=None,
-                   help="start the LQR runs from the thesis initial noise with this seed "
-                   "(default: from trim)")
-    p.add_argument("--pitch-mode", choices=("direct", "fbw"), default="direct",
-                   help="JSBSim pitch channel of the time responses")
-    p.add_argument("--transfer-results", default=None,
-                   help="JSON results of the policy-transfer command, rendered in section 6")
-    p.set_defaults(handler=cmd_fidelity)
-

@@ -10,11 +10,10 @@ from scenarios.studies.fidelity import (
     StudyOptions,
     classify_modes,
     relative_difference,
-    render_markdown,
     run_study,
     thesis_quirks,
-    write_report,
 )
+from scenarios.studies.fidelity_report import render_markdown, write_report
 
 NOMINAL = TrimCondition(900.0, 20000.0)
 VALIDATION = TrimCondition(500.0, 10000.0)
