@@ -27,7 +27,7 @@ __all__ = ["main"]
 #: ``handler(args, console) -> int`` as a default.
 COMMAND_MODULES = (
     "scenarios.run.runner",
-    "scenarios.report.telemetry",
+    "scenarios.report.replay",
     "scenarios.report.leaderboard",
     "scenarios.report.plots",
     "scenarios.studies.fidelity_report",

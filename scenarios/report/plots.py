@@ -114,7 +114,7 @@ def plot_responses(
     title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
-    from scenarios.report.telemetry import read_traces
+    from scenarios.report.replay import read_traces
 
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None

@@ -13,12 +13,12 @@ from mcap.reader import make_reader
 from envs import F16PitchTrackEnv
 from envs.wrappers import BacktrackingShield, PotentialField, PotentialFieldWrapper
 from scenarios.cli import main
+from scenarios.report.replay import read_episodes
 from scenarios.report.telemetry import (
     EPISODE_GAP_S,
     TOPICS,
     McapEpisodeLog,
     TelemetryRecorder,
-    read_episodes,
 )
 
 DURATION = 4.0
@@ -443,7 +443,8 @@ def test_greedy_episodes_of_a_training_run_match_the_agents_metrics(tmp_path):
 def test_read_traces_returns_the_logged_series(tmp_path):
     from envs import F16PitchTrackEnv
     from envs.wrappers import PotentialFieldWrapper
-    from scenarios.report.telemetry import McapEpisodeLog, TelemetryRecorder, read_traces
+    from scenarios.report.replay import read_traces
+    from scenarios.report.telemetry import McapEpisodeLog, TelemetryRecorder
 
     env = PotentialFieldWrapper(F16PitchTrackEnv("lti-thesis", task={"duration_s": 2.0}))
     seen_h, seen_q = [], []
