@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
-import json
 import sys
 from collections.abc import Callable, Sequence
 
@@ -20,6 +18,8 @@ from rich.table import Table
 from aircraft import AircraftError, TrimCondition, thesis_model_for
 from aircraft.errors import UnknownConditionError
 from scenarios.errors import USER_ERROR, UserError
+from scenarios.results.jsonio import write_json
+from scenarios.results.provenance import machine_description
 
 __all__ = ["main"]
 
@@ -105,7 +105,6 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         results += run_learner_benchmarks(repeats=args.repeats,
                                           protocol_repeats=args.protocol_repeats,
                                           protocol_learners=args.protocol_learners)
-    machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
         table.add_column(column)
@@ -115,10 +114,8 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     console.print(table)
     console.print(f"machine: {machine_description()}")
     if args.json:
-        payload = {"machine": machine_description(), "repeats": args.repeats,
-                   "results": [r.__dict__ for r in results]}
-        with open(args.json, "w") as out:
-            json.dump(payload, out, indent=2)
+        write_json(args.json, {"machine": machine_description(), "repeats": args.repeats,
+                               "results": [r.__dict__ for r in results]})
     return 0
 
 
@@ -186,8 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:
-        if importlib.util.find_spec(name) is not None:
-            importlib.import_module(name).register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

@@ -1,8 +1,8 @@
 # The quick default scenario: `flightbench run` with no file runs this.
 # Tabular Q-learning on the thesis LTI model at the nominal condition, without a safety
 # integration, with QPF and with QPF + the backtracking shield; 5 training seeds. It is a
-# smoke-sized version of thesis-nominal-tabular.yaml (about two minutes on 2 cores), not a
-# result: 200 episodes instead of 3000.
+# smoke-sized version of thesis-nominal-tabular.yaml (about 40 s on 2 cores once the numba
+# kernels are compiled and cached), not a result: 200 episodes instead of 3000.
 name: quick
 description: >-
   Quick check of the whole pipeline: tabular pure vs QPF vs QPF + backtracking on lti-thesis

@@ -149,11 +149,7 @@ def error_lines(
                     if (m := re.search(rf"\b{re.escape(f)}\b", msg))]
             if hits:
                 loc = (*loc, min(hits)[1])
-        where = source
-        for path, text in overrides:
-            n = min(len(path), len(loc))
-            if tuple(path[:n]) == tuple(loc[:n]):
-                where = f"{source} (with --set {text})"
+        where = _where(source, loc, overrides)
         found, value = _value_at(raw, loc)
         if err["type"] == "extra_forbidden":
             owner = _model_at(root, loc[:-1], raw)
@@ -184,11 +180,16 @@ def problem_line(
     overrides: Overrides = (),
 ) -> str:
     """One error line: the file (and the --set that wrote the key), the key path, the value."""
+    found, value = _value_at(raw, loc)
+    got = f"got {describe(value)}; " if found and not isinstance(value, dict | list) else ""
+    return f"{_where(source, loc, overrides)}: {format_path(loc)}: {got}{expected}"
+
+
+def _where(source: str, loc: Sequence[str | int], overrides: Overrides) -> str:
+    """The file, and the last ``--set`` that wrote the key at ``loc`` or a key around it."""
     where = source
     for path, text in overrides:
         n = min(len(path), len(loc))
         if tuple(path[:n]) == tuple(loc[:n]):
             where = f"{source} (with --set {text})"
-    found, value = _value_at(raw, loc)
-    got = f"got {describe(value)}; " if found and not isinstance(value, dict | list) else ""
-    return f"{where}: {format_path(loc)}: {got}{expected}"
+    return where

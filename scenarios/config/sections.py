@@ -38,7 +38,6 @@ from scenarios.config.limits import (
     SLUG,
     STRICT,
 )
-from scenarios.config.names import condition_slug
 
 #: Tabular hyperparameters a sweep may vary (the numeric fields of TabularConfig).
 SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
@@ -156,11 +155,6 @@ class Condition(BaseModel):
     model_config = STRICT
     vt_fps: float = Field(900.0, gt=0, le=2000, description="Trim true airspeed, ft/s.")
     h_ft: float = Field(20000.0, ge=0, le=60000, description="Trim altitude, ft.")
-
-    @property
-    def label(self) -> str:
-        """The condition in a run id: ``vt900-h20000``."""
-        return condition_slug(self.vt_fps, self.h_ft)
 
 
 class EnvSection(BaseModel):

@@ -64,7 +64,7 @@ from scenarios.run.training import (
     uses_lockstep,
 )
 
-__all__ = ["execute_run", "plan_runs", "register", "run_scenarios"]
+__all__ = ["add_scenario_arguments", "execute_run", "plan_runs", "register", "run_scenarios"]
 
 
 # --------------------------------------------------------------------------- one run
@@ -384,9 +384,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("scenarios", nargs="*", metavar="FILE",
                    help="scenario YAML files (none: scenarios/default.yaml)")
+    add_scenario_arguments(p, store.DEFAULT_ROOT, "results store root")
+    p.set_defaults(handler=cmd_run)
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser, results: Path, what: str) -> None:
+    """``--set``, ``--results`` and the executor's options (shared by run and sweep)."""
     p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
                    help="override a scenario field, e.g. protocol.episodes=20 (repeatable)")
-    p.add_argument("--results", default=str(store.DEFAULT_ROOT),
-                   help="results store root (default: results/runs)")
+    p.add_argument("--results", default=str(results), help=f"{what} (default: {results})")
     add_executor_arguments(p)
-    p.set_defaults(handler=cmd_run)

@@ -101,12 +101,11 @@ from scenarios.run.configs import holds_config, resolve
 from scenarios.run.executors import (
     Executor,
     Job,
-    add_executor_arguments,
     executor_from_args,
     executor_workers,
 )
 from scenarios.run.progress import run_jobs
-from scenarios.run.runner import execute_run
+from scenarios.run.runner import add_scenario_arguments, execute_run
 from scenarios.run.training import lockstep_env, lockstep_stack
 
 __all__ = [
@@ -558,11 +557,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "executor and write sensitivity.csv; flightbench plot draws the curves.",
     )
     p.add_argument("scenarios", nargs="+", metavar="FILE", help="scenario files with a sweep")
-    p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
-                   help="override a scenario field, e.g. protocol.episodes=20 (repeatable)")
-    p.add_argument("--results", default=str(DEFAULT_ROOT),
-                   help="sweeps store root (default: results/sweeps)")
+    add_scenario_arguments(p, DEFAULT_ROOT, "sweeps store root")
     p.add_argument("--dry-run", action="store_true",
                    help="validate and list the tasks without running them")
-    add_executor_arguments(p)
     p.set_defaults(handler=cmd_sweep)
