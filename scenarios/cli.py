@@ -17,6 +17,8 @@ from rich.table import Table
 
 from aircraft import AircraftError, TrimCondition, thesis_model_for
 from aircraft.errors import UnknownConditionError
+from scenarios.bench import timing as bench
+from scenarios.bench.learners import run_learner_benchmarks
 from scenarios.errors import USER_ERROR, UserError
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import machine_description
@@ -92,16 +94,12 @@ def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
-    from scenarios.bench import timing as bench
-
     results = []
     if not args.learners_only:
         results += bench.run_aircraft_benchmarks(repeats=args.repeats)
     if not (args.aircraft_only or args.learners_only):
         results += bench.run_env_benchmarks(repeats=args.repeats)
     if args.learners or args.learners_only:
-        from scenarios.bench.learners import run_learner_benchmarks
-
         results += run_learner_benchmarks(repeats=args.repeats,
                                           protocol_repeats=args.protocol_repeats,
                                           protocol_learners=args.protocol_learners)

@@ -40,6 +40,7 @@ from scenarios.config.limits import (
     MAX_SWEEP_VALUES,
     STRICT,
 )
+from scenarios.config.preflight import format_bytes, machine_memory_bytes
 from scenarios.config.problems import ScenarioError, describe, error_lines
 from scenarios.config.yamlio import read_yaml_file
 
@@ -268,8 +269,6 @@ _CELL_BYTES = 2 * 4 * 8 + 8
 
 def _check_memory(study: StudyConfig, n_cells: int) -> None:
     """Refuse a study whose one lock-step batch would not fit in the machine's memory."""
-    from scenarios.config.preflight import format_bytes, machine_memory_bytes
-
     points = len(study.algorithms)
     if study.kind == "sensitivity":
         points *= len(study.sweep_parameters) * (round(1.0 / study.sweep_step) - 1)

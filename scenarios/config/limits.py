@@ -25,6 +25,8 @@ MAX_SWEEP_VALUES = 10_000
 MAX_SWEEP_POINTS = 100_000
 #: Most seeds in a seed list.
 MAX_SEEDS = 10_000
+#: Largest number of learners (Q-tables of 1.8 MB each) a lock-step sweep task holds at once.
+MAX_BATCH = 32
 #: Most training runs one scenario (or sweep) expands into.
 MAX_RUNS = 20_000
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from scenarios.config.limits import MAX_BATCH
 from scenarios.config.names import JSBSIM_BACKENDS, LOCKSTEP_BACKENDS
 from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
 
@@ -286,8 +287,6 @@ def check_sweeps(
     planned: Sequence[tuple[str, Scenario, Sequence[SweepTask]]], root: Path, concurrent: int,
 ) -> None:
     """Everything ``flightbench sweep`` checks before it writes: the same, per sweep task."""
-    from scenarios.studies.sweeps import MAX_BATCH
-
     check_results_root(root)
     for source, scenario, tasks in planned:
         check_names(source, [scenario.name, *(t.path.name for t in tasks)], root,

@@ -43,7 +43,11 @@ from rich.console import Console  # noqa: E402
 
 from agents.base import atomic_write  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
+from scenarios.report.leaderboard import load_runs, training_episodes  # noqa: E402
+from scenarios.report.replay import read_traces  # noqa: E402
 from scenarios.results.stats import rolling_mean  # noqa: E402
+from scenarios.results.store import read_jsonl  # noqa: E402
+from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv  # noqa: E402
 
 __all__ = ["plot_sensitivity", "plot_store", "register"]
 
@@ -54,8 +58,6 @@ LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg
 
 
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
-    from scenarios.report.leaderboard import load_runs
-
     complete, _ = load_runs(root)
     return [(root / s["run_id"], s) for s in complete]
 
@@ -88,8 +90,6 @@ def _stack(series: list[np.ndarray]) -> np.ndarray:
 
 def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path) -> Path:
     """The rolling-mean learning curves of one backend x condition."""
-    from scenarios.results.store import read_jsonl
-
     by_label: dict[str, list[list[dict[str, Any]]]] = defaultdict(list)
     for run_dir, summary in runs:
         rows = [r for r in read_jsonl(run_dir / "episodes.jsonl") if r.get("phase") == "train"]
@@ -114,8 +114,6 @@ def plot_responses(
     title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
-    from scenarios.report.replay import read_traces
-
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
     for run_dir, summary in runs:
@@ -163,8 +161,6 @@ def figure_groups(
     would cut a long one down to its length; runs that train nothing (the LQR rows) have
     no curve and are left out.
     """
-    from scenarios.report.leaderboard import training_episodes
-
     groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
         defaultdict(list))
     for run_dir, summary in runs:
@@ -241,8 +237,6 @@ def plot_sensitivity_figure(
 
 def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
     """The sensitivity figures and tables of every sweep under ``sweeps_root``."""
-    from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv
-
     root, out, written = Path(sweeps_root), Path(out_dir), []
     for sweep_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else ():
         rows = sensitivity_rows(sweep_dir)

@@ -43,6 +43,7 @@ from scenarios.config.schema import (
     load_scenario,
 )
 from scenarios.errors import UserError
+from scenarios.report.leaderboard import build_leaderboard
 from scenarios.results import store
 from scenarios.results.provenance import collect
 from scenarios.run.configs import build_env, episodes_of, holds_config, resolve
@@ -340,8 +341,6 @@ def run_scenarios(
 
 
 def _print_leaderboard(root: Path, console: Console) -> None:
-    from scenarios.report.leaderboard import build_leaderboard  # reads the whole store
-
     # out_dir=None: print only; committed leaderboards are written by their own command.
     # Its Markdown tables are too wide for a terminal renderer: print them as text.
     console.print(build_leaderboard(root, out_dir=None), markup=False, highlight=False,

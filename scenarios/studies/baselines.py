@@ -37,6 +37,7 @@ from aircraft.control import design_lqr
 from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.errors import UserError
 from scenarios.results import store
+from scenarios.results.provenance import collect
 from scenarios.run.configs import build_env
 from scenarios.run.episodes import EpisodeRow, EpisodeStats, evaluate
 
@@ -76,8 +77,6 @@ def write_baseline_run(
     root: Path, backend: str, condition: TrimCondition, seeds: Sequence[int],
 ) -> dict[str, Any]:
     """Store the LQR's evaluation as a complete run the leaderboard reads."""
-    from scenarios.results.provenance import collect
-
     grid = {"backend": backend, "vt_fps": condition.vt_fps, "h_ft": condition.h_ft,
             "agent": "lqr", "kind": "classical", "safety": "classical", "seed": 0}
     run_id = f"classical__{backend}__{condition.slug}__lqr__classical__seed0"

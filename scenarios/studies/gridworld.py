@@ -38,6 +38,7 @@ from agents.base import atomic_write
 from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP
 from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
 from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
+from scenarios.config.preflight import check_names, check_results_root
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect as provenance
 from scenarios.results.stats import bootstrap_ci, rolling_mean
@@ -373,8 +374,6 @@ def cmd_gridworld(args: argparse.Namespace, console: Any) -> int:
             console.print(f"skipping sensitivity studies {skipped} (add --sensitivity)")
         studies = [s for s in studies if s.kind != "sensitivity"]
     out = Path(args.out)
-    from scenarios.config.preflight import check_names, check_results_root
-
     check_results_root(out, "--out")
     for study in studies:
         check_names(study.source, [study.name], out, "study name")

@@ -18,8 +18,9 @@ Tasks
                   (``grid`` mode: the whole grid) holds every value x seed as the ``B``
                   learners of :class:`~agents.tabular.lockstep.LockstepTabular` (per-learner
                   :class:`~agents.tabular.TabularConfig`), run in sub-batches of at most
-                  :data:`MAX_BATCH` learners that share an env stack. Each learner is
-                  independent of the others, of ``B`` and of the sub-batching.
+                  :data:`~scenarios.config.limits.MAX_BATCH` learners that share an env
+                  stack. Each learner is independent of the others, of ``B`` and of the
+                  sub-batching.
     ``run``       everything else (JSBSim, DQN): each point x seed is an ordinary run,
                   :func:`scenarios.run.runner.execute_run`, with its config, evaluation and
                   checkpoints.
@@ -86,7 +87,9 @@ from rich.console import Console
 from rich.table import Table
 
 from agents.base import atomic_write
+from scenarios.config.limits import MAX_BATCH
 from scenarios.config.names import LOCKSTEP_BACKENDS, condition_slug
+from scenarios.config.preflight import check_results_root, check_sweeps
 from scenarios.config.schema import (
     RunSpec,
     Scenario,
@@ -97,6 +100,7 @@ from scenarios.config.schema import (
 from scenarios.config.sections import SweepSection
 from scenarios.errors import UserError
 from scenarios.results import store
+from scenarios.results.provenance import collect
 from scenarios.run.configs import holds_config, resolve
 from scenarios.run.executors import (
     Executor,
@@ -110,7 +114,6 @@ from scenarios.run.training import lockstep_env, lockstep_stack
 
 __all__ = [
     "DEFAULT_ROOT",
-    "MAX_BATCH",
     "SweepTask",
     "learner_totals",
     "plan_sweep",
@@ -125,8 +128,6 @@ SWEEP_FORMAT = "flightbench.sweep/1"
 TASK_FORMAT = "flightbench.sweep-task/1"
 TASK_SUMMARY_FORMAT = "flightbench.sweep-task-summary/1"
 PLAN, SENSITIVITY, EPISODES_NPZ = "sweep.json", "sensitivity.csv", "episodes.npz"
-#: Largest number of learners (Q-tables of 1.8 MB each) a lock-step task holds at once.
-MAX_BATCH = 32
 #: The per-episode arrays of ``episodes.npz`` (besides ``greedy``, ``seed``, ``value``).
 EPISODE_ARRAYS = ("return", "return_raw", "length", "cost", "interventions", "terminated",
                   "epsilon", "q_rmse_deg_s", "h_rmse_ft", "max_abs_h_err_ft")
@@ -466,7 +467,6 @@ def run_sweep(
 
     ``tasks`` is the sweep's :func:`plan_sweep` when the caller has already made it.
     """
-    from scenarios.results.provenance import collect
     tasks = list(tasks) if tasks is not None else plan_sweep(scenario, root)
     base = Path(root) / scenario.name
     base.mkdir(parents=True, exist_ok=True)
@@ -512,7 +512,6 @@ def best_table(rows: Sequence[Mapping[str, Any]]) -> Table:
 
 def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
     """Validate the sweep files, then run (or with --dry-run list) their unfinished tasks."""
-    from scenarios.config.preflight import check_results_root, check_sweeps
     began = time.perf_counter()
     scenarios = [load_scenario(f, args.set or ()) for f in args.scenarios]
     for f, s in zip(args.scenarios, scenarios, strict=True):
