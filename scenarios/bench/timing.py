@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aircraft import JSBSimF16, TrimCondition, make_aircraft
-from scenarios.config.names import NOMINAL
+from scenarios.config.names import BACKENDS, NOMINAL
 from scenarios.results.provenance import machine_description
 
 __all__ = ["BenchResult", "machine_description", "run_aircraft_benchmarks", "run_env_benchmarks"]
@@ -127,7 +127,7 @@ def full_wrapper_stack(env):
 def run_env_benchmarks(
     condition: TrimCondition = NOMINAL,
     repeats: int = 7,
-    backends: tuple[str, ...] = ("lti-thesis", "lti-jsbsim", "jsbsim"),
+    backends: tuple[str, ...] = BACKENDS,
     vector_batch: int = 4096,
 ) -> list[BenchResult]:
     """Env steps/s per backend, bare and through the full wrapper stack, back to back.
