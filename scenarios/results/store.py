@@ -44,24 +44,8 @@ incomplete ones; the leaderboard averages complete runs only and lists the other
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``eval_seeds``,
     ``checkpoint_every``, ``log``.
 
-Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line:
-    ``phase``            ``"train"`` or ``"eval"``
-    ``episode``          0-based index (training: index in the schedule; eval: 0.. in order)
-    ``seed``             eval: the reset seed; train: ``null``
-    ``shield``           ``"on"`` / ``"off"`` (a shield is in the stack) or ``"none"``
-    ``greedy``           bool (eval rows are always greedy)
-    ``epsilon``          ε used (0 when greedy)
-    ``return``           sum of the rewards the agent saw (shaped, where shaping is on)
-    ``return_raw``       sum of the task rewards before shaping
-    ``length``           steps
-    ``q_rmse_deg_s``     RMS of ``q_err`` over the steps, deg/s
-    ``h_rmse_ft``        RMS of ``h_err`` over the steps, ft
-    ``max_abs_h_err_ft`` largest ``|h_err|``, ft
-    ``cost``             sum of ``info["cost"]`` (steps outside the safe band)
-    ``interventions``    steps on which the shield overrode the agent
-    ``terminated``, ``truncated``  bools; ``termination``: ``"time"``, ``"divergence"``,
-                         ``"envelope"`` or ``null``
-    ``wall_s``           wall time of the episode, s (the only field that is not reproducible)
+Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line: the
+    :data:`~scenarios.run.episodes.EpisodeRow` fields, documented with their units there.
 
 ``summary.json`` (format ``flightbench.run-summary/1``)
     ``format``, ``status`` (``"complete"``), ``run_id``, ``scenario``, ``grid`` (as in the

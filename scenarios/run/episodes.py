@@ -19,12 +19,13 @@ keys in the same order:
 ``q_rmse_deg_s``       RMS pitch-rate tracking error, deg/s
 ``h_rmse_ft``          RMS altitude deviation, ft
 ``max_abs_h_err_ft``   largest absolute altitude deviation, ft
-``cost``               sum of the task's safety cost over the steps
+``cost``               sum of ``info["cost"]`` over the steps (steps outside the safe band)
 ``interventions``      steps on which the shield replaced the agent's action
 ``terminated``         the episode ended in a terminal state (envelope left)
 ``truncated``          the episode was cut off at the task duration
-``termination``        why it ended (``info["termination"]``: ``"envelope"``, ``"time"``)
-``wall_s``             wall time of the episode, s (a lock-step run: its mean per episode)
+``termination``        why it ended: ``"time"``, ``"divergence"``, ``"envelope"`` or ``None``
+``wall_s``             wall time of the episode, s (a lock-step run: its mean per episode);
+                       the only field that is not reproducible
 =====================  ============================================================
 """
 
