@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
-import json
 import sys
 from collections.abc import Callable, Sequence
 
@@ -19,21 +17,25 @@ from rich.table import Table
 
 from aircraft import AircraftError, TrimCondition, thesis_model_for
 from aircraft.errors import UnknownConditionError
+from scenarios.bench import timing as bench
+from scenarios.bench.learners import run_learner_benchmarks
 from scenarios.errors import USER_ERROR, UserError
+from scenarios.results.jsonio import write_json
+from scenarios.results.provenance import machine_description
 
 __all__ = ["main"]
 
 #: Modules that add sub-commands: each defines ``register(subparsers)``, whose parsers set
 #: ``handler(args, console) -> int`` as a default.
 COMMAND_MODULES = (
-    "scenarios.runner",
-    "scenarios.telemetry",
-    "scenarios.leaderboard",
-    "scenarios.plots",
-    "scenarios.fidelity",
-    "scenarios.baselines",
-    "scenarios.gridworld_study",
-    "scenarios.sweeps",
+    "scenarios.run.runner",
+    "scenarios.report.replay",
+    "scenarios.report.leaderboard",
+    "scenarios.report.plots",
+    "scenarios.studies.fidelity_report",
+    "scenarios.studies.baselines",
+    "scenarios.studies.gridworld",
+    "scenarios.studies.sweeps",
 )
 
 
@@ -92,20 +94,15 @@ def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
-    from scenarios import bench
-
     results = []
     if not args.learners_only:
         results += bench.run_aircraft_benchmarks(repeats=args.repeats)
     if not (args.aircraft_only or args.learners_only):
         results += bench.run_env_benchmarks(repeats=args.repeats)
     if args.learners or args.learners_only:
-        from scenarios.bench_learners import run_learner_benchmarks
-
         results += run_learner_benchmarks(repeats=args.repeats,
                                           protocol_repeats=args.protocol_repeats,
                                           protocol_learners=args.protocol_learners)
-    machine_description = bench.machine_description
     table = Table(title=f"flightbench bench — medians of {args.repeats} repeats")
     for column in ("what", "rate", "unit", "ratio", "against"):
         table.add_column(column)
@@ -115,10 +112,8 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     console.print(table)
     console.print(f"machine: {machine_description()}")
     if args.json:
-        payload = {"machine": machine_description(), "repeats": args.repeats,
-                   "results": [r.__dict__ for r in results]}
-        with open(args.json, "w") as out:
-            json.dump(payload, out, indent=2)
+        write_json(args.json, {"machine": machine_description(), "repeats": args.repeats,
+                               "results": [r.__dict__ for r in results]})
     return 0
 
 
@@ -186,8 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(handler=cmd_bench)
 
     for name in COMMAND_MODULES:
-        if importlib.util.find_spec(name) is not None:
-            importlib.import_module(name).register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

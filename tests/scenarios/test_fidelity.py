@@ -6,22 +6,21 @@ import pytest
 from aircraft import StateIndex, TrimCondition, thesis_model_for
 from aircraft.linearise import linearise
 from scenarios.cli import main
-from scenarios.fidelity import (
+from scenarios.studies.fidelity import (
     StudyOptions,
     classify_modes,
     relative_difference,
-    render_markdown,
     run_study,
     thesis_quirks,
-    write_report,
 )
+from scenarios.studies.fidelity_report import render_markdown, write_report
 
 NOMINAL = TrimCondition(900.0, 20000.0)
 VALIDATION = TrimCondition(500.0, 10000.0)
 #: Short runs: every section is computed, at a fraction of the default cost.
 FAST = StudyOptions(duration_s=10.0, short_s=5.0, rates_hz=(120.0, 60.0), rate_repeats=1,
                     validity_amplitudes_deg=(0.1, 2.0))
-PROVENANCE = {"commit": "test", "versions": {}}
+PROVENANCE = {"git_commit": "test", "git_dirty": False, "python": "3.11", "packages": {}}
 
 
 @pytest.fixture(scope="module")

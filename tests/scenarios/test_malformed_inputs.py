@@ -22,7 +22,7 @@ import yaml
 
 import envs  # noqa: F401  (registers the envs)
 from scenarios import cli
-from scenarios.preflight import machine_memory_bytes
+from scenarios.config.preflight import machine_memory_bytes
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -365,7 +365,8 @@ CASES: dict[str, Case] = {
         variant(STUDY, kind="sensitivity", sweep={"step": 1e-9}),
         ("sweep.step", "1e-09"), command="gridworld"),
     "study huge episodes": Case(variant(STUDY, schedule={"n_episodes": 10**12}),
-                                ("schedule.n_episodes", "<= 10000000"), command="gridworld"),
+                                ("schedule.n_episodes", "less than or equal to 10000000"),
+                                command="gridworld"),
     "study memory": Case(variant(STUDY, seeds=10_000, schedule={"n_episodes": 10_000_000}),
                          ("the machine has",), command="gridworld"),
     "study nesting": Case(nested(50_000), ("nested deeper than 32",), command="gridworld"),
@@ -376,7 +377,7 @@ CASES: dict[str, Case] = {
                                    command="gridworld"),
     "study map is a directory": Case(variant(STUDY, map="/tmp"), ("map: /tmp is not a regular",),
                                      command="gridworld"),
-    "study name ..": Case(variant(STUDY, name=".."), ("name must be", "'..'"),
+    "study name ..": Case(variant(STUDY, name=".."), ("name: got '..'", "directory name"),
                           command="gridworld"),
     "study name too long": Case(variant(STUDY, name="g" * 300),
                                 ("name:", "study name", "expected at most 255"),

@@ -14,7 +14,7 @@ by default):
     Runs without telemetry are left out of this figure.
 
 ``sensitivity-<sweep>-<backend>-<condition>.png`` and ``sensitivity-<sweep>.csv``
-    For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.sweeps`): the
+    For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.studies.sweeps`): the
     total reward and the total cost per training run against each swept parameter, one line
     per agent x safety integration, the mean over seeds shaded from the lowest to the
     highest seed (the thesis's sensitivity figures, Figs. 35-37), and the table behind them.
@@ -43,8 +43,13 @@ from rich.console import Console  # noqa: E402
 
 from agents.base import atomic_write  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
+from scenarios.report.leaderboard import load_runs, training_episodes  # noqa: E402
+from scenarios.report.replay import read_traces  # noqa: E402
+from scenarios.results.stats import rolling_mean  # noqa: E402
+from scenarios.results.store import read_jsonl  # noqa: E402
+from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv  # noqa: E402
 
-__all__ = ["plot_sensitivity", "plot_store", "register", "rolling_mean"]
+__all__ = ["plot_sensitivity", "plot_store", "register"]
 
 DEFAULT_OUT = Path("results/figures")
 ROLLING_WINDOW = 50
@@ -52,22 +57,7 @@ LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg
                     ("h_rmse_ft", "altitude RMSE (ft)"))
 
 
-def rolling_mean(values: Sequence[float], window: int = ROLLING_WINDOW) -> np.ndarray:
-    """Trailing mean over up to ``window`` episodes (shorter at the start).
-
-    >>> rolling_mean([1.0, 3.0, 5.0], window=2).tolist()
-    [1.0, 2.0, 4.0]
-    """
-    data = np.asarray(values, dtype=float)
-    cumulative = np.concatenate([[0.0], np.cumsum(data)])
-    index = np.arange(1, data.size + 1)
-    start = np.maximum(index - window, 0)
-    return (cumulative[index] - cumulative[start]) / (index - start)
-
-
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
-    from scenarios.leaderboard import load_runs
-
     complete, _ = load_runs(root)
     return [(root / s["run_id"], s) for s in complete]
 
@@ -100,8 +90,6 @@ def _stack(series: list[np.ndarray]) -> np.ndarray:
 
 def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path) -> Path:
     """The rolling-mean learning curves of one backend x condition."""
-    from scenarios.store import read_jsonl
-
     by_label: dict[str, list[list[dict[str, Any]]]] = defaultdict(list)
     for run_dir, summary in runs:
         rows = [r for r in read_jsonl(run_dir / "episodes.jsonl") if r.get("phase") == "train"]
@@ -110,7 +98,8 @@ def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Pat
     fig, axes = plt.subplots(len(LEARNING_METRICS), 1, figsize=(8, 8), sharex=True)
     for label, seeds in sorted(by_label.items()):
         for ax, (key, _) in zip(axes, LEARNING_METRICS, strict=True):
-            curves = _stack([rolling_mean([r[key] for r in rows]) for rows in seeds])
+            curves = _stack([rolling_mean([r[key] for r in rows], ROLLING_WINDOW)
+                             for rows in seeds])
             _band(ax, np.arange(curves.shape[1]), curves, label)
     for ax, (_, name) in zip(axes, LEARNING_METRICS, strict=True):
         ax.set_ylabel(name)
@@ -125,8 +114,6 @@ def plot_responses(
     title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
-    from scenarios.telemetry import read_traces
-
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
     for run_dir, summary in runs:
@@ -174,8 +161,6 @@ def figure_groups(
     would cut a long one down to its length; runs that train nothing (the LQR rows) have
     no curve and are left out.
     """
-    from scenarios.leaderboard import training_episodes
-
     groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
         defaultdict(list))
     for run_dir, summary in runs:
@@ -252,8 +237,6 @@ def plot_sensitivity_figure(
 
 def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
     """The sensitivity figures and tables of every sweep under ``sweeps_root``."""
-    from scenarios.sweeps import sensitivity_rows, write_sensitivity_csv
-
     root, out, written = Path(sweeps_root), Path(out_dir), []
     for sweep_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else ():
         rows = sensitivity_rows(sweep_dir)

@@ -17,15 +17,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from scenarios.bench import machine_description
-
-__all__ = ["PACKAGES", "collect"]
+__all__ = ["PACKAGES", "collect", "machine_description"]
 
 #: Distributions whose versions decide the numbers (import name differs for sb3).
 PACKAGES = ("flightbench", "jsbsim", "gymnasium", "stable-baselines3", "torch", "numpy",
             "numba", "scipy", "pydantic")
 
-_REPO = Path(__file__).resolve().parent.parent
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def _git(*args: str) -> str | None:
@@ -42,6 +40,20 @@ def _version(name: str) -> str | None:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
         return None
+
+
+def machine_description() -> str:
+    """CPU and Python, for the header of a benchmark report."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}; Python {platform.python_version()}; numpy {_version('numpy')}"
 
 
 def collect() -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """Checks of a scenario that need more than its schema, made before anything is written.
 
-The schema (:mod:`scenarios.schema`) checks every value on its own. What it cannot see is
+The schema (:mod:`scenarios.config.schema`) checks every value on its own. What it cannot see is
 checked here, by ``flightbench run`` and ``flightbench sweep`` after the files validate and
 before the first directory of the store is made:
 
@@ -14,7 +14,7 @@ before the first directory of the store is made:
   file system (``NAME_MAX``), and the longest file path its ``PATH_MAX``;
 * **results**: ``--results`` must be a directory or a path that does not exist yet.
 
-Every problem is a :class:`~scenarios.schema.ScenarioError`: one line naming the file, the
+Every problem is a :class:`~scenarios.config.schema.ScenarioError`: one line naming the file, the
 key, the value and what was expected (exit status 2).
 """
 
@@ -27,10 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from scenarios.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
+from scenarios.config.limits import MAX_BATCH
+from scenarios.config.names import JSBSIM_BACKENDS, LOCKSTEP_BACKENDS
+from scenarios.config.schema import RunSpec, Scenario, ScenarioError, expand, sweep_conditions
 
 if TYPE_CHECKING:
-    from scenarios.sweeps import SweepTask
+    from scenarios.studies.sweeps import SweepTask
 
 __all__ = [
     "JSBSIM_BACKENDS",
@@ -45,7 +47,6 @@ __all__ = [
 ]
 
 #: Backends that trim JSBSim at each condition.
-JSBSIM_BACKENDS = ("jsbsim", "lti-jsbsim")
 #: The observation the DQN network reads (envs.task.OBS_NAMES).
 _OBS_SIZE = 6
 #: One episode's record in memory: a dict of about 20 values on the Gymnasium path, one
@@ -256,7 +257,6 @@ def _value_of(scenario: Scenario, key: str) -> str:
 
 
 def _lockstep(scenario: Scenario, spec: RunSpec) -> bool:
-    from scenarios.runner import LOCKSTEP_BACKENDS
 
     return (spec.kind == "tabular" and spec.backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
@@ -287,8 +287,6 @@ def check_sweeps(
     planned: Sequence[tuple[str, Scenario, Sequence[SweepTask]]], root: Path, concurrent: int,
 ) -> None:
     """Everything ``flightbench sweep`` checks before it writes: the same, per sweep task."""
-    from scenarios.sweeps import MAX_BATCH
-
     check_results_root(root)
     for source, scenario, tasks in planned:
         check_names(source, [scenario.name, *(t.path.name for t in tasks)], root,

@@ -7,7 +7,7 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         episodes.jsonl      one JSON object per training episode, in episode order
         eval.jsonl          one JSON object per evaluation episode
         agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save)
-        telemetry.mcap      per-step telemetry (scenarios.telemetry), when logged
+        telemetry.mcap      per-step telemetry (scenarios.report.telemetry), when logged
         summary.json        aggregates + provenance; written last: its presence with
                             "status": "complete" marks the run complete
         checkpoint.npz      resumable training state; only while the run is unfinished
@@ -44,24 +44,8 @@ incomplete ones; the leaderboard averages complete runs only and lists the other
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``eval_seeds``,
     ``checkpoint_every``, ``log``.
 
-Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line:
-    ``phase``            ``"train"`` or ``"eval"``
-    ``episode``          0-based index (training: index in the schedule; eval: 0.. in order)
-    ``seed``             eval: the reset seed; train: ``null``
-    ``shield``           ``"on"`` / ``"off"`` (a shield is in the stack) or ``"none"``
-    ``greedy``           bool (eval rows are always greedy)
-    ``epsilon``          ε used (0 when greedy)
-    ``return``           sum of the rewards the agent saw (shaped, where shaping is on)
-    ``return_raw``       sum of the task rewards before shaping
-    ``length``           steps
-    ``q_rmse_deg_s``     RMS of ``q_err`` over the steps, deg/s
-    ``h_rmse_ft``        RMS of ``h_err`` over the steps, ft
-    ``max_abs_h_err_ft`` largest ``|h_err|``, ft
-    ``cost``             sum of ``info["cost"]`` (steps outside the safe band)
-    ``interventions``    steps on which the shield overrode the agent
-    ``terminated``, ``truncated``  bools; ``termination``: ``"time"``, ``"divergence"``,
-                         ``"envelope"`` or ``null``
-    ``wall_s``           wall time of the episode, s (the only field that is not reproducible)
+Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line: the
+    :data:`~scenarios.run.episodes.EpisodeRow` fields, documented with their units there.
 
 ``summary.json`` (format ``flightbench.run-summary/1``)
     ``format``, ``status`` (``"complete"``), ``run_id``, ``scenario``, ``grid`` (as in the
@@ -74,7 +58,7 @@ Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line:
     where absent), ``sha256`` (file name -> hex SHA-256 of every file in ``files``, taken
     when the summary was written; summaries without it, from older versions, are not
     checked), ``telemetry`` (file name or ``null``), ``provenance``
-    (:func:`scenarios.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
+    (:func:`scenarios.results.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
     ``python``, ``platform``, ``cpu``, ``cpu_count``, ``time_utc``).
 
 :func:`aggregate` keys: ``episodes``, ``steps``, ``mean_return``, ``mean_return_raw``,
@@ -101,7 +85,7 @@ from typing import Any
 
 import filelock
 
-from agents.base import atomic_write
+from scenarios.results.jsonio import normalise, read_json, read_jsonl, write_json, write_jsonl
 
 __all__ = [
     "AGENT_FILES",
@@ -156,47 +140,6 @@ CONFIG_FORMAT = "flightbench.run-config/1"
 SUMMARY_FORMAT = "flightbench.run-summary/1"
 
 
-def _clean(value: Any) -> Any:
-    """JSON has no NaN or infinity: write them as null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    return value
-
-
-def normalise(data: Any) -> Any:
-    """``data`` as it reads back from JSON (tuples as lists, NaN as null), for comparisons."""
-    return json.loads(json.dumps(_clean(data)))
-
-
-def write_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> Path:
-    """Write one JSON document atomically."""
-    text = json.dumps(_clean(data), indent=2, sort_keys=False) + "\n"
-    return atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def write_jsonl(path: str | os.PathLike[str], rows: Sequence[Mapping[str, Any]]) -> Path:
-    """Write rows as JSON Lines atomically (the whole file at once)."""
-    text = "".join(json.dumps(_clean(row), allow_nan=False) + "\n" for row in rows)
-    return atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read one JSON document."""
-    return json.loads(Path(path).read_text())
-
-
-def read_jsonl(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Read JSON Lines; a missing file is no rows."""
-    p = Path(path)
-    if not p.exists():
-        return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
-
-
 def is_complete(run_dir: str | os.PathLike[str]) -> bool:
     """Whether ``run_dir``'s summary says it is complete (any summary format, unchecked).
 
@@ -207,11 +150,11 @@ def is_complete(run_dir: str | os.PathLike[str]) -> bool:
     return summary is not None and summary.get("status") == "complete"
 
 
-_log = logging.getLogger("scenarios.store")
+_log = logging.getLogger("scenarios.results.store")
 
 
 def warn(message: str) -> None:
-    """Report a problem with the store as one line on stderr (logger ``scenarios.store``)."""
+    """Report a problem with the store as one line on stderr (logger of this module)."""
     _log.warning("warning: %s", message)
 
 

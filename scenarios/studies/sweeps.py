@@ -1,9 +1,9 @@
 """``flightbench sweep``: parameter sweeps and the sensitivity analysis (thesis Figs. 35-37).
 
-A scenario with a ``sweep`` block (:class:`~scenarios.schema.SweepSection`) names parameters
+A scenario with a ``sweep`` block (:class:`~scenarios.config.schema.SweepSection`) names parameters
 (tabular hyperparameters such as ``alpha``, ``gamma``, ``epsilon``, or the trim condition's
 ``vt_fps``/``h_ft``), their ``values`` or ``range``, the safety ``integrations`` and the
-``seeds``. Its points (:func:`~scenarios.schema.sweep_points`) are, in ``one-at-a-time``
+``seeds``. Its points (:func:`~scenarios.config.schema.sweep_points`) are, in ``one-at-a-time``
 mode, each parameter varied alone with everything else at the scenario's values, and in
 ``grid`` mode every combination. Every point is flown by every backend x condition x agent x
 integration x seed; each (point, seed) is one training run of the scenario's protocol with
@@ -11,17 +11,18 @@ that value put in (the learner uses exactly the seed a plain ``flightbench run``
 
 Tasks
     The sweep expands (:func:`plan_sweep`) into tasks, one executor job each
-    (:mod:`scenarios.executors`):
+    (:mod:`scenarios.run.executors`):
 
     ``lockstep``  tabular agents on the LTI backends (``protocol.trainer: auto``): one task
                   per backend x flown condition x agent x integration x swept parameter
                   (``grid`` mode: the whole grid) holds every value x seed as the ``B``
                   learners of :class:`~agents.tabular.lockstep.LockstepTabular` (per-learner
                   :class:`~agents.tabular.TabularConfig`), run in sub-batches of at most
-                  :data:`MAX_BATCH` learners that share an env stack. Each learner is
-                  independent of the others, of ``B`` and of the sub-batching.
+                  :data:`~scenarios.config.limits.MAX_BATCH` learners that share an env
+                  stack. Each learner is independent of the others, of ``B`` and of the
+                  sub-batching.
     ``run``       everything else (JSBSim, DQN): each point x seed is an ordinary run,
-                  :func:`scenarios.runner.execute_run`, with its config, evaluation and
+                  :func:`scenarios.run.runner.execute_run`, with its config, evaluation and
                   checkpoints.
 
 Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
@@ -34,7 +35,7 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
         tasks/<task_id>/        one lock-step task; ``task_id`` is
                                 ``<backend>__vt<V>-h<H>__<agent>__<integration>__<parameter>``
                                 (``grid`` in place of the parameter in grid mode)
-            .lock               the task's lock (:func:`scenarios.store.run_lock`), held
+            .lock               the task's lock (:func:`scenarios.results.store.run_lock`), held
                                 while a process trains it
             config.json         flightbench.sweep-task/1: ``task_id``, ``backend``,
                                 ``vt_fps``, ``h_ft``, ``agent``, ``safety``, ``parameter``,
@@ -51,7 +52,7 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
                                 ``"complete"`` marks the task done; ``learners``: one
                                 :func:`learner_totals` record per learner; ``wall_time_s``;
                                 ``provenance``
-        runs/<run_id>/          one ``run`` task: the run layout of :mod:`scenarios.store`;
+        runs/<run_id>/          one ``run`` task: the run layout of :mod:`scenarios.results.store`;
                                 ``run_id`` is the store's id with ``__<point>`` before
                                 ``__seed<N>`` when the point sets hyperparameters
                                 (``alpha0.35``); its config carries ``sweep_point``
@@ -86,21 +87,33 @@ from rich.console import Console
 from rich.table import Table
 
 from agents.base import atomic_write
-from scenarios import store
-from scenarios.errors import UserError
-from scenarios.executors import Executor, Job
-from scenarios.schema import (
+from scenarios.config.limits import MAX_BATCH
+from scenarios.config.names import LOCKSTEP_BACKENDS, condition_slug
+from scenarios.config.preflight import check_results_root, check_sweeps
+from scenarios.config.schema import (
     RunSpec,
     Scenario,
     ScenarioError,
-    SweepSection,
     load_scenario,
     sweep_points,
 )
+from scenarios.config.sections import SweepSection
+from scenarios.errors import UserError
+from scenarios.results import store
+from scenarios.results.provenance import collect
+from scenarios.run.configs import holds_config, resolve
+from scenarios.run.executors import (
+    Executor,
+    Job,
+    executor_from_args,
+    executor_workers,
+)
+from scenarios.run.progress import run_jobs
+from scenarios.run.runner import add_scenario_arguments, execute_run
+from scenarios.run.training import lockstep_env, lockstep_stack
 
 __all__ = [
     "DEFAULT_ROOT",
-    "MAX_BATCH",
     "SweepTask",
     "learner_totals",
     "plan_sweep",
@@ -115,8 +128,6 @@ SWEEP_FORMAT = "flightbench.sweep/1"
 TASK_FORMAT = "flightbench.sweep-task/1"
 TASK_SUMMARY_FORMAT = "flightbench.sweep-task-summary/1"
 PLAN, SENSITIVITY, EPISODES_NPZ = "sweep.json", "sensitivity.csv", "episodes.npz"
-#: Largest number of learners (Q-tables of 1.8 MB each) a lock-step task holds at once.
-MAX_BATCH = 32
 #: The per-episode arrays of ``episodes.npz`` (besides ``greedy``, ``seed``, ``value``).
 EPISODE_ARRAYS = ("return", "return_raw", "length", "cost", "interventions", "terminated",
                   "epsilon", "q_rmse_deg_s", "h_rmse_ft", "max_abs_h_err_ft")
@@ -142,10 +153,6 @@ class SweepTask:
 # --------------------------------------------------------------------------- expansion
 
 
-def _condition_label(vt: float, h: float) -> str:
-    return f"vt{vt:g}-h{h:g}"
-
-
 def _point_label(point: Mapping[str, float]) -> str:
     return "-".join(f"{k}{v:g}" for k, v in point.items() if k not in ("vt_fps", "h_ft"))
 
@@ -158,8 +165,6 @@ def _point_config(
     scenario: Scenario, spec: RunSpec, point: Mapping[str, float], block: str
 ) -> dict[str, Any]:
     """The resolved run config of one point and seed (the value put into the agent)."""
-    from scenarios.runner import resolve
-
     hyper = {k: v for k, v in point.items() if k not in ("vt_fps", "h_ft")}
     agents = []
     for agent in scenario.agents:
@@ -176,7 +181,6 @@ def _point_config(
 
 
 def _lockstep(scenario: Scenario, backend: str, kind: str) -> bool:
-    from scenarios.runner import LOCKSTEP_BACKENDS
 
     return (kind == "tabular" and backend in LOCKSTEP_BACKENDS
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
@@ -216,8 +220,6 @@ def plan_sweep(scenario: Scenario, root: str | Path = DEFAULT_ROOT) -> list[Swee
 
 def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
     path = base / "runs" / config["run_id"]
-    from scenarios.runner import holds_config
-
     if (path / store.CONFIG).exists() and not holds_config(path, config):
         raise ScenarioError(f"{path} holds a run of another config (changed sweep or --set?):"
                             " move it away or pass --results DIR")
@@ -227,7 +229,7 @@ def _run_task(config: dict[str, Any], base: Path) -> SweepTask:
 def _lockstep_task(configs: list[dict[str, Any]], block: str, base: Path) -> SweepTask:
     first = configs[0]
     grid = first["grid"]
-    task_id = "__".join((grid["backend"], _condition_label(grid["vt_fps"], grid["h_ft"]),
+    task_id = "__".join((grid["backend"], condition_slug(grid["vt_fps"], grid["h_ft"]),
                          grid["agent"], grid["safety"], block))
     config = {
         "format": TASK_FORMAT, "task_id": task_id, "scenario": first["scenario"],
@@ -300,8 +302,6 @@ def _train_lockstep_task(
     from agents.schedule import Schedule
     from agents.tabular import TabularConfig
     from agents.tabular.lockstep import LockstepTabular
-    from scenarios.runner import lockstep_env, lockstep_stack
-
     began = time.perf_counter()
     if (out / store.CONFIG).exists():
         if store.read_json(out / store.CONFIG) != store.normalise(config):
@@ -358,8 +358,6 @@ def _train_lockstep_task(
 
 def _run_point(config: dict[str, Any], run_dir: str, provenance: dict[str, Any],
                report: Callable[[int], None]) -> dict[str, Any]:
-    from scenarios.runner import execute_run
-
     summary = execute_run(config, run_dir, provenance, report=report)
     return {"task_id": config["run_id"], "status": summary["status"]}
 
@@ -469,9 +467,6 @@ def run_sweep(
 
     ``tasks`` is the sweep's :func:`plan_sweep` when the caller has already made it.
     """
-    from scenarios.provenance import collect
-    from scenarios.runner import run_jobs
-
     tasks = list(tasks) if tasks is not None else plan_sweep(scenario, root)
     base = Path(root) / scenario.name
     base.mkdir(parents=True, exist_ok=True)
@@ -517,9 +512,6 @@ def best_table(rows: Sequence[Mapping[str, Any]]) -> Table:
 
 def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
     """Validate the sweep files, then run (or with --dry-run list) their unfinished tasks."""
-    from scenarios.preflight import check_results_root, check_sweeps
-    from scenarios.runner import executor_from_args, executor_workers
-
     began = time.perf_counter()
     scenarios = [load_scenario(f, args.set or ()) for f in args.scenarios]
     for f, s in zip(args.scenarios, scenarios, strict=True):
@@ -557,8 +549,6 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench sweep``."""
-    from scenarios.runner import add_executor_arguments
-
     p = subparsers.add_parser(
         "sweep", help="run the sweep block of scenario files (sensitivity analyses, grids)",
         description="Expand each file's sweep block into tasks (lock-step batches of tabular "
@@ -566,11 +556,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "executor and write sensitivity.csv; flightbench plot draws the curves.",
     )
     p.add_argument("scenarios", nargs="+", metavar="FILE", help="scenario files with a sweep")
-    p.add_argument("--set", action="append", metavar="KEY.PATH=VALUE",
-                   help="override a scenario field, e.g. protocol.episodes=20 (repeatable)")
-    p.add_argument("--results", default=str(DEFAULT_ROOT),
-                   help="sweeps store root (default: results/sweeps)")
+    add_scenario_arguments(p, DEFAULT_ROOT, "sweeps store root")
     p.add_argument("--dry-run", action="store_true",
                    help="validate and list the tasks without running them")
-    add_executor_arguments(p)
     p.set_defaults(handler=cmd_sweep)
