@@ -8,23 +8,29 @@ each episode are read from the env's ``info`` dicts (keys ``cost``, ``shield``,
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
 import json
 import numbers
 import os
-import tempfile
-import zipfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import IO, Any, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
-import numpy as np
 
 from agents.schedule import Schedule
+
+# The stored-file helpers live in agents.storage; they are importable from here as before.
+from agents.storage import (
+    StoredFileError,
+    atomic_write,
+    json_member,
+    read_npz,
+    require_format,
+    require_members,
+    stored_fields,
+)
+from envs.layers import set_stack_rng_states, stack_rng_states
 
 __all__ = [
     "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "StoredFileError", "atomic_write",
@@ -104,7 +110,12 @@ class EpisodeTracker:
 
 @runtime_checkable
 class Agent(Protocol):
-    """What the runner needs from any learner."""
+    """What the runner needs from any learner.
+
+    Every agent's ``train`` and ``act`` take exactly these parameters (checked by
+    ``tests/agents/test_protocol.py``), so the runner passes checkpoints and ``info`` to any
+    of them without asking for its signature.
+    """
 
     def train(
         self,
@@ -112,12 +123,24 @@ class Agent(Protocol):
         schedule: Schedule,
         seed: int,
         callback: Callback | None = None,
+        *,
+        checkpoint_path: str | os.PathLike[str] | None = None,
+        checkpoint_every: int = 0,
     ) -> list[EpisodeMetrics]:
-        """Run the whole protocol of ``schedule`` on ``env``; deterministic given ``seed``."""
+        """Run the whole protocol of ``schedule`` on ``env``; deterministic given ``seed``.
+
+        With ``checkpoint_path``, the training state is written there atomically every
+        ``checkpoint_every`` episodes (0: only at the end), and an existing file there is
+        resumed from. An agent with nothing to resume still accepts both.
+        """
         ...
 
-    def act(self, obs: Any, greedy: bool = True) -> Any:
-        """The action for ``obs``; ``greedy=False`` samples the behaviour policy."""
+    def act(self, obs: Any, greedy: bool = True, info: Mapping[str, Any] | None = None) -> Any:
+        """The action for ``obs``; ``greedy=False`` samples the behaviour policy.
+
+        ``info`` is the env's latest ``info`` (the reset's or the last step's), for agents
+        that read published signals (the field, the shield, the deviation state).
+        """
         ...
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -133,190 +156,36 @@ class Agent(Protocol):
         ...
 
 
-def _current_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _current_umask()
-
-
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None]) -> Path:
-    """Write a file through ``write(fileobj)`` so readers see the old file or the new, never half.
-
-    The data go to a temporary file in the target folder, which then replaces the target in one
-    ``os.replace`` (atomic on POSIX and Windows within one file system).
-    """
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp's 0600 would be surprising on a results file
-        os.replace(tmp, target)
-    except BaseException:
-        # Clean up the temporary file, then let the original error through unchanged.
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
-
-
-# --------------------------------------------------------------------------- stored files
-#
-# Agents and checkpoints are plain data: arrays in an ``.npz`` (a zip of ``.npy`` members), one
-# JSON text member, and torch state dicts as byte members read with ``weights_only=True``.
-# Results folders are shared (a cluster file system, a copied store), so a stored file is
-# untrusted input: nothing in it is ever unpickled, and a file that is not what it claims to
-# be is refused with a :class:`StoredFileError` naming it.
-
-
-class StoredFileError(ValueError):
-    """A stored agent or checkpoint that is malformed or not of the expected kind.
-
-    The message names the file and what is wrong with it, so a command can refuse the file in
-    one line; the parsing library's own error is the ``__cause__``.
-    """
-
-
-def read_npz(path: str | os.PathLike[str], what: str,
-             required: Sequence[str]) -> dict[str, np.ndarray]:
-    """Every member of the ``.npz`` at ``path``, read without pickle; ``required`` must be there.
-
-    ``np.load(..., allow_pickle=False)`` refuses object arrays, the one way an ``.npz`` member
-    can carry code. Zip members that are not ``.npy`` files come back as raw bytes, never
-    parsed. ``what`` names the expected kind of file in the error messages.
-    """
-    data = Path(path).read_bytes()
-    if not zipfile.is_zipfile(io.BytesIO(data)):
-        raise StoredFileError(f"{path} is not a {what}: not an .npz (zip) archive")
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {name: np.array(npz[name]) for name in npz.files}
-    except Exception as exc:  # any failure to parse these bytes (bad zip, header, pickle, ...)
-        raise StoredFileError(f"{path} is not a {what}: {_one_line(exc)}") from exc
-    require_members(arrays, required, path, what)
-    return arrays
-
-
-def require_members(arrays: Mapping[str, np.ndarray], required: Sequence[str], path: Any,
-                    what: str) -> None:
-    """Refuse :func:`read_npz`'s arrays if any of ``required`` is missing."""
-    missing = [name for name in required if name not in arrays]
-    if missing:
-        raise StoredFileError(f"{path} is not a {what}: it lacks the members {missing} "
-                              f"(it holds {sorted(arrays)})")
-
-
-def json_member(arrays: Mapping[str, np.ndarray], name: str, path: Any,
-                what: str) -> dict[str, Any]:
-    """The JSON object stored as the text member ``name`` of :func:`read_npz`'s arrays."""
-    value = arrays[name]
-    if value.dtype.kind != "U" or value.ndim != 0:
-        raise StoredFileError(f"{path} is not a {what}: member {name!r} must be JSON text, "
-                              f"got an array of dtype {value.dtype} and shape {value.shape}")
-    try:
-        data = json.loads(str(value))
-    except (ValueError, RecursionError) as exc:
-        raise StoredFileError(f"{path} is not a {what}: member {name!r} is not JSON "
-                              f"({_one_line(exc)})") from exc
-    if not isinstance(data, dict):
-        raise StoredFileError(f"{path} is not a {what}: member {name!r} must be a JSON "
-                              f"object, got {type(data).__name__}")
-    return data
-
-
-def require_format(meta: Mapping[str, Any], fmt: str, path: Any) -> None:
-    """Refuse a stored file whose ``format`` field is not ``fmt``."""
-    if meta.get("format") != fmt:
-        raise StoredFileError(f"{path} has format {meta.get('format')!r}, expected {fmt!r}")
-
-
-@contextlib.contextmanager
-def stored_fields(path: Any, what: str) -> Iterator[None]:
-    """Report a missing or ill-typed field of the file at ``path`` as a :class:`StoredFileError`.
-
-    The bare ``KeyError`` or ``TypeError`` would not name the file. Wrap only code that reads
-    the file's fields: an env's own errors must not be blamed on it.
-    """
-    try:
-        yield
-    except StoredFileError:
-        raise
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
-        raise StoredFileError(f"{path} is not a valid {what}: {type(exc).__name__}: "
-                              f"{_one_line(exc)}") from exc
-
-
-def _one_line(exc: BaseException) -> str:
-    """An error's message on one line (torch's state-dict errors span several)."""
-    return " ".join(str(exc).split())
-
-
-def _env_chain(env: gym.Env) -> list[Any]:
-    chain = [env]
-    while isinstance(chain[-1], gym.Wrapper):
-        chain.append(chain[-1].env)
-    return chain
-
-
 def generator_states(env: gym.Env) -> dict[str, Any]:
-    """The state of every numpy generator held by the env and its wrappers, by position.
+    """The state of every generator in the env's stack, for a checkpoint.
 
-    The env draws initial states from its ``np_random``; wrappers may keep their own
-    generators (the shield's random override), so all of them are part of a resumable state.
+    The env draws initial states from its ``np_random``; wrappers may own generators of their
+    own (the shield's random override), which they declare through
+    :class:`envs.layers.RandomStateful`. Keys are ``"depth:Class.label"``.
     """
-    states = {}
-    for depth, layer in enumerate(_env_chain(env)):
-        for attr, value in sorted(vars(layer).items()):
-            if isinstance(value, np.random.Generator):
-                states[f"{depth}:{type(layer).__name__}.{attr}"] = value.bit_generator.state
-    return states
+    return stack_rng_states(env)
 
 
 def restore_generators(env: gym.Env, states: object, path: Any) -> None:
     """Put back the generators :func:`generator_states` recorded (``path`` names the source).
 
-    A fresh env has no generator yet (``_np_random`` is None), so layers are matched by
-    position and class name rather than by the generators they hold now. Only an attribute
-    that holds a generator (or None) is replaced, and only by one of NumPy's bit generators:
-    the names come from a stored file.
+    Layers are matched by position and class name, and each gets its generators back through
+    its own ``set_rng_state`` (the base env: its ``np_random``); only NumPy's bit generators
+    are accepted, since the states come from a stored file. Checkpoints written before the
+    layers declared their generators name them by attribute (``_np_random``, ``_rng``) and
+    are read the same way.
     """
-    chain = _env_chain(env)
     if not isinstance(states, Mapping):
         raise StoredFileError(f"checkpoint {path} holds env generators of type "
                               f"{type(states).__name__}, expected a mapping")
-    for key, state in states.items():
-        position, _, name = str(key).partition(":")
-        cls_name, _, attr = name.partition(".")
-        depth = int(position) if position.isdigit() else len(chain)
-        layer = chain[depth] if depth < len(chain) else None
-        current = getattr(layer, attr, _ABSENT) if layer is not None else _ABSENT
-        if type(layer).__name__ != cls_name or not (
-            current is None or isinstance(current, np.random.Generator)
-        ):
-            raise StoredFileError(
-                f"checkpoint {path} holds generator {key!r}, which this env stack lacks "
-                f"(layers {[type(layer).__name__ for layer in chain]})"
-            )
-        with stored_fields(path, f"checkpoint (generator {key!r})"):
-            setattr(layer, attr, _generator_from_state(state))
+    try:
+        set_stack_rng_states(env, states)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise StoredFileError(f"checkpoint {path} holds env generators this env stack cannot "
+                              f"take: {' '.join(str(exc).split())}") from exc
 
 
 _ABSENT = object()
-
-
-def _generator_from_state(state: Mapping[str, Any]) -> np.random.Generator:
-    """A generator in the ``bit_generator.state`` a stored file recorded."""
-    name = state["bit_generator"]
-    kind = getattr(np.random, name, None) if isinstance(name, str) else None
-    if not (isinstance(kind, type) and issubclass(kind, np.random.BitGenerator)):
-        raise ValueError(f"{name!r} is not one of NumPy's bit generators")
-    generator = np.random.Generator(kind())
-    generator.bit_generator.state = state
-    return generator
 
 
 # --------------------------------------------------------------------------- checkpoints

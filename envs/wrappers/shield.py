@@ -22,6 +22,8 @@ own previous pair instead. The wrapper shields one env; vector envs need it per 
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Mapping
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -29,6 +31,7 @@ import numpy as np
 from gymnasium.core import ObsType
 
 from envs import fused
+from envs.layers import generator_from_state
 from envs.wrappers.shaping import read_apf
 
 __all__ = ["DEFAULT_PENALTY", "DEFAULT_U_HIGH", "OVERRIDES", "BacktrackingShield", "Override"]
@@ -77,9 +80,13 @@ class BacktrackingShield(
     - ``field_present``: ``info["apf"] > 0`` for the state just returned, for agents that
       halve their exploration there.
 
-    With ``enabled=False`` (or :meth:`set_enabled`) actions pass through unchanged and the
-    dict still comes with ``intervened=False``, so evaluations with the shield off keep the
-    same telemetry columns.
+    With ``enabled=False`` (the constructor argument, or setting :attr:`enabled` later) actions
+    pass through unchanged and the dict still comes with ``intervened=False``, so evaluations
+    with the shield off keep the same telemetry columns.
+
+    The ``random`` override draws from the shield's own generator, which a seeded ``reset``
+    reseeds; it is part of a run's resumable state through
+    :class:`~envs.layers.RandomStateful` (:meth:`rng_state`, :meth:`set_rng_state`).
 
     Example:
         >>> import gymnasium as gym
@@ -152,7 +159,11 @@ class BacktrackingShield(
 
     @property
     def enabled(self) -> bool:
-        """Whether the shield may override actions."""
+        """Whether the shield may override actions; set it to switch the shield on or off.
+
+        Off, actions pass through unchanged (an evaluation of the policy alone) and
+        ``info["shield"]`` still reports every step, with ``intervened=False``.
+        """
         return self._enabled
 
     @enabled.setter
@@ -160,8 +171,22 @@ class BacktrackingShield(
         self._enabled = bool(value)
 
     def set_enabled(self, value: bool) -> None:
-        """Switch the shield on or off (off: evaluation without the shield)."""
+        """Deprecated alias of setting :attr:`enabled` (kept for older callers)."""
+        warnings.warn("BacktrackingShield.set_enabled(v) is deprecated: set "
+                      "shield.enabled = v", DeprecationWarning, stacklevel=2)
         self.enabled = value
+
+    # ------------------------------------------------------ randomness contract
+    def rng_state(self) -> dict[str, Any]:
+        """The state of the override generator, ``{"rng": bit_generator_state}``."""
+        return {"rng": self._rng.bit_generator.state}
+
+    def set_rng_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`rng_state` returned."""
+        if set(state) != {"rng"}:
+            raise ValueError(f"BacktrackingShield owns one generator, 'rng'; got the labels "
+                             f"{sorted(state)}")
+        self._rng = generator_from_state(state["rng"])
 
     def reason(self) -> str | None:
         """Why the shield would override now, from the current and previous ``U``."""

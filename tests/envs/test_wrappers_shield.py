@@ -1,3 +1,5 @@
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -97,9 +99,36 @@ def test_disabled_shield_passes_through_and_still_reports():
     _, _, _, _, info = env.step(0)
     assert info["shield"]["executed"] == 0 and info["shield"]["intervened"] is False
     assert info["h_err_ft"] == 210.0
-    env.set_enabled(True)
+    env.enabled = True
     _, _, _, _, info = env.step(0)
     assert info["shield"]["intervened"] is True
+
+
+def test_set_enabled_is_a_deprecated_alias_of_the_enabled_property():
+    env = shielded()
+    with pytest.warns(DeprecationWarning, match="enabled"):
+        env.set_enabled(False)
+    assert env.enabled is False
+
+
+def test_shield_generator_round_trips_through_its_rng_state():
+    """After set_rng_state the random override draws what it drew after rng_state."""
+    env = shielded(override="random")
+    env.reset(seed=3, options={"h_err_ft": 900.0})
+    saved = json.loads(json.dumps(env.rng_state()))  # JSON-able, as a checkpoint stores it
+
+    def overrides() -> list[int]:
+        out = []
+        for _ in range(20):
+            env.reset(options={"h_err_ft": 900.0})
+            out.append(env.step(0)[4]["shield"]["executed"])
+        return out
+
+    first = overrides()
+    env.set_rng_state(saved)
+    assert overrides() == first
+    with pytest.raises(ValueError, match="rng"):
+        env.set_rng_state({"other": saved["rng"]})
 
 
 def test_interventions_happen_exactly_when_the_field_is_high_or_rising():
