@@ -10,9 +10,17 @@ Episode end
       non-finite state); ``info["divergence"]`` says what happened. Never an exception.
     * ``terminated``, ``"envelope"``: ``|h_err|`` left the task's ``fatal_band_ft`` (off by
       default).
-    * ``truncated``, ``"time"``: ``duration_s`` has elapsed. The env counts its own steps, so
-      it is registered without ``max_episode_steps``. ``truncated`` is only set when the
-      episode did not also terminate on that step, so ``termination`` names one reason.
+    * ``truncated``, ``"time"``: ``duration_s`` has elapsed. The env counts its own steps
+      (the registered ``max_episode_steps`` only states the default length, see
+      :mod:`envs`). ``truncated`` is only set when the episode did not also terminate on that
+      step, so ``termination`` names one reason.
+
+State in ``info``
+    ``info["state"]``, on reset and on every step, is the aircraft's deviation from trim
+    reached (a new ``float64`` array of shape ``(5,)``): ``[Vt ft/s, alpha rad, theta rad,
+    q rad/s, h ft]``, indexed by :class:`aircraft.state.StateIndex`. Agents that act on the
+    state rather than the observation (the LQR of :mod:`agents.classical`) read it there;
+    :meth:`F16PitchTrackEnv.linear_model` is the linear model that state evolves by at trim.
 
 >>> env = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 1.0})
 >>> obs, info = env.reset(seed=0)
@@ -33,7 +41,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from aircraft import BACKENDS, make_aircraft
+from aircraft import BACKENDS, LTIAircraft, make_aircraft
 from aircraft.jsbsim_f16 import LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import TrimCondition
@@ -74,8 +82,8 @@ def check_backend(backend: str, allowed: tuple[str, ...] = BACKENDS) -> None:
 
 
 def linear_model_of(aircraft: Any, pitch_mode: PitchMode, rate_hz: float) -> LTIModel:
-    """The linear model a backend's predictions use: its own, or JSBSim's linearisation."""
-    if hasattr(aircraft, "model"):
+    """The linear model of a backend at its trim: its own, or JSBSim's linearisation."""
+    if isinstance(aircraft, LTIAircraft):
         return aircraft.model
     from aircraft.linearise import linearise  # costs a trim; cached per condition
 
@@ -155,6 +163,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._pitch_mode: PitchMode = pitch_mode
         self._rate_hz = float(rate_hz)
         self._predictor: AltitudePredictor | None = None
+        self._linear_model: LTIModel | None = None
         self.action_levels_deg = np.array(self.task.action_levels_deg)
         self.observation_space = observation_space()
         self.action_space = single_action_space(self.task, continuous)
@@ -211,19 +220,28 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
     # ------------------------------------------------------- wrapper contract
     @property
     def deviation(self) -> np.ndarray:
-        """Current deviation state from trim, ``(5,)`` (a copy)."""
+        """Current deviation state from trim, ``(5,)`` (a copy; also ``info["state"]``)."""
         return self._deviation[0].copy()
+
+    def linear_model(self) -> LTIModel:
+        """The backend's continuous linear model at this env's trim.
+
+        ``lti-thesis``: the thesis LTI (corrected where ``thesis_corrected``); ``lti-jsbsim``:
+        the JSBSim linearisation it flies; ``jsbsim``: JSBSim's linearisation at the same
+        condition, pitch mode and rate (computed once, then cached). The model the altitude
+        predictions use, and the one a model-based controller is designed on.
+        """
+        if self._linear_model is None:
+            self._linear_model = linear_model_of(self.aircraft, self._pitch_mode, self._rate_hz)
+        return self._linear_model
 
     def predict_h_err(self, horizon_s: float) -> np.ndarray:
         """Predicted ``h_err`` (ft) after holding each level for ``horizon_s``, ``(n_levels,)``.
 
-        Uses the backend's linear model (for ``jsbsim``, JSBSim's linearisation at the same
-        condition and pitch mode), discretised exactly over the horizon and cached by horizon.
+        Uses :meth:`linear_model`, discretised exactly over the horizon and cached by horizon.
         """
         if self._predictor is None:
-            self._predictor = AltitudePredictor(
-                linear_model_of(self.aircraft, self._pitch_mode, self._rate_hz)
-            )
+            self._predictor = AltitudePredictor(self.linear_model())
         return self._predictor.predict_h_err(
             self.task, self._deviation, self.action_levels_deg, horizon_s
         )[0]
@@ -258,4 +276,5 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             "elevator_deg": elevator_deg,
             "time_s": self._steps * self.task.dt,
             "termination": termination,
+            "state": self._deviation[0].copy(),
         }

@@ -23,14 +23,20 @@ Infos
     A dict of arrays of length ``B``, each key with its ``_key`` mask (all True), as
     :class:`~gymnasium.vector.SyncVectorEnv` builds them from the single env's info:
     ``cost``, ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``, ``time_s``
-    (float64) and ``termination`` (object array of ``None``, ``"time"`` or ``"envelope"``; an
-    LTI model never diverges).
+    (float64), ``termination`` (object array of ``None``, ``"time"`` or ``"envelope"``; an
+    LTI model never diverges) and ``state``, the ``(B, 5)`` deviation states (the single
+    env's ``info["state"]``, documented in :mod:`envs.f16`).
+
+Randomness
+    Each sub-env draws its initial states from its own generator; they are the env's
+    resumable random state through :class:`envs.layers.RandomStateful` (``rng_state``,
+    ``set_rng_state``; labels ``start0`` ... ``start{B-1}``).
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -40,6 +46,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, Vecto
 from gymnasium.vector.utils import batch_space
 
 from aircraft import LTIAircraft, make_aircraft
+from aircraft.lti import LTIModel
 from aircraft.state import StateIndex, TrimCondition
 from envs import task as task_math
 from envs.f16 import (
@@ -50,6 +57,7 @@ from envs.f16 import (
     single_action_space,
 )
 from envs.fused import TaskParams
+from envs.layers import generator_from_state
 from envs.task import AltitudePredictor, TaskConfig
 
 __all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "PackedPhysics", "make_jsbsim_vector_env"]
@@ -232,6 +240,22 @@ class BatchedLTIVectorEnv(VectorEnv):
         )
 
     # ------------------------------------------------------- wrapper contract
+    def linear_model(self) -> LTIModel:
+        """The continuous linear model every sub-env flies (see ``F16PitchTrackEnv``)."""
+        return self.aircraft.model
+
+    def rng_state(self) -> dict[str, Any]:
+        """The state of each sub-env's start generator, ``{"start<i>": ...}`` (none before reset)."""
+        return {f"start{i}": rng.bit_generator.state for i, rng in enumerate(self._rngs or ())}
+
+    def set_rng_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`rng_state` returned."""
+        labels = [f"start{i}" for i in range(self.num_envs)]
+        if sorted(state) != sorted(labels):
+            raise ValueError(f"BatchedLTIVectorEnv owns the generators {labels}; got the "
+                             f"labels {sorted(state)}")
+        self._rngs = [generator_from_state(state[label]) for label in labels]
+
     def predict_h_err(self, horizon_s: float) -> np.ndarray:
         """Predicted ``h_err`` (ft) after holding each level for ``horizon_s``, ``(B, n)``."""
         return self._predictor.predict_h_err(
@@ -284,6 +308,7 @@ class BatchedLTIVectorEnv(VectorEnv):
             "elevator_deg": np.array(elevator, dtype=float),
             "time_s": self._steps * self.task.dt,
             "termination": termination,
+            "state": self.aircraft.state,  # a new (B, 5) array
         }
         infos: dict[str, Any] = {}
         for key, value in values.items():

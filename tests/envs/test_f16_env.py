@@ -8,11 +8,12 @@ from gymnasium.utils.env_checker import check_env
 
 import envs
 from aircraft import BACKENDS, LTIAircraft
+from aircraft.state import StateIndex
 from envs import F16PitchTrackEnv, TaskConfig
 from envs.task import cost, q_ref_deg_s, reward
 
 INFO_KEYS = {"cost", "h_err_ft", "q_err_deg_s", "q_ref_deg_s", "elevator_deg", "time_s",
-             "termination"}
+             "termination", "state"}
 SHORT = {"duration_s": 4.0}  # 20 steps: enough to tell trajectories apart, fast on JSBSim
 
 
@@ -35,10 +36,18 @@ def assert_same(record_a, record_b):
     for a, b in zip(record_a, record_b, strict=True):
         assert len(a) == len(b)
         for x, y in zip(a, b, strict=True):
-            if isinstance(x, np.ndarray):
-                np.testing.assert_array_equal(x, y)
-            else:
-                assert x == y
+            assert_same_value(x, y)
+
+
+def assert_same_value(x, y):
+    if isinstance(x, dict):
+        assert x.keys() == y.keys()
+        for key in x:
+            assert_same_value(x[key], y[key])
+    elif isinstance(x, np.ndarray):
+        np.testing.assert_array_equal(x, y)
+    else:
+        assert x == y
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -92,6 +101,36 @@ def test_info_keys_at_reset_and_step(backend):
     assert info["time_s"] == pytest.approx(0.2)
     assert info["elevator_deg"] == pytest.approx(-0.75)
     assert info["termination"] is None
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_info_state_is_the_deviation_reached_on_reset_and_every_step(backend):
+    env = F16PitchTrackEnv(backend=backend, task=SHORT)
+    _, info = env.reset(seed=1)
+    states = [info["state"]]
+    for a in (0, 10, 10):
+        info = env.step(a)[4]
+        states.append(info["state"])
+        assert states[-1].shape == (5,) and states[-1].dtype == np.float64
+        np.testing.assert_array_equal(states[-1], env.deviation)
+        # the altitude error the task scored is that of the published state
+        h_err = states[-1][StateIndex.H] - env.task.h_ref_offset_ft
+        assert info["h_err_ft"] == pytest.approx(h_err, abs=1e-9)
+    assert not np.array_equal(states[0], states[-1])
+    states[-1][:] = np.nan  # a copy: the env's state is not aliased
+    assert np.all(np.isfinite(env.deviation))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_linear_model_is_the_backends_model_at_trim(backend):
+    env = F16PitchTrackEnv(backend=backend)
+    model = env.linear_model()
+    assert model.A.shape == (5, 5) and model.B.shape == (5,)
+    assert env.linear_model() is model  # computed once
+    if isinstance(env.aircraft, LTIAircraft):
+        assert model is env.aircraft.model
+    else:
+        assert model.trim.condition == env.aircraft.trim.condition
 
 
 def test_truncates_at_duration_with_termination_time():

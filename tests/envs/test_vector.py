@@ -34,6 +34,7 @@ def test_batched_env_equals_single_envs_step_by_step_through_autoresets(backend)
         obs_i, info_i = env.reset(seed=seed + i)
         np.testing.assert_array_equal(obs[i], obs_i)
         assert infos["h_err_ft"][i] == info_i["h_err_ft"]
+        np.testing.assert_array_equal(infos["state"][i], info_i["state"])
     rng = np.random.default_rng(0)
     pending = [False] * n
     endings = set()
@@ -50,6 +51,8 @@ def test_batched_env_equals_single_envs_step_by_step_through_autoresets(backend)
             assert infos["termination"][i] == info_i["termination"]
             for key in INFO_FLOATS:
                 assert infos[key][i] == pytest.approx(info_i[key], rel=1e-12, abs=1e-12), key
+            np.testing.assert_allclose(infos["state"][i], info_i["state"], rtol=1e-12,
+                                       atol=1e-12)
             endings.add(info_i["termination"])
     assert {"time", "envelope"} <= endings  # both kinds of ending and their autoresets ran
 
@@ -160,3 +163,15 @@ def test_async_jsbsim_vector_env_runs_like_the_sync_one():
     finally:
         sync.close()
         asyn.close()
+
+
+def test_start_generators_round_trip_through_rng_state():
+    vec = BatchedLTIVectorEnv(3, task=TASK)
+    assert vec.rng_state() == {}
+    vec.reset(seed=2)
+    saved = vec.rng_state()
+    first = vec.reset()[0]
+    vec.set_rng_state(saved)
+    np.testing.assert_array_equal(vec.reset()[0], first)
+    with pytest.raises(ValueError, match="start0"):
+        vec.set_rng_state({"start0": saved["start0"]})
