@@ -245,7 +245,7 @@ class BatchedLTIVectorEnv(VectorEnv):
         return self.aircraft.model
 
     def rng_state(self) -> dict[str, Any]:
-        """The state of each sub-env's start generator, ``{"start<i>": ...}`` (none before reset)."""
+        """The state of each sub-env's start generator (``start<i>``); empty before reset."""
         return {f"start{i}": rng.bit_generator.state for i, rng in enumerate(self._rngs or ())}
 
     def set_rng_state(self, state: Mapping[str, Any]) -> None:
