@@ -66,16 +66,16 @@ import functools
 import math
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import jsbsim
 import numpy as np
 
 from aircraft.base import StepResult
 from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
-from aircraft.state import TrimCondition, TrimPoint
+from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
 __all__ = [
     "ALTITUDE_RANGE_FT", "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode",
@@ -152,6 +152,49 @@ class _TrimControls:
         return self.point.state
 
 
+class _Nodes(NamedTuple):
+    """The property nodes of one loaded FGFDMExec that the hot loop reads and writes."""
+
+    state_readers: tuple[Callable[[], float], ...]  # Vt, alpha, theta, q, h (StateIndex)
+    agl: Any
+    gear_force: Any
+    fcs_outputs: tuple[Any, ...]
+    phi: Any
+    p: Any
+    aileron_cmd: Any
+    elevator_cmd: Any
+
+
+def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, _Nodes]:
+    """A new FGFDMExec with the F-16, and the property nodes the hot loop uses."""
+    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
+    fdm = jsbsim.FGFDMExec(None)
+    fdm.set_debug_level(0)
+    if not fdm.load_model("f16"):
+        raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
+    fdm.set_dt(1.0 / rate_hz)
+    fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
+    fdm["propulsion/set-running"] = -1
+    # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
+    # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
+    fdm["propulsion/fuel_freeze"] = 1
+    node = fdm.get_property_manager().get_node
+    nodes = _Nodes(
+        state_readers=tuple(node(name).get_double_value for name in (
+            "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
+            "velocities/q-rad_sec", "position/h-sl-ft",
+        )),
+        agl=node("position/h-agl-ft"),
+        gear_force=node("forces/fbz-gear-lbs"),
+        fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),
+        phi=node("attitude/phi-rad"),
+        p=node("velocities/p-rad_sec"),
+        aileron_cmd=node("fcs/aileron-cmd-norm"),
+        elevator_cmd=node("fcs/elevator-cmd-norm"),
+    )
+    return fdm, nodes
+
+
 class JSBSimF16:
     """One JSBSim F-16 behind the :class:`~aircraft.base.Aircraft` interface.
 
@@ -200,36 +243,12 @@ class JSBSimF16:
         self._t = 0.0
         self._divergence: Divergence | None = None
         self.elevator_cmd_deg = 0.0
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
         self.set_condition(condition)
 
     def _load_model(self) -> None:
-        """A new FGFDMExec with the F-16, and the property nodes the hot loop uses."""
-        jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
-        fdm = jsbsim.FGFDMExec(None)
-        fdm.set_debug_level(0)
-        if not fdm.load_model("f16"):
-            raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
-        fdm.set_dt(1.0 / self.rate_hz)
-        fdm["fcs/fbw-override"] = 1.0 if self.pitch_mode == "direct" else 0.0
-        fdm["propulsion/set-running"] = -1
-        # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
-        # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
-        fdm["propulsion/fuel_freeze"] = 1
-        node = fdm.get_property_manager().get_node
-        self._state_readers = tuple(
-            node(name).get_double_value for name in (
-                "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
-                "velocities/q-rad_sec", "position/h-sl-ft",
-            )
-        )
-        self._agl = node("position/h-agl-ft")
-        self._gear_force = node("forces/fbz-gear-lbs")
-        self._fcs_outputs = tuple(node(name) for name in _SETTLE_PROPERTIES)
-        self._phi = node("attitude/phi-rad")
-        self._p = node("velocities/p-rad_sec")
-        self._aileron_cmd = node("fcs/aileron-cmd-norm")
-        self._elevator_cmd = node("fcs/elevator-cmd-norm")
-        self.fdm = fdm
+        """Replace the FGFDMExec by a newly loaded F-16 (see the module docstring, Reset)."""
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
 
     # ------------------------------------------------------------------ trim
     @property
@@ -347,11 +366,11 @@ class JSBSimF16:
 
     def _check_start(self) -> Divergence | None:
         """A start the model cannot fly from, reported by the first ``step`` at t = 0."""
-        agl = self._agl.get_double_value()
+        agl = self._nodes.agl.get_double_value()
         if not agl > 0.0:
             return Divergence(DivergenceReason.GROUND_CONTACT, 0.0,
                               f"starts at h_agl={agl:.1f} ft, below the ground")
-        h = self._state_readers[4]()
+        h = self._nodes.state_readers[StateIndex.H]()
         if h > ALTITUDE_RANGE_FT[1]:
             return Divergence(DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE, 0.0,
                               f"starts at h={h:.0f} ft")
@@ -368,7 +387,7 @@ class JSBSimF16:
         previous = None
         for _ in range(_MAX_IC_PASSES):
             self.fdm.run_ic()
-            fingerprint = tuple(node.get_double_value() for node in self._fcs_outputs)
+            fingerprint = tuple(node.get_double_value() for node in self._nodes.fcs_outputs)
             if fingerprint == previous:
                 return
             previous = fingerprint
@@ -384,15 +403,15 @@ class JSBSimF16:
         stick = trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
         stick = min(max(stick, STICK_LIMITS[0]), STICK_LIMITS[1])
         self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
-        self._elevator_cmd.set_double_value(stick - trim_stick)
+        self._nodes.elevator_cmd.set_double_value(stick - trim_stick)
         run = self.fdm.run
         hold = self.lateral_hold
         if hold.enabled:
             k_phi, k_p = hold.k_phi, hold.k_p
             # Bound methods, looked up once: this loop runs 24 times per agent step.
-            bank = self._phi.get_double_value
-            roll_rate = self._p.get_double_value
-            set_aileron = self._aileron_cmd.set_double_value
+            bank = self._nodes.phi.get_double_value
+            roll_rate = self._nodes.p.get_double_value
+            set_aileron = self._nodes.aileron_cmd.set_double_value
             for _ in range(self.substeps):
                 set_aileron(-k_phi * bank() - k_p * roll_rate())
                 run()
@@ -400,7 +419,7 @@ class JSBSimF16:
             for _ in range(self.substeps):
                 run()
         self._t += self.dt
-        absolute = [read() for read in self._state_readers]
+        absolute = [read() for read in self._nodes.state_readers]
         self._divergence = self._check(absolute)
         if self._divergence is None:
             self._x = self._deviation(absolute)
@@ -409,10 +428,10 @@ class JSBSimF16:
     @property
     def bank_deg(self) -> float:
         """Current bank angle, for checking the lateral hold."""
-        return math.degrees(self._phi.get_double_value())
+        return math.degrees(self._nodes.phi.get_double_value())
 
     def _read_state(self) -> np.ndarray:
-        return self._deviation([read() for read in self._state_readers])
+        return self._deviation([read() for read in self._nodes.state_readers])
 
     def _deviation(self, absolute: list[float]) -> np.ndarray:
         assert self._controls is not None
@@ -424,7 +443,8 @@ class JSBSimF16:
         Ground contact comes first: flown into the terrain, JSBSim's gear forces can turn
         the rest of the state into NaN in the same step.
         """
-        agl, gear_force = self._agl.get_double_value(), self._gear_force.get_double_value()
+        nodes = self._nodes
+        agl, gear_force = nodes.agl.get_double_value(), nodes.gear_force.get_double_value()
         if agl <= 0.0 or gear_force != 0.0:
             return Divergence(
                 DivergenceReason.GROUND_CONTACT, self._t,

@@ -30,7 +30,7 @@ import scipy.linalg
 
 from aircraft.base import StepResult
 from aircraft.errors import UnknownConditionError
-from aircraft.state import TrimCondition, TrimPoint
+from aircraft.state import N_STATES, TrimCondition, TrimPoint
 
 __all__ = [
     "LTIAircraft",
@@ -112,9 +112,9 @@ def lti_step(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: float, out: np.nd
     without fastmath, so an aircraft gives the same bits alone, in any batch, and inside the
     lock-step learners' kernels, which inline this function. ``out`` must not be ``x``.
     """
-    for i in range(5):
+    for i in range(N_STATES):
         acc = x[0] * ad[i, 0]
-        for j in range(1, 5):
+        for j in range(1, N_STATES):
             acc += x[j] * ad[i, j]
         acc += u * bd[i]
         out[i] = acc
@@ -124,13 +124,13 @@ def lti_step(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: float, out: np.nd
 def _lti_step_rows(x: np.ndarray, ad: np.ndarray, bd: np.ndarray, u: np.ndarray,
                    out: np.ndarray) -> None:
     # rows go through small buffers: a view per row costs more than the row's arithmetic
-    row = np.empty(5)
-    nxt = np.empty(5)
+    row = np.empty(N_STATES)
+    nxt = np.empty(N_STATES)
     for b in range(x.shape[0]):
-        for j in range(5):
+        for j in range(N_STATES):
             row[j] = x[b, j]
         lti_step(row, ad, bd, u[b], nxt)
-        for j in range(5):
+        for j in range(N_STATES):
             out[b, j] = nxt[j]
 
 

@@ -26,7 +26,7 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = ["STATE_NAMES", "STATE_UNITS", "StateIndex", "TrimCondition", "TrimPoint"]
+__all__ = ["N_STATES", "STATE_NAMES", "STATE_UNITS", "StateIndex", "TrimCondition", "TrimPoint"]
 
 
 class StateIndex(IntEnum):
@@ -39,6 +39,8 @@ class StateIndex(IntEnum):
     H = 4
 
 
+#: Length of the state vector (compiled kernels size their buffers with it).
+N_STATES = len(StateIndex)
 STATE_NAMES: tuple[str, ...] = ("Vt", "alpha", "theta", "q", "h")
 STATE_UNITS: tuple[str, ...] = ("ft/s", "rad", "rad", "rad/s", "ft")
 

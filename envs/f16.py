@@ -44,7 +44,7 @@ import numpy as np
 from aircraft import BACKENDS, LTIAircraft, make_aircraft
 from aircraft.jsbsim_f16 import LateralHold, PitchMode
 from aircraft.lti import LTIModel
-from aircraft.state import TrimCondition
+from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
@@ -168,7 +168,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.observation_space = observation_space()
         self.action_space = single_action_space(self.task, continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
-        self._deviation = np.zeros((1, 5))
+        self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
 
     # ------------------------------------------------------------------ API
@@ -248,7 +248,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
 
     def recovery_actions(self) -> np.ndarray:
         """Boolean mask ``(n_levels,)`` of the levels that point back toward ``h_ref``."""
-        h_err = self._deviation[:, 4] - self.task.h_ref_offset_ft
+        h_err = self._deviation[:, StateIndex.H] - self.task.h_ref_offset_ft
         return task_math.recovery_actions(h_err, self.action_levels_deg)[0]
 
     # -------------------------------------------------------------- helpers

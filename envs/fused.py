@@ -43,6 +43,8 @@ import numba
 import numpy as np
 from numba.np.random.generator_core import next_uint32
 
+from aircraft.state import StateIndex
+
 __all__ = [
     "FIELD_KHATIB",
     "FIELD_THESIS",
@@ -84,6 +86,9 @@ __all__ = [
 ]
 
 RAD2DEG = 180.0 / math.pi
+# Positions in the state vector as plain ints, which numba compiles in as constants.
+_ALPHA, _THETA, _Q, _H = (int(i) for i in (StateIndex.ALPHA, StateIndex.THETA, StateIndex.Q,
+                                           StateIndex.H))
 
 FIELD_THESIS, FIELD_KHATIB = 0, 1
 SHAPING_OFF, SHAPING_RPF, SHAPING_POTENTIAL = 0, 1, 2
@@ -189,10 +194,10 @@ def observe(x: np.ndarray, q_ref: float, sin_phase: float, cos_phase: float, tas
     ``obs`` is clipped to the bounds and rounded to float32, whatever its own dtype; the
     errors ``(q_err, h_err)`` are unclipped float64.
     """
-    q_err = x[3] * RAD2DEG - q_ref
-    h_err = x[4] - task.h_ref_offset
-    obs[0] = np.float32(_clip(x[1] * RAD2DEG, task.obs_high[0]))
-    obs[1] = np.float32(_clip(x[2] * RAD2DEG, task.obs_high[1]))
+    q_err = x[_Q] * RAD2DEG - q_ref
+    h_err = x[_H] - task.h_ref_offset
+    obs[0] = np.float32(_clip(x[_ALPHA] * RAD2DEG, task.obs_high[0]))
+    obs[1] = np.float32(_clip(x[_THETA] * RAD2DEG, task.obs_high[1]))
     obs[2] = np.float32(_clip(q_err, task.obs_high[2]))
     obs[3] = np.float32(_clip(h_err, task.obs_high[3]))
     obs[4] = np.float32(_clip(sin_phase, task.obs_high[4]))

@@ -240,12 +240,15 @@ class DQNAgent:
     def _build(self, env: gym.Env, seed: int) -> tuple[AgentView, DummyVecEnv]:
         view, vec = self._view(env)
         policy, kwargs = self._sb3_arguments()
-        self.model = FlightDQN(policy, vec, seed=int(seed), **kwargs)
-        self._attach(view)
+        # view.last_info belongs to the state the model is about to act from: the latest
+        # step's, or the reset's after DummyVecEnv's automatic reset.
+        self.model = FlightDQN(policy, vec, seed=int(seed),
+                               field_present=lambda: _field_present(view.last_info), **kwargs)
+        self._attach()
         return view, vec
 
     def _sb3_arguments(self) -> tuple[Any, dict[str, Any]]:
-        """SB3's policy and ``DQN`` arguments for this config (everything but env and seed)."""
+        """The policy and :class:`FlightDQN` arguments for this config (all but env and seed)."""
         cfg = self.config
         policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
         policy: Any = "MlpPolicy"
@@ -264,22 +267,18 @@ class DQNAgent:
             "exploration_initial_eps": cfg.exploration_initial_eps,
             "exploration_final_eps": cfg.exploration_final_eps,
             "max_grad_norm": cfg.max_grad_norm,
+            "field_epsilon_factor": cfg.field_epsilon_factor,
             "policy_kwargs": policy_kwargs,
             "device": "cpu",
             "verbose": 0,
         }
 
-    def _attach(self, view: AgentView | None) -> None:
+    def _attach(self) -> None:
         """Run-time settings of the model that are not stored with it."""
         model = self._require_model()
         # A logger without outputs: nothing is printed or written, and learn() per episode
         # does not build a new one each time.
         model.set_logger(Logger(folder=None, output_formats=[]))
-        model.field_epsilon_factor = self.config.field_epsilon_factor
-        if view is not None:
-            # view.last_info belongs to the state the model is about to act from: the latest
-            # step's, or the reset's after DummyVecEnv's automatic reset.
-            model.field_present = lambda: _field_present(view.last_info)
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -433,7 +432,7 @@ class DQNAgent:
         model.action_space.seed(seed)
         agent.model, agent._scale, agent._n_apf = model, scale, int(n_apf)
         restore_model(model, meta.get("model", {}), state_dicts, path, what)
-        agent._attach(None)
+        agent._attach()
         return agent
 
     def _require_model(self) -> FlightDQN:

@@ -1,4 +1,4 @@
-"""SB3's DQN with the three changes the benchmark needs, each a small override.
+"""SB3's DQN with the four changes the benchmark needs, each a small override.
 
 1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
    (:class:`envs.wrappers.BacktrackingShield`), SB3 would store the action the agent
@@ -86,17 +86,39 @@ def shield_columns(
 class FlightDQN(DQN):
     """SB3 ``DQN`` that replays shield outcomes and can stop at episode boundaries."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        """As ``stable_baselines3.DQN``."""
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        *,
+        field_epsilon_factor: float = 1.0,
+        field_present: Callable[[], bool] | None = None,
+        **dqn_kwargs: Any,
+    ) -> None:
+        """Build the model; the benchmark's switches are keywords of their own.
+
+        Args:
+            policy: as for ``stable_baselines3.DQN``.
+            env: as for ``stable_baselines3.DQN``.
+            field_epsilon_factor: ε multiplier where ``field_present()`` is true, in (0, 1]
+                (1: no change; see the module docstring).
+            field_present: the probe that says whether the potential field is present at the
+                state the model is about to act from; ``None`` never scales ε.
+            **dqn_kwargs: every other argument of ``stable_baselines3.DQN``.
+
+        ``stop_at_episode_end`` and ``progress_override`` start off; the agent switches them
+        for its episode-by-episode loop.
+        """
+        #: End a rollout (and ``learn``) at the next episode boundary.
         self.stop_at_episode_end = False
+        #: ``progress_remaining`` set from the schedule instead of the step budget.
         self.progress_override: float | None = None
         self._episode_ended = False
         #: How many shield-penalty rows were added to the buffer (telemetry, tests).
         self.penalty_rows = 0
-        #: ε multiplier where ``field_present()`` is true (see the module docstring).
-        self.field_epsilon_factor = 1.0
-        self.field_present: Callable[[], bool] | None = None
+        self.field_epsilon_factor = float(field_epsilon_factor)
+        self.field_present = field_present
+        super().__init__(policy, env, **dqn_kwargs)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:

@@ -88,8 +88,9 @@ class ModifiedDQNPolicy(DQNPolicy):
     """:class:`~stable_baselines3.dqn.policies.DQNPolicy` whose two networks are modified.
 
     Args:
-        n_actions_field: length of the ``U`` tail (= the number of actions); the network
-            input is everything before it.
+        observation_space: the state followed by a ``U`` tail of one entry per action; the
+            network input is everything before the tail.
+        action_space: the actions; their number is the length of the tail.
         k_q: the modifier gain.
         *args, **kwargs: as for ``DQNPolicy`` (``features_extractor_*`` is set here).
     """

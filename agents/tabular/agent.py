@@ -333,7 +333,9 @@ class TabularAgent:
     def act(self, obs: Any, greedy: bool = True, info: Mapping[str, Any] | None = None) -> int:
         """The action for ``obs`` in the env's action space.
 
-        ``greedy=True`` takes the first action of highest value (reproducible, no generator).
+        ``greedy=True`` takes an action of highest value without a generator (reproducible): a
+        tie goes to the tied action nearest the middle of the action list, the lower of two
+        (:func:`~agents.tabular.policies.greedy_action`).
         ``greedy=False`` samples the configured policy at the configured ε with the agent's
         generator; softmax and backtracking then read ``info`` as during training.
         """

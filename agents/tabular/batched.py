@@ -30,6 +30,7 @@ import numpy as np
 
 from agents.tabular import updates
 from aircraft.lti import lti_step
+from aircraft.state import N_STATES
 from envs import fused
 from envs.vector import PackedPhysics
 
@@ -292,7 +293,7 @@ def _predicted_fields(x: np.ndarray, a_row: np.ndarray, b_h: float, h_off: float
                       out: np.ndarray) -> None:
     """PotentialFieldWrapper's ``apf_per_action``: U after holding each level (look-ahead)."""
     h_free = 0.0
-    for j in range(5):
+    for j in range(N_STATES):
         h_free += x[j] * a_row[j]
     h_free -= h_off
     for i in range(out.shape[0]):
@@ -354,8 +355,8 @@ def run_learner_episodes(
     q_ref, sin_phase, cos_phase = physics.q_ref, physics.sin_phase, physics.cos_phase
     ad, bd = physics.ad, physics.bd
     n_actions = q.shape[1]
-    x = np.empty(5)
-    nxt = np.empty(5)
+    x = np.empty(N_STATES)
+    nxt = np.empty(N_STATES)
     obs = np.empty(6)
     scratch = np.empty(n_actions)
     candidates = np.empty(n_actions, np.int64)
@@ -395,7 +396,7 @@ def run_learner_episodes(
             intervened = executed != a
             # fly, observe, score
             lti_step(x, ad, bd, levels[executed], nxt)
-            for i in range(5):
+            for i in range(N_STATES):
                 x[i] = nxt[i]
             step += 1
             q_err, h_err, s_next = _observe(x, step, q_ref, sin_phase, cos_phase, task, bins,

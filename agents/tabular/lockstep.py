@@ -209,6 +209,8 @@ class LockstepTabular(LockstepLearners):
                       for agent_rng, env_seed in zip(self._agent_rngs, self._env_seeds,
                                                      strict=True)]
         self.episodes_done = 0
+        #: The steps the last :meth:`train` recorded (its ``trace_steps``), ``(B, steps, 6)``.
+        self.trace = np.zeros((self.n_learners, 0, 6))
 
     def train(
         self,

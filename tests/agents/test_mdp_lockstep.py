@@ -51,12 +51,12 @@ def test_shield_off_in_greedy_episodes_matches_a_toggled_gymnasium_shield():
     learners = LockstepMDP(GridworldEnv().mdp, cfg, [3], MDPStack(shield=True))
     history = learners.train(schedule)
     env = BacktrackingShield(GridworldEnv(), u_high=2.0)
-    env.set_enabled(not schedule.is_greedy(0))
+    env.enabled = not schedule.is_greedy(0)
 
     def toggle(metrics):
         nxt = metrics.episode + 1
         if nxt < schedule.n_episodes:
-            env.set_enabled(not schedule.is_greedy(nxt))
+            env.enabled = not schedule.is_greedy(nxt)
 
     agent = TabularAgent(cfg)
     expected = agent.train(env, schedule, seed=3, callback=toggle)
