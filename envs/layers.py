@@ -20,7 +20,7 @@ the layers declare, never through their private attributes:
 True
 >>> _ = env.reset(seed=0)
 >>> sorted(stack_rng_states(env))
-['0:BacktrackingShield.rng', '4:F16PitchTrackEnv.np_random']
+['0:BacktrackingShield.rng', '5:F16PitchTrackEnv.np_random']
 """
 
 from __future__ import annotations

@@ -301,3 +301,23 @@ def test_bad_actions_and_options_raise_value_error():
         env.reset(options={"altitude": 3})
     with pytest.raises(ValueError, match="deviation"):
         env.reset(options={"deviation": [1.0, 2.0]})
+
+
+@pytest.mark.parametrize("duration_s, steps", [(None, envs.DEFAULT_EPISODE_STEPS), (4.0, 20),
+                                               (200.0, 1000)])
+def test_made_env_spec_states_the_episode_length_the_env_truncates_at(duration_s, steps):
+    task = None if duration_s is None else {"duration_s": duration_s}
+    env = gym.make("flightbench/F16PitchTrack-v0", backend="lti-thesis", task=task)
+    assert envs.DEFAULT_EPISODE_STEPS == 500
+    assert env.spec.max_episode_steps == steps == env.unwrapped.task.max_steps
+    env.reset(seed=0)
+    for k in range(1, steps + 1):
+        _, _, terminated, truncated, info = env.step(5)
+        assert not terminated  # trim plus small noise, neutral elevator: inside the band
+        assert truncated == (k == steps)
+    assert info["termination"] == "time"
+
+
+def test_gridworld_spec_states_its_episode_cap():
+    assert gym.make(envs.GRIDWORLD_ID).spec.max_episode_steps == 300
+    assert gym.make(envs.GRIDWORLD_ID, max_steps=40).spec.max_episode_steps == 40
