@@ -31,6 +31,61 @@ def test_trim_holds_for_one_second(condition, pitch_mode):
     assert abs(math.degrees(state[0, StateIndex.ALPHA])) < 0.1
 
 
+#: JSBSim's body accelerations, as FGTrim's axes read them (FGAccelerations' UVWdot, PQRdot).
+TRANSLATIONAL = ("accelerations/udot-ft_sec2", "accelerations/vdot-ft_sec2",
+                 "accelerations/wdot-ft_sec2")
+ROTATIONAL = ("accelerations/pdot-rad_sec2", "accelerations/qdot-rad_sec2",
+              "accelerations/rdot-rad_sec2")
+#: FGTrimAxis's own tolerances: DEFAULT_TOLERANCE = 1e-3 for udot, vdot, wdot (ft/s^2) and a
+#: tenth of it for pdot, qdot, rdot (rad/s^2); a trim passes when |state| < tolerance.
+FGTRIM_TRANSLATIONAL, FGTRIM_ROTATIONAL = 1e-3, 1e-4
+TRIM_FLIGHT_S = 3.0
+
+
+def accelerations_at_trim(condition, pitch_mode, seconds=TRIM_FLIGHT_S):
+    """|acceleration| on every integration frame after a reset to trim, no input: (frames, 6)."""
+    plane = JSBSimF16(condition, pitch_mode=pitch_mode)
+    plane.reset()
+    names = TRANSLATIONAL + ROTATIONAL
+    rows = []
+    for _ in range(round(seconds * plane.rate_hz)):
+        plane.fdm.run()
+        rows.append([plane.fdm[name] for name in names])
+    return np.abs(np.array(rows))
+
+
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+@pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
+def test_first_frame_after_reset_meets_fgtrims_translational_tolerance(condition, pitch_mode):
+    """What JSBSim's trim accepts, checked on the state every episode starts from."""
+    first = accelerations_at_trim(condition, pitch_mode, seconds=1 / 120)[0]
+    assert np.all(first[:3] < FGTRIM_TRANSLATIONAL), first[:3]
+
+
+@pytest.mark.parametrize("pitch_mode", [
+    "direct",
+    pytest.param("fbw", marks=pytest.mark.xfail(strict=True, reason=(
+        "fbw at 900 ft/s: the reset restarts the flight-control integrators at 0, which "
+        "gives qdot = 1.13e-4 rad/s^2 on the first frame (5.8e-7 on the trimmed model)"))),
+])
+def test_rotational_accelerations_stay_within_fgtrims_tolerance_on_every_frame(pitch_mode):
+    rows = accelerations_at_trim(NOMINAL, pitch_mode)
+    assert np.all(rows[:, 3:] < FGTRIM_ROTATIONAL), rows[:, 3:].max(axis=0)
+
+
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+@pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
+@pytest.mark.xfail(strict=True, reason=(
+    "measured: udot is 1e-4..5e-4 ft/s^2 on the first frame (JSBSim's own trim accepts "
+    "< 1e-3) and grows steadily to 2e-3..4.4e-3 after 3 s, also on the trimmed model itself "
+    "(a slow drift the residual starts); wdot is 1.4e-4..5.1e-4 on the first frame and "
+    "reaches 5.5e-3 in fbw; vdot, pdot, rdot stay below 1e-6 and qdot below 1.2e-4"))
+def test_body_accelerations_stay_within_1e_4_on_every_frame_at_trim(condition, pitch_mode):
+    """The strict check: all six accelerations below 1e-4 for 3 s at trim, no input."""
+    rows = accelerations_at_trim(condition, pitch_mode)
+    assert np.all(rows < 1e-4), rows.max(axis=0)
+
+
 def test_trim_values_match_the_measured_reference():
     """The SPEC's JSBSim 1.3.3 trim table, as a guard against a wrong IC or mode."""
     nominal = JSBSimF16(NOMINAL).trim.as_row()
