@@ -76,6 +76,11 @@ _ARRAYS = ("A", "B", "K_x", "K_r", "levels_deg", "poles", "trim")
 class LinearModelEnv(Protocol):
     """A base env that names its linear model at trim and its task (``F16PitchTrackEnv``)."""
 
+    #: The task (``dt`` and the references); an :class:`envs.task.TaskConfig`.
+    task: Any
+    #: Elevator deflection of each discrete action, deg about trim.
+    action_levels_deg: np.ndarray
+
     def linear_model(self) -> LTIModel:
         """The continuous linear model the env's deviation state evolves by near trim."""
         ...
@@ -166,7 +171,7 @@ class LQRAgent:
         space = env.action_space
         levels = None
         if isinstance(space, gym.spaces.Discrete):
-            levels = np.asarray(base.action_levels_deg, dtype=float).reshape(-1)
+            levels = np.asarray(base.action_levels_deg, dtype=np.float64).reshape(-1)
             if levels.shape != (int(space.n),) or np.any(np.diff(levels) <= 0):
                 raise ValueError(f"the LQR agent needs ascending action_levels_deg, one per "
                                  f"action of {space}; got {levels.tolist()}")
@@ -210,7 +215,7 @@ class LQRAgent:
         """
         check_checkpoint_every(checkpoint_every)
         self.design(env)
-        start, history = 0, []
+        start, history = 0, list[EpisodeMetrics]()
         if checkpoint_path is not None and Path(checkpoint_path).exists():
             start, history = self._resume(checkpoint_path, env, schedule, seed)
         for episode in range(start, schedule.n_episodes):
@@ -223,16 +228,20 @@ class LQRAgent:
                 meta = {**checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule,
                                           seed, history),
                         "env_rngs": generator_states(env)}
-                text = np.array(json.dumps(meta))
-                atomic_write(checkpoint_path, lambda fh, text=text: np.savez(fh, meta=text))
+                self._write_checkpoint(checkpoint_path, meta)
         return history
+
+    @staticmethod
+    def _write_checkpoint(path: str | os.PathLike[str], meta: Mapping[str, Any]) -> None:
+        text = np.array(json.dumps(meta))
+        atomic_write(path, lambda fh: np.savez(fh, meta=text))
 
     def _fly(self, env: gym.Env, episode: int, seed: int | None) -> EpisodeMetrics:
         tracker = EpisodeTracker(episode, greedy=True, epsilon=0.0)
         obs, info = env.reset(seed=seed)
         while True:
             obs, reward, terminated, truncated, info = env.step(self.act(obs, True, info))
-            tracker.record(reward, info)
+            tracker.record(float(reward), info)
             if terminated or truncated:
                 return tracker.finish(terminated, truncated, info)
 
@@ -279,7 +288,7 @@ class LQRAgent:
                 "reference": dataclasses.asdict(c.reference), "model_name": c.model.name,
                 "model_source": c.model.source, "discrete": self._discrete,
                 "act_start": self._act_start}
-        arrays = {
+        arrays: dict[str, Any] = {
             "meta": np.array(json.dumps(meta)), "A": c.model.A, "B": c.model.B,
             "K_x": c.K_x, "K_r": c.K_r, "poles": c.closed_loop_poles,
             "levels_deg": np.zeros(0) if c.levels_deg is None else c.levels_deg,
