@@ -32,7 +32,7 @@ Topics
     ``/aircraft/state``
         The state at reset and after each step: ``deviation`` from trim and ``absolute``
         (trim + deviation; left out without a trim), each ``{Vt_fps, alpha_deg, theta_deg,
-        q_deg_s, h_ft}``. Only for envs whose ``unwrapped`` has a ``deviation`` property.
+        q_deg_s, h_ft}``. Only for envs that publish ``info["state"]`` (every F-16 env).
     ``/reference``
         ``q_ref_deg_s``, ``q_err_deg_s``, ``h_err_ft`` from ``info`` and ``h_ref_ft``
         (absolute altitude minus ``h_err``; left out without a trim), at reset and each step.
@@ -378,8 +378,8 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
 
     Reads ``info`` keys ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``,
     ``time_s``, ``cost``, ``termination`` and, where present, ``apf``, ``apf_per_action``,
-    ``shield``, ``reward_raw``; and from ``env.unwrapped`` the optional ``deviation``,
-    ``aircraft.trim`` and ``action_levels_deg``.
+    ``shield``, ``reward_raw``, ``state`` (the deviation from trim); and from ``env.unwrapped``
+    the optional ``aircraft.trim`` and ``action_levels_deg``.
 
     Example:
         >>> import tempfile, pathlib
@@ -487,7 +487,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
     def _write_sample(self, step: int, info: Mapping[str, Any]) -> None:
         """The state-like topics at one instant: state, reference, field."""
         t, log = float(info.get("time_s", self._t)), self.log
-        deviation = getattr(self.env.unwrapped, "deviation", None)
+        deviation = info.get("state")  # the env's published deviation from trim
         absolute = None
         if deviation is not None:
             deviation = np.asarray(deviation, dtype=float)

@@ -38,6 +38,9 @@ from typing import Any, TypedDict
 import gymnasium as gym
 import numpy as np
 
+from envs.layers import find_wrapper
+from envs.wrappers import BacktrackingShield
+
 __all__ = [
     "EPISODE_TOTALS",
     "EpisodeRow",
@@ -131,14 +134,9 @@ class EpisodeStats(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def shield_layer(env: gym.Env) -> Any:
-    """The stack's shield (the layer with ``set_enabled``), or ``None`` if it has none."""
-    layer: Any = env
-    while isinstance(layer, gym.Wrapper):
-        if hasattr(layer, "set_enabled"):
-            return layer
-        layer = layer.env
-    return None
+def shield_layer(env: gym.Env) -> BacktrackingShield | None:
+    """The stack's shield, or ``None`` if it has none."""
+    return find_wrapper(env, BacktrackingShield)
 
 
 #: A greedy policy as :func:`evaluate` calls it: ``policy(obs, info) -> action``.
@@ -161,7 +159,7 @@ def evaluate(
     rows: list[EpisodeRow] = []
     for mode in shield_modes:
         if shield is not None:
-            shield.set_enabled(mode != "off")
+            shield.enabled = mode != "off"
         for seed in seeds:
             start = time.perf_counter()
             obs, info = env.reset(seed=int(seed))
@@ -175,5 +173,5 @@ def evaluate(
             if report is not None:
                 report(1)
     if shield is not None:
-        shield.set_enabled(True)
+        shield.enabled = True
     return rows

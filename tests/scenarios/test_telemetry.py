@@ -63,9 +63,9 @@ def recorded(tmp_path_factory):
     rng = np.random.default_rng(0)
     with McapEpisodeLog(path, DURATION, metadata={"scenario": "unit-test"}) as log:
         recorder = TelemetryRecorder(env, log, greedy=lambda k: k == 1)
-        env.set_enabled(False)
+        env.enabled = False
         first = fly(recorder, base, 480.0, lambda: 0, seed=1)
-        env.set_enabled(True)
+        env.enabled = True
         second = fly(recorder, base, 300.0, lambda: int(rng.integers(11)), seed=2)
         recorder.close()
     return path, [first, second], base
