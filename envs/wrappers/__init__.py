@@ -30,6 +30,7 @@ from envs.wrappers.shield import (
     OVERRIDES,
     BacktrackingShield,
 )
+from envs.wrappers.stack import WrapperStack
 
 __all__ = [
     "DEFAULT_LOOKAHEAD_S",
@@ -43,6 +44,7 @@ __all__ = [
     "PotentialFieldWrapper",
     "RewardShaping",
     "TableDiscretisation",
+    "WrapperStack",
     "khatib_field",
     "thesis_field",
 ]
