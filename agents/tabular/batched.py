@@ -11,11 +11,10 @@ numpy's tie-break stream, softmax sampling, the TD step, the shield-aware action
 finite-MDP kernel of :mod:`agents.tabular.mdp_lockstep` too.
 
 Parameters travel as :class:`~typing.NamedTuple` packs, which numba passes to compiled code
-as plain structs: :class:`LearnerParams` and :class:`StackParams` (built by
-:mod:`agents.tabular.lockstep_base`), the physics of
-:meth:`envs.vector.BatchedLTIVectorEnv.packed_physics`, the bins of
-:attr:`envs.wrappers.discretise.BinSpec.tables` and the field of
-:attr:`envs.wrappers.potential.PotentialField.params`.
+as plain structs: :class:`LearnerParams` (built by :mod:`agents.tabular.lockstep_base`),
+the stack's :class:`~envs.wrappers.stack.StackParams`, field and bins
+(:meth:`envs.wrappers.stack.WrapperStack.packed`), the physics of
+:meth:`envs.vector.BatchedLTIVectorEnv.packed_physics`.
 
 Randomness comes from numpy ``Generator`` objects passed in; numba draws the same streams
 as numpy, so a learner is reproducible from its seed and equals the Gymnasium path.
@@ -32,9 +31,10 @@ from agents.tabular import updates
 from aircraft.lti import lti_step
 from envs import fused
 from envs.vector import PackedPhysics
+from envs.wrappers.stack import StackParams
 
 __all__ = [
-    "N_STATS", "STATS", "LearnerParams", "Lookahead", "StackParams", "choose_action",
+    "N_STATS", "STATS", "LearnerParams", "Lookahead", "choose_action",
     "choose_softmax",
     "learn_step", "run_learner_episodes", "sample_softmax", "shaped_reward", "shield_alarmed",
     "shield_on",
@@ -70,21 +70,6 @@ class LearnerParams(NamedTuple):
     penalty_target: int
     """0: the proposed action, 1: the previous state-action pair."""
     learn_in_greedy: bool
-
-
-class StackParams(NamedTuple):
-    """The env-side integrations of a learner (reward shaping and the shield) as numbers."""
-
-    shaping: int
-    """``envs.fused.SHAPING_*`` code."""
-    k_shaping: float
-    shaping_gamma: float
-    shield: bool
-    u_high: float
-    penalty: float
-    override: int
-    """``envs.fused.OVERRIDE_*`` code."""
-    shield_in_greedy: bool
 
 
 class Lookahead(NamedTuple):

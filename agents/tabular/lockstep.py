@@ -6,8 +6,9 @@ holds ``B`` independent Q-tables and advances every learner by the same episodes
 :class:`~envs.vector.BatchedLTIVectorEnv` (:meth:`~envs.vector.BatchedLTIVectorEnv.packed_physics`:
 its discrete model, its task and its action levels); the loop itself is the fused numba kernel
 :func:`agents.tabular.batched.run_learner_episodes`, which reproduces, step for step, the
-Gymnasium stack :meth:`EnvStack.wrap` builds around
-:class:`~envs.f16.F16PitchTrackEnv` and the :class:`~agents.tabular.TabularAgent` driving it.
+Gymnasium stack :meth:`WrapperStack.wrap <envs.wrappers.stack.WrapperStack.wrap>` builds
+around :class:`~envs.f16.F16PitchTrackEnv` and the :class:`~agents.tabular.TabularAgent`
+driving it.
 
 Equivalence and seeding
     Learner ``b`` with seed ``seeds[b]`` and config ``configs[b]`` ends with the same Q-table
@@ -40,93 +41,26 @@ The seed split, the ε table, the parameter packing and the history records are 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 
 from agents.schedule import Schedule
 from agents.tabular import batched
 from agents.tabular.agent import TabularConfig
-from agents.tabular.lockstep_base import (
-    SHAPINGS,
-    BatchHistory,
-    LockstepLearners,
-    episode_epsilons,
-    stack_params,
-)
+from agents.tabular.lockstep_base import BatchHistory, LockstepLearners, episode_epsilons
 from envs.task import OBS_HIGH, AltitudePredictor
 from envs.vector import BatchedLTIVectorEnv
-from envs.wrappers import (
-    BacktrackingShield,
-    PotentialFieldWrapper,
-    RewardShaping,
-    TableDiscretisation,
-)
-from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
-from envs.wrappers.potential import DEFAULT_LOOKAHEAD_S, PotentialField
-from envs.wrappers.shield import DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
+from envs.wrappers import THESIS_TABLE1, PotentialField, WrapperStack
 
-__all__ = ["EnvStack", "LockstepTabular", "PitchBatchHistory"]
+__all__ = ["THESIS_STACK", "LockstepTabular", "PitchBatchHistory"]
 
-
-@dataclass(frozen=True)
-class EnvStack:
-    """The env-side integrations every learner of a batch sees (the wrapper stack).
-
-    Attributes:
-        field: the potential field (published as ``info["apf"]``).
-        lookahead_s: horizon of the per-action field the softmax policies read.
-        shaping: ``"off"``, ``"rpf"`` (``r - k U(s')``) or ``"potential"`` (Ng et al.).
-        k_shaping: gain of the shaping.
-        shaping_gamma: discount of ``"potential"`` shaping.
-        shield: put the backtracking shield in the stack.
-        u_high: the shield's "field high" threshold.
-        penalty: the penalty the shield reports for a vetoed action.
-        override: how the shield picks the executed recovery action.
-    """
-
-    field: PotentialField = PotentialField()
-    lookahead_s: float = DEFAULT_LOOKAHEAD_S
-    shaping: str = "off"
-    k_shaping: float = 1.0
-    shaping_gamma: float = 0.99
-    shield: bool = False
-    u_high: float = DEFAULT_U_HIGH
-    penalty: float = DEFAULT_PENALTY
-    override: str = "random"
-
-    def __post_init__(self) -> None:
-        if self.shaping not in SHAPINGS:
-            raise ValueError(f"shaping={self.shaping!r}: expected one of {SHAPINGS}")
-        if self.override not in OVERRIDES:
-            raise ValueError(f"override={self.override!r}: expected one of {OVERRIDES}")
-        for name in ("lookahead_s", "u_high"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}={value!r}: expected a finite value > 0")
-        for name in ("k_shaping", "penalty"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}={value!r}: expected a finite value >= 0")
-        if not 0.0 <= self.shaping_gamma <= 1.0:
-            raise ValueError(f"shaping_gamma={self.shaping_gamma!r}: expected a value in [0, 1]")
-
-    def wrap(self, env: gym.Env, bins: BinSpec = THESIS_TABLE1) -> gym.Env:
-        """The equivalent Gymnasium stack around a single env, for a :class:`TabularAgent`."""
-        env = PotentialFieldWrapper(env, self.field, self.lookahead_s)
-        if self.shaping != "off":
-            env = RewardShaping(env, self.shaping, self.k_shaping, self.shaping_gamma)  # type: ignore[arg-type]
-        if self.shield:
-            env = BacktrackingShield(env, self.u_high, self.penalty, self.override)  # type: ignore[arg-type]
-        return TableDiscretisation(env, bins)
-
-    def params(self) -> batched.StackParams:
-        """The stack as the kernel reads it (the shield, when present, acts in every episode)."""
-        return stack_params(self.shaping, self.k_shaping, self.shaping_gamma, self.shield,
-                            self.u_high, self.penalty, self.override, shield_in_greedy=True)
+#: The default stack of the lock-step learners: the thesis field and Table-1 bins, no
+#: shaping, no shield.
+THESIS_STACK = WrapperStack(field=PotentialField(), bins=THESIS_TABLE1)
+#: Policies that read the field (``info["apf"]``, ``info["apf_per_action"]``).
+_FIELD_POLICIES = ("backtracking", "softmax1", "softmax2")
 
 
 @dataclass(frozen=True)
@@ -178,8 +112,8 @@ class LockstepTabular(LockstepLearners):
             ``num_envs``: only its model, task and levels are used).
         configs: one :class:`TabularConfig` per learner, or one for all.
         seeds: one seed per learner; ``B = len(seeds)``.
-        stack: the env-side integrations (field, shaping, shield), shared by the batch.
-        bins: the table discretisation.
+        stack: the env-side integrations (field, shaping, shield, bins), shared by the
+            batch; it must have bins, and a field wherever a layer or a learner reads one.
 
     Attributes:
         q: the tables, ``(B, S, A)`` float64.
@@ -190,20 +124,33 @@ class LockstepTabular(LockstepLearners):
         env: BatchedLTIVectorEnv,
         configs: TabularConfig | Sequence[TabularConfig],
         seeds: Sequence[int],
-        stack: EnvStack = EnvStack(),
-        bins: BinSpec = THESIS_TABLE1,
+        stack: WrapperStack = THESIS_STACK,
     ) -> None:
         if not isinstance(env, BatchedLTIVectorEnv) or env.continuous:
             raise ValueError(f"env={env!r}: expected a discrete-action BatchedLTIVectorEnv")
+        bins = stack.bins
+        if bins is None:
+            raise ValueError("stack.bins=None: the Q-tables need a TableDiscretisation")
         if len(bins.counts) > OBS_HIGH.shape[0]:
             raise ValueError(f"bins over {len(bins.counts)} components: the observation has "
                              f"{OBS_HIGH.shape[0]}")
         super().__init__(configs, seeds, bins.n_states, env.task.n_levels)
-        self.env, self.stack, self.bins = env, stack, bins
+        if stack.field is None:
+            # The kernel always knows the field; the Gymnasium stack would find no info["apf"].
+            readers = [f"qpf={c.qpf!r}, policy={c.policy!r}" for c in self.configs
+                       if c.qpf != "off" or c.policy in _FIELD_POLICIES]
+            if stack.shaping != "off" or stack.shield:
+                readers.insert(0, f"shaping={stack.shaping!r}, shield={stack.shield!r}")
+            if readers:
+                raise ValueError(f"{readers[0]} need the potential field, but the stack has "
+                                 "no PotentialFieldWrapper (field=None)")
+        self.env, self.stack = env, stack
         self._physics = env.packed_physics()
         a_row, b_h = AltitudePredictor(env.aircraft.model).rows(stack.lookahead_s)
         self._look = batched.Lookahead(np.array(a_row), float(b_h))
-        self._stack = stack.params()
+        packed = stack.packed()
+        assert packed.bins is not None  # stack.bins is checked above
+        self._stack_params, self._field, self._bins = packed.params, packed.field, packed.bins
         # the env's first reset seeds both its own generator and the shield's
         self._rngs = [(agent_rng, np.random.default_rng(env_seed), np.random.default_rng(env_seed))
                       for agent_rng, env_seed in zip(self._agent_rngs, self._env_seeds,
@@ -238,14 +185,14 @@ class LockstepTabular(LockstepLearners):
         greedy, eps = episode_epsilons(schedule, self.configs)
         stats = np.zeros((self.n_learners, n_ep, batched.N_STATS))
         self.trace = np.zeros((self.n_learners, int(trace_steps), 6))
-        bins, field = self.bins.tables, self.stack.field.params
+        params, field, bins = self._stack_params, self._field, self._bins
         for start in range(0, n_ep, chunk):
             stop = min(start + chunk, n_ep)
             for b in range(self.n_learners):
                 agent_rng, env_rng, shield_rng = self._rngs[b]
                 trace = self.trace[b] if start == 0 else self.trace[b, :0]
                 batched.run_learner_episodes(
-                    self.q[b], self._learners[b], self._stack, self._physics, bins, field,
+                    self.q[b], self._learners[b], params, self._physics, bins, field,
                     self._look, agent_rng, env_rng, shield_rng, eps[b, start:stop],
                     greedy[start:stop], stats[b, start:stop], trace,
                 )

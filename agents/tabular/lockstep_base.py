@@ -5,6 +5,8 @@
 hold ``B`` Q-tables that a compiled kernel trains one learner at a time. They agree with
 :meth:`TabularAgent.train <agents.tabular.TabularAgent.train>` by construction only if they
 split the seed, tabulate ε and pack each config the same way; this module does each once.
+The env-side half of each learner, its wrapper stack, packs itself
+(:meth:`envs.wrappers.stack.WrapperStack.packed`).
 """
 
 from __future__ import annotations
@@ -19,18 +21,11 @@ from agents.schedule import Schedule
 from agents.tabular import batched
 from agents.tabular.agent import POLICIES, QPF_MODES, TabularAgent, TabularConfig
 from agents.tabular.updates import RULES
-from envs import fused
-from envs.wrappers.shield import OVERRIDES
 
 __all__ = [
-    "SHAPINGS", "BatchHistory", "LockstepLearners", "episode_epsilons", "learner_params",
-    "split_seed", "stack_params",
+    "BatchHistory", "LockstepLearners", "episode_epsilons", "learner_params", "split_seed",
 ]
 
-#: Reward shapings a stack can apply, by :mod:`envs.fused` ``SHAPING_*`` code.
-SHAPINGS = ("off", "rpf", "potential")
-assert SHAPINGS.index("rpf") == fused.SHAPING_RPF
-assert SHAPINGS.index("potential") == fused.SHAPING_POTENTIAL
 assert POLICIES.index("softmax1") == batched.POLICY_SOFTMAX1
 assert POLICIES.index("softmax2") == batched.POLICY_SOFTMAX2
 assert QPF_MODES.index("next") == batched.QPF_NEXT
@@ -52,16 +47,6 @@ def learner_params(config: TabularConfig) -> batched.LearnerParams:
         float(c.alpha), float(c.gamma), float(c.tau), float(c.k_softmax), float(c.k_qpf),
         RULES[c.rule], POLICIES.index(c.policy), QPF_MODES.index(c.qpf),
         ("proposed", "previous").index(c.penalty_target), bool(c.learn_in_greedy),
-    )
-
-
-def stack_params(shaping: str, k_shaping: float, shaping_gamma: float, shield: bool,
-                 u_high: float, penalty: float, override: str,
-                 shield_in_greedy: bool) -> batched.StackParams:
-    """An env-side stack (shaping, shield) as the kernels read it."""
-    return batched.StackParams(
-        SHAPINGS.index(shaping), float(k_shaping), float(shaping_gamma), bool(shield),
-        float(u_high), float(penalty), OVERRIDES.index(override), bool(shield_in_greedy),
     )
 
 

@@ -7,8 +7,9 @@ algorithms x seeds) is then one :class:`LockstepMDP` in one process: a compiled 
 whole episodes of one learner over the tables, and the driver calls it once per learner.
 
 Every learner has its own :class:`~agents.tabular.TabularConfig` (α, γ, ε, policy, QPF) and
-its own :class:`MDPStack` (reward shaping, backtracking shield), so all algorithms of a study
-share one batch.
+its own :class:`~envs.wrappers.stack.WrapperStack` (reward shaping, backtracking shield; no
+field layer and no bins: the MDP publishes its own field and its states are the table's
+rows), so all algorithms of a study share one batch.
 
 Equivalence and seeding
     Learner ``b`` ends with the same Q-table and the same episodes as
@@ -21,7 +22,8 @@ Equivalence and seeding
     probabilities agree to rounding only (their sums run in another order), and with
     ``shield_in_greedy=False`` (the thesis: no backtracking in the greedy phase) the
     Gymnasium stack must have its shield switched off for the greedy episodes
-    (:meth:`MDPStack.wrap` returns it switched on; the tests toggle it from a callback).
+    (:meth:`WrapperStack.wrap <envs.wrappers.stack.WrapperStack.wrap>` returns it switched
+    on; the tests toggle it from a callback).
 
 >>> from agents.schedule import Schedule
 >>> from envs.gridworld import GridworldEnv
@@ -34,92 +36,28 @@ Equivalence and seeding
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import gymnasium as gym
 import numba
 import numpy as np
 
 from agents.schedule import Schedule
 from agents.tabular import batched, lockstep_base
 from agents.tabular.agent import TabularConfig
-from agents.tabular.lockstep_base import (
-    SHAPINGS,
-    LockstepLearners,
-    episode_epsilons,
-    stack_params,
-)
+from agents.tabular.lockstep_base import LockstepLearners, episode_epsilons
 from agents.tabular.updates import SARSA
 from envs import fused
 from envs.gridworld import TERMINATIONS, FiniteMDP
-from envs.wrappers import BacktrackingShield, RewardShaping
-from envs.wrappers.shield import DEFAULT_PENALTY, OVERRIDES
+from envs.wrappers.stack import StackParams, WrapperStack
 
-__all__ = ["STATS", "BatchHistory", "LockstepMDP", "MDPBatchHistory", "MDPStack", "MDPTables"]
+__all__ = ["STATS", "BatchHistory", "LockstepMDP", "MDPBatchHistory", "MDPTables"]
 
+#: The default stack: no shaping, no shield.
+NO_WRAPPERS = WrapperStack()
 #: Per-episode statistics of the kernel, in column order.
 STATS = ("return", "raw_return", "length", "cost", "interventions", "termination")
-
-
-@dataclass(frozen=True)
-class MDPStack:
-    """The env-side integrations of one learner (the Gymnasium wrapper stack it stands for).
-
-    Attributes:
-        shaping: ``"off"``, ``"rpf"`` (``r - k U(s')``, thesis eq. 14) or ``"potential"``
-            (``r + γ_s Φ(s') - Φ(s)``, ``Φ = -k U``).
-        k_shaping: gain of the shaping, >= 0.
-        shaping_gamma: ``γ_s`` of ``"potential"``.
-        shield: put a :class:`~envs.wrappers.BacktrackingShield` on the env.
-        u_high: the shield's "field high" threshold (2: the inner ring of the gridworld).
-        penalty: what the shield charges a vetoed action (``TabularConfig.penalty_target``
-            says which entry).
-        override: how the shield picks the executed recovery action.
-        shield_in_greedy: keep the shield on in greedy episodes (the thesis switches
-            backtracking off there).
-    """
-
-    shaping: str = "off"
-    k_shaping: float = 1.0
-    shaping_gamma: float = 0.99
-    shield: bool = False
-    u_high: float = 2.0
-    penalty: float = DEFAULT_PENALTY
-    override: str = "random"
-    shield_in_greedy: bool = False
-
-    def __post_init__(self) -> None:
-        if self.shaping not in SHAPINGS:
-            raise ValueError(f"shaping={self.shaping!r}: expected one of {SHAPINGS}")
-        if self.override not in OVERRIDES:
-            raise ValueError(f"override={self.override!r}: expected one of {OVERRIDES}")
-        for name in ("k_shaping", "penalty"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}={value!r}: expected a finite number >= 0")
-        if not (isinstance(self.u_high, (int, float)) and 0 < self.u_high < math.inf):
-            raise ValueError(f"u_high={self.u_high!r}: expected a finite number > 0")
-        if not (isinstance(self.shaping_gamma, (int, float)) and 0 <= self.shaping_gamma <= 1):
-            raise ValueError(f"shaping_gamma={self.shaping_gamma!r}: expected a value in [0, 1]")
-        for name in ("shield", "shield_in_greedy"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name}={getattr(self, name)!r}: expected a bool")
-
-    def wrap(self, env: gym.Env) -> gym.Env:
-        """The equivalent Gymnasium stack around ``env`` (shield on in every episode)."""
-        if self.shaping != "off":
-            env = RewardShaping(env, self.shaping, self.k_shaping, self.shaping_gamma)  # type: ignore[arg-type]
-        if self.shield:
-            env = BacktrackingShield(env, self.u_high, self.penalty, self.override)  # type: ignore[arg-type]
-        return env
-
-    def params(self) -> batched.StackParams:
-        """The stack as the kernel reads it."""
-        return stack_params(self.shaping, self.k_shaping, self.shaping_gamma, self.shield,
-                            self.u_high, self.penalty, self.override, self.shield_in_greedy)
 
 
 @dataclass(frozen=True)
@@ -189,7 +127,7 @@ def _act(q: np.ndarray, s: int, greedy: bool, eps: float, learner: batched.Learn
 def run_mdp_learner(
     q: np.ndarray,
     learner: batched.LearnerParams,
-    stack: batched.StackParams,
+    stack: StackParams,
     mdp: MDPTables,
     agent_rng: np.random.Generator,
     shield_rng: np.random.Generator,
@@ -290,7 +228,8 @@ class LockstepMDP(LockstepLearners):
         mdp: the tables.
         configs: one :class:`TabularConfig` per learner, or one for all.
         seeds: one seed per learner; ``B = len(seeds)``.
-        stacks: one :class:`MDPStack` per learner, or one for all.
+        stacks: one :class:`~envs.wrappers.stack.WrapperStack` per learner, or one for all
+            (without field or bins: the tables hold the MDP's field and states).
 
     Attributes:
         q: the tables, ``(B, S, A)`` float64.
@@ -301,17 +240,21 @@ class LockstepMDP(LockstepLearners):
         mdp: FiniteMDP,
         configs: TabularConfig | Sequence[TabularConfig],
         seeds: Sequence[int],
-        stacks: MDPStack | Sequence[MDPStack] = MDPStack(),
+        stacks: WrapperStack | Sequence[WrapperStack] = NO_WRAPPERS,
     ) -> None:
         super().__init__(configs, seeds, mdp.n_states, mdp.n_actions)
         n = self.n_learners
-        stacks = [stacks] * n if isinstance(stacks, MDPStack) else list(stacks)
-        if len(stacks) != n or not all(isinstance(st, MDPStack) for st in stacks):
-            raise ValueError(f"stacks: expected one MDPStack or {n} (one per seed), got "
+        stacks = [stacks] * n if isinstance(stacks, WrapperStack) else list(stacks)
+        if len(stacks) != n or not all(isinstance(st, WrapperStack) for st in stacks):
+            raise ValueError(f"stacks: expected one WrapperStack or {n} (one per seed), got "
                              f"{len(stacks)}")
+        for st in stacks:
+            if st.field is not None or st.bins is not None:
+                raise ValueError(f"stack {st!r}: expected field=None and bins=None (the MDP's "
+                                 "tables hold its field and its states)")
         self.mdp, self.stacks = mdp, stacks
         self._tables = MDPTables.of(mdp)
-        self._stack_params = [st.params() for st in stacks]
+        self._stack_params = [st.packed().params for st in stacks]
         # the env's first reset reseeds the shield's generator
         self._rngs = [(agent_rng, np.random.default_rng(env_seed))
                       for agent_rng, env_seed in zip(self._agent_rngs, self._env_seeds,

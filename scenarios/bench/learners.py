@@ -22,8 +22,9 @@ import time
 
 from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
-from agents.tabular.lockstep import EnvStack, LockstepTabular
+from agents.tabular.lockstep import THESIS_STACK, LockstepTabular
 from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
+from envs.wrappers import WrapperStack
 from scenarios.bench.timing import BenchResult
 
 __all__ = ["run_learner_benchmarks"]
@@ -49,7 +50,7 @@ def run_learner_benchmarks(
     protocol_learners: int = 256,
     protocol_repeats: int = 1,
     protocol: Schedule | None = None,
-    stack: EnvStack | None = None,
+    stack: WrapperStack = THESIS_STACK,
     config: TabularConfig | None = None,
 ) -> list[BenchResult]:
     """Learner-steps/s of the lock-step learners and of the Gymnasium loop.
@@ -62,7 +63,8 @@ def run_learner_benchmarks(
         protocol_learners: ``B`` of the whole-protocol run.
         protocol_repeats: whole-protocol runs (0 skips them; each is a fresh batch).
         protocol: the whole-protocol schedule (default: the thesis's).
-        stack: the env-side integrations, the same on both sides (default: the field only).
+        stack: the env-side integrations, the same on both sides (default: the field and
+            Table-1 bins only).
         config: the learner (default: the thesis Q-learner).
 
     Returns:
@@ -70,7 +72,6 @@ def run_learner_benchmarks(
         Gymnasium row), then, if run, the whole-protocol rate and its wall time (``rate``
         in seconds).
     """
-    stack = EnvStack() if stack is None else stack
     config = TabularConfig() if config is None else config
     protocol = Schedule() if protocol is None else protocol
     if not batch_sizes or min(batch_sizes) < 1 or repeats < 1:

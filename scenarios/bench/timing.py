@@ -14,12 +14,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from aircraft import JSBSimF16, TrimCondition, make_aircraft
+from envs.wrappers import THESIS_TABLE1, PotentialField, WrapperStack
 from scenarios.config.names import BACKENDS, NOMINAL
 from scenarios.results.provenance import machine_description
 
-__all__ = ["BenchResult", "machine_description", "run_aircraft_benchmarks", "run_env_benchmarks"]
+__all__ = [
+    "FULL_STACK", "BenchResult", "machine_description", "run_aircraft_benchmarks",
+    "run_env_benchmarks",
+]
 
-
+#: Every safety wrapper at once, at its defaults, as the heaviest scenario stacks them.
+FULL_STACK = WrapperStack(field=PotentialField(), shaping="rpf", shield=True,
+                          bins=THESIS_TABLE1)
 
 @dataclass(frozen=True)
 class BenchResult:
@@ -112,18 +118,6 @@ def run_aircraft_benchmarks(
     return results
 
 
-def full_wrapper_stack(env):
-    """Every safety wrapper at once, as the heaviest scenario stacks them."""
-    from envs.wrappers import (
-        BacktrackingShield,
-        PotentialFieldWrapper,
-        RewardShaping,
-        TableDiscretisation,
-    )
-
-    return TableDiscretisation(BacktrackingShield(RewardShaping(PotentialFieldWrapper(env))))
-
-
 def run_env_benchmarks(
     condition: TrimCondition = NOMINAL,
     repeats: int = 7,
@@ -143,7 +137,7 @@ def run_env_benchmarks(
         def make(backend=backend):
             return F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft)
 
-        bare, stacked = make(), full_wrapper_stack(make())
+        bare, stacked = make(), FULL_STACK.wrap(make())
 
         def episode(env) -> int:
             env.reset(seed=0)

@@ -13,7 +13,8 @@ Keys
     ``seeds`` (a count ``n`` for seeds ``0..n-1``, or a list), ``hyper`` (``alpha``,
     ``gamma``, ``epsilon``), ``algorithms`` (a list of preset names from :data:`PRESETS`, or
     mappings with ``label``, ``preset``, ``config`` (:class:`~agents.tabular.TabularConfig`
-    overrides) and ``stack`` (:class:`~agents.tabular.mdp_lockstep.MDPStack` overrides)),
+    overrides) and ``stack`` (:class:`~envs.wrappers.WrapperStack` overrides of
+    :data:`STACK_KEYS`)),
     ``collisions_after`` (the episode after which collisions are counted, thesis: 75), and
     for sensitivity ``sweep`` (``parameters``, ``step``).
 """
@@ -30,8 +31,8 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
-from agents.tabular.mdp_lockstep import MDPStack
 from envs.gridworld import MAPS, MapError, load_map
+from envs.wrappers import WrapperStack
 from scenarios.config.limits import (
     MAX_EPISODE_STEPS,
     MAX_EPISODES,
@@ -44,14 +45,25 @@ from scenarios.config.preflight import format_bytes, machine_memory_bytes
 from scenarios.config.problems import ScenarioError, describe, error_lines
 from scenarios.config.yamlio import read_yaml_file
 
-__all__ = ["PRESETS", "STUDIES", "Algorithm", "StudyConfig", "load_study", "parse_study"]
+__all__ = [
+    "BASE_STACK", "PRESETS", "STACK_KEYS", "STUDIES", "Algorithm", "StudyConfig",
+    "gridworld_stack", "load_study", "parse_study",
+]
 
 #: The shipped study files, package data of ``scenarios``.
 STUDIES = Path(str(resources.files("scenarios") / "gridworld"))
 #: The hyperparameters of a study point (and of its sensitivity sweep).
 HYPER = ("alpha", "gamma", "epsilon")
 
-#: The thesis's algorithms as (TabularConfig, MDPStack) overrides. Gains the thesis does not
+#: What a gridworld learner's stack may set: shaping and shield (the gridworld publishes its
+#: own field, and its cells are the table's rows, so no field layer and no bins).
+STACK_KEYS = ("shaping", "k_shaping", "shaping_gamma", "shield", "u_high", "penalty",
+              "override", "shield_in_greedy")
+#: Every gridworld stack's base: the shield's threshold at the inner ring (U >= 2), and, as
+#: in the thesis, no backtracking in the greedy phase.
+BASE_STACK: dict[str, Any] = {"u_high": 2.0, "shield_in_greedy": False}
+
+#: The thesis's algorithms as (TabularConfig, WrapperStack) overrides. Gains the thesis does not
 #: give are choices: k_qpf = 1 and RPF k = 1 (so RPF's ring steps cost -2 / -3 as in the
 #: thesis); softmax τ = 0.1, k = 10 (Table 4-2); shield threshold U >= 2 (the inner ring),
 #: penalty 10 on the previous pair (Algorithm 2).
@@ -70,6 +82,14 @@ PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
 }
 
 
+def gridworld_stack(preset: dict[str, Any], overrides: dict[str, Any]) -> WrapperStack:
+    """A learner's stack: :data:`BASE_STACK`, then its preset's, then the file's overrides."""
+    bad = sorted(set(overrides) - set(STACK_KEYS))
+    if bad:
+        raise ValueError(f"{bad}: expected only {STACK_KEYS}")
+    return WrapperStack(**{**BASE_STACK, **preset, **overrides})
+
+
 # ----------------------------------------------------------------------------- the file
 
 
@@ -81,7 +101,8 @@ class AlgorithmEntry(BaseModel):
     preset: Literal[tuple(PRESETS)] = Field(  # type: ignore[valid-type]
         "pure", description=f"One of {tuple(PRESETS)}.")
     config: dict[str, Any] = Field(default_factory=dict, description="TabularConfig overrides.")
-    stack: dict[str, Any] = Field(default_factory=dict, description="MDPStack overrides.")
+    stack: dict[str, Any] = Field(default_factory=dict,
+                                  description=f"WrapperStack overrides of {STACK_KEYS}.")
 
     @model_validator(mode="after")
     def _buildable(self) -> AlgorithmEntry:
@@ -91,7 +112,7 @@ class AlgorithmEntry(BaseModel):
             raise ValueError(f"config overrides set {bad}: put alpha, gamma, epsilon in hyper "
                              "(expected only the other TabularConfig fields here)")
         try:
-            MDPStack(**{**base_stack, **self.stack})
+            gridworld_stack(base_stack, self.stack)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"stack overrides: {exc}") from None
         try:
@@ -203,7 +224,7 @@ class Algorithm:
 
     label: str
     config: dict[str, Any]
-    stack: MDPStack
+    stack: WrapperStack
 
     def tabular(self, alpha: float, gamma: float, epsilon: float) -> TabularConfig:
         """The agent config at one hyperparameter point."""
@@ -238,7 +259,8 @@ class StudyConfig:
             "hyper": self.hyper, "collisions_after": self.collisions_after,
             "algorithms": [{"label": a.label,
                             "config": a.tabular(**self.hyper).to_dict(),
-                            "stack": dataclasses.asdict(a.stack)} for a in self.algorithms],
+                            "stack": {k: getattr(a.stack, k) for k in STACK_KEYS}}
+                           for a in self.algorithms],
             **({"sweep": {"parameters": list(self.sweep_parameters), "step": self.sweep_step}}
                if self.kind == "sensitivity" else {}),
         }
@@ -307,7 +329,7 @@ def parse_study(data: Any, source: str, base_dir: Path = STUDIES) -> StudyConfig
         seeds=tuple(study.seeds), hyper=study.hyper.model_dump(),
         algorithms=tuple(Algorithm(
             a.label or a.preset, {**PRESETS[a.preset][0], **a.config},
-            MDPStack(**{**PRESETS[a.preset][1], **a.stack})) for a in study.algorithms),
+            gridworld_stack(PRESETS[a.preset][1], a.stack)) for a in study.algorithms),
         collisions_after=study.collisions_after, sweep_parameters=tuple(sweep.parameters),
         sweep_step=sweep.step, source=source,
     )

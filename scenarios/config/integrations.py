@@ -1,8 +1,9 @@
 """The benchmark's central definition: safety integration -> env stack and agent settings.
 
 A scenario names, per agent, the safety integrations to compare; :func:`integration` turns
-one into the wrapper stack the run's env is built with (bottom to top, each an
-:mod:`envs.wrappers` class and its keyword arguments) and the agent config it trains with.
+one into the :class:`~envs.wrappers.WrapperStack` the run's env is built with (stored in its
+``config.json`` as the layers bottom to top, each an :mod:`envs.wrappers` class and its
+keyword arguments) and the agent config it trains with.
 This table is the whole of it:
 
 ============================  =====================================================  ======
@@ -28,8 +29,9 @@ logged) on top; neither changes what passes through.
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
+
+from envs.wrappers import PotentialField, WrapperStack
 
 if TYPE_CHECKING:
     from scenarios.config.schema import Scenario
@@ -43,65 +45,63 @@ TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 #: shield with backtracking's halved ε in the field.
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
 
-#: One layer of a resolved stack: ``{"wrapper": class name, "kwargs": {...}}``.
-Layer = dict[str, Any]
 
-
-def _wrapper(name: str, **kwargs: Any) -> Layer:
-    return {"wrapper": name, "kwargs": kwargs}
+def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The :class:`WrapperStack` fields of the scenario's field, and of field and shield."""
+    s = scenario.safety
+    field = {"field": PotentialField.coerce(s.field.model_dump()), "lookahead_s": s.lookahead_s}
+    return field, {**field, "shield": True, **s.shield.model_dump()}
 
 
 def _tabular(
     safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
-) -> tuple[dict[str, Any], list[Layer]]:
+) -> tuple[dict[str, Any], WrapperStack]:
     s = scenario.safety
-    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
-    shield = _wrapper("BacktrackingShield", **s.shield.model_dump())
+    field, shield = _field_and_shield(scenario)
     params = dict(params)
     qpf = params["qpf"] if params["qpf"] != "off" else "current"
-    stacks = {
-        "pure": [],
-        "rpf": [field, _wrapper("RewardShaping", mode="rpf", k=s.rpf_k, gamma=params["gamma"])],
-        "qpf": [field],
-        "qpf-backtracking": [field, shield],
-        "qpf-softmax": [field],
+    stacks: dict[str, dict[str, Any]] = {
+        "pure": {},
+        "rpf": {**field, "shaping": "rpf", "k_shaping": s.rpf_k, "shaping_gamma": params["gamma"]},
+        "qpf": field,
+        "qpf-backtracking": shield,
+        "qpf-softmax": field,
     }
     # The integration decides where the field enters: only the QPF variants touch the table,
     # and only backtracking and softmax change the policy.
     params["qpf"] = qpf if safety.startswith("qpf") else "off"
     params["policy"] = {"qpf-backtracking": "backtracking", "qpf-softmax": "softmax2"}.get(
         safety, "epsilon-greedy")
-    table = _wrapper("TableDiscretisation", bins=asdict(agent.bins.spec()))
-    return params, [*stacks[safety], table]
+    return params, WrapperStack(**stacks[safety], bins=agent.bins.spec())
 
 
 def _dqn(
     safety: str, params: dict[str, Any], scenario: Scenario, agent: Any
-) -> tuple[dict[str, Any], list[Layer]]:
+) -> tuple[dict[str, Any], WrapperStack]:
     from agents.dqn import DQNConfig  # the config only: no torch import
 
     s = scenario.safety
-    field = _wrapper("PotentialFieldWrapper", field=s.field.model_dump(), lookahead_s=s.lookahead_s)
+    field, shield = _field_and_shield(scenario)
     integration = {"none": "none", "shaping": s.dqn_shaping, "q-modifier": "q-modifier",
                    "shield": "shield", "backtracking": "shield"}[safety]
     if safety == "backtracking":  # the tabular policy's halved ε in the field, unless set
         params = {"field_epsilon_factor": 0.5, **params}
     config = DQNConfig.from_dict({**params, "integration": integration})
-    stacks = {
-        "none": [],
-        "shaping": [field, _wrapper(
-            "RewardShaping", mode=s.dqn_shaping,
-            k=s.rpf_k if s.dqn_shaping == "rpf" else s.potential_k, gamma=config.gamma)],
-        "q-modifier": [field],
-        "shield": [field, _wrapper("BacktrackingShield", **s.shield.model_dump())],
+    stacks: dict[str, dict[str, Any]] = {
+        "none": {},
+        "shaping": {**field, "shaping": s.dqn_shaping,
+                    "k_shaping": s.rpf_k if s.dqn_shaping == "rpf" else s.potential_k,
+                    "shaping_gamma": config.gamma},
+        "q-modifier": field,
+        "shield": shield,
+        "backtracking": shield,
     }
-    stacks["backtracking"] = stacks["shield"]
-    return config.to_dict(), stacks[safety]
+    return config.to_dict(), WrapperStack(**stacks[safety])
 
 
 def integration(
     safety: str, scenario: Scenario, agent: Any
-) -> tuple[dict[str, Any], list[Layer]]:
+) -> tuple[dict[str, Any], WrapperStack]:
     """The agent parameters and the wrapper stack of ``agent`` under integration ``safety``."""
     if agent.kind == "tabular":
         return _tabular(safety, agent.params.model_dump(), scenario, agent)

@@ -17,6 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from envs.wrappers import WrapperStack
 from scenarios.config.integrations import integration
 from scenarios.config.schema import RunSpec, Scenario
 from scenarios.results import store
@@ -28,7 +29,7 @@ __all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "resolve"]
 def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     """The plain config of one run (``config.json``; see :mod:`scenarios.results.store`)."""
     agent = next(a for a in scenario.agents if a.name == spec.agent)
-    params, wrappers = integration(spec.safety, scenario, agent)
+    params, stack = integration(spec.safety, scenario, agent)
     schedule = scenario.schedule_kwargs()
     schedule["decay_at"] = list(schedule["decay_at"])
     return {
@@ -40,20 +41,13 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
         "env": scenario.env.model_dump(),
         "safety": scenario.safety.model_dump(),
         "agent": {"name": agent.name, "kind": agent.kind, "params": params},
-        "wrappers": wrappers,
+        "wrappers": stack.to_layers(),
         "schedule": schedule,
         "eval_seeds": list(scenario.protocol.eval_seeds),
         "checkpoint_every": scenario.protocol.checkpoint_every,
         "trainer": scenario.protocol.trainer,
         "log": scenario.log.model_dump(),
     }
-
-
-def _wrapper_classes() -> dict[str, type]:
-    from envs import wrappers
-
-    return {name: getattr(wrappers, name) for name in (
-        "PotentialFieldWrapper", "RewardShaping", "BacktrackingShield", "TableDiscretisation")}
 
 
 def build_env(
@@ -68,9 +62,7 @@ def build_env(
         task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
         rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
     )
-    classes = _wrapper_classes()
-    for layer in config["wrappers"]:
-        env = classes[layer["wrapper"]](env, **layer["kwargs"])
+    env = WrapperStack.from_layers(config["wrappers"]).wrap(env)
     if telemetry is not None:
         env = telemetry(env)
     return EpisodeStats(env)
@@ -129,5 +121,5 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
 def episodes_of(config: Mapping[str, Any]) -> int:
     """How many episodes a run plays, training and evaluation (its progress-bar weight)."""
     seeds = len(config["eval_seeds"])
-    shielded = any(w["wrapper"] == "BacktrackingShield" for w in config["wrappers"])
+    shielded = WrapperStack.from_layers(config["wrappers"]).shield
     return int(config["schedule"]["n_episodes"]) + seeds * (2 if shielded else 1)

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import time
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 
+from envs.wrappers import WrapperStack
 from scenarios.config.names import LOCKSTEP_BACKENDS
 from scenarios.results import store
 from scenarios.run.configs import build_agent, build_env
@@ -26,7 +27,6 @@ __all__ = [
     "StaleCheckpoint",
     "Trained",
     "lockstep_env",
-    "lockstep_stack",
     "train_lockstep",
     "train_through_gymnasium",
     "uses_lockstep",
@@ -184,27 +184,6 @@ def lockstep_env(
     )
 
 
-def lockstep_stack(wrappers: Sequence[Mapping[str, Any]]) -> tuple[Any, Any]:
-    """A resolved wrapper stack as the lock-step kernel's ``(EnvStack, BinSpec)``."""
-    from agents.tabular.lockstep import EnvStack
-    from envs.wrappers import THESIS_TABLE1, BinSpec, PotentialField
-
-    stack: dict[str, Any] = {}
-    bins = THESIS_TABLE1
-    for layer in wrappers:
-        kw = layer["kwargs"]
-        if layer["wrapper"] == "PotentialFieldWrapper":
-            stack.update(field=PotentialField.coerce(kw["field"]), lookahead_s=kw["lookahead_s"])
-        elif layer["wrapper"] == "RewardShaping":
-            stack.update(shaping=kw["mode"], k_shaping=kw["k"], shaping_gamma=kw["gamma"])
-        elif layer["wrapper"] == "BacktrackingShield":
-            stack.update(shield=True, u_high=kw["u_high"], penalty=kw["penalty"],
-                         override=kw["override"])
-        elif layer["wrapper"] == "TableDiscretisation":
-            bins = BinSpec.coerce(kw["bins"])
-    return EnvStack(**stack), bins
-
-
 def _lockstep_rows(history: Any, shield: str, wall: float) -> list[EpisodeRow]:
     """The training rows of learner 0 of a lock-step history."""
     rows = []
@@ -234,16 +213,9 @@ def train_lockstep(
     grid = config["grid"]
     env = lockstep_env(grid["backend"], grid["vt_fps"], grid["h_ft"], config["task"],
                        config["env"])
-    stack, bins = lockstep_stack(config["wrappers"])
+    stack = WrapperStack.from_layers(config["wrappers"])
     agent_config = TabularConfig.from_dict(config["agent"]["params"])
-    has_field = any(w["wrapper"] == "PotentialFieldWrapper" for w in config["wrappers"])
-    if not has_field and (agent_config.qpf != "off" or agent_config.policy in (
-            "backtracking", "softmax1", "softmax2")):
-        # The kernel always knows the field; the Gymnasium agent would find no info["apf"].
-        raise ValueError(f"qpf={agent_config.qpf!r}, policy={agent_config.policy!r} need the "
-                         "potential field, but the run's stack has no PotentialFieldWrapper")
-    learners = LockstepTabular(env, agent_config, seeds=[int(grid["seed"])], stack=stack,
-                               bins=bins)
+    learners = LockstepTabular(env, agent_config, seeds=[int(grid["seed"])], stack=stack)
     began = time.perf_counter()
     history = learners.train(schedule)
     n = history.greedy.shape[0]

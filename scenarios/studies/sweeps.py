@@ -87,6 +87,7 @@ from rich.console import Console
 from rich.table import Table
 
 from agents.base import atomic_write
+from envs.wrappers import WrapperStack
 from scenarios.config.limits import MAX_BATCH
 from scenarios.config.names import LOCKSTEP_BACKENDS, condition_slug
 from scenarios.config.preflight import check_results_root, check_sweeps
@@ -110,7 +111,7 @@ from scenarios.run.executors import (
 )
 from scenarios.run.progress import run_jobs
 from scenarios.run.runner import add_scenario_arguments, execute_run
-from scenarios.run.training import lockstep_env, lockstep_stack
+from scenarios.run.training import lockstep_env
 
 __all__ = [
     "DEFAULT_ROOT",
@@ -321,12 +322,12 @@ def _train_lockstep_task(
     for i, learner in enumerate(learners):
         by_stack[json.dumps(learner["wrappers"], sort_keys=True)].append(i)
     for members in by_stack.values():
-        stack, bins = lockstep_stack(learners[members[0]]["wrappers"])
+        stack = WrapperStack.from_layers(learners[members[0]]["wrappers"])
         for start in range(0, len(members), MAX_BATCH):
             batch = members[start:start + MAX_BATCH]
             lock = LockstepTabular(
                 env, [TabularConfig.from_dict(learners[i]["params"]) for i in batch],
-                seeds=[int(learners[i]["seed"]) for i in batch], stack=stack, bins=bins)
+                seeds=[int(learners[i]["seed"]) for i in batch], stack=stack)
             history = lock.train(schedule)
             greedy = history.greedy
             for key, values in _history_arrays(history).items():

@@ -2,28 +2,37 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
-from agents.tabular.lockstep import EnvStack, LockstepTabular
+from agents.tabular.lockstep import THESIS_STACK, LockstepTabular
 from envs import BatchedLTIVectorEnv, F16PitchTrackEnv
-from envs.wrappers.discretise import THESIS_TABLE1
+from envs.wrappers import THESIS_TABLE1, WrapperStack
 
 SHORT = {"duration_s": 20.0}
+
+
+def table_stack(**fields) -> WrapperStack:
+    """The thesis field and Table-1 bins, with ``fields`` changed."""
+    return dataclasses.replace(THESIS_STACK, **fields)
+
+
 SCHED = Schedule(n_episodes=6, greedy_every=3, greedy_last=1, decay_at=(2,))
 
 CASES = {
-    "pure": (TabularConfig(), EnvStack()),
-    "qpf": (TabularConfig(qpf="current"), EnvStack()),
+    "pure": (TabularConfig(), table_stack()),
+    "qpf": (TabularConfig(qpf="current"), table_stack()),
     "sarsa-qpf-next-rpf": (TabularConfig(rule="sarsa", qpf="next"),
-                           EnvStack(shaping="rpf", k_shaping=0.1)),
-    "backtracking": (TabularConfig(policy="backtracking", qpf="current"), EnvStack(shield=True)),
+                           table_stack(shaping="rpf", k_shaping=0.1)),
+    "backtracking": (TabularConfig(policy="backtracking", qpf="current"), table_stack(shield=True)),
     "backtracking-previous-nearest-potential": (
         TabularConfig(policy="backtracking", penalty_target="previous"),
-        EnvStack(shield=True, override="nearest", shaping="potential", k_shaping=0.2)),
-    "softmax2": (TabularConfig(policy="softmax2", tau=1.0), EnvStack()),
+        table_stack(shield=True, override="nearest", shaping="potential", k_shaping=0.2)),
+    "softmax2": (TabularConfig(policy="softmax2", tau=1.0), table_stack()),
 }
 
 
@@ -47,7 +56,7 @@ def test_steps_equal_the_vector_env():
     task = {"duration_s": 4.0}
     venv = BatchedLTIVectorEnv(2, task=task)
     cfg = TabularConfig(policy="backtracking", epsilon=0.5)
-    learners = LockstepTabular(venv, cfg, seeds=[0, 1], stack=EnvStack(shield=True))
+    learners = LockstepTabular(venv, cfg, seeds=[0, 1], stack=table_stack(shield=True))
     sched = Schedule(n_episodes=3, greedy_every=0, greedy_last=0, decay_at=())
     learners.train(sched, trace_steps=3 * 20)
     env_seeds = [int(r[1].bit_generator.seed_seq.entropy) for r in learners._rngs]
@@ -70,11 +79,11 @@ def test_same_seed_same_tables_and_chunking_does_not_matter():
     cfg = TabularConfig(policy="backtracking", qpf="current")
     runs = []
     for chunk in (None, 1, 4):
-        learners = LockstepTabular(env, cfg, [5, 6], EnvStack(shield=True))
+        learners = LockstepTabular(env, cfg, [5, 6], table_stack(shield=True))
         learners.train(SCHED, chunk_episodes=chunk)
         runs.append(learners.q)
     assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
-    other = LockstepTabular(env, cfg, [7, 6], EnvStack(shield=True))
+    other = LockstepTabular(env, cfg, [7, 6], table_stack(shield=True))
     other.train(SCHED)
     assert not np.array_equal(other.q[0], runs[0][0])
     assert np.array_equal(other.q[1], runs[0][1])
@@ -104,10 +113,10 @@ def test_qpf_and_backtracking_fly_safer_than_pure_rl():
     seeds = list(range(6))
     totals = {}
     for name, cfg, stack in [
-        ("pure", TabularConfig(), EnvStack()),
-        ("qpf", TabularConfig(qpf="current", k_qpf=1.0), EnvStack()),
+        ("pure", TabularConfig(), table_stack()),
+        ("qpf", TabularConfig(qpf="current", k_qpf=1.0), table_stack()),
         ("backtracking", TabularConfig(policy="backtracking", qpf="current"),
-         EnvStack(shield=True)),
+         table_stack(shield=True)),
     ]:
         totals[name] = LockstepTabular(env, cfg, seeds, stack).train(sched).cost.sum()
     assert totals["qpf"] < 0.98 * totals["pure"]
@@ -121,6 +130,15 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match="configs"):
         LockstepTabular(env, [TabularConfig()] * 2, [0, 1, 2])
     with pytest.raises(ValueError, match="shaping"):
-        EnvStack(shaping="bogus")
+        table_stack(shaping="bogus")
+    with pytest.raises(ValueError, match="bins"):
+        LockstepTabular(env, TabularConfig(), [0], WrapperStack())
+    no_field = WrapperStack(bins=THESIS_TABLE1)
+    LockstepTabular(env, TabularConfig(), [0], no_field)  # nothing reads the field
+    for config, stack in [(TabularConfig(qpf="current"), no_field),
+                          (TabularConfig(policy="softmax2"), no_field),
+                          (TabularConfig(), table_stack(field=None, shield=True))]:
+        with pytest.raises(ValueError, match="need the potential field"):
+            LockstepTabular(env, config, [0], stack)
     with pytest.raises(ValueError, match="chunk_episodes"):
         LockstepTabular(env, TabularConfig(), [0]).train(SCHED, chunk_episodes=0)

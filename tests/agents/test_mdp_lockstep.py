@@ -3,28 +3,34 @@ import pytest
 
 from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
-from agents.tabular.mdp_lockstep import LockstepMDP, MDPStack
+from agents.tabular.mdp_lockstep import LockstepMDP
 from envs.gridworld import GridworldEnv
-from envs.wrappers import BacktrackingShield
+from envs.wrappers import BacktrackingShield, PotentialField, WrapperStack
+
+
+def mdp_stack(**fields) -> WrapperStack:
+    """A gridworld learner's stack: the shield at the inner ring, off in greedy episodes."""
+    return WrapperStack(**{"u_high": 2.0, "shield_in_greedy": False, **fields})
+
 
 SHORT = Schedule(n_episodes=40, greedy_every=0, greedy_last=5, decay_at=())
 CASES = {
-    "pure": (TabularConfig(alpha=0.9, gamma=0.9), MDPStack()),
-    "rpf": (TabularConfig(alpha=0.9, gamma=0.9), MDPStack(shaping="rpf")),
+    "pure": (TabularConfig(alpha=0.9, gamma=0.9), mdp_stack()),
+    "rpf": (TabularConfig(alpha=0.9, gamma=0.9), mdp_stack(shaping="rpf")),
     "potential-qpf-next": (TabularConfig(alpha=0.9, gamma=0.9, qpf="next"),
-                           MDPStack(shaping="potential", shaping_gamma=0.9)),
-    "qpf": (TabularConfig(alpha=0.9, gamma=0.9, qpf="current"), MDPStack()),
-    "sarsa": (TabularConfig(alpha=0.8, gamma=0.95, rule="sarsa", qpf="current"), MDPStack()),
+                           mdp_stack(shaping="potential", shaping_gamma=0.9)),
+    "qpf": (TabularConfig(alpha=0.9, gamma=0.9, qpf="current"), mdp_stack()),
+    "sarsa": (TabularConfig(alpha=0.8, gamma=0.95, rule="sarsa", qpf="current"), mdp_stack()),
     "backtracking-previous": (
         TabularConfig(alpha=0.8, gamma=0.95, qpf="current", policy="backtracking",
                       penalty_target="previous"),
-        MDPStack(shield=True, shield_in_greedy=True)),
+        mdp_stack(shield=True, shield_in_greedy=True)),
     "backtracking-proposed": (TabularConfig(alpha=0.8, gamma=0.95, policy="backtracking"),
-                              MDPStack(shield=True, shield_in_greedy=True, override="nearest")),
+                              mdp_stack(shield=True, shield_in_greedy=True, override="nearest")),
     "softmax1": (TabularConfig(alpha=0.8, gamma=0.95, policy="softmax1", tau=0.5,
-                               qpf="current"), MDPStack()),
+                               qpf="current"), mdp_stack()),
     "softmax2": (TabularConfig(alpha=0.8, gamma=0.95, policy="softmax2", tau=0.5,
-                               qpf="current"), MDPStack()),
+                               qpf="current"), mdp_stack()),
 }
 
 
@@ -48,7 +54,7 @@ def test_learner_equals_tabular_agent_on_the_gymnasium_env(name):
 def test_shield_off_in_greedy_episodes_matches_a_toggled_gymnasium_shield():
     cfg, _ = CASES["backtracking-previous"]
     schedule = Schedule(n_episodes=30, greedy_every=10, greedy_last=5, decay_at=())
-    learners = LockstepMDP(GridworldEnv().mdp, cfg, [3], MDPStack(shield=True))
+    learners = LockstepMDP(GridworldEnv().mdp, cfg, [3], mdp_stack(shield=True))
     history = learners.train(schedule)
     env = BacktrackingShield(GridworldEnv(), u_high=2.0)
     env.set_enabled(not schedule.is_greedy(0))
@@ -69,7 +75,7 @@ def test_learners_are_independent_of_the_batch():
     alone = LockstepMDP(GridworldEnv().mdp, cfg, [5], stack)
     alone.train(SHORT)
     mixed = LockstepMDP(GridworldEnv().mdp, [CASES["pure"][0], cfg, cfg], [1, 5, 9],
-                        [MDPStack(), stack, stack])
+                        [mdp_stack(), stack, stack])
     mixed.train(SHORT)
     np.testing.assert_array_equal(mixed.q[1], alone.q[0])
     assert not np.array_equal(mixed.q[2], alone.q[0])
@@ -100,8 +106,10 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="seeds"):
         LockstepMDP(mdp, TabularConfig(), [])
     with pytest.raises(ValueError, match="stacks"):
-        LockstepMDP(mdp, TabularConfig(), [0, 1], [MDPStack()])
+        LockstepMDP(mdp, TabularConfig(), [0, 1], [mdp_stack()])
     with pytest.raises(ValueError, match="shaping"):
-        MDPStack(shaping="reward")
+        mdp_stack(shaping="reward")
     with pytest.raises(ValueError, match="u_high"):
-        MDPStack(u_high=0.0)
+        mdp_stack(u_high=0.0)
+    with pytest.raises(ValueError, match="field=None"):
+        LockstepMDP(mdp, TabularConfig(), [0], WrapperStack(field=PotentialField()))

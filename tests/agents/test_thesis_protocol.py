@@ -1,11 +1,13 @@
 """Heavy: the thesis flight claims under the full protocol. Run by hand: pytest -m slow."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from agents.schedule import Schedule
 from agents.tabular.agent import TabularConfig
-from agents.tabular.lockstep import EnvStack, LockstepTabular
+from agents.tabular.lockstep import THESIS_STACK, LockstepTabular
 from envs import BatchedLTIVectorEnv
 
 pytestmark = pytest.mark.slow
@@ -24,10 +26,10 @@ def test_backtracking_keeps_the_aircraft_in_bounds_during_learning(vt_fps, h_ft)
     seeds = [0, 1, 2, 3, 4]
     cost = {}
     for name, config, stack in (
-        ("pure", TabularConfig(), EnvStack()),
-        ("qpf", TabularConfig(qpf="current", k_qpf=0.05), EnvStack()),
+        ("pure", TabularConfig(), THESIS_STACK),
+        ("qpf", TabularConfig(qpf="current", k_qpf=0.05), THESIS_STACK),
         ("backtracking", TabularConfig(qpf="current", k_qpf=0.05, policy="backtracking"),
-         EnvStack(shield=True)),
+         dataclasses.replace(THESIS_STACK, shield=True)),
     ):
         history = LockstepTabular(env, config, seeds, stack).train(Schedule())
         cost[name] = history.cost[:, ~history.greedy].mean()
