@@ -8,7 +8,8 @@ conflict on a discrete linear model ``x[k+1] = Ad x[k] + Bd u[k]`` (the states o
 
 * :func:`oracle` knows the whole episode in advance and solves for the open-loop input
   sequence that tracks best while never leaving the band: a lower bound on the pitch-rate
-  RMSE that no policy can beat on that model without leaving the band.
+  RMSE that no policy can beat on that model without leaving the band (to within 1e-6 deg/s:
+  see the regulariser and the margin below).
 * :class:`PredictiveController` is causal (model predictive control): at every step it
   solves the same problem over a receding horizon from the measured state and applies the
   first input.
@@ -56,9 +57,10 @@ Feasibility and the margin
     1e-9 ft beyond it would count as a cost step; with the margin, every returned input
     sequence is re-simulated through the exact dynamics and checked to stay within the band
     (:data:`CHECK_TOLERANCE_FT`) and the authority. The margin changes the optimum by a
-    negligible amount (the optimal cost is convex in the band half-width; its slope times
-    1e-3 ft). A start already outside the band, or a band that the authority cannot hold,
-    raises :class:`InfeasibleError`.
+    negligible amount: measured on the thesis nominal model, the oracle's q RMSE moves by
+    2e-7 deg/s between margins of 0 and 1e-3 ft, and by 2e-5 deg/s at the MPC's 0.1 ft
+    (:data:`MPC_SOLVER_MARGIN_FT`). A start already outside the band, or a band that the
+    authority cannot hold, raises :class:`InfeasibleError`.
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ from aircraft.lti import LTIModel, discretise_zoh
 from aircraft.state import StateIndex
 
 __all__ = [
+    "CHECK_TOLERANCE_DEG",
     "CHECK_TOLERANCE_FT",
     "DEFAULT_MARGIN_FT",
     "DEFAULT_REGULARISER",
@@ -108,9 +111,12 @@ DEFAULT_MARGIN_FT = 1e-3
 #: The least margin the MPC imposes its band with: it solves to eps 1e-5 for speed, which on
 #: the QP's altitude unit (500 ft) allows errors of about 0.01 ft.
 MPC_SOLVER_MARGIN_FT = 0.1
-#: How far beyond the band (ft) or the authority (deg, times 1e-3) a re-simulated solution may
-#: go before it is rejected as a solver failure.
+#: How far beyond the band a re-simulated oracle solution may go before it is rejected as a
+#: solver failure, ft (its margin keeps it 1e-3 ft inside, so this never counts a cost step).
 CHECK_TOLERANCE_FT = 1e-6
+#: How far beyond the authority an oracle input may go before it is rejected, deg (within
+#: it, the input is clipped to the authority before it is re-simulated).
+CHECK_TOLERANCE_DEG = 1e-9
 #: Slack penalties of the soft-band fallback, per 500 ft and per (500 ft)^2 of excess (the
 #: QP's altitude unit): well above the band's multipliers on the task's models (a whole
 #: episode's tracking cost is of order 10), so the fallback leaves the band only as far as
@@ -307,7 +313,8 @@ def _check_start_in_band(envelope: Envelope, x0: np.ndarray) -> None:
 class _TrackingQP:
     """The sparse tracking QP over ``n`` steps: one home for the matrices of both controllers.
 
-    Variables ``z = [xs_1 .. xs_n, u_0 .. u_{n-1}]`` (``xs`` the state with angles in degrees)
+    Variables ``z = [xs_1 .. xs_n, u_0 .. u_{n-1}]`` (``xs`` the state scaled by
+    :data:`_STATE_SCALE`)
     and, for the soft variant, ``s_1 .. s_n >= 0``: how far each ``h_k`` may leave the band.
     Rows: ``5n`` dynamics equalities, then ``n`` band rows (soft: ``2n`` band rows and ``n``
     slack rows), then ``n`` authority rows. OSQP minimises ``1/2 z'Pz + c'z``; with
@@ -423,7 +430,7 @@ def _checked_trajectory(model: DiscreteModel, x0: np.ndarray, elevator_deg: np.n
                         q_ref_deg_s: np.ndarray, envelope: Envelope, what: str) -> Trajectory:
     """Re-simulate the inputs exactly and check them against the envelope."""
     excess_u = float(np.abs(elevator_deg).max() - envelope.u_max_deg)
-    if excess_u > CHECK_TOLERANCE_FT * 1e-3:
+    if excess_u > CHECK_TOLERANCE_DEG:
         raise SolverError(f"{what}: input exceeds the authority by {excess_u:.3g} deg")
     u = np.clip(elevator_deg, -envelope.u_max_deg, envelope.u_max_deg)
     trajectory = Trajectory(model.simulate(x0, u), u, q_ref_deg_s, envelope)
@@ -528,6 +535,7 @@ def perfect_tracking(model: DiscreteModel, x0: np.ndarray, q_ref_deg_s: np.ndarr
         free = model.Ad[StateIndex.Q] @ x
         u[k] = (target / _DEG - free) / model.Bd[StateIndex.Q]
         x = model.Ad @ x + model.Bd * u[k]
+    # Scored with no band; the authority recorded is the one the inputs used.
     envelope = Envelope(None, max(float(np.abs(u).max()), 1e-12), h_ref_ft)
     return Trajectory(model.simulate(x0, u), u, q_ref, envelope)
 
@@ -550,12 +558,22 @@ class PredictiveController:
             ``PitchReference().q_ref_deg_s``); it is read beyond the episode's end.
         envelope: band and authority (default :class:`Envelope`); the band is imposed at
             least :data:`MPC_SOLVER_MARGIN_FT` inside its edge (:attr:`envelope` says so).
-        horizon: steps predicted (default 75, i.e. 15 s at dt 0.2 s).
+        horizon: steps predicted (default 75, i.e. 15 s at dt 0.2 s: several times the
+            few seconds full authority needs to turn a climb at the band edge; measured on
+            the thesis nominal model, 50 steps track 5-10 % worse than 75, and 75 comes within
+            about 1 % of the oracle on average over 20 starts).
         levels_deg: if given, the applied input is the nearest of these levels (a Discrete
             env's action). Snapping departs from the QP's input, so the band is no longer
             guaranteed; the next step re-plans from the measured state.
         regulariser: ``rho``, per deg^2 of elevator.
-        eps: OSQP's tolerances (the solution is polished as well).
+        eps: OSQP's tolerances; the solution is polished as well, and the band's margin is at
+            least :data:`MPC_SOLVER_MARGIN_FT`, which covers this tolerance.
+        max_iter: OSQP iteration cap per step; a plan that does not converge within it
+            falls back to the soft band.
+
+    Attributes:
+        soft_steps: steps since :meth:`reset` that used the soft-band fallback.
+        solve_times_s: wall time of each step's QP solve(s) since :meth:`reset`.
     """
 
     def __init__(
