@@ -46,7 +46,11 @@ class Aircraft(Protocol):
     backend: str
     dt: float
     batch_size: int
-    trim: TrimPoint
+
+    @property
+    def trim(self) -> TrimPoint:
+        """The operating point the deviations are measured from (read-only)."""
+        ...
 
     def reset(
         self, deviation: np.ndarray | None = None, *, seed: int | None = None,

@@ -68,7 +68,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple
+from typing import Literal, NamedTuple
 
 import jsbsim
 import numpy as np
@@ -156,13 +156,13 @@ class _Nodes(NamedTuple):
     """The property nodes of one loaded FGFDMExec that the hot loop reads and writes."""
 
     state_readers: tuple[Callable[[], float], ...]  # Vt, alpha, theta, q, h (StateIndex)
-    agl: Any
-    gear_force: Any
-    fcs_outputs: tuple[Any, ...]
-    phi: Any
-    p: Any
-    aileron_cmd: Any
-    elevator_cmd: Any
+    agl: jsbsim.FGPropertyNode
+    gear_force: jsbsim.FGPropertyNode
+    fcs_outputs: tuple[jsbsim.FGPropertyNode, ...]
+    phi: jsbsim.FGPropertyNode
+    p: jsbsim.FGPropertyNode
+    aileron_cmd: jsbsim.FGPropertyNode
+    elevator_cmd: jsbsim.FGPropertyNode
 
 
 def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, _Nodes]:
@@ -178,7 +178,15 @@ def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, 
     # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
     # 100 s); it also keeps one episode's fuel burn out of the next one's dynamics.
     fdm["propulsion/fuel_freeze"] = 1
-    node = fdm.get_property_manager().get_node
+    manager = fdm.get_property_manager()
+
+    def node(name: str) -> jsbsim.FGPropertyNode:
+        """The loaded model's property ``name``; JSBSim answers ``None`` for one it lacks."""
+        found = manager.get_node(name)
+        if found is None:
+            raise RuntimeError(f"the bundled 'f16' model has no property {name!r}")
+        return found
+
     nodes = _Nodes(
         state_readers=tuple(node(name).get_double_value for name in (
             "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
@@ -317,9 +325,10 @@ class JSBSimF16:
                 ``atmosphere/randomseed``).
         """
         assert self._controls is not None
-        dev = np.zeros(5) if deviation is None else np.asarray(deviation, float).reshape(-1)
+        given = np.zeros(5) if deviation is None else np.asarray(deviation, float)
+        dev = given.reshape(-1)
         if dev.shape != (5,):
-            raise ValueError(f"deviation has shape {np.shape(deviation)}: expected (5,) or (1, 5)")
+            raise ValueError(f"deviation has shape {given.shape}: expected (5,) or (1, 5)")
         # The model that flew the last episode remembers it (module docstring, Reset).
         self._load_model()
         fdm, controls = self.fdm, self._controls
