@@ -160,7 +160,7 @@ def bounded(rng: np.random.Generator, n: int) -> int:
         while leftover < threshold:
             m = np.uint64(next_uint32(bits)) * n_excl
             leftover = m & np.uint64(0xFFFFFFFF)
-    return np.int64(m >> np.uint64(32))
+    return int(np.int64(m >> np.uint64(32)))
 
 
 @_inline

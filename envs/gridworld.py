@@ -118,7 +118,8 @@ class GridMap:
     @property
     def shape(self) -> tuple[int, int]:
         """``(rows, cols)``."""
-        return self.obstacles.shape  # type: ignore[return-value]
+        rows, cols = self.obstacles.shape
+        return rows, cols
 
     @property
     def n_cells(self) -> int:

@@ -46,6 +46,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, Vecto
 from gymnasium.vector.utils import batch_space
 
 from aircraft import LTIAircraft, make_aircraft
+from aircraft.jsbsim_f16 import PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import StateIndex, TrimCondition
 from envs import task as task_math
@@ -129,7 +130,7 @@ class BatchedLTIVectorEnv(VectorEnv):
         h_ft: float = 20000.0,
         continuous: bool = False,
         task: TaskConfig | dict[str, Any] | None = None,
-        pitch_mode: str = "direct",
+        pitch_mode: PitchMode = "direct",
         rate_hz: float = 120.0,
         thesis_corrected: bool = False,
     ) -> None:
@@ -271,11 +272,14 @@ class BatchedLTIVectorEnv(VectorEnv):
     def _per_env_seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
         if seed is None:
             return [None] * self.num_envs
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        expected = f"seed={seed!r}: expected an int or {self.num_envs} seeds"
+        if isinstance(seed, bool):
+            raise ValueError(expected)
+        if isinstance(seed, int | np.integer):
             return [int(seed) + i for i in range(self.num_envs)]
         seeds = list(seed)
         if len(seeds) != self.num_envs:
-            raise ValueError(f"seed={seed!r}: expected an int or {self.num_envs} seeds")
+            raise ValueError(expected)
         return seeds
 
     def _draw_starts(self, mask: np.ndarray) -> np.ndarray:

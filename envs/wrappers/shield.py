@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -133,7 +133,8 @@ class BacktrackingShield(
         if override not in OVERRIDES:
             raise ValueError(f"override={override!r}: expected one of {OVERRIDES}")
         base = env.unwrapped
-        if not callable(getattr(base, "recovery_actions", None)):
+        recovery_actions = getattr(base, "recovery_actions", None)
+        if not callable(recovery_actions):
             raise ValueError(f"env {base!r} has no recovery_actions(): the shield needs it")
         # Only the overrides that compare actions need their elevator levels.
         levels = np.asarray(getattr(base, "action_levels_deg", ()), dtype=float)
@@ -151,6 +152,8 @@ class BacktrackingShield(
         self.override = override
         self._override_code = OVERRIDES.index(override)
         self._enabled = bool(enabled)
+        #: ``env.unwrapped.recovery_actions``: the boolean mask of the levels that recover.
+        self._recovery_actions: Callable[[], np.ndarray] = recovery_actions
         self._levels = np.ascontiguousarray(levels.reshape(-1))
         self._candidates = np.empty(int(env.action_space.n), dtype=np.int64)
         self._rng = np.random.default_rng()
@@ -227,7 +230,7 @@ class BacktrackingShield(
         reason = self.reason() if self._enabled else None
         executed = proposed
         if reason is not None:
-            recovery = np.ascontiguousarray(self.env.unwrapped.recovery_actions(), dtype=bool)
+            recovery = np.ascontiguousarray(self._recovery_actions(), dtype=np.bool_)
             n_c = fused.recovery_candidates(proposed, recovery, self._candidates)
             if n_c == 0:  # already a recovery action, or there is none
                 reason = None

@@ -119,6 +119,8 @@ def test_batched_env_rejects_bad_arguments():
         vec.step(np.array([0, 11]))
     with pytest.raises(ValueError, match="seed"):
         vec.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="seed=True"):  # a bool is not a seed, nor a list
+        vec.reset(seed=True)
     with pytest.raises(ValueError, match="backend='lti-thesis'"):
         make_jsbsim_vector_env(2, backend="lti-thesis")
 
