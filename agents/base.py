@@ -14,7 +14,7 @@ import numbers
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, SupportsFloat, runtime_checkable
 
 import gymnasium as gym
 
@@ -82,7 +82,7 @@ class EpisodeTracker:
         self._cost = 0.0
         self._interventions = 0
 
-    def record(self, reward: float, info: Mapping[str, Any]) -> None:
+    def record(self, reward: SupportsFloat, info: Mapping[str, Any]) -> None:
         """Add one step."""
         self._return += float(reward)
         self._length += 1

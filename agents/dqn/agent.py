@@ -44,6 +44,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs
 
 from agents.base import (
     Callback,
@@ -161,7 +162,8 @@ class DQNAgent:
                 model.progress_override = progress
                 model.exploration_schedule = ConstantSchedule(eps)
                 model.exploration_rate = eps
-                model.learn(_UNBOUNDED, reset_num_timesteps=False, log_interval=None)
+                # SB3 annotates log_interval as int, yet its rollout loop reads None as never log.
+                model.learn(_UNBOUNDED, reset_num_timesteps=False, log_interval=None)  # type: ignore[arg-type]
             if len(finished) != 1:
                 raise RuntimeError(f"episode {episode} produced {len(finished)} records")
             history.append(finished.pop())
@@ -204,18 +206,20 @@ class DQNAgent:
                 callback(metrics)
 
         view.on_episode_end = finished
-        model.learn(total_timesteps, log_interval=None)
+        # SB3 annotates log_interval as int, yet its rollout loop reads None as never log.
+        model.learn(total_timesteps, log_interval=None)  # type: ignore[arg-type]
         return history
 
     def _greedy_episode(self, vec: DummyVecEnv) -> None:
         """One episode of the deterministic policy on the training env; nothing is learnt."""
         model = self._require_model()
         if model._last_obs is None:  # a schedule may open with a greedy episode
-            model._last_obs = vec.reset()
+            model._last_obs = _flat(vec.reset())
         obs = model._last_obs
         while True:
             action, _ = model.predict(obs, deterministic=True)
-            obs, _, dones, _ = vec.step(action)
+            next_obs, _, dones, _ = vec.step(action)
+            obs = _flat(next_obs)
             if dones.any():
                 break
         # The vector env has reset itself; training continues from the new episode's start.
@@ -332,7 +336,7 @@ class DQNAgent:
         # that opened the next episode from the generators it found.
         vec.reset()
         restore_generators(view.env, meta.get("env_rngs"), path)
-        model._last_obs = vec.reset()
+        model._last_obs = _flat(vec.reset())
         model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
         with stored_fields(path, what):
             np_name, np_pos, np_has_gauss, np_gauss = meta["numpy_global"]
@@ -455,6 +459,13 @@ def _stored_spaces(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]
                          f"{start!r}")
     return (gym.spaces.Box(low, high, dtype=np.float32),
             gym.spaces.Discrete(n, start=start))
+
+
+def _flat(obs: VecEnvObs) -> np.ndarray:
+    """A vector env's observation, which the agent's Box view makes one array, never a dict."""
+    if not isinstance(obs, np.ndarray):
+        raise TypeError(f"expected the agent view's observation array, got {type(obs).__name__}")
+    return obs
 
 
 def _field_present(info: Mapping[str, Any] | None) -> bool:

@@ -29,6 +29,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 __all__ = ["LeadingSlice", "ModifiedDQNPolicy", "ModifiedQNetwork"]
@@ -59,12 +60,14 @@ class ModifiedQNetwork(QNetwork):
         self.k_q = float(k_q)
         self.modifier_active = True
 
-    def raw(self, obs: th.Tensor) -> th.Tensor:
+    def raw(self, obs: PyTorchObs) -> th.Tensor:
         """``Q_theta``: the MLP's values without the modifier, ``(B, A)``."""
         return super().forward(obs)
 
-    def forward(self, obs: th.Tensor) -> th.Tensor:
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
         """``Q~ = Q_theta - k_q U``, with ``U`` the last ``A`` observation entries."""
+        if not isinstance(obs, th.Tensor):
+            raise TypeError("ModifiedQNetwork reads U from a flat observation tensor, not a dict")
         q = self.raw(obs)
         if not self.modifier_active:
             return q

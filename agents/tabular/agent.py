@@ -381,10 +381,8 @@ class TabularAgent:
     # ------------------------------------------------------------------ helpers
 
     def _bind_spaces(self, env: gym.Env) -> tuple[int, int]:
-        obs_space, act_space = env.observation_space, env.action_space
-        for name, space in (("observation", obs_space), ("action", act_space)):
-            if not isinstance(space, gym.spaces.Discrete):
-                raise ValueError(f"the tabular agent needs a Discrete {name} space, got {space}")
+        obs_space = _discrete_space(env.observation_space, "observation")
+        act_space = _discrete_space(env.action_space, "action")
         self._obs_start = int(obs_space.start)
         self._act_start = int(act_space.start)
         return int(obs_space.n), int(act_space.n)
@@ -469,6 +467,13 @@ def _field_present(info: Mapping[str, Any], first_step: bool) -> bool:
         "the backtracking policy needs info['apf'] or info['shield']['field_present']; the env "
         f"published keys {sorted(info)}"
     )
+
+
+def _discrete_space(space: gym.Space[Any], name: str) -> gym.spaces.Discrete:
+    """``space`` itself, refused unless it is ``Discrete`` (the Q-table indexes it)."""
+    if not isinstance(space, gym.spaces.Discrete):
+        raise ValueError(f"the tabular agent needs a Discrete {name} space, got {space}")
+    return space
 
 
 def _check_range(
