@@ -51,7 +51,7 @@ def _umask_by_setting() -> int:
     return mask
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None]) -> Path:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
     """Write a file through ``write(fileobj)`` so readers see the old file or the new, never half.
 
     The data go to a temporary file in the target folder, which then replaces the target in one

@@ -108,10 +108,12 @@ class Scenario(BaseModel):
     """A whole scenario file (see the module docstring)."""
 
     model_config = STRICT
-    name: str = Field("scenario", pattern=SLUG, description="Prefix of every run directory.")
-    description: str = Field("", description="What the scenario is for.")
+    name: str = Field(
+        default="scenario", pattern=SLUG, description="Prefix of every run directory."
+    )
+    description: str = Field(default="", description="What the scenario is for.")
     backends: list[Literal[BACKENDS]] = Field(  # type: ignore[valid-type]
-        ["jsbsim"], min_length=1, description=f"Aircraft backends, any of {BACKENDS}."
+        default=["jsbsim"], min_length=1, description=f"Aircraft backends, any of {BACKENDS}."
     )
     conditions: list[Condition] = Field(
         default_factory=lambda: [Condition()], min_length=1, description="Trim conditions."
@@ -129,10 +131,11 @@ class Scenario(BaseModel):
     protocol: Protocol = Field(default_factory=Protocol, description="Training and evaluation.")
     log: LogSection = Field(default_factory=LogSection, description="What to record.")
     sweep: SweepSection | None = Field(
-        None, description="A parameter sweep; such a file runs with flightbench sweep."
+        default=None, description="A parameter sweep; such a file runs with flightbench sweep."
     )
     executor: Literal[EXECUTORS] = Field(  # type: ignore[valid-type]
-        "local", description=f"Where runs execute, one of {EXECUTORS} (--executor overrides)."
+        default="local",
+        description=f"Where runs execute, one of {EXECUTORS} (--executor overrides).",
     )
 
     @model_validator(mode="after")
@@ -205,7 +208,8 @@ class Scenario(BaseModel):
 
     def task_config(self) -> TaskConfig:
         """The task of every run."""
-        return TaskConfig(**self.task.model_dump())
+        task: BaseModel = self.task  # a model built at import time from TaskConfig
+        return TaskConfig(**task.model_dump())
 
     def schedule_kwargs(self) -> dict[str, Any]:
         """Arguments of :class:`~agents.schedule.Schedule` for one training run."""
@@ -305,7 +309,8 @@ def apply_overrides(
         except yaml.YAMLError as exc:
             raise ScenarioError(f"--set {describe(text)}: the value is {yaml_problem(exc)}"
                                 ) from None
-        if len(path) > 1 and isinstance(path[1], int) and path[0] not in raw:
+        if (len(path) > 1 and isinstance(path[0], str) and isinstance(path[1], int)
+                and path[0] not in raw):
             # Overriding an entry of a list the file leaves out: start from the default list.
             raw[path[0]] = defaults[path[0]]
         node: Any = raw
@@ -400,7 +405,7 @@ def _check_dqn_params(
         return [f"{source}: {format_path(loc[:2])}.kind: got 'dqn'; expected an agent kind "
                 f"whose package is installed (agents.dqn: {exc})"]
     config_cls = getattr(dqn, "DQNConfig", None)
-    if config_cls is None or not dataclasses.is_dataclass(config_cls):
+    if not isinstance(config_cls, type) or not dataclasses.is_dataclass(config_cls):
         return []  # nothing to check against; the agent's own constructor will check
     model = _dqn_model(config_cls)
     try:

@@ -132,7 +132,8 @@ def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int]:
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
-    by_key: dict[tuple, list[Mapping[str, Any]]] = defaultdict(list)
+    by_key: dict[tuple[str, float, float, str, str, int], list[Mapping[str, Any]]] = (
+        defaultdict(list))
     for summary in summaries:
         by_key[_grid(summary)].append(summary)
     return [_Group(*key, runs) for key, runs in sorted(by_key.items())]
@@ -144,7 +145,7 @@ def _cells(group: _Group) -> dict[str, Cell]:
 
 
 def _rank_value(cells: Mapping[str, Cell]) -> tuple[float, ...]:
-    return tuple(math.inf if cells[k].mean is None else cells[k].mean for k in RANK_KEYS)
+    return tuple(math.inf if (mean := cells[k].mean) is None else mean for k in RANK_KEYS)
 
 
 def _gap(group: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> str:

@@ -459,7 +459,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
             self.log.begin_episode(self._episode)
             self._steps, self._return, self._cost, self._interventions = 0, 0.0, 0.0, 0
             self._t = float(info.get("time_s", 0.0))
-            self._last_info = info
+            self._last_info: Mapping[str, Any] = info
             self._write_sample(0, info)
         return obs, info
 

@@ -156,6 +156,7 @@ def _train(config: Mapping[str, Any], schedule: Any, out: Path, tele: Any, meta:
         # A resumed run gets the same layer, recording nothing, so the checkpointed
         # generators line up with the stack; its training telemetry is not written.
         record = not checkpoint.exists()
+        assert train_log is not None, "the training layer is only added where it is logged"
         if record:
             train_log.open()
         return tele.TelemetryRecorder(env, train_log, record=record, greedy=schedule.is_greedy)

@@ -46,6 +46,7 @@ from aircraft import (
     thesis_model_for,
 )
 from aircraft.control import LQRController, PitchReference, design_lqr
+from aircraft.jsbsim_f16 import PitchMode
 from aircraft.linearise import linearise
 from scenarios.errors import UserError
 
@@ -111,7 +112,7 @@ class StudyOptions:
     rate_repeats: int = 5
     lqr_limit_deg: float = 0.75
     init_seed: int | None = None
-    pitch_mode: str = "direct"
+    pitch_mode: PitchMode = "direct"
 
     def __post_init__(self) -> None:
         for name in ("dt", "duration_s", "short_s", "doublet_half_s", "lqr_limit_deg"):
@@ -241,7 +242,7 @@ def classify_modes(eigenvalues: np.ndarray) -> list[dict[str, Any]]:
     For each: natural frequency ``|l|``, damping ``-Re l / |l|``, time constant ``1/|Re l|``,
     period ``2 pi / |Im l|``.
     """
-    entries = []
+    entries: list[dict[str, Any]] = []
     for ev in eigenvalues:
         if ev.imag < 0:
             continue
@@ -461,7 +462,7 @@ def _time_responses(study: Study, thesis: LTIModel | None,
 
 
 def _nan_to_none(array: np.ndarray) -> list:
-    return np.where(np.isnan(array), None, array).tolist()
+    return np.where(np.isnan(array), np.array(None, dtype=object), array).tolist()
 
 
 def _lqr_numbers(controller: LQRController) -> dict[str, Any]:

@@ -11,6 +11,7 @@ import json
 import math
 import shlex
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -385,7 +386,7 @@ def write_report(study: Study, out_dir: str | Path, command: str,
     names = {}
     for key, fig in figures.items():
         names[key] = f"{key}.png"
-        atomic_write(out / names[key], lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=90))
+        atomic_write(out / names[key], partial(fig.savefig, format="png", dpi=90))
     prov = collect()
     markdown = render_markdown(study, command, prov, transfer, names)
     payload = {"command": command, **prov, "options": _options_dict(o), **study.numbers,

@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from agents.base import atomic_write
-from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP
+from agents.tabular import TabularConfig
+from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
 from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
 from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
 from scenarios.config.preflight import check_names, check_results_root
@@ -69,7 +70,10 @@ def train_batch(
     other seeds follow it).
     """
     env = _env(study)
-    configs, stacks, seeds, first = [], [], [], []
+    configs: list[TabularConfig] = []
+    stacks: list[MDPStack] = []
+    seeds: list[int] = []
+    first: list[int] = []
     for algorithm, hyper in points:
         first.append(len(seeds))
         cfg = algorithm.tabular(**hyper)

@@ -83,6 +83,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 from rich.console import Console
 from rich.table import Table
 
@@ -97,7 +98,7 @@ from scenarios.config.schema import (
     load_scenario,
     sweep_points,
 )
-from scenarios.config.sections import SweepSection
+from scenarios.config.sections import SweepSection, TabularAgentSpec
 from scenarios.errors import UserError
 from scenarios.results import store
 from scenarios.results.provenance import collect
@@ -168,8 +169,10 @@ def _point_config(
     hyper = {k: v for k, v in point.items() if k not in ("vt_fps", "h_ft")}
     agents = []
     for agent in scenario.agents:
-        if agent.name == spec.agent and hyper:
-            agent = agent.model_copy(update={"params": agent.params.model_copy(update=hyper)})
+        # The schema allows hyperparameter sweeps of tabular agents only.
+        if agent.name == spec.agent and hyper and isinstance(agent, TabularAgentSpec):
+            params: BaseModel = agent.params  # a model built at import time from TabularConfig
+            agent = agent.model_copy(update={"params": params.model_copy(update=hyper)})
         agents.append(agent)
     config = resolve(scenario.model_copy(update={"agents": agents}), spec)
     label = _point_label(point)
@@ -315,7 +318,7 @@ def _train_lockstep_task(
                        config["env"])
     n, n_ep = len(learners), schedule.n_episodes
     arrays: dict[str, np.ndarray] = {}
-    greedy = None
+    greedy: np.ndarray | None = None
     # Learners that share an env stack train together, at most MAX_BATCH at a time.
     by_stack: dict[str, list[int]] = defaultdict(list)
     for i, learner in enumerate(learners):
@@ -335,11 +338,13 @@ def _train_lockstep_task(
                 arrays[key][batch] = values
             report(len(batch) * n_ep)
     names = config["parameters"]
+    assert greedy is not None, "a lock-step task holds at least one learner"
     npz = {**arrays, "greedy": greedy,
            "seed": np.array([int(lr["seed"]) for lr in learners], dtype=np.int64),
            "value": np.array([[lr["point"][k] for k in names] for lr in learners], dtype=float)}
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **npz)
+    # numpy's stub also maps ``**npz`` onto the keyword ``allow_pickle: bool``
+    np.savez_compressed(buffer, **npz)  # type: ignore[arg-type]
     atomic_write(out / EPISODES_NPZ, lambda fh: fh.write(buffer.getvalue()))
     records = [{"point": lr["point"], "seed": lr["seed"],
                 **learner_totals(arrays, i, schedule.greedy_last)}
@@ -525,10 +530,11 @@ def cmd_sweep(args: argparse.Namespace, console: Console) -> int:
                  1 if args.address else executor_workers(args))
     if args.dry_run:
         for s, tasks in zip(scenarios, plans, strict=True):
-            kinds = defaultdict(int)
+            kinds: defaultdict[str, int] = defaultdict(int)
             for t in tasks:
                 kinds[t.kind] += 1
             runs = sum(len(t.config["learners"]) if t.kind == "lockstep" else 1 for t in tasks)
+            assert s.sweep is not None, "plan_sweep refuses a scenario without a sweep block"
             console.print(f"{s.name}: {len(sweep_points(s.sweep))} points, {len(tasks)} tasks "
                           f"({dict(kinds)}), {runs} training runs, "
                           f"{sum(t.complete for t in tasks)} tasks complete")
