@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from scenarios.config.schema import Scenario
 
-__all__ = ["DQN_SAFETY", "TABULAR_SAFETY", "integration"]
+__all__ = ["DQN_SAFETY", "LQR_SAFETY", "TABULAR_SAFETY", "integration"]
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
@@ -42,6 +42,8 @@ TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 #: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
 #: shield with backtracking's halved ε in the field.
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
+#: The LQR reference row's one integration: the controller's own saturation, no wrapper.
+LQR_SAFETY = ("classical",)
 
 #: One layer of a resolved stack: ``{"wrapper": class name, "kwargs": {...}}``.
 Layer = dict[str, Any]
@@ -105,4 +107,6 @@ def integration(
     """The agent parameters and the wrapper stack of ``agent`` under integration ``safety``."""
     if agent.kind == "tabular":
         return _tabular(safety, agent.params.model_dump(), scenario, agent)
+    if agent.kind == "lqr":
+        return agent.params.model_dump(), []
     return _dqn(safety, dict(agent.params), scenario, agent)

@@ -11,7 +11,8 @@ the thesis flight study on one seed grid):
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
 ``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
 ``safety``      the potential field, the shaping gains and the shield's parameters
-``agents``      learners: ``name``, ``kind`` (``tabular`` | ``dqn``), ``params``, ``safety``
+``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``lqr``), ``params``,
+                ``safety``
 ``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
 ``log``         what to record besides the metrics (telemetry)
 ``sweep``       a parameter sweep (:class:`SweepSection`; run by ``flightbench sweep``)
@@ -61,7 +62,6 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from agents.schedule import Schedule
 from aircraft import BACKENDS
 from envs.task import TaskConfig
-from scenarios.config.integrations import DQN_SAFETY, TABULAR_SAFETY
 from scenarios.config.limits import MAX_EPISODES, MAX_RUNS, SLUG, STRICT
 from scenarios.config.names import EXECUTORS, THESIS_CONDITIONS, condition_slug
 from scenarios.config.problems import (
@@ -74,6 +74,7 @@ from scenarios.config.problems import (
     problem_line,
 )
 from scenarios.config.sections import (
+    SAFETY_BY_KIND,
     AgentSpec,
     Condition,
     EnvSection,
@@ -189,7 +190,7 @@ class Scenario(BaseModel):
                     f"sweep parameters {hyper!r} with agent {agent.name!r} of kind "
                     f"{agent.kind!r}: expected tabular agents (hyperparameter sweeps are tabular)"
                 )
-            allowed = TABULAR_SAFETY if agent.kind == "tabular" else DQN_SAFETY
+            allowed = SAFETY_BY_KIND[agent.kind]
             for name in sweep.integrations or ():
                 if name not in allowed:
                     raise ValueError(f"sweep integrations entry {name!r} for agent "

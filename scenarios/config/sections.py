@@ -1,17 +1,19 @@
 """The sections of a scenario file, each a strict pydantic model.
 
-The task, tabular and field sections are generated from the dataclasses that use them
+The task, tabular, LQR and field sections are generated from the dataclasses that use them
 (:class:`~envs.task.TaskConfig`, :class:`~agents.tabular.TabularConfig`,
-:class:`~envs.wrappers.PotentialField`), so their fields, defaults, descriptions and range
-checks have one source; the others are written here.
+:class:`~agents.classical.LQRConfig`, :class:`~envs.wrappers.PotentialField`), so their
+fields, defaults, descriptions and range checks have one source; the others are written here.
 """
 
 from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import inspect
 import math
+import operator
 import re
 import textwrap
 import types
@@ -21,13 +23,14 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field, create_model, model_validator
 
+from agents.classical import LQRConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
 from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
-from scenarios.config.integrations import DQN_SAFETY, TABULAR_SAFETY
+from scenarios.config.integrations import DQN_SAFETY, LQR_SAFETY, TABULAR_SAFETY
 from scenarios.config.limits import (
     DT_RANGE_S,
     MAX_EPISODE_STEPS,
@@ -77,9 +80,9 @@ def _listify(hint: Any) -> Any:
     """YAML has lists, not tuples: accept a list wherever the dataclass holds a tuple."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
-        return list[_listify(args[0])]
+        return types.GenericAlias(list, (_listify(args[0]),))
     if origin in (typing.Union, types.UnionType):
-        return typing.Union[tuple(_listify(a) for a in args)]  # noqa: UP007
+        return functools.reduce(operator.or_, (_listify(a) for a in args))
     return hint
 
 
@@ -98,7 +101,13 @@ def section_model(
     for f in dataclasses.fields(cls):
         if f.name in exclude:
             continue
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name} has no default: a scenario section "
+                            "needs one for every field")
         if isinstance(default, tuple):
             default = list(default)
         fields[f.name] = (_listify(hints[f.name]),
@@ -110,13 +119,9 @@ def section_model(
         cls(**self.model_dump())  # raises ValueError naming the field and the bad value
         return self
 
-    return create_model(
-        name,
-        __config__=STRICT,
-        __doc__=doc,
-        __validators__={"_dataclass_checks": model_validator(mode="after")(build)},
-        **fields,
-    )
+    validators: dict[str, Any] = {"_dataclass_checks": model_validator(mode="after")(build)}
+    return create_model(name, __config__=STRICT, __doc__=doc, __validators__=validators,
+                        **fields)
 
 
 def _task_bounds(task: Any) -> None:
@@ -140,6 +145,9 @@ TaskSection = section_model(
 )
 TabularParams = section_model(
     TabularConfig, "TabularParams", "Hyperparameters of the tabular agent (TabularConfig)."
+)
+LQRParams = section_model(
+    LQRConfig, "LQRParams", "Design parameters of the LQR reference agent (LQRConfig)."
 )
 FieldSection = section_model(
     PotentialField, "FieldSection", "The potential field over the altitude error (SPEC §5)."
@@ -175,13 +183,15 @@ class ShieldSection(BaseModel):
 
     model_config = STRICT
     u_high: float = Field(
-        DEFAULT_U_HIGH, gt=0, description="Field strength at which the shield always overrides."
+        default=DEFAULT_U_HIGH, gt=0,
+        description="Field strength at which the shield always overrides."
     )
     penalty: float = Field(
-        DEFAULT_PENALTY, ge=0, description="Penalty the agent charges to an overridden action."
+        default=DEFAULT_PENALTY, ge=0,
+        description="Penalty the agent charges to an overridden action."
     )
     override: Literal[OVERRIDES] = Field(  # type: ignore[valid-type]
-        "random", description="How the executed recovery action is picked."
+        default="random", description="How the executed recovery action is picked."
     )
 
 
@@ -208,7 +218,7 @@ class SafetySection(BaseModel):
         0.1, ge=0, description="Scale of Phi = -k U for potential-based shaping."
     )
     shield: ShieldSection = Field(
-        default_factory=ShieldSection, description="The backtracking shield."
+        default_factory=lambda: ShieldSection(), description="The backtracking shield."
     )
 
 
@@ -329,7 +339,8 @@ class SweepParameter(BaseModel):
             if self.name in SWEEP_CONDITION_PARAMETERS:
                 Condition.model_validate({self.name: value})
             else:
-                TabularConfig(**{self.name: value})  # ValueError names the field and value
+                changed: dict[str, Any] = {self.name: value}
+                TabularConfig(**changed)  # ValueError names the field and the value
         return self
 
     @property
@@ -339,7 +350,10 @@ class SweepParameter(BaseModel):
 
     def points(self) -> list[float]:
         """The swept values."""
-        return list(self.values) if self.values is not None else self.range.values()
+        if self.values is not None:
+            return list(self.values)
+        assert self.range is not None  # exactly one of the two, checked above
+        return self.range.values()
 
     def count(self) -> int:
         """How many values the parameter takes (arithmetic for a range)."""
@@ -401,13 +415,13 @@ class BinsSection(BaseModel):
 
     model_config = STRICT
     lows: list[float] = Field(
-        list(THESIS_TABLE1.lows), min_length=1, description="Lower edge per component.")
+        default=list(THESIS_TABLE1.lows), min_length=1, description="Lower edge per component.")
     highs: list[float] = Field(
-        list(THESIS_TABLE1.highs), min_length=1, description="Upper edge per component.")
+        default=list(THESIS_TABLE1.highs), min_length=1, description="Upper edge per component.")
     counts: list[Annotated[int, Field(ge=1)]] = Field(
-        list(THESIS_TABLE1.counts), min_length=1, description="Bins per component.")
+        default=list(THESIS_TABLE1.counts), min_length=1, description="Bins per component.")
     names: list[str] = Field(
-        list(THESIS_TABLE1.names), description="Component names, for messages and docs.")
+        default=list(THESIS_TABLE1.names), description="Component names, for messages and docs.")
 
     @model_validator(mode="after")
     def _check(self) -> BinsSection:
@@ -433,10 +447,11 @@ class TabularAgentSpec(_AgentBase):
         description="Hyperparameters; the integration sets policy and qpf where it needs to.",
     )
     safety: list[Literal[TABULAR_SAFETY]] = Field(  # type: ignore[valid-type]
-        ["pure"], min_length=1, description=f"Safety integrations, any of {TABULAR_SAFETY}."
+        default=["pure"], min_length=1,
+        description=f"Safety integrations, any of {TABULAR_SAFETY}.",
     )
     bins: BinsSection = Field(
-        default_factory=BinsSection,
+        default_factory=lambda: BinsSection(),
         description="The discretisation; changing one list means giving all three.",
     )
 
@@ -450,11 +465,34 @@ class DQNAgentSpec(_AgentBase):
         description="Hyperparameters, checked against agents.dqn's config after the schema.",
     )
     safety: list[Literal[DQN_SAFETY]] = Field(  # type: ignore[valid-type]
-        ["none"], min_length=1, description=f"Safety integrations, any of {DQN_SAFETY}."
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {DQN_SAFETY}.",
     )
 
 
-AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec, Field(discriminator="kind")]
+class LQRAgentSpec(_AgentBase):
+    """The LQR reference controller (agents.classical): designed, not learned.
+
+    Its one safety integration, ``classical``, is the controller's own command saturation;
+    no wrapper is stacked. Training designs the gains and flies the schedule's episodes
+    greedily, so a short protocol (one episode) is all it needs.
+    """
+
+    kind: Literal["lqr"] = Field(description="Agent family.")
+    params: LQRParams = Field(  # type: ignore[valid-type]
+        default_factory=lambda: LQRParams(),
+        description="Design parameters: stage-cost weights, command limit, design model.",
+    )
+    safety: list[Literal[LQR_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["classical"], min_length=1,
+        description=f"Safety integrations, any of {LQR_SAFETY}.",
+    )
+
+
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec,
+                      Field(discriminator="kind")]
+#: The safety integrations each agent kind accepts.
+SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY}
 
 
 def _default_agents() -> list[Any]:

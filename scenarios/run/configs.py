@@ -82,6 +82,10 @@ def _config_class(kind: str) -> Any:
         from agents.tabular import TabularConfig
 
         return TabularConfig
+    if kind == "lqr":
+        from agents.classical import LQRConfig
+
+        return LQRConfig
     from agents.dqn import DQNConfig
 
     return DQNConfig
@@ -94,6 +98,10 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.tabular import TabularAgent
 
         return TabularAgent(_config_class("tabular").from_dict(agent["params"]))
+    if agent["kind"] == "lqr":
+        from agents.classical import LQRAgent
+
+        return LQRAgent(_config_class("lqr").from_dict(agent["params"]))
     from agents.dqn import DQNAgent
 
     return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
@@ -117,7 +125,7 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
     agent = stored.get("agent") if isinstance(stored, dict) else None
     if not isinstance(agent, dict) or not isinstance(agent.get("params"), dict):
         return False
-    if agent.get("kind") not in ("dqn", "tabular"):
+    if agent.get("kind") not in ("dqn", "lqr", "tabular"):
         return False
     try:
         params = _config_class(agent["kind"]).from_dict(agent["params"]).to_dict()

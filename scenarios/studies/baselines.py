@@ -1,11 +1,21 @@
 """Non-learning reference rows and the policy-transfer study.
 
 ``flightbench baseline``
-    Flies the LQR of :mod:`aircraft.control` (designed on the thesis LTI where the thesis has
-    a model, else on JSBSim's linearisation) through the same discrete-action env and
-    evaluation seeds as the learners, on every backend, and stores one complete run per
-    backend x condition (agent ``lqr``, safety ``classical``) in the results store, so the
-    leaderboard shows it as the "classical baseline" row.
+    Builds, in memory, the scenario ``classical`` of one agent ``lqr`` of kind ``lqr``
+    (:class:`agents.classical.LQRAgent`, safety ``classical``) on the requested backends,
+    conditions and evaluation seeds, with the task's defaults and a one-episode protocol
+    (the LQR learns nothing: its "training" designs the gains and flies one greedy
+    episode), and runs it through the same runner as ``flightbench run``: one complete run
+    per backend x condition in the results store, evaluated with the same
+    :func:`~scenarios.run.episodes.evaluate`, under the run lock, with checksums. The
+    leaderboard shows it as the "classical baseline" row. A stored row of another config
+    (other seeds, another design model, an older format) is replaced, never mixed in.
+
+    ``--design-on env`` (the default) designs on each backend's own linear model: the
+    thesis LTI on ``lti-thesis``, JSBSim's linearisation on ``lti-jsbsim`` and ``jsbsim``.
+    The LQR rows committed under ``results/`` were designed on the thesis model on every
+    backend (where the thesis has one); ``--design-on thesis`` (``design_on: thesis`` in a
+    scenario) reproduces them.
 
 ``flightbench transfer``
     Takes every agent x safety that was trained on a linear backend *and* on ``jsbsim`` at
@@ -20,111 +30,113 @@
 from __future__ import annotations
 
 import argparse
-import time
 import zipfile
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from rich.console import Console
 from rich.markdown import Markdown
 
-from agents.base import atomic_write
+from agents.base import Agent, atomic_write
+from agents.classical import DESIGN_MODELS
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
-from aircraft.control import design_lqr
 from scenarios.config.names import BACKENDS, LTI_BACKENDS
+from scenarios.config.preflight import check_runs
+from scenarios.config.schema import Scenario, expand, validate
 from scenarios.errors import UserError
 from scenarios.results import store
-from scenarios.results.provenance import collect
-from scenarios.run.configs import build_env
-from scenarios.run.episodes import EpisodeRow, EpisodeStats, evaluate
+from scenarios.run.configs import build_env, holds_config, resolve
+from scenarios.run.episodes import EpisodeRow, evaluate
+from scenarios.run.runner import run_scenarios
 
-__all__ = ["evaluate_lqr", "register", "transfer_study"]
+__all__ = ["baseline_scenario", "register", "transfer_study"]
 
 DEFAULT_SEEDS = tuple(range(10_000, 10_010))
+#: Where ``flightbench baseline`` reads the scenario it builds from, in its messages.
+_SOURCE = "flightbench baseline"
 
 
-def _design_model(condition: TrimCondition):
+def baseline_scenario(
+    backends: Sequence[str], condition: TrimCondition, seeds: Sequence[int],
+    design_on: str = "env",
+) -> Scenario:
+    """The reference rows of one condition as a scenario: the LQR on each of ``backends``.
+
+    Everything not named here (task, band, env settings) is the scenario default, so the
+    rows are scored exactly as a learner's run of the default task. Raises
+    :class:`~scenarios.config.problems.ScenarioError` for a value the schema refuses.
+    """
+    return validate({
+        "name": "classical",
+        "backends": list(backends),
+        "conditions": [{"vt_fps": condition.vt_fps, "h_ft": condition.h_ft}],
+        "agents": [{"name": "lqr", "kind": "lqr", "safety": ["classical"],
+                    "params": {"design_on": design_on}}],
+        "protocol": {"episodes": 1, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                     "train_seeds": [0], "eval_seeds": list(seeds), "checkpoint_every": 0},
+        "log": {"telemetry": "none"},
+    }, _SOURCE)
+
+
+def _has_thesis_model(condition: TrimCondition) -> bool:
     try:
-        return thesis_model_for(condition)
+        thesis_model_for(condition)
     except UnknownConditionError:
-        from aircraft.linearise import linearise
-
-        return linearise(condition)
-
-
-def evaluate_lqr(
-    backend: str, condition: TrimCondition, seeds: Sequence[int] = DEFAULT_SEEDS,
-) -> list[EpisodeRow]:
-    """Evaluation rows of the LQR on ``backend`` at ``condition`` (one per seed)."""
-    from envs import F16PitchTrackEnv
-
-    env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft))
-    base = env.unwrapped
-    controller = design_lqr(_design_model(condition), base.task.dt,
-                            levels_deg=base.action_levels_deg)
-
-    def policy(obs: Any, info: Mapping[str, Any]) -> int:
-        return int(controller.nearest_level(
-            controller.command(base.deviation, info["time_s"]))[0])
-
-    return evaluate(env, policy, seeds)
+        return False
+    return True
 
 
-def write_baseline_run(
-    root: Path, backend: str, condition: TrimCondition, seeds: Sequence[int],
-) -> dict[str, Any]:
-    """Store the LQR's evaluation as a complete run the leaderboard reads."""
-    grid = {"backend": backend, "vt_fps": condition.vt_fps, "h_ft": condition.h_ft,
-            "agent": "lqr", "kind": "classical", "safety": "classical", "seed": 0}
-    run_id = f"classical__{backend}__{condition.slug}__lqr__classical__seed0"
-    out = root / run_id
-    out.mkdir(parents=True, exist_ok=True)
-    config = {"format": store.CONFIG_FORMAT, "run_id": run_id, "scenario": "classical",
-              "grid": grid, "controller": "aircraft.control.design_lqr, default weights, "
-              "snapped to the 11 task levels", "eval_seeds": list(seeds)}
-    began = time.perf_counter()
-    rows = evaluate_lqr(backend, condition, seeds)
-    with store.run_lock(out):  # a second command rewriting the row waits, never interleaves
-        (out / store.SUMMARY).unlink(missing_ok=True)
-        store.write_json(out / store.CONFIG, config)
-        store.write_jsonl(out / store.EVAL, rows)
-        summary = {
-            "format": store.SUMMARY_FORMAT, "status": "complete", "run_id": run_id,
-            "scenario": "classical", "grid": grid, "config": config,
-            "seeds": {"train": None, "eval": list(seeds)}, "train": {},
-            "eval": {"none": store.aggregate(rows, 500.0)},
-            "wall_time_s": time.perf_counter() - began, "train_wall_time_s": None,
-            "sha256": store.checksums(out, [store.CONFIG, store.EVAL]),
-            "provenance": collect(),
-        }
-        store.write_json(out / store.SUMMARY, summary)
-    return summary
+def _replace_other_rows(scenarios: Sequence[Scenario], root: Path) -> None:
+    """Clear each stored reference row that holds another config, so that it is run again.
+
+    ``flightbench run`` refuses such a directory (its results would be mixed); the
+    reference row is the command's own output and is regenerated instead.
+    """
+    for scenario in scenarios:
+        for spec in expand(scenario):
+            run_dir = root / spec.run_id
+            if run_dir.is_dir() and not holds_config(run_dir, resolve(scenario, spec)):
+                with store.run_lock(run_dir):
+                    store.clear_run(run_dir)
 
 
 def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
     """Store the classical rows for every requested backend and condition."""
-    conditions = [TrimCondition(v, h) for v, h in zip(args.vt, args.h, strict=True)]
-    for condition in conditions:
-        for backend in args.backends:
-            if backend == "lti-thesis":
-                try:
-                    thesis_model_for(condition)
-                except UnknownConditionError:
-                    continue  # the thesis has no model there
-            summary = write_baseline_run(Path(args.results), backend, condition, args.seeds)
+    if len(args.vt) != len(args.h):
+        raise UserError(f"--vt has {len(args.vt)} values and --h {len(args.h)}: expected one "
+                        "altitude per airspeed")
+    root = Path(args.results)
+    planned: list[tuple[TrimCondition, Scenario]] = []
+    for vt, h in zip(args.vt, args.h, strict=True):
+        condition = TrimCondition(vt, h)
+        backends = [b for b in args.backends
+                    if b != "lti-thesis" or _has_thesis_model(condition)]
+        if backends:  # the thesis has no model at every condition
+            planned.append((condition, baseline_scenario(backends, condition, args.seeds,
+                                                         args.design_on)))
+    scenarios = [scenario for _, scenario in planned]
+    check_runs([(_SOURCE, scenario) for scenario in scenarios], root, 1)
+    _replace_other_rows(scenarios, root)
+    status, summaries = run_scenarios(scenarios, root, 1, console)
+    by_run = {summary["run_id"]: summary for summary in summaries}
+    for condition, scenario in planned:
+        for spec in expand(scenario):
+            summary = by_run.get(spec.run_id)
+            if summary is None:
+                continue  # failed or held by another command: run_scenarios said so
             ev = summary["eval"]["none"]
-            console.print(f"{backend:10s} {condition}: q RMSE {ev['mean_q_rmse_deg_s']:.3f} "
-                          f"deg/s, h RMSE {ev['mean_h_rmse_ft']:.1f} ft, "
-                          f"cost/episode {ev['mean_cost']:.1f}")
-    return 0
+            console.print(f"{spec.backend:10s} {condition}: q RMSE "
+                          f"{ev['mean_q_rmse_deg_s']:.3f} deg/s, h RMSE "
+                          f"{ev['mean_h_rmse_ft']:.1f} ft, cost/episode {ev['mean_cost']:.1f}")
+    return status
 
 
 # ------------------------------------------------------------------------------ transfer
 def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
-                     seeds: Sequence[int]) -> list[dict[str, Any]]:
+                     seeds: Sequence[int]) -> list[EpisodeRow]:
     """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off)."""
     agent = _load_agent(run_dir, config)
     moved = {**config, "grid": {**config["grid"], "backend": backend}}
@@ -133,15 +145,21 @@ def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
                     shield_modes=("off",))
 
 
-def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Any:
+def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Agent:
     """The trained agent a run stored (raises on a missing or damaged agent file)."""
-    if config["agent"]["kind"] == "tabular":
+    kind = config["agent"]["kind"]
+    path = run_dir / store.AGENT_FILES[kind]
+    if kind == "tabular":
         from agents.tabular import TabularAgent
 
-        return TabularAgent.load(run_dir / store.AGENT_FILES["tabular"])
-    from agents.dqn import DQNAgent
+        return TabularAgent.load(path)
+    if kind == "lqr":
+        from agents.classical import LQRAgent
 
-    return DQNAgent.load(run_dir / store.AGENT_FILES["dqn"])
+        return LQRAgent.load(path)
+    from agents.dqn.agent import DQNAgent  # torch, imported only when needed
+
+    return DQNAgent.load(path)
 
 
 #: What loading a missing or damaged agent file raises.
@@ -235,7 +253,11 @@ def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
             "off, each agent's own evaluation seeds; home = the model it was trained on.\n\n"
             + body + "\n")
     store.write_json(out / "transfer.json", {"rows": rows})
-    atomic_write(out / "transfer.md", lambda fh: fh.write(text.encode()))
+
+    def write_report(fh: IO[bytes]) -> None:
+        fh.write(text.encode())
+
+    atomic_write(out / "transfer.md", write_report)
     console.print(Markdown(text))
     return 0
 
@@ -248,6 +270,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     base.add_argument("--vt", nargs="+", type=float, default=[900.0, 500.0])
     base.add_argument("--h", nargs="+", type=float, default=[20000.0, 10000.0])
     base.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS))
+    base.add_argument("--design-on", default="env", choices=DESIGN_MODELS,
+                      help="model the gains are designed on: the backend's own linear model "
+                      "(env), or the thesis LTI where the thesis has one (thesis: the "
+                      "committed rows)")
     base.set_defaults(handler=cmd_baseline)
 
     tr = subparsers.add_parser("transfer", help="score stored agents on the other model")
