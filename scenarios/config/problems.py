@@ -109,9 +109,9 @@ def _model_at(
 
 
 def _strip_tags(loc: Sequence[str | int]) -> tuple[str | int, ...]:
-    # A discriminated union puts the tag ("tabular", "dqn") after the list index.
+    # A discriminated union puts the tag ("tabular", "dqn", "lqr") after the list index.
     out = list(loc)
-    if len(out) > 2 and out[0] == "agents" and out[2] in ("tabular", "dqn"):
+    if len(out) > 2 and out[0] == "agents" and out[2] in ("tabular", "dqn", "lqr"):
         del out[2]
     return tuple(out)
 
@@ -158,7 +158,7 @@ def error_lines(
             lines.append(f"{where}: {format_path(loc)}: unknown key; {expected}")
             continue
         if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
-            tags = "'tabular', 'dqn'"
+            tags = "'tabular', 'dqn', 'lqr'"
             loc = (*loc, "kind")
             found, value = _value_at(raw, loc)
             got = f"got {describe(value)}; " if found else "missing; "

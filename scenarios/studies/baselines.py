@@ -56,7 +56,7 @@ __all__ = ["baseline_scenario", "register", "transfer_study"]
 
 DEFAULT_SEEDS = tuple(range(10_000, 10_010))
 #: Where ``flightbench baseline`` reads the scenario it builds from, in its messages.
-_SOURCE = "flightbench baseline"
+_SOURCE = "the scenario of its arguments"
 
 
 def baseline_scenario(
