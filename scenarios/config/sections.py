@@ -52,20 +52,24 @@ SWEEP_CONDITION_PARAMETERS = ("vt_fps", "h_ft")
 
 
 def _field_docs(cls: type) -> dict[str, str]:
-    """Per-field descriptions of a dataclass: attribute docstrings or its ``Attributes:`` list."""
+    """Per-field descriptions of a dataclass: attribute docstrings or its ``Attributes:`` list.
+
+    An ``Attributes:`` entry may describe several fields at once (``a, b: ...``).
+    """
     docs: dict[str, str] = {}
     lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
     if "Attributes:" in lines:
-        current = None
+        current: list[str] = []
         for line in lines[lines.index("Attributes:") + 1:]:
             if line and not line.startswith(" "):
                 break
-            match = re.match(r"^    (\w+): (.*)$", line)
+            match = re.match(r"^    (\w+(?:, \w+)*): (.*)$", line)
             if match:
-                current = match.group(1)
-                docs[current] = match.group(2)
+                current = match.group(1).split(", ")
+                docs.update(dict.fromkeys(current, match.group(2)))
             elif current and line.strip():
-                docs[current] += " " + line.strip()
+                for name in current:
+                    docs[name] += " " + line.strip()
     body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0]
     assert isinstance(body, ast.ClassDef)
     for node, after in zip(body.body, body.body[1:], strict=False):

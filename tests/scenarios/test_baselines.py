@@ -1,29 +1,166 @@
+"""The LQR reference row as an agent (kind lqr), flightbench baseline, and the transfer study."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
+import yaml
 from rich.console import Console
 
-from aircraft import TrimCondition
+from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from scenarios.config.schema import validate
 from scenarios.report.leaderboard import build_leaderboard
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
-from scenarios.studies.baselines import evaluate_lqr, transfer_study, write_baseline_run
+from scenarios.studies.baselines import baseline_scenario, transfer_study
 
 NOMINAL = TrimCondition(900.0, 20000.0)
+REPO = Path(__file__).resolve().parents[2]
+ROW_ID = "classical__lti-thesis__vt900-h20000__lqr__classical__seed0"
 
 
-def test_lqr_rows_fly_the_task_inside_the_band():
-    rows = evaluate_lqr("lti-thesis", NOMINAL, seeds=[1, 2])
-    assert [r["seed"] for r in rows] == [1, 2]
-    for r in rows:
-        assert r["length"] == 500 and r["cost"] == 0.0
-        assert r["q_rmse_deg_s"] < 0.6 and r["max_abs_h_err_ft"] < 500.0
+def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "scenarios.cli", *args],
+                          capture_output=True, text=True, cwd=cwd, check=False,
+                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
 
 
-def test_classical_row_enters_the_leaderboard(tmp_path):
-    write_baseline_run(tmp_path / "runs", "lti-thesis", NOMINAL, seeds=[1])
+def quiet() -> Console:
+    return Console(file=open("/dev/null", "w"))  # noqa: SIM115
+
+
+def lqr_rows_as_before(backend: str, condition: TrimCondition, seeds) -> list[dict]:
+    """A copy of the LQR rows ``flightbench baseline`` stored before the LQR was an agent.
+
+    Designed with :func:`aircraft.control.design_lqr` on the thesis model where the thesis
+    has one (else JSBSim's linearisation), default weights, snapped to the task's levels,
+    commanded from the env's deviation state.
+    """
+    from aircraft.control import design_lqr
+    from aircraft.linearise import linearise
+    from envs import F16PitchTrackEnv
+    from scenarios.run.episodes import EpisodeStats, evaluate
+
+    try:
+        model = thesis_model_for(condition)
+    except UnknownConditionError:
+        model = linearise(condition)
+    env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft))
+    base = env.unwrapped
+    controller = design_lqr(model, base.task.dt, levels_deg=base.action_levels_deg)
+    return evaluate(env, lambda obs, info: int(controller.nearest_level(
+        controller.command(base.deviation, info["time_s"]))[0]), seeds)
+
+
+def without_timing(rows) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+@pytest.mark.parametrize(("backend", "condition"), [
+    ("lti-thesis", NOMINAL), ("lti-jsbsim", TrimCondition(500.0, 10000.0))])
+def test_design_on_thesis_reproduces_the_former_baseline_rows(tmp_path, backend, condition):
+    scenario = baseline_scenario([backend], condition, [1, 2], design_on="thesis")
+    status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
+    assert status == 0 and len(summaries) == 1
+    run = tmp_path / summaries[0]["run_id"]
+    stored = list(store.read_jsonl(run / store.EVAL))
+    assert without_timing(stored) == without_timing(lqr_rows_as_before(backend, condition,
+                                                                       [1, 2]))
+
+
+def test_design_on_env_designs_on_the_backends_own_model(tmp_path):
+    """On lti-jsbsim the default design (JSBSim's linearisation) is not the thesis design."""
+    condition = TrimCondition(500.0, 10000.0)
+    rows = {}
+    for design_on in ("env", "thesis"):
+        scenario = baseline_scenario(["lti-jsbsim"], condition, [1], design_on=design_on)
+        status, summaries = run_scenarios([scenario], tmp_path / design_on, 1, quiet())
+        assert status == 0
+        rows[design_on] = summaries[0]["eval"]["none"]["mean_q_rmse_deg_s"]
+    assert rows["env"] != rows["thesis"]
+
+
+TINY = {
+    "name": "tiny", "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
+    "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]},
+               {"name": "lqr", "kind": "lqr", "params": {"design_on": "thesis"}}],
+    "protocol": {"episodes": 2, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                 "train_seeds": [0], "eval_seeds": [7, 8], "checkpoint_every": 0},
+    "log": {"telemetry": "none"},
+}
+
+
+def leaderboard_cells(markdown: str, agent: str) -> list[str]:
+    line = next(row for row in markdown.splitlines() if f"| {agent} |" in row)
+    return [cell.strip() for cell in line.strip("|").split("|")]
+
+
+def test_an_lqr_scenario_runs_through_flightbench_run_like_a_learner(tmp_path):
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(yaml.safe_dump(TINY))
+    proc = cli("run", str(scenario), "--results", str(tmp_path / "runs"), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    run = tmp_path / "runs" / "tiny__lti-thesis__vt900-h20000__lqr__classical__seed0"
+    state = store.inspect_run(run)
+    assert state.complete, state.reason  # summary and checksums match the files
+    assert {"config.json", "episodes.jsonl", "eval.jsonl", "agent.npz", "summary.json"} <= {
+        p.name for p in run.iterdir()}
+    assert [r["greedy"] for r in store.read_jsonl(run / store.EPISODES)] == [True, True]
+    assert [r["seed"] for r in store.read_jsonl(run / store.EVAL)] == [7, 8]
+    from agents.classical import LQRAgent
+
+    assert LQRAgent.load(run / "agent.npz").config.design_on == "thesis"
     markdown = build_leaderboard(tmp_path / "runs", None)
-    row = next(line for line in markdown.splitlines() if "| lqr | classical |" in line)
-    assert "| 1 | lqr | classical | — | 1 | — |" in row  # no training columns
+    lqr, learner = leaderboard_cells(markdown, "lqr"), leaderboard_cells(markdown, "q")
+    assert lqr[1:3] == ["lqr", "classical"] and len(lqr) == len(learner)
+    # The same columns as the learner's, filled where the learner's are.
+    assert [c == "—" for c in lqr[3:]] == [c == "—" for c in learner[3:]]
+
+
+@pytest.mark.parametrize(("key", "value"), [("q_errr", 1.0), ("design_on", "moon"),
+                                            ("limit_deg", -1.0)])
+def test_a_bad_lqr_param_is_exit_2_naming_the_key(tmp_path, key, value):
+    scenario = tmp_path / "bad.yaml"
+    raw = yaml.safe_load(yaml.safe_dump(TINY))
+    raw["agents"][1]["params"][key] = value
+    scenario.write_text(yaml.safe_dump(raw))
+    proc = cli("run", str(scenario), "--results", str(tmp_path / "runs"), cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert f"agents[1].params.{key}" in proc.stderr and str(scenario) in proc.stderr
+    assert not (tmp_path / "runs").exists()  # nothing written
+
+
+LINE = re.compile(r"^lti-thesis +900 ft/s @ 20000 ft: q RMSE \d+\.\d{3} deg/s, h RMSE "
+                  r"\d+\.\d ft, cost/episode \d+\.\d$")
+
+
+def test_flightbench_baseline_stores_the_row_and_replaces_a_row_of_another_config(tmp_path):
+    stale = tmp_path / "runs" / ROW_ID  # a row of the former format: no agent section
+    stale.mkdir(parents=True)
+    store.write_json(stale / store.CONFIG, {"format": store.CONFIG_FORMAT, "run_id": ROW_ID,
+                                            "grid": {"kind": "classical"}})
+    for seed in ("1", "2"):
+        proc = cli("baseline", "--results", str(tmp_path / "runs"), "--backends", "lti-thesis",
+                   "--vt", "900", "--h", "20000", "--seeds", seed, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        assert [line for line in proc.stdout.splitlines() if LINE.match(line)], proc.stdout
+        assert store.inspect_run(stale).complete
+        assert [r["seed"] for r in store.read_jsonl(stale / store.EVAL)] == [int(seed)]
+    config = store.read_json(stale / store.CONFIG)
+    assert config["agent"]["params"]["design_on"] == "env"
+    assert config["task"]["safe_band_ft"] == validate({}).task_config().safe_band_ft
+
+
+def test_flightbench_baseline_refuses_unpaired_conditions(tmp_path):
+    proc = cli("baseline", "--results", str(tmp_path / "runs"), "--vt", "900", "500",
+               "--h", "20000", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--vt" in proc.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 @pytest.fixture(scope="module")

@@ -202,3 +202,36 @@ def _undocumented(schema: dict) -> list[str]:
 
 def test_every_field_has_a_description():
     assert _undocumented(Scenario.model_json_schema()) == []
+
+
+def test_an_lqr_agent_section_defaults_to_the_lqr_config_and_the_classical_integration():
+    from agents.classical import LQRConfig
+
+    raw = {**TINY, "agents": [{"name": "lqr", "kind": "lqr"}]}
+    scenario = validate(raw, "f.yaml")
+    agent = scenario.agents[0]
+    assert agent.safety == ["classical"]
+    assert LQRConfig(**agent.params.model_dump()) == LQRConfig()
+    assert [s.run_id for s in expand(scenario)] == [
+        "tiny__lti-thesis__vt900-h20000__lqr__classical__seed0"]
+
+
+@pytest.mark.parametrize(("change", "expected"), [
+    ({"safety": ["pure"]}, r"agents\[0\]\.safety\[0\]: got 'pure'; expected 'classical'"),
+    ({"params": {"elevator": -1.0}}, r"agents\[0\]\.params\.elevator: got -1\.0"),
+    ({"params": {"design_on": 3}}, r"agents\[0\]\.params\.design_on: got 3"),
+    ({"params": {"gain": 1.0}}, r"agents\[0\]\.params\.gain: unknown key; expected one of "
+                                r"the keys q_err, h_err"),
+])
+def test_a_bad_lqr_agent_section_names_the_key(change, expected):
+    raw = {**TINY, "agents": [{"name": "lqr", "kind": "lqr", **change}]}
+    with pytest.raises(ScenarioError, match=expected) as info:
+        validate(raw, "f.yaml")
+    assert len(str(info.value).splitlines()) == 1
+
+
+def test_a_hyperparameter_sweep_refuses_an_lqr_agent():
+    raw = {**TINY, "agents": [{"name": "lqr", "kind": "lqr"}],
+           "sweep": {"parameters": [{"name": "alpha", "values": [0.1, 0.2]}]}}
+    with pytest.raises(ScenarioError, match="of kind 'lqr': expected tabular agents"):
+        validate(raw, "f.yaml")
