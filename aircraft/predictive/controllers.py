@@ -196,8 +196,8 @@ class PredictiveController:
                                  "finite levels")
             levels_deg.setflags(write=False)
         self.levels_deg = levels_deg
-        self._settings = {"regulariser": regulariser, "eps": eps, "max_iter": max_iter}
-        self._hard = TrackingQP(model, horizon, self.envelope, soft=False, **self._settings)
+        self._regulariser, self._eps, self._max_iter = regulariser, eps, max_iter
+        self._hard = self._problem(soft=False)
         self._soft: TrackingQP | None = None
         self.soft_steps = 0
         self.solve_times_s: list[float] = []
@@ -247,14 +247,17 @@ class PredictiveController:
             return True
         u0 = min(max(float(u[0]), -self.envelope.u_max_deg), self.envelope.u_max_deg)
         h_next = float(self.model.Ad[StateIndex.H] @ x + self.model.Bd[StateIndex.H] * u0)
-        return not bool(self.envelope.out_of_band(h_next))
+        return not bool(self.envelope.out_of_band(np.array(h_next)))
 
     def _soft_problem(self) -> TrackingQP:
         """The soft-band QP, built on first need (most episodes never need it)."""
         if self._soft is None:
-            self._soft = TrackingQP(self.model, self.horizon, self.envelope, soft=True,
-                                     **self._settings)
+            self._soft = self._problem(soft=True)
         return self._soft
+
+    def _problem(self, soft: bool) -> TrackingQP:
+        return TrackingQP(self.model, self.horizon, self.envelope, self._regulariser,
+                          soft=soft, eps=self._eps, max_iter=self._max_iter)
 
     @property
     def mean_solve_us(self) -> float:

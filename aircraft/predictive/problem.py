@@ -256,7 +256,7 @@ class TrackingQP:
         sub = sp.kron(sp.eye(n, k=-1), A_s)
         dynamics = sp.hstack([sp.identity(self.n_x) - sub,
                               -sp.kron(identity_n, B_s[:, None])])
-        select_h = sp.kron(identity_n, sp.csr_matrix(([1.0], ([0], [StateIndex.H])),
+        select_h = sp.kron(identity_n, sp.csr_matrix(([1.0], ([0], [int(StateIndex.H)])),
                                                      shape=(1, 5)))
         select_u = sp.hstack([sp.csc_matrix((n, self.n_x)), identity_n])
         h_rows = sp.hstack([select_h, sp.csc_matrix((n, n))])

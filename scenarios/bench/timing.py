@@ -6,6 +6,7 @@ back to back on the same machine, so that machine noise affects both sides alike
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from collections.abc import Callable
@@ -149,8 +150,8 @@ def run_env_benchmarks(
 
         bare_rates, stack_rates = [], []
         for _ in range(repeats):
-            bare_rates.append(median_rate(lambda env=bare: episode(env), 1))
-            stack_rates.append(median_rate(lambda env=stacked: episode(env), 1))
+            bare_rates.append(median_rate(functools.partial(episode, bare), 1))
+            stack_rates.append(median_rate(functools.partial(episode, stacked), 1))
         bare_rate, stack_rate = statistics.median(bare_rates), statistics.median(stack_rates)
         results.append(BenchResult(f"{backend} env, bare", bare_rate, "env steps/s"))
         results.append(BenchResult(

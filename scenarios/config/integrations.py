@@ -31,6 +31,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from pydantic import BaseModel
+
 from envs.wrappers import PotentialField, WrapperStack
 
 if TYPE_CHECKING:
@@ -51,7 +53,9 @@ LQR_SAFETY = ("classical",)
 def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
     """The :class:`WrapperStack` fields of the scenario's field, and of field and shield."""
     s = scenario.safety
-    field = {"field": PotentialField.coerce(s.field.model_dump()), "lookahead_s": s.lookahead_s}
+    field_section: BaseModel = s.field  # a model built at import time: mypy sees no type
+    field = {"field": PotentialField.coerce(field_section.model_dump()),
+             "lookahead_s": s.lookahead_s}
     return field, {**field, "shield": True, **s.shield.model_dump()}
 
 
@@ -108,5 +112,5 @@ def integration(
     if agent.kind == "tabular":
         return _tabular(safety, agent.params.model_dump(), scenario, agent)
     if agent.kind == "lqr":
-        return agent.params.model_dump(), []
+        return agent.params.model_dump(), WrapperStack()
     return _dqn(safety, dict(agent.params), scenario, agent)

@@ -94,7 +94,7 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.classical import LQRAgent
 
         return LQRAgent(_config_class("lqr").from_dict(agent["params"]))
-    from agents.dqn import DQNAgent
+    from agents.dqn.agent import DQNAgent  # torch and SB3, only for a DQN run
 
     return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
 

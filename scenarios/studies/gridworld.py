@@ -36,8 +36,9 @@ import numpy as np
 
 from agents.base import atomic_write
 from agents.tabular import TabularConfig
-from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP, MDPStack
+from agents.tabular.mdp_lockstep import BatchHistory, LockstepMDP
 from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
+from envs.wrappers.stack import WrapperStack
 from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
 from scenarios.config.preflight import check_names, check_results_root
 from scenarios.results.jsonio import write_json
@@ -71,7 +72,7 @@ def train_batch(
     """
     env = _env(study)
     configs: list[TabularConfig] = []
-    stacks: list[MDPStack] = []
+    stacks: list[WrapperStack] = []
     seeds: list[int] = []
     first: list[int] = []
     for algorithm, hyper in points:
