@@ -203,6 +203,7 @@ def reference_sequence(
 ) -> np.ndarray:
     """The reference at the states a sequence of steps scores: ``t = k dt`` from ``first_step``.
 
+    >>> from aircraft.control import PitchReference
     >>> reference_sequence(PitchReference().q_ref_deg_s, 0.2, 3).round(4).tolist()
     [0.1096, 0.2187, 0.327]
     """
