@@ -14,7 +14,7 @@ import numbers
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol, SupportsFloat, runtime_checkable
+from typing import Any, Protocol, SupportsFloat, TypeVar, runtime_checkable
 
 import gymnasium as gym
 
@@ -34,10 +34,15 @@ from envs.layers import set_stack_rng_states, stack_rng_states
 
 __all__ = [
     "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "StoredFileError", "atomic_write",
-    "checkpoint_due", "checkpoint_meta", "check_checkpoint_every", "generator_states",
+    "checkpoint_due", "checkpoint_meta", "check_checkpoint_every", "config_from_dict",
+    "generator_states",
     "json_member", "read_npz", "require_format", "require_members", "restore_generators",
     "resume_point", "stored_fields",
 ]
+
+
+#: A dataclass type read by :func:`config_from_dict`.
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,19 @@ class Agent(Protocol):
         A file that is not such an agent raises :class:`StoredFileError` naming it.
         """
         ...
+
+
+def config_from_dict(cls: type[T], values: Mapping[str, Any], what: str) -> T:
+    """The dataclass ``cls`` built from a scenario section; an unknown key is an error.
+
+    Every agent config reads its section this way, so a misspelt key is never ignored.
+    """
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {what} config keys {unknown}; expected some of "
+                         f"{sorted(known)}")
+    return cls(**values)
 
 
 def generator_states(env: gym.Env) -> dict[str, Any]:

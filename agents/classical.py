@@ -49,6 +49,7 @@ from agents.base import (
     check_checkpoint_every,
     checkpoint_due,
     checkpoint_meta,
+    config_from_dict,
     generator_states,
     json_member,
     read_npz,
@@ -123,12 +124,7 @@ class LQRConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> LQRConfig:
         """Build from a mapping (a scenario file section); unknown keys are errors."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown lqr config keys {unknown}; expected some of "
-                             f"{sorted(known)}")
-        return cls(**values)
+        return config_from_dict(cls, values, "lqr")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values, for saving next to results."""

@@ -20,6 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from agents.base import config_from_dict
+
 __all__ = ["EXPLORATION_SCHEDULES", "F16_OBS_SCALE", "INTEGRATIONS", "DQNConfig"]
 
 #: The safety integrations. ``rpf`` and ``potential`` are realised by the reward-shaping
@@ -121,11 +123,7 @@ class DQNConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> DQNConfig:
         """Build from a mapping (a scenario file section); unknown keys are errors."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown DQN config keys {unknown}; expected some of {sorted(known)}")
-        return cls(**values)
+        return config_from_dict(cls, values, "DQN")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (tuples as lists), for saving next to results."""

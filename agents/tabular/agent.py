@@ -45,6 +45,7 @@ from agents.base import (
     check_checkpoint_every,
     checkpoint_due,
     checkpoint_meta,
+    config_from_dict,
     generator_states,
     json_member,
     read_npz,
@@ -133,13 +134,7 @@ class TabularConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TabularConfig:
         """Build from a mapping (a scenario file section); unknown keys are errors."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown tabular config keys {unknown}; expected some of {sorted(known)}"
-            )
-        return cls(**values)
+        return config_from_dict(cls, values, "tabular")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values, for saving next to results."""
