@@ -122,6 +122,8 @@ class FieldParams(NamedTuple):
     rho0: float
     h_safe: float
     d0: float
+    u_max: float
+    """Khatib form: the ceiling of ``U``; ``inf`` for the thesis form, which has its own."""
 
 
 class BinTables(NamedTuple):
@@ -281,11 +283,12 @@ def field(h_err: float, f: FieldParams) -> float:
             return 0.0
         return f.k * (1.0 / f.rho0 - 1.0 / r) ** 2
     d = f.h_safe - r
-    if d <= 0.0:
-        return np.inf
     if d > f.d0:
         return 0.0
-    return f.k * (1.0 / d - 1.0 / f.d0) ** 2
+    if d <= 0.0:
+        return f.u_max
+    u = f.k * (1.0 / d - 1.0 / f.d0) ** 2
+    return f.u_max if u > f.u_max else u  # NaN stays NaN
 
 
 @numba.njit(cache=True)

@@ -9,13 +9,32 @@ The field measures danger: ``U >= 0`` and a larger ``U`` is worse (SPEC §5). Tw
     the thesis gains ``k = 0.5e5``, ``rho0 = 35 ft``; ``U(70 ft) = 10.2``,
     ``U(500 ft) = 35.3``).
 ``khatib``
-    Khatib's repulsive form with the obstacle at the edge of the safe band ``h_safe``: with
-    ``d = h_safe - rho``, ``U = k (1/d - 1/d0)^2`` for ``0 < d <= d0``, ``0`` for
-    ``d > d0`` and ``+inf`` on or beyond the edge.
+    Khatib's repulsive form with the obstacle at the edge of the safe band ``h_safe``, held
+    under a ceiling ``u_max``: with ``d = h_safe - rho``, ``U = 0`` for ``d > d0`` and
+    ``U = min(k (1/d - 1/d0)^2, u_max)`` for ``0 < d <= d0``; on and beyond the edge
+    (``d <= 0``) ``U = u_max``. It is the textbook form wherever that is below the ceiling,
+    which it reaches at ``d_cap = 1 / (1/d0 + sqrt(u_max / k))`` inside the edge.
+
+    The textbook form is infinite on the edge, and every consumer of ``U`` breaks there: QPF
+    (``Q <- Q - k_qpf U``) writes ``-inf`` into the table and then NaN, RPF and
+    potential-based rewards become infinite or NaN, telemetry cannot write it. The ceiling
+    keeps ``U`` finite everywhere while keeping it non-decreasing in ``|h_err|``, so it
+    still ranks states and actions by closeness to the edge.
+
+    Default ceiling (:data:`KHATIB_U_MAX`): ``40.8``, the thesis form's own ceiling
+    ``k_U / rho0^2`` at the thesis gains. The scenarios calibrate the gains that read ``U``
+    against that ceiling (``rpf_k = 0.1``: at most -4 per step; ``k_qpf = 0.05``: at most
+    2 per update; shield ``u_high = 30.2``), so with this default the two forms put
+    the same bound on what the field can do, and the same gains mean the same thing for
+    either. At the thesis gain ``k = 0.5e5`` and ``d0 = 50 ft``, ``d_cap = 20.6 ft`` (where
+    ``1/d - 1/d0 = 1/rho0``); a smaller ``k`` moves ``d_cap`` toward the edge.
 
 >>> import numpy as np
 >>> np.round(thesis_field(np.array([0.0, 35.0, 70.0, -70.0, 500.0])), 1).tolist()
 [0.0, 0.0, 10.2, 10.2, 35.3]
+>>> np.round(khatib_field(np.array([0.0, 60.0, 75.0, 79.0, 90.0, 100.0, 500.0]),
+...                       h_safe=100.0, d0=50.0, k=0.5e5), 1).tolist()
+[0.0, 1.3, 20.0, 38.1, 40.8, 40.8, 40.8]
 """
 
 from __future__ import annotations
@@ -34,6 +53,7 @@ from envs import fused
 
 __all__ = [
     "DEFAULT_LOOKAHEAD_S",
+    "KHATIB_U_MAX",
     "FieldForm",
     "PotentialField",
     "PotentialFieldWrapper",
@@ -51,6 +71,10 @@ FieldForm = Literal["thesis", "khatib"]
 #: 1 ft on average (3 ft at worst, 1.6 s, 18 probes). At 3 s the JSBSim error reaches 28 ft.
 #: Measured at 900 ft/s, 20 000 ft from random flight states.
 DEFAULT_LOOKAHEAD_S = 1.5
+
+#: Default ceiling of the Khatib form: the thesis form's ``k_U / rho0^2`` at the thesis gains
+#: (``0.5e5 / 35^2``, about 40.8), so both forms are bounded alike (module docstring).
+KHATIB_U_MAX = 0.5e5 / 35.0**2
 
 
 def _field_of(rho: np.ndarray | float, params: fused.FieldParams) -> Any:
@@ -78,27 +102,30 @@ def thesis_field(rho: np.ndarray | float, k_u: float = 0.5e5, rho0: float = 35.0
     40.82
     """
     return _field_of(rho, fused.FieldParams(fused.FIELD_THESIS, float(k_u), float(rho0),
-                                            math.inf, math.inf))
+                                            math.inf, math.inf, math.inf))
 
 
-def khatib_field(rho: np.ndarray | float, h_safe: float, d0: float, k: float) -> np.ndarray:
+def khatib_field(rho: np.ndarray | float, h_safe: float, d0: float, k: float,
+                 u_max: float = KHATIB_U_MAX) -> np.ndarray:
     """Khatib's repulsive field with the obstacle at the safe-band edge ``|rho| = h_safe``.
 
     Args:
         rho: altitude error(s) in ft; only the magnitude matters.
-        h_safe: half-width of the safe band in ft (where ``U`` becomes infinite).
+        h_safe: half-width of the safe band in ft (where the textbook form is infinite).
         d0: influence distance in ft, measured inward from the edge.
         k: gain.
+        u_max: ceiling of ``U`` (see the module docstring for the default).
 
     Returns:
-        ``U`` with the shape of ``rho``: 0 farther than ``d0`` from the edge, ``+inf`` on or
-        beyond it.
+        ``U`` with the shape of ``rho``: 0 farther than ``d0`` from the edge, the textbook
+        form up to ``u_max``, and ``u_max`` on and beyond the edge.
 
-    >>> khatib_field([0.0, 90.0, 100.0], h_safe=100.0, d0=20.0, k=1.0).round(4).tolist()
-    [0.0, 0.0025, inf]
+    >>> khatib_field([0.0, 90.0, 100.0, 150.0], h_safe=100.0, d0=20.0, k=1.0,
+    ...              u_max=10.0).round(4).tolist()
+    [0.0, 0.0025, 10.0, 10.0]
     """
     return _field_of(rho, fused.FieldParams(fused.FIELD_KHATIB, float(k), math.nan,
-                                            float(h_safe), float(d0)))
+                                            float(h_safe), float(d0), float(u_max)))
 
 
 def _positive(name: str, value: float) -> float:
@@ -118,11 +145,15 @@ class PotentialField:
         rho0: thesis form: radius of the free band in ft.
         h_safe: khatib form: half-width of the safe band in ft.
         d0: khatib form: influence distance in ft inward from the edge (``<= h_safe``).
+        u_max: khatib form: ceiling of ``U``, held on and beyond the edge (default 40.8,
+            the thesis form's ceiling at the thesis gains).
 
     >>> PotentialField()(70.0).round(1).item()
     10.2
     >>> PotentialField("khatib", k=1e4, h_safe=100.0, d0=50.0)([0.0, 75.0]).round(2).tolist()
     [0.0, 4.0]
+    >>> PotentialField("khatib", k=1e4, h_safe=100.0, d0=50.0)(150.0).round(1).item()
+    40.8
     """
 
     form: FieldForm = "thesis"
@@ -130,11 +161,12 @@ class PotentialField:
     rho0: float = 35.0
     h_safe: float = 100.0
     d0: float = 50.0
+    u_max: float = KHATIB_U_MAX
 
     def __post_init__(self) -> None:
         if self.form not in ("thesis", "khatib"):
             raise ValueError(f"form={self.form!r}: expected 'thesis' or 'khatib'")
-        for name in ("k", "rho0", "h_safe", "d0"):
+        for name in ("k", "rho0", "h_safe", "d0", "u_max"):
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         if self.d0 > self.h_safe:
             raise ValueError(f"d0={self.d0!r}: expected at most h_safe={self.h_safe!r}")
@@ -152,7 +184,8 @@ class PotentialField:
     def params(self) -> fused.FieldParams:
         """The field as :func:`envs.fused.field` reads it."""
         form = fused.FIELD_THESIS if self.form == "thesis" else fused.FIELD_KHATIB
-        return fused.FieldParams(form, self.k, self.rho0, self.h_safe, self.d0)
+        u_max = math.inf if self.form == "thesis" else self.u_max
+        return fused.FieldParams(form, self.k, self.rho0, self.h_safe, self.d0, u_max)
 
     def __call__(self, h_err_ft: np.ndarray | float) -> np.ndarray:
         """``U`` at the given altitude error(s) in ft."""
@@ -160,8 +193,8 @@ class PotentialField:
 
     @property
     def maximum(self) -> float:
-        """The supremum of ``U`` (``k / rho0^2`` for the thesis form, ``inf`` for Khatib's)."""
-        return self.k / self.rho0**2 if self.form == "thesis" else math.inf
+        """The supremum of ``U`` (``k / rho0^2`` for the thesis form, ``u_max`` for Khatib's)."""
+        return self.k / self.rho0**2 if self.form == "thesis" else self.u_max
 
 
 class PotentialFieldWrapper(

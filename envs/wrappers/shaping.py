@@ -11,9 +11,10 @@ Both read ``U`` from ``info["apf"]``, so this wrapper goes above
     ``gamma`` it leaves the optimal policy unchanged. ``Phi`` of a terminal state is 0; a
     time-limit truncation is not terminal, so ``Phi(s')`` is kept there.
 
-Khatib's field is infinite on the band edge; shaped rewards there are infinite too (or NaN
-under ``potential``), so pair shaping with the finite ``thesis`` form or an env that ends
-the episode before the edge.
+Both forms of the field are bounded (the thesis form by ``k_U / rho0^2``, Khatib's by its
+ceiling ``u_max``, held on and beyond the band edge), so the shaping term is finite too:
+with ``U_max = PotentialField.maximum`` it lies in ``[-k U_max, 0]`` under ``rpf`` and in
+``[-gamma k U_max, k U_max]`` under ``potential``.
 """
 
 from __future__ import annotations

@@ -85,9 +85,9 @@ def test_field_equals_the_closed_forms_with_numpy(form):
     else:
         d = 100.0 - np.abs(rho)
         with np.errstate(divide="ignore"):
-            inside = 3.0 * (1.0 / d - 1.0 / 50.0) ** 2
-        expected = np.where(d <= 0.0, np.inf, np.where(d > 50.0, 0.0, inside))
-        ours = khatib_field(rho, h_safe=100.0, d0=50.0, k=3.0)
+            inside = np.minimum(3.0 * (1.0 / d - 1.0 / 50.0) ** 2, 0.01)  # NaN stays NaN
+        expected = np.where(d <= 0.0, 0.01, np.where(d > 50.0, 0.0, inside))
+        ours = khatib_field(rho, h_safe=100.0, d0=50.0, k=3.0, u_max=0.01)
     assert np.array_equal(ours, expected, equal_nan=True)
     assert ours.shape == rho.shape
     scalar = PotentialField(form, k=3.0)(70.0)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from envs.wrappers import PotentialField, PotentialFieldWrapper, khatib_field, thesis_field
+from envs.wrappers.potential import KHATIB_U_MAX
 from tests.envs.stub_env import StubAltitudeEnv
 
 
@@ -28,15 +29,56 @@ def test_thesis_field_is_continuous_at_the_band_edge():
     assert thesis_field(35.0 + 1e-9) == pytest.approx(0.0, abs=1e-9)
 
 
-def test_khatib_field_is_zero_outside_influence_and_unbounded_at_the_edge():
+def textbook_khatib(rho, h_safe, d0, k):
+    """Khatib's form as published: infinite on and beyond the edge."""
+    d = h_safe - np.abs(rho)
+    with np.errstate(divide="ignore"):
+        inside = k * (1.0 / d - 1.0 / d0) ** 2
+    return np.where(d <= 0.0, np.inf, np.where(d > d0, 0.0, inside))
+
+
+def test_khatib_field_is_zero_outside_influence_and_rises_toward_the_edge():
     h_safe, d0, k = 100.0, 40.0, 2.0
     assert khatib_field(np.array([0.0, 59.0, 60.0, -60.0]), h_safe, d0, k).tolist() == [0.0] * 4
-    rho = np.linspace(60.0, 99.999, 200)
+    rho = np.linspace(60.0, 99.9, 200)  # the textbook form stays below the ceiling here
     u = khatib_field(rho, h_safe, d0, k)
     assert np.all(np.diff(u) > 0.0)
-    assert u[-1] > 1e5
-    assert khatib_field(np.array([100.0, -150.0]), h_safe, d0, k).tolist() == [math.inf] * 2
     assert khatib_field(80.0, h_safe, d0, k) == pytest.approx(k * (1 / 20 - 1 / 40) ** 2)
+
+
+@pytest.mark.parametrize(("k", "u_max"), [(0.5e5, KHATIB_U_MAX), (2.0, KHATIB_U_MAX),
+                                          (1e4, 5.0)])
+def test_khatib_field_is_finite_everywhere_and_the_textbook_form_below_its_ceiling(k, u_max):
+    """Regression: U was +inf on and beyond the edge, and QPF wrote -inf/NaN into Q."""
+    h_safe, d0 = 100.0, 50.0
+    rho = np.concatenate([np.linspace(-1e4, 1e4, 40001), [100.0, -100.0, 1e300, -np.inf,
+                                                          np.inf, np.nextafter(100.0, 0.0)]])
+    u = khatib_field(rho, h_safe, d0, k, u_max=u_max)
+    assert np.all(np.isfinite(u)) and u.max() == u_max
+    textbook = textbook_khatib(rho, h_safe, d0, k)
+    below = textbook < u_max
+    assert np.array_equal(u[below], textbook[below])
+    assert np.all(u[~below] == u_max)
+    assert np.all(u[np.abs(rho) >= h_safe] == u_max)  # on and beyond the edge: the ceiling
+    order = np.argsort(np.abs(rho), kind="stable")
+    assert np.all(np.diff(u[order]) >= 0.0)  # non-decreasing in |h_err|
+    assert PotentialField("khatib", k=k, h_safe=h_safe, d0=d0, u_max=u_max).maximum == u_max
+
+
+def test_khatib_default_ceiling_is_the_thesis_form_s_at_the_thesis_gains():
+    khatib, thesis = PotentialField("khatib"), PotentialField("thesis")
+    assert khatib.u_max == thesis.maximum == pytest.approx(40.816, abs=1e-3)
+    assert float(khatib(1e6)) == float(khatib(khatib.h_safe)) == khatib.u_max
+    # the ceiling is reached where 1/d - 1/d0 = 1/rho0: 20.6 ft inside the edge
+    d_cap = 1.0 / (1.0 / khatib.d0 + 1.0 / thesis.rho0)
+    assert float(khatib(khatib.h_safe - d_cap - 0.01)) < khatib.u_max
+    assert float(khatib(khatib.h_safe - d_cap + 0.01)) == khatib.u_max
+
+
+@pytest.mark.parametrize("u_max", [0.0, -1.0, math.inf, math.nan])
+def test_khatib_ceiling_must_be_finite_and_positive(u_max):
+    with pytest.raises(ValueError, match="u_max="):
+        PotentialField("khatib", u_max=u_max)
 
 
 def test_potential_field_dispatches_and_validates():

@@ -127,3 +127,28 @@ def test_potential_shaping_keeps_the_optimal_policy_and_rpf_changes_it(gamma):
     np.testing.assert_array_equal(pbrs, base)
     assert rpf[0] == 1  # RPF: the long way around it
     assert not np.array_equal(rpf, base)
+
+
+@pytest.mark.parametrize("mode", ["rpf", "potential"])
+def test_shaping_with_the_khatib_field_stays_finite_across_the_band_edge(mode):
+    """Regression: Khatib's U was +inf on and beyond the edge, so shaped rewards were too."""
+    field = PotentialField("khatib", k=1e4, h_safe=100.0, d0=50.0)
+    k, gamma = 0.1, 0.9
+    env = RewardShaping(PotentialFieldWrapper(StubAltitudeEnv(), field), mode=mode, k=k,
+                        gamma=gamma)
+    env.reset(seed=0, options={"h_err_ft": 60.0})
+    seen = []
+    for _ in range(12):  # level -1: 60 -> 180 ft, 10 ft a step, through the edge at 100 ft
+        _, r, _, _, info = env.step(0)
+        seen.append((info["h_err_ft"], r, info["shaping"]))
+    assert max(h for h, _, _ in seen) > field.h_safe
+    assert all(np.isfinite(r) and np.isfinite(s) for _, r, s in seen)
+    low, high = (-k * field.maximum, 0.0) if mode == "rpf" else (
+        -gamma * k * field.maximum, k * field.maximum)
+    assert all(low <= s <= high for _, _, s in seen)
+    beyond = [s for h, _, s in seen if h >= field.h_safe]
+    if mode == "rpf":
+        assert beyond == [-k * field.maximum] * len(beyond)  # the ceiling, held
+    else:
+        # held at the ceiling, Phi = -k U_max on both sides: (1 - gamma) k U_max
+        assert beyond[1:] == pytest.approx([(1.0 - gamma) * k * field.maximum] * (len(beyond) - 1))
