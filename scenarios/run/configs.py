@@ -18,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 
 from envs.wrappers import WrapperStack
+from envs.wrappers.potential import KHATIB_U_MAX
 from scenarios.config.integrations import integration
 from scenarios.config.schema import RunSpec, Scenario
 from scenarios.results import store
@@ -104,11 +105,12 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
 
     Agent parameters added to the agent's config class after a run was written count at
     their defaults, which keep the behaviour the run had: upgrading flightbench does not
-    orphan a results store. A ``config.json`` that cannot be read holds no other config
+    orphan a results store (likewise the field's ``u_max`` in a thesis-form field, on which
+    it does not act). A ``config.json`` that cannot be read holds no other config
     (``True``): the run is corrupt, and the runner starts it again with ``config``.
     """
     try:
-        stored = store.read_json(Path(run_dir) / store.CONFIG)
+        stored = _with_thesis_ceiling(store.read_json(Path(run_dir) / store.CONFIG))
     except (OSError, ValueError):
         return True
     wanted = store.normalise(config)
@@ -124,6 +126,22 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
     except (TypeError, ValueError):
         return False
     return store.normalise({**stored, "agent": {**agent, "params": params}}) == wanted
+
+
+def _with_thesis_ceiling(value: Any) -> Any:
+    """``value`` with ``u_max`` in each thesis-form field dict written before it existed.
+
+    The ceiling acts on Khatib's form only, so such a run is the run asked for; a stored
+    Khatib-form field without it is not (its field was infinite past the edge).
+    """
+    if isinstance(value, list):
+        return [_with_thesis_ceiling(v) for v in value]
+    if not isinstance(value, dict):
+        return value
+    value = {k: _with_thesis_ceiling(v) for k, v in value.items()}
+    if value.get("form") == "thesis" and "rho0" in value and "u_max" not in value:
+        value["u_max"] = KHATIB_U_MAX
+    return value
 
 
 def episodes_of(config: Mapping[str, Any]) -> int:
