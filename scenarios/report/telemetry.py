@@ -24,10 +24,14 @@ Topics
     Every message is JSON (channel ``message_encoding="json"``, schema encoding
     ``"jsonschema"``; the schemas are in :data:`TOPICS`) and carries ``episode`` (the index),
     ``step`` (0 for the state at reset, ``i`` for what step ``i`` did or reached) and ``t``
-    (sim time within the episode, s). Angles are in degrees. A value that is unknown or not
-    finite (the Khatib field is ``+inf`` past the edge) is left out of its message, since JSON
-    has no infinity or NaN and Foxglove reads one type per field; inside an array it is
-    ``null``.
+    (sim time within the episode, s). Angles are in degrees. JSON has no infinity or NaN,
+    and Foxglove reads exactly one type per field (no ``["number", "null"]``), so every
+    message validates against its schema by these rules: a number that is unknown or not
+    finite is left out of its message (every such field is optional in its schema), and an
+    array with an entry that is not finite is left out whole (an array never holds
+    ``null``). Both forms of the potential field are finite by construction (Khatib's is
+    capped at its ``u_max``), so in the F-16 envs only a diverged (NaN) state, or what an
+    env derives from one, is ever left out this way.
 
     ``/aircraft/state``
         The state at reset and after each step: ``deviation`` from trim and ``absolute``
@@ -43,7 +47,8 @@ Topics
         ``reward`` (at the recorder's layer), ``reward_raw`` (only when shaped) and
         ``cost`` of each step.
     ``/safety/apf``
-        ``U`` and ``U_per_action`` (where published), at reset and each step.
+        ``U`` and ``U_per_action`` (where published; left out whole when an entry is not
+        finite), at reset and each step.
     ``/safety/shield``
         Only on steps where the shield intervened: ``proposed``, ``executed`` (indices and
         degrees), ``reason``, ``penalty``; stamped like the elevator command.
@@ -113,7 +118,8 @@ def _schema(
     """A JSON schema whose messages all carry the episode index, step and time.
 
     One type per field: Foxglove's JSON-schema reader rejects type lists such as
-    ``["number", "null"]``, so a value that may be missing is left out (``optional``).
+    ``["number", "null"]``, so a value that may be missing or not finite is left out
+    (``optional``); see the module docstring.
     """
     common = {
         "episode": {"type": "integer", "description": "episode index in the run"},
@@ -153,11 +159,12 @@ TOPICS: dict[str, dict[str, Any]] = {
     "/task": _schema(
         "flightbench.StepScore", "Reward and cost of each step.",
         {"reward": _NUMBER, "reward_raw": _NUMBER, "cost": _NUMBER},
-        optional=("reward_raw",),
+        optional=("reward", "reward_raw", "cost"),
     ),
     "/safety/apf": _schema(
         "flightbench.PotentialField",
-        "Potential field U; U is left out where infinite, per-action entries are null there.",
+        "Potential field U (finite for both forms); a value that is not finite (a diverged "
+        "state) is left out: U alone, U_per_action whole.",
         {"U": _NUMBER, "U_per_action": {"type": "array", "items": _NUMBER}},
         optional=("U", "U_per_action"),
     ),
@@ -191,10 +198,18 @@ def _num(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _finite_list(values: Any) -> list[float] | None:
+    """A JSON-safe array: its floats, or ``None`` (left out whole) if one is not finite."""
+    out = np.asarray(values, dtype=float).reshape(-1)
+    return out.tolist() if np.isfinite(out).all() else None
+
+
 def _without_none(value: Any) -> Any:
-    """Drop ``None`` entries of dicts, recursively (array entries stay, as ``null``)."""
+    """Drop ``None`` entries of dicts, recursively; an array must not hold one (no ``null``)."""
     if isinstance(value, Mapping):
         return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list) and any(v is None for v in value):
+        raise ValueError(f"array {value!r}: expected no missing entries (leave it out whole)")
     return value
 
 
@@ -333,7 +348,8 @@ class McapEpisodeLog:
     def write(self, topic: str, step: int, t_s: float, message: Mapping[str, Any]) -> None:
         """Write ``message`` plus ``episode``, ``step``, ``t`` on ``topic`` at sim time ``t_s``.
 
-        ``None`` values are left out of the message (see :func:`_schema`).
+        ``None`` values are left out of the message (see :func:`_schema`); a list holding
+        ``None`` is a ``ValueError``, since a JSON ``null`` would break the array's schema.
         """
         writer = self._require_open()
         if self._episode is None:
@@ -506,8 +522,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
             per_action = info.get("apf_per_action")
             log.write("/safety/apf", step, t, {
                 "U": _num(info["apf"]),
-                "U_per_action": None if per_action is None
-                else [_num(u) for u in np.asarray(per_action, dtype=float).reshape(-1)],
+                "U_per_action": None if per_action is None else _finite_list(per_action),
             })
 
     def _write_step(self, action: Any, reward: float, info: Mapping[str, Any]) -> None:

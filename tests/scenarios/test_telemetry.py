@@ -6,12 +6,18 @@ import subprocess
 import sys
 from collections import defaultdict
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from envs import F16PitchTrackEnv
-from envs.wrappers import BacktrackingShield, PotentialField, PotentialFieldWrapper
+from envs.wrappers import (
+    BacktrackingShield,
+    PotentialField,
+    PotentialFieldWrapper,
+    RewardShaping,
+)
 from scenarios.cli import main
 from scenarios.report.replay import read_episodes
 from scenarios.report.telemetry import (
@@ -355,7 +361,21 @@ def test_an_episode_cut_short_by_reset_is_marked_incomplete(tmp_path):
     assert cut.duration_s == pytest.approx(0.6)
 
 
-def test_an_infinite_field_is_written_as_null(tmp_path):
+def validation_counts(path):
+    """Per topic: (messages, messages that fail their channel's own declared schema)."""
+    jsonschema = pytest.importorskip("jsonschema")
+    counts = defaultdict(lambda: [0, 0])
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            assert schema.encoding == "jsonschema"
+            validator = jsonschema.Draft202012Validator(json.loads(schema.data))
+            counts[channel.topic][0] += 1
+            counts[channel.topic][1] += not validator.is_valid(json.loads(message.data))
+    return {topic: tuple(c) for topic, c in counts.items()}
+
+
+def test_the_khatib_field_past_the_edge_is_written_as_its_ceiling(tmp_path):
+    """Regression: U was +inf past the edge and written as a missing U and nulls."""
     path = tmp_path / "run.mcap"
     field = PotentialField("khatib", k=1e4, h_safe=100.0, d0=50.0)
     base, env = make_stack(field)
@@ -363,9 +383,80 @@ def test_an_infinite_field_is_written_as_null(tmp_path):
         recorder = TelemetryRecorder(env, log)
         _, info = recorder.reset(seed=0, options={"deviation": [0, 0, 0, 0, 150.0]})
         recorder.close()
-    assert info["apf"] == math.inf
-    apf = [b for *_, b in read_raw(path)["/safety/apf"]]
-    assert "U" not in apf[0] and apf[0]["U_per_action"] == [None] * 11
+    assert info["apf"] == field.maximum
+    (apf,) = [b for *_, b in read_raw(path)["/safety/apf"]]
+    assert apf["U"] == field.maximum and apf["U_per_action"] == [field.maximum] * 11
+
+
+def test_every_message_of_a_khatib_run_validates_against_its_channel_schema(tmp_path):
+    """Regression: /safety/apf wrote null into U_per_action and /task left out a required
+    reward wherever Khatib's field was infinite, against the schemas the file declares."""
+    path = tmp_path / "run.mcap"
+    field = PotentialField("khatib", k=1e4, h_safe=100.0, d0=50.0)
+    base = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": DURATION})
+    env = BacktrackingShield(RewardShaping(PotentialFieldWrapper(base, field), k=0.1))
+    rng = np.random.default_rng(3)
+    with McapEpisodeLog(path, DURATION) as log:
+        recorder = TelemetryRecorder(env, log)
+        env.enabled = False  # full nose-up from 60 ft: through the edge at 100 ft
+        crossed = fly(recorder, base, 60.0, lambda: 0, seed=1)
+        env.enabled = True
+        fly(recorder, base, 90.0, lambda: int(rng.integers(11)), seed=2)
+        recorder.close()
+    assert max(abs(info["h_err_ft"]) for _, _, info, _ in crossed) > field.h_safe
+    counts = validation_counts(path)
+    assert set(counts) == set(TOPICS)
+    assert {topic: bad for topic, (_, bad) in counts.items()} == dict.fromkeys(TOPICS, 0)
+
+
+class NonFiniteEnv(gym.Env):
+    """One step of a diverged flight: every number the recorder reads is NaN or infinite."""
+
+    action_space = gym.spaces.Discrete(3)
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,))
+
+    def _info(self, t):
+        return {"time_s": t, "h_err_ft": math.nan, "q_err_deg_s": math.inf,
+                "q_ref_deg_s": 0.0, "elevator_deg": math.nan, "cost": math.nan,
+                "state": np.array([math.nan, 0.0, math.inf, 0.0, -math.inf]),
+                "apf": math.nan, "apf_per_action": np.array([0.0, math.inf, 1.0]),
+                "reward_raw": -math.inf, "termination": "time"}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, dtype=np.float32), self._info(0.0)
+
+    def step(self, action):
+        return np.zeros(1, dtype=np.float32), math.nan, False, True, self._info(0.2)
+
+
+def test_values_that_are_not_finite_are_left_out_and_every_message_still_validates(tmp_path):
+    path = tmp_path / "run.mcap"
+    with McapEpisodeLog(path, 1.0) as log:
+        recorder = TelemetryRecorder(NonFiniteEnv(), log)
+        recorder.reset(seed=0)
+        recorder.step(1)
+        recorder.close()
+    counts = validation_counts(path)
+    assert all(bad == 0 for _, bad in counts.values()), counts
+    raw = read_raw(path)
+    apf = [b for *_, b in raw["/safety/apf"]]
+    assert all("U" not in m and "U_per_action" not in m for m in apf)  # no null in the array
+    ((*_, task),) = raw["/task"]
+    assert "reward" not in task and "reward_raw" not in task and "cost" not in task
+    state = raw["/aircraft/state"][0][3]["deviation"]
+    assert set(state) == {"alpha_deg", "q_deg_s"}
+    ((*_, end),) = raw["/episode"]
+    assert "return" not in end and "cost" not in end
+
+
+def test_an_array_holding_a_missing_entry_is_refused(tmp_path):
+    with McapEpisodeLog(tmp_path / "run.mcap", 1.0) as log:
+        log.begin_episode(0)
+        with pytest.raises(ValueError, match="missing entries"):
+            log.write("/safety/apf", 0, 0.0, {"U": 1.0, "U_per_action": [1.0, None]})
+        log.end_episode(0, 0.0, greedy=False, steps=0, interventions=0, terminated=False,
+                        truncated=False, complete=False)
 
 
 def test_continuous_actions_log_the_proposed_degrees(tmp_path):
