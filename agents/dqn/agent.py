@@ -11,7 +11,15 @@ Integrations (:data:`~agents.dqn.config.INTEGRATIONS`):
 - ``q-modifier``: ``Q~(s, a) = Q_theta(s, a) - k_q U_a(s)`` (:mod:`agents.dqn.policies`).
 - ``shield``: the env must publish ``info["shield"]``; the replay buffer learns the executed
   action and a penalty row for the vetoed proposal (:mod:`agents.dqn.algorithm`). Whatever
-  the integration, a shield in the env is replayed this way.
+  the integration, a shield in the env is replayed this way. A shield built with
+  ``in_greedy=False`` is switched off for the greedy episodes
+  (:func:`envs.wrappers.shield.episode_shield`), which store nothing anyway.
+
+  DQN charges the penalty to the proposed action only. The tabular agent's
+  ``penalty_target="previous"`` (thesis Algorithm 2: ``Q[s_prev, a_prev] -= penalty``) is a
+  one-off edit of a table entry; a network has no entry to edit, and the replay analogue (a
+  copy of the previous transition with its reward lowered) would teach a different target,
+  ``r_prev - penalty + γ max Q(s, ·)``, every time it is sampled, so it is not offered.
 
 Training follows the :class:`~agents.schedule.Schedule` episode by episode: a training
 episode is one ``learn`` call that SB3 ends at the episode boundary; a greedy episode runs
@@ -75,6 +83,7 @@ from agents.dqn.state import (
     restore_model,
 )
 from agents.schedule import Schedule
+from envs.wrappers.shield import episode_shield
 
 __all__ = ["DQNAgent"]
 
@@ -156,7 +165,8 @@ class DQNAgent:
                 eps = schedule.epsilon(episode, self.config.exploration_initial_eps)
             view.label = (episode, greedy, 0.0 if greedy else eps)
             if greedy:
-                self._greedy_episode(vec)
+                with episode_shield(env, greedy):
+                    self._greedy_episode(vec)
             else:
                 # SB3 re-reads ε from its schedule after every step; hold it for the episode.
                 model.progress_override = progress

@@ -10,7 +10,10 @@ field only through the env's ``info`` dicts:
 
 Whatever the policy, when the env publishes ``info["shield"]`` the agent learns on the action
 that was executed, and when the shield intervened it subtracts ``penalty`` from the vetoed
-proposal. An integration that needs a key the env does not publish raises ``ValueError``.
+proposal, or from the previous state-action pair (``penalty_target="previous"``, thesis
+Algorithm 2). A shield built with ``in_greedy=False`` is switched off for the greedy episodes
+(:func:`envs.wrappers.shield.episode_shield`). An integration that needs a key the env does
+not publish raises ``ValueError``.
 
 >>> import gymnasium as gym
 >>> from agents.schedule import Schedule
@@ -62,6 +65,7 @@ from agents.tabular.policies import (
     softmax_probabilities,
 )
 from agents.tabular.updates import RULES, SARSA, qpf_adjust, subtract, td_update
+from envs.wrappers.shield import episode_shield
 
 __all__ = ["POLICIES", "QPF_MODES", "TabularAgent", "TabularConfig"]
 
@@ -198,9 +202,10 @@ class TabularAgent:
         for episode in range(start, schedule.n_episodes):
             greedy = schedule.is_greedy(episode) or self.config.policy == "greedy"
             eps = 0.0 if greedy else schedule.epsilon(episode, self.config.epsilon)
-            metrics = self._run_episode(
-                env, episode, greedy, eps, seed=env_seed if episode == 0 else None
-            )
+            with episode_shield(env, greedy):
+                metrics = self._run_episode(
+                    env, episode, greedy, eps, seed=env_seed if episode == 0 else None
+                )
             history.append(metrics)
             if callback is not None:
                 callback(metrics)

@@ -18,12 +18,11 @@ Equivalence and seeding
     generators (numba draws the same streams) in the order of the agent and the shield. The
     per-step maths are the agent steps of :mod:`agents.tabular.batched` (shared with the
     F-16 kernel) and the shaping and shield of :mod:`envs.fused`, which the wrappers call.
-    Two documented differences: the softmax
-    probabilities agree to rounding only (their sums run in another order), and with
-    ``shield_in_greedy=False`` (the thesis: no backtracking in the greedy phase) the
-    Gymnasium stack must have its shield switched off for the greedy episodes
-    (:meth:`WrapperStack.wrap <envs.wrappers.stack.WrapperStack.wrap>` returns it switched
-    on; the tests toggle it from a callback).
+    One documented difference: the softmax probabilities agree to rounding only (their sums
+    run in another order). With ``shield_in_greedy=False`` (the thesis: no backtracking in
+    the greedy phase) the kernel skips the shield in greedy episodes, as
+    :meth:`TabularAgent.train <agents.tabular.TabularAgent.train>` switches the Gymnasium
+    shield off for them (:func:`envs.wrappers.shield.episode_shield`).
 
 >>> from agents.schedule import Schedule
 >>> from envs.gridworld import GridworldEnv

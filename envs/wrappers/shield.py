@@ -16,14 +16,17 @@ The thesis's other ingredient, halving ε while the field is present, belongs to
 ``info["shield"]["field_present"]`` tells it when. The thesis charges its penalty to the
 *previous* state-action pair (the one that led into the field); this shield reports it for
 the overridden *proposed* action, and an agent that wants the thesis variant can charge its
-own previous pair instead. The wrapper shields one env; vector envs need it per sub-env.
+own previous pair instead. The thesis also switches backtracking off in its greedy phase: a
+shield built with ``in_greedy=False`` says so, and the trainers honour it through
+:func:`episode_shield`. The wrapper shields one env; vector envs need it per sub-env.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -31,10 +34,11 @@ import numpy as np
 from gymnasium.core import ObsType
 
 from envs import fused
-from envs.layers import generator_from_state
+from envs.layers import find_wrapper, generator_from_state
 from envs.wrappers.shaping import read_apf
 
-__all__ = ["DEFAULT_PENALTY", "DEFAULT_U_HIGH", "OVERRIDES", "BacktrackingShield", "Override"]
+__all__ = ["DEFAULT_PENALTY", "DEFAULT_U_HIGH", "OVERRIDES", "BacktrackingShield", "Override",
+           "episode_shield"]
 
 Override = Literal["random", "strongest", "nearest"]
 
@@ -84,6 +88,10 @@ class BacktrackingShield(
     pass through unchanged and the dict still comes with ``intervened=False``, so evaluations
     with the shield off keep the same telemetry columns.
 
+    ``in_greedy=False`` marks a shield that must not act in a trainer's greedy (exploitation)
+    episodes, as the thesis has it. The shield does not know which episodes are greedy: the
+    trainers wrap each episode in :func:`episode_shield`, which switches it off for those.
+
     The ``random`` override draws from the shield's own generator, which a seeded ``reset``
     reseeds; it is part of a run's resumable state through
     :class:`~envs.layers.RandomStateful` (:meth:`rng_state`, :meth:`set_rng_state`).
@@ -107,6 +115,7 @@ class BacktrackingShield(
         penalty: float = DEFAULT_PENALTY,
         override: Override = "random",
         enabled: bool = True,
+        in_greedy: bool = True,
     ):
         """Wrap ``env``.
 
@@ -119,6 +128,8 @@ class BacktrackingShield(
             penalty: penalty reported for an overridden action, >= 0.
             override: how to pick the executed recovery action, one of :data:`OVERRIDES`.
             enabled: start switched on.
+            in_greedy: act in greedy training episodes too (``False``: the thesis's
+                backtracking, off in the greedy phase; see :func:`episode_shield`).
         """
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise ValueError(
@@ -132,6 +143,8 @@ class BacktrackingShield(
             raise ValueError(f"penalty={penalty!r}: expected a finite value >= 0")
         if override not in OVERRIDES:
             raise ValueError(f"override={override!r}: expected one of {OVERRIDES}")
+        if not isinstance(in_greedy, bool):
+            raise ValueError(f"in_greedy={in_greedy!r}: expected a bool")
         base = env.unwrapped
         recovery_actions = getattr(base, "recovery_actions", None)
         if not callable(recovery_actions):
@@ -144,7 +157,8 @@ class BacktrackingShield(
                 f"({int(env.action_space.n)},), got shape {levels.shape}"
             )
         gym.utils.RecordConstructorArgs.__init__(
-            self, u_high=u_high, penalty=penalty, override=override, enabled=bool(enabled)
+            self, u_high=u_high, penalty=penalty, override=override, enabled=bool(enabled),
+            in_greedy=in_greedy,
         )
         gym.Wrapper.__init__(self, env)
         self.u_high = u_high
@@ -152,6 +166,8 @@ class BacktrackingShield(
         self.override = override
         self._override_code = OVERRIDES.index(override)
         self._enabled = bool(enabled)
+        #: Whether the shield acts in greedy training episodes (:func:`episode_shield`).
+        self.in_greedy = in_greedy
         #: ``env.unwrapped.recovery_actions``: the boolean mask of the levels that recover.
         self._recovery_actions: Callable[[], np.ndarray] = recovery_actions
         self._levels = np.ascontiguousarray(levels.reshape(-1))
@@ -244,3 +260,33 @@ class BacktrackingShield(
         self._u_prev, self._u = self._u, read_apf(info, type(self).__name__)
         info["shield"] = self._report(proposed, executed, reason)
         return obs, reward, terminated, truncated, info
+
+
+@contextmanager
+def episode_shield(env: gym.Env, greedy: bool) -> Iterator[BacktrackingShield | None]:
+    """Run one training episode of ``env`` with its shield as the episode calls for.
+
+    In a greedy episode a shield with ``in_greedy=False`` is switched off (the thesis runs
+    its greedy phase without backtracking) and back on afterwards, even if the episode
+    raised; otherwise the shield is left as it is. Yields the shield, ``None`` without one.
+
+    >>> import gymnasium as gym
+    >>> import envs  # registers flightbench/*
+    >>> from envs.wrappers import PotentialFieldWrapper
+    >>> env = BacktrackingShield(PotentialFieldWrapper(gym.make("flightbench/F16PitchTrack-v0")),
+    ...                          in_greedy=False)
+    >>> with episode_shield(env, greedy=True) as shield:
+    ...     shield.enabled
+    False
+    >>> env.enabled
+    True
+    """
+    shield = find_wrapper(env, BacktrackingShield)
+    if shield is None or not greedy or shield.in_greedy or not shield.enabled:
+        yield shield
+        return
+    shield.enabled = False
+    try:
+        yield shield
+    finally:
+        shield.enabled = True

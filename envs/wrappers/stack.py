@@ -15,7 +15,11 @@ The same value is used three ways, so the three cannot drift apart:
 - :meth:`WrapperStack.to_layers` / :meth:`WrapperStack.from_layers` give the JSON form a
   run's ``config.json`` stores: a list, bottom to top, of ``{"wrapper": class name,
   "kwargs": {...}}`` with each wrapper's own keyword arguments, so a stored stack can also be
-  read without flightbench.
+  read without flightbench. A keyword added after runs were stored (the shield's
+  ``in_greedy``) is written only where it differs from its default, so the configs written
+  before it read back, and compare, unchanged. :meth:`WrapperStack.to_dict` /
+  :meth:`WrapperStack.from_dict` give the stack field by field, the form the agent configs
+  use; the list stays the stored form, since every results store holds it.
 
 The F-16 task's stacks carry a field and bins; a finite MDP such as the gridworld publishes
 its own field, so its stacks have neither (``field=None``, ``bins=None``).
@@ -32,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -65,6 +69,11 @@ _STORED_KWARGS: dict[str, dict[str, str]] = {
     "RewardShaping": {"mode": "shaping", "k": "k_shaping", "gamma": "shaping_gamma"},
     "BacktrackingShield": {"u_high": "u_high", "penalty": "penalty", "override": "override"},
     "TableDiscretisation": {"bins": "bins"},
+}
+#: Stored keyword arguments added later: (stack attribute, default). A layer carries one only
+#: where its value is not the default, so the configs stored before it still match.
+_OPTIONAL_KWARGS: dict[str, dict[str, tuple[str, Any]]] = {
+    "BacktrackingShield": {"in_greedy": ("shield_in_greedy", True)},
 }
 
 
@@ -125,10 +134,11 @@ class WrapperStack:
         penalty: what the shield reports (``info["shield_penalty"]``) for a vetoed action,
             reward units, >= 0.
         override: how the shield picks the executed recovery action (:data:`OVERRIDES`).
-        shield_in_greedy: whether the shield also acts in greedy episodes. The Gymnasium
-            shield acts in every episode (``True``); the thesis's gridworld learners switch
-            backtracking off in the greedy phase (``False``), which only the lock-step
-            kernel can express, so such a stack has no stored JSON form.
+        shield_in_greedy: whether the shield also acts in greedy training episodes
+            (``False``: the thesis, no backtracking in the greedy phase). The Gymnasium
+            shield carries it as ``in_greedy`` and the trainers switch it off for those
+            episodes (:func:`envs.wrappers.shield.episode_shield`); the lock-step kernels
+            read it from :meth:`packed`.
         bins: the Q-table discretisation of :class:`TableDiscretisation`; ``None``: the
             observation is passed on as it is.
     """
@@ -180,13 +190,20 @@ class WrapperStack:
         for name, kwargs in _STORED_KWARGS.items():
             if present[name]:
                 values = {key: getattr(self, attr) for key, attr in kwargs.items()}
+                values.update({key: getattr(self, attr) for key, (attr, default)
+                               in _OPTIONAL_KWARGS.get(name, {}).items()
+                               if getattr(self, attr) != default})
                 out.append({"wrapper": name, "kwargs": {
                     key: asdict(v) if isinstance(v, (PotentialField, BinSpec)) else v
                     for key, v in values.items()}})
         return out
 
     def wrap(self, env: gym.Env) -> gym.Env:
-        """``env`` inside the stack's Gymnasium wrappers (the shield on in every episode)."""
+        """``env`` inside the stack's Gymnasium wrappers.
+
+        The shield starts switched on; with ``shield_in_greedy=False`` the trainers switch it
+        off for their greedy episodes (:func:`envs.wrappers.shield.episode_shield`).
+        """
         for layer in self._layers():
             env = _CLASSES[layer["wrapper"]](env, **layer["kwargs"])
         return env
@@ -206,15 +223,35 @@ class WrapperStack:
     # ------------------------------------------------------------------ the stored form
 
     def to_layers(self) -> list[dict[str, Any]]:
-        """The JSON form a run's ``config.json`` stores under ``wrappers``.
+        """The JSON form a run's ``config.json`` stores under ``wrappers``."""
+        return self._layers()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The stack field by field, as plain JSON values (the field and bins as dicts).
+
+        Every field is written, absent layers included; :meth:`from_dict` reads it back. A
+        run's ``config.json`` stores :meth:`to_layers` instead (see the module docstring).
+        """
+        return {f.name: asdict(v) if isinstance(v, (PotentialField, BinSpec)) else v
+                for f in fields(self) for v in [getattr(self, f.name)]}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> WrapperStack:
+        """Read :meth:`to_dict` back; missing fields take their defaults.
 
         Raises:
-            ValueError: for ``shield_in_greedy=False``, which no Gymnasium layer expresses.
+            ValueError: a key that is not a field of the stack, or a value it refuses.
         """
-        if self.shield and not self.shield_in_greedy:
-            raise ValueError("shield_in_greedy=False: the Gymnasium shield acts in every "
-                             "episode, so this stack has no stored form")
-        return self._layers()
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"wrapper stack keys {unknown}: expected some of "
+                             f"{[f.name for f in fields(cls)]}")
+        out = dict(values)
+        if out.get("field") is not None:
+            out["field"] = PotentialField.coerce(out["field"])
+        if out.get("bins") is not None:
+            out["bins"] = BinSpec.coerce(out["bins"])
+        return cls(**out)
 
     @classmethod
     def from_layers(cls, layers: Sequence[Mapping[str, Any]]) -> WrapperStack:
@@ -225,7 +262,7 @@ class WrapperStack:
                 keyword arguments other than the wrapper's stored ones.
         """
         order = list(_CLASSES)
-        fields: dict[str, Any] = {}
+        values: dict[str, Any] = {}
         last = -1
         for layer in layers:
             name, kwargs = layer.get("wrapper"), layer.get("kwargs")
@@ -236,17 +273,21 @@ class WrapperStack:
                 raise ValueError(f"wrapper {name!r} after {order[last]!r}: expected the "
                                  f"layers once each, in the order {order}")
             last = order.index(name)
-            expected = set(_STORED_KWARGS[name])
-            if set(kwargs) != expected:
+            expected, optional = set(_STORED_KWARGS[name]), _OPTIONAL_KWARGS.get(name, {})
+            if not expected <= set(kwargs) <= expected | set(optional):
                 raise ValueError(f"wrapper {name!r} kwargs {sorted(kwargs)}: expected "
-                                 f"{sorted(expected)}")
+                                 f"{sorted(expected)}"
+                                 + (f", optionally {sorted(optional)}" if optional else ""))
             for key, attr in _STORED_KWARGS[name].items():
-                fields[attr] = kwargs[key]
+                values[attr] = kwargs[key]
+            for key, (attr, _) in optional.items():
+                if key in kwargs:
+                    values[attr] = kwargs[key]
             if name == "BacktrackingShield":
-                fields["shield"] = True
-        if "field" in fields:
-            fields["field"] = PotentialField.coerce(fields["field"])
-        if "bins" in fields:
-            fields["bins"] = BinSpec.coerce(fields["bins"])
-        return cls(**fields)
+                values["shield"] = True
+        if "field" in values:
+            values["field"] = PotentialField.coerce(values["field"])
+        if "bins" in values:
+            values["bins"] = BinSpec.coerce(values["bins"])
+        return cls(**values)
 

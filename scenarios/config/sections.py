@@ -197,6 +197,12 @@ class ShieldSection(BaseModel):
     override: Literal[OVERRIDES] = Field(  # type: ignore[valid-type]
         default="random", description="How the executed recovery action is picked."
     )
+    # Left out of a run's stored config at its default, so configs written before it resume.
+    shield_in_greedy: bool = Field(
+        default=True, exclude_if=lambda value: value is True,
+        description="Whether the shield also acts in greedy training episodes (false: the "
+        "thesis, no backtracking in the greedy phase)."
+    )
 
 
 class SafetySection(BaseModel):

@@ -33,6 +33,13 @@ CASES = {
         TabularConfig(policy="backtracking", penalty_target="previous"),
         table_stack(shield=True, override="nearest", shaping="potential", k_shaping=0.2)),
     "softmax2": (TabularConfig(policy="softmax2", tau=1.0), table_stack()),
+    # the thesis's backtracking: off in greedy episodes, the penalty on the previous pair
+    "thesis-backtracking-previous": (
+        TabularConfig(policy="backtracking", penalty_target="previous"),
+        table_stack(shield=True, shield_in_greedy=False)),
+    "thesis-backtracking-proposed-qpf": (
+        TabularConfig(policy="backtracking", qpf="current"),
+        table_stack(shield=True, shield_in_greedy=False, override="strongest")),
 }
 
 
@@ -49,6 +56,25 @@ def test_equals_tabular_agent_through_gymnasium(case):
         assert np.array_equal(agent.q, learners.q[b])
         assert history.metrics(b) == reference
     assert np.any(learners.q != 0.0)
+
+
+def test_a_shield_off_in_greedy_episodes_intervenes_only_in_exploring_ones():
+    cfg = TabularConfig(policy="backtracking", penalty_target="previous")
+    sched = Schedule(n_episodes=8, greedy_every=2, greedy_last=2, decay_at=())
+    env = BatchedLTIVectorEnv(1, task=SHORT)
+    interventions = {}
+    for in_greedy in (True, False):
+        stack = table_stack(shield=True, shield_in_greedy=in_greedy)
+        history = LockstepTabular(env, cfg, [0, 1, 2], stack).train(sched)
+        interventions[in_greedy] = history.interventions
+        agent = TabularAgent(cfg)
+        gym_history = agent.train(stack.wrap(F16PitchTrackEnv("lti-thesis", task=SHORT)),
+                                  sched, seed=2)
+        assert gym_history == history.metrics(2)
+    greedy = history.greedy
+    assert interventions[True][:, greedy].sum() > 0  # the flag has something to switch off
+    assert interventions[False][:, greedy].sum() == 0
+    assert interventions[False][:, ~greedy].sum() > 0
 
 
 def test_steps_equal_the_vector_env():

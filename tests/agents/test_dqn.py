@@ -165,6 +165,22 @@ def test_replay_buffer_stores_executed_actions_and_penalty_rows():
         np.testing.assert_array_equal(buf.next_observations[k0], buf.observations[k1])
 
 
+@pytest.mark.parametrize("in_greedy", [True, False])
+def test_a_shield_off_in_greedy_episodes_never_intervenes_there(in_greedy: bool):
+    shield = BacktrackingShield(PotentialFieldWrapper(f16(30.0)), in_greedy=in_greedy)
+    agent = DQNAgent(DQNConfig(integration="shield", learning_starts=10_000))
+    history = agent.train(shield, schedule(6, greedy_last=1, greedy_every=2), seed=1)
+    greedy = [m.interventions for m in history if m.greedy]
+    exploring = [m.interventions for m in history if not m.greedy]
+    assert len(greedy) >= 2 and sum(exploring) > 0
+    assert history[-2].greedy is False and history[-2].interventions > 0  # back on after
+    if in_greedy:
+        assert sum(greedy) > 0  # the untrained greedy policy does need the shield
+    else:
+        assert greedy == [0] * len(greedy)
+    assert shield.enabled
+
+
 def test_shield_integration_needs_a_shield_in_the_env():
     agent = DQNAgent(DQNConfig(integration="shield", **QUICK))
     with pytest.raises(ValueError, match="shield"):

@@ -27,6 +27,13 @@ CASES = {
         mdp_stack(shield=True, shield_in_greedy=True)),
     "backtracking-proposed": (TabularConfig(alpha=0.8, gamma=0.95, policy="backtracking"),
                               mdp_stack(shield=True, shield_in_greedy=True, override="nearest")),
+    # the thesis's backtracking: off in greedy episodes (mdp_stack's default), the penalty on
+    # the previous pair
+    "thesis-backtracking-previous": (
+        TabularConfig(alpha=0.8, gamma=0.95, qpf="current", policy="backtracking",
+                      penalty_target="previous"), mdp_stack(shield=True)),
+    "thesis-backtracking-proposed": (
+        TabularConfig(alpha=0.8, gamma=0.95, policy="backtracking"), mdp_stack(shield=True)),
     "softmax1": (TabularConfig(alpha=0.8, gamma=0.95, policy="softmax1", tau=0.5,
                                qpf="current"), mdp_stack()),
     "softmax2": (TabularConfig(alpha=0.8, gamma=0.95, policy="softmax2", tau=0.5,
@@ -56,6 +63,15 @@ def test_shield_off_in_greedy_episodes_matches_a_toggled_gymnasium_shield():
     schedule = Schedule(n_episodes=30, greedy_every=10, greedy_last=5, decay_at=())
     learners = LockstepMDP(GridworldEnv().mdp, cfg, [3], mdp_stack(shield=True))
     history = learners.train(schedule)
+    assert history.interventions[0, history.greedy].sum() == 0
+    assert history.interventions[0, ~history.greedy].sum() > 0
+    # the flag on the shield layer (what WrapperStack.wrap builds) ...
+    agent = TabularAgent(cfg)
+    flagged = agent.train(BacktrackingShield(GridworldEnv(), u_high=2.0, in_greedy=False),
+                          schedule, seed=3)
+    np.testing.assert_array_equal(learners.q[0], agent.q)
+    assert history.metrics(0) == flagged
+    # ... does what switching the shield by hand between episodes does
     env = BacktrackingShield(GridworldEnv(), u_high=2.0)
     env.enabled = not schedule.is_greedy(0)
 

@@ -29,6 +29,8 @@ STACKS = {
                            override="nearest", bins=BINS),
     "all": WrapperStack(field=FIELD, shaping="potential", k_shaping=0.2, shield=True,
                         bins=THESIS_TABLE1),
+    "thesis-shield": WrapperStack(field=PotentialField(), shield=True, shield_in_greedy=False,
+                                  bins=THESIS_TABLE1),
 }
 
 
@@ -109,11 +111,48 @@ def test_from_layers_refuses_what_no_runner_wrote(layers, match):
         WrapperStack.from_layers(layers)
 
 
-def test_a_shield_off_in_greedy_episodes_has_no_stored_form():
-    stack = WrapperStack(shield=True, shield_in_greedy=False)
-    with pytest.raises(ValueError, match="shield_in_greedy"):
-        stack.to_layers()
+def test_a_shield_off_in_greedy_episodes_is_a_flag_of_the_shield_layer():
+    stack = STACKS["thesis-shield"]
+    (shield,) = [layer for layer in stack.to_layers() if layer["wrapper"] == "BacktrackingShield"]
+    assert shield["kwargs"]["in_greedy"] is False
     assert stack.packed().params.shield_in_greedy is False
+    wrapped = stack.wrap(F16PitchTrackEnv("lti-thesis"))
+    assert wrapped.env.in_greedy is False and wrapped.env.enabled
+
+
+def test_a_shield_that_acts_in_every_episode_stores_the_form_written_before_the_flag():
+    # config.json files written before in_greedy existed must read back and compare unchanged
+    stored = [{"wrapper": "BacktrackingShield",
+               "kwargs": {"u_high": 3.0, "penalty": 2.0, "override": "nearest"}}]
+    stack = WrapperStack.from_layers(stored)
+    assert stack.shield and stack.shield_in_greedy
+    assert stack.to_layers() == stored
+
+
+def test_from_layers_refuses_a_shield_flag_that_is_not_a_bool():
+    layers = [{"wrapper": "BacktrackingShield", "kwargs": {
+        "u_high": 1.0, "penalty": 0.0, "override": "random", "in_greedy": "no"}}]
+    with pytest.raises(ValueError, match="shield_in_greedy"):
+        WrapperStack.from_layers(layers)
+    layers[0]["kwargs"]["in_greedy_too"] = layers[0]["kwargs"].pop("in_greedy")
+    with pytest.raises(ValueError, match="optionally"):
+        WrapperStack.from_layers(layers)
+
+
+@pytest.mark.parametrize("name", sorted(STACKS))
+def test_field_by_field_form_round_trips_exactly(name):
+    stack = STACKS[name]
+    text = json.dumps(stack.to_dict())
+    back = WrapperStack.from_dict(json.loads(text))
+    assert back == stack
+    assert json.dumps(back.to_dict()) == text
+
+
+def test_from_dict_refuses_unknown_keys_and_bad_values():
+    with pytest.raises(ValueError, match="sheild"):
+        WrapperStack.from_dict({"sheild": True})
+    with pytest.raises(ValueError, match="u_high"):
+        WrapperStack.from_dict({"shield": True, "u_high": 0})
 
 
 @pytest.mark.parametrize("fields, match", [

@@ -75,3 +75,27 @@ def test_a_stored_config_still_matches_its_resolved_one(tmp_path):
         assert holds_config(run_dir, config)
         shielded = spec.safety in ("qpf-backtracking", "shield", "backtracking")
         assert episodes_of(config) == 2 + (2 if shielded else 1)
+
+
+def test_a_shield_off_in_greedy_episodes_reaches_the_stack_and_the_stored_config():
+    raw = {**SCENARIO, "safety": {**SCENARIO["safety"], "shield": {
+        **SCENARIO["safety"]["shield"], "shield_in_greedy": False}}}
+    scenario = validate(raw)
+    shielded = {("q", "qpf-backtracking"), ("d", "shield"), ("d", "backtracking")}
+    for agent in scenario.agents:
+        for safety in agent.safety:
+            _, stack = integration(safety, scenario, agent)
+            assert stack.shield == ((agent.name, safety) in shielded)
+            if stack.shield:
+                assert stack.shield_in_greedy is False
+                (layer,) = [la for la in stack.to_layers()
+                            if la["wrapper"] == "BacktrackingShield"]
+                assert layer["kwargs"]["in_greedy"] is False
+    config = resolve(scenario, next(iter(expand(scenario))))
+    assert config["safety"]["shield"]["shield_in_greedy"] is False
+
+
+def test_the_default_shield_leaves_the_stored_config_as_it_was_before_the_key():
+    scenario = validate(SCENARIO)
+    config = resolve(scenario, next(iter(expand(scenario))))
+    assert sorted(config["safety"]["shield"]) == ["override", "penalty", "u_high"]

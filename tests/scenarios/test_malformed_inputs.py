@@ -101,6 +101,9 @@ CASES: dict[str, Case] = {
                               ("safety.shield.u_high", "inf", "finite number")),
     "shield penalty inf": Case(variant(RUN, safety={"shield": {"penalty": math.inf}}),
                                ("safety.shield.penalty", "inf", "finite number")),
+    "shield_in_greedy not a bool": Case(
+        variant(RUN, safety={"shield": {"shield_in_greedy": "sometimes"}}),
+        ("safety.shield.shield_in_greedy", "sometimes", "bool")),
     "field parameter inf": Case(variant(RUN, safety={"field": {"k": math.inf}}),
                                 ("safety.field.k", "finite number")),
     "task w_q inf": Case(variant(RUN, task={"w_q": math.inf}),
