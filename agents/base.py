@@ -12,11 +12,14 @@ import dataclasses
 import json
 import numbers
 import os
-from collections.abc import Callable, Mapping
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, SupportsFloat, TypeVar, runtime_checkable
 
 import gymnasium as gym
+import numpy as np
 
 from agents.schedule import Schedule
 
@@ -33,11 +36,11 @@ from agents.storage import (
 from envs.layers import set_stack_rng_states, stack_rng_states
 
 __all__ = [
-    "Agent", "Callback", "EpisodeMetrics", "EpisodeTracker", "StoredFileError", "atomic_write",
-    "checkpoint_due", "checkpoint_meta", "check_checkpoint_every", "config_from_dict",
-    "generator_states",
-    "json_member", "read_npz", "require_format", "require_members", "restore_generators",
-    "resume_point", "stored_fields",
+    "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
+    "StoredFileError", "atomic_write", "checkpoint_due", "checkpoint_meta",
+    "check_checkpoint_every", "config_from_dict", "generator_states", "json_member",
+    "read_meta_npz", "read_npz", "require_format", "require_members", "restore_env_generators",
+    "restore_generators", "resume_point", "stored_fields", "write_meta_npz",
 ]
 
 
@@ -113,13 +116,43 @@ class EpisodeTracker:
         )
 
 
+@dataclass(frozen=True)
+class Checkpoints:
+    """Where and how often a training run checkpoints (``train``'s two checkpoint arguments).
+
+    Attributes:
+        path: the checkpoint file; ``None``: no checkpoints.
+        every: write one every ``every`` episodes, an integer >= 0 (0: only at the end).
+    """
+
+    path: str | os.PathLike[str] | None = None
+    every: int = 0
+
+    def __post_init__(self) -> None:
+        check_checkpoint_every(self.every)
+
+    def resume_from(self) -> str | os.PathLike[str] | None:
+        """The checkpoint to resume from: :attr:`path` if that file exists, else ``None``."""
+        return self.path if self.path is not None and Path(self.path).exists() else None
+
+    def due(self, episodes_done: int, n_episodes: int) -> bool:
+        """Whether one is written after the episode that brought the count to ``episodes_done``."""
+        return self.path is not None and checkpoint_due(episodes_done, self.every, n_episodes)
+
+    def write(self, meta: Mapping[str, Any], **arrays: Any) -> None:
+        """Write ``meta`` (JSON) and ``arrays`` at :attr:`path` (:func:`write_meta_npz`)."""
+        assert self.path is not None
+        write_meta_npz(self.path, meta, **arrays)
+
+
 @runtime_checkable
 class Agent(Protocol):
     """What the runner needs from any learner.
 
     Every agent's ``train`` and ``act`` take exactly these parameters (checked by
     ``tests/agents/test_protocol.py``), so the runner passes checkpoints and ``info`` to any
-    of them without asking for its signature.
+    of them without asking for its signature. The agents here subclass :class:`AgentBase`,
+    so this declaration of ``train`` is also their one definition of it.
     """
 
     def train(
@@ -136,9 +169,17 @@ class Agent(Protocol):
 
         With ``checkpoint_path``, the training state is written there atomically every
         ``checkpoint_every`` episodes (0: only at the end), and an existing file there is
-        resumed from. An agent with nothing to resume still accepts both.
+        resumed from. An agent with nothing to resume still accepts both. ``callback`` sees
+        each episode run in this call.
+
+        An :class:`AgentBase` inherits this definition: it checks the checkpoint arguments
+        and runs the agent's ``_train`` with them as one :class:`Checkpoints`. Any other
+        agent defines ``train`` itself.
         """
-        ...
+        if not isinstance(self, AgentBase):
+            raise NotImplementedError(f"{type(self).__name__} defines no train()")
+        return self._train(env, schedule, seed, callback,
+                           Checkpoints(checkpoint_path, checkpoint_every))
 
     def act(self, obs: Any, greedy: bool = True, info: Mapping[str, Any] | None = None) -> Any:
         """The action for ``obs``; ``greedy=False`` samples the behaviour policy.
@@ -161,6 +202,19 @@ class Agent(Protocol):
         ...
 
 
+class AgentBase(Agent, ABC):
+    """The base of the flightbench agents: :meth:`Agent.train` with their own ``_train``.
+
+    Subclassing the protocol gives the agents its ``train`` as it is, so its signature is
+    written once and each agent takes exactly the protocol's parameters.
+    """
+
+    @abstractmethod
+    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
+               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
+        """What :meth:`Agent.train` does, with its checkpoint arguments checked."""
+
+
 def config_from_dict(cls: type[T], values: Mapping[str, Any], what: str) -> T:
     """The dataclass ``cls`` built from a scenario section; an unknown key is an error.
 
@@ -172,6 +226,25 @@ def config_from_dict(cls: type[T], values: Mapping[str, Any], what: str) -> T:
         raise ValueError(f"unknown {what} config keys {unknown}; expected some of "
                          f"{sorted(known)}")
     return cls(**values)
+
+
+def write_meta_npz(path: str | os.PathLike[str], meta: Mapping[str, Any], **arrays: Any) -> None:
+    """Write an ``.npz`` of ``arrays`` and the JSON object ``meta`` (member ``meta``), atomically.
+
+    The one layout of the agents' files and checkpoints; :func:`read_meta_npz` reads it.
+    """
+    text = np.array(json.dumps(meta))
+    atomic_write(path, lambda fh: np.savez(fh, meta=text, **arrays))
+
+
+def read_meta_npz(path: str | os.PathLike[str], what: str, members: Sequence[str] = ()
+                  ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The JSON ``meta`` and every array of a :func:`write_meta_npz` file, without pickle.
+
+    ``members`` must be there besides ``meta``; ``what`` names the kind of file in errors.
+    """
+    arrays = read_npz(path, what, ("meta", *members))
+    return json_member(arrays, "meta", path, what), arrays
 
 
 def generator_states(env: gym.Env) -> dict[str, Any]:
@@ -201,6 +274,13 @@ def restore_generators(env: gym.Env, states: object, path: Any) -> None:
     except (TypeError, ValueError, KeyError) as exc:
         raise StoredFileError(f"checkpoint {path} holds env generators this env stack cannot "
                               f"take: {' '.join(str(exc).split())}") from exc
+
+
+def restore_env_generators(env: gym.Env, meta: Mapping[str, Any], path: Any, what: str) -> None:
+    """Put back the env generators a checkpoint's ``meta`` holds under ``env_rngs``."""
+    with stored_fields(path, what):
+        states = meta["env_rngs"]
+    restore_generators(env, states, path)
 
 
 _ABSENT = object()

@@ -34,27 +34,27 @@ import numbers
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
 
 from agents.base import (
+    AgentBase,
     Callback,
+    Checkpoints,
     EpisodeMetrics,
     EpisodeTracker,
     StoredFileError,
     atomic_write,
-    check_checkpoint_every,
-    checkpoint_due,
     checkpoint_meta,
     config_from_dict,
     generator_states,
     json_member,
+    read_meta_npz,
     read_npz,
     require_format,
-    restore_generators,
+    restore_env_generators,
     resume_point,
     stored_fields,
 )
@@ -137,7 +137,7 @@ def reference_of(task: Any) -> PitchReference:
                           float(task.h_ref_offset_ft))
 
 
-class LQRAgent:
+class LQRAgent(AgentBase):
     """The LQR tracker of :mod:`aircraft.control` as an :class:`~agents.base.Agent`.
 
     Attributes:
@@ -191,16 +191,8 @@ class LQRAgent:
                 pass  # the thesis has no model there
         return env_model
 
-    def train(
-        self,
-        env: gym.Env,
-        schedule: Schedule,
-        seed: int,
-        callback: Callback | None = None,
-        *,
-        checkpoint_path: str | os.PathLike[str] | None = None,
-        checkpoint_every: int = 0,
-    ) -> list[EpisodeMetrics]:
+    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
+               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
         """Design the gains (:meth:`design`), then fly every episode of ``schedule`` greedily.
 
         The first episode resets with ``seed``, later ones continue the env's generator. With
@@ -209,28 +201,20 @@ class LQRAgent:
         at the end); an existing file there is resumed from (the gains are designed again,
         deterministically). ``callback`` sees each episode flown in this call.
         """
-        check_checkpoint_every(checkpoint_every)
         self.design(env)
         start, history = 0, list[EpisodeMetrics]()
-        if checkpoint_path is not None and Path(checkpoint_path).exists():
-            start, history = self._resume(checkpoint_path, env, schedule, seed)
+        if (resume_from := checkpoints.resume_from()) is not None:
+            start, history = self._resume(resume_from, env, schedule, seed)
         for episode in range(start, schedule.n_episodes):
             metrics = self._fly(env, episode, seed=int(seed) if episode == 0 else None)
             history.append(metrics)
             if callback is not None:
                 callback(metrics)
-            if checkpoint_path is not None and checkpoint_due(
-                    episode + 1, checkpoint_every, schedule.n_episodes):
-                meta = {**checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule,
-                                          seed, history),
-                        "env_rngs": generator_states(env)}
-                self._write_checkpoint(checkpoint_path, meta)
+            if checkpoints.due(episode + 1, schedule.n_episodes):
+                checkpoints.write({**checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(),
+                                                     schedule, seed, history),
+                                   "env_rngs": generator_states(env)})
         return history
-
-    @staticmethod
-    def _write_checkpoint(path: str | os.PathLike[str], meta: Mapping[str, Any]) -> None:
-        text = np.array(json.dumps(meta))
-        atomic_write(path, lambda fh: np.savez(fh, meta=text))
 
     def _fly(self, env: gym.Env, episode: int, seed: int | None) -> EpisodeMetrics:
         tracker = EpisodeTracker(episode, greedy=True, epsilon=0.0)
@@ -243,13 +227,10 @@ class LQRAgent:
 
     def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
                 seed: int) -> tuple[int, list[EpisodeMetrics]]:
-        what = "LQR checkpoint"
-        meta = json_member(read_npz(path, what, ("meta",)), "meta", path, what)
+        meta, _ = read_meta_npz(path, "LQR checkpoint")
         start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
                                       schedule, seed)
-        with stored_fields(path, what):
-            env_rngs = meta["env_rngs"]
-        restore_generators(env, env_rngs, path)
+        restore_env_generators(env, meta, path, "LQR checkpoint")
         return start, history
 
     # ------------------------------------------------------------------ acting

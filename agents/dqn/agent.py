@@ -39,11 +39,9 @@ step budget, SB3's step-wise ε decay, no greedy episodes.
 
 from __future__ import annotations
 
-import json
 import os
 import random
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -55,20 +53,19 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs
 
 from agents.base import (
+    AgentBase,
     Callback,
+    Checkpoints,
     EpisodeMetrics,
     StoredFileError,
-    atomic_write,
-    check_checkpoint_every,
-    checkpoint_due,
     checkpoint_meta,
-    json_member,
-    read_npz,
+    read_meta_npz,
     require_format,
     require_members,
     restore_generators,
     resume_point,
     stored_fields,
+    write_meta_npz,
 )
 from agents.dqn.algorithm import FlightDQN
 from agents.dqn.config import DQNConfig
@@ -97,7 +94,7 @@ _CHECKPOINT_MEMBERS = ("meta", "policy", "optimizer", "numpy_global_keys", "torc
 _UNBOUNDED = 10**15
 
 
-class DQNAgent:
+class DQNAgent(AgentBase):
     """SB3 DQN with the benchmark's integrations (see the module docstring).
 
     Attributes:
@@ -114,16 +111,8 @@ class DQNAgent:
 
     # ------------------------------------------------------------------ training
 
-    def train(
-        self,
-        env: gym.Env,
-        schedule: Schedule,
-        seed: int,
-        callback: Callback | None = None,
-        *,
-        checkpoint_path: str | os.PathLike[str] | None = None,
-        checkpoint_every: int = 0,
-    ) -> list[EpisodeMetrics]:
+    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
+               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
         """Run the schedule from a fresh network; identical seeds give identical runs.
 
         ``seed`` seeds SB3 (Python, NumPy and torch generators, the action space) and the
@@ -140,11 +129,10 @@ class DQNAgent:
         refused with :class:`~agents.base.StoredFileError`. ``callback`` sees the episodes
         run in this call, each before that episode's checkpoint is written.
         """
-        check_checkpoint_every(checkpoint_every)
         history: list[EpisodeMetrics] = []
         start = 0
-        if checkpoint_path is not None and Path(checkpoint_path).exists():
-            view, vec, start, history = self._resume(checkpoint_path, env, schedule, seed)
+        if (resume_from := checkpoints.resume_from()) is not None:
+            view, vec, start, history = self._resume(resume_from, env, schedule, seed)
         else:
             view, vec = self._build(env, seed)
         model = self._require_model()
@@ -179,9 +167,8 @@ class DQNAgent:
             history.append(finished.pop())
             if callback is not None:
                 callback(history[-1])
-            if checkpoint_path is not None and checkpoint_due(
-                    episode + 1, checkpoint_every, schedule.n_episodes):
-                self._write_checkpoint(checkpoint_path, view, schedule, seed, history)
+            if checkpoints.due(episode + 1, schedule.n_episodes):
+                self._write_checkpoint(checkpoints, view, schedule, seed, history)
         model.stop_at_episode_end = False
         return history
 
@@ -296,7 +283,7 @@ class DQNAgent:
 
     # ------------------------------------------------------------------ checkpoints
 
-    def _write_checkpoint(self, path: str | os.PathLike[str], view: AgentView,
+    def _write_checkpoint(self, checkpoints: Checkpoints, view: AgentView,
                           schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
         model = self._require_model()
         assert model.replay_buffer is not None
@@ -313,11 +300,8 @@ class DQNAgent:
             "action_space": model.action_space.np_random.bit_generator.state,
             "env_rngs": view.generators_before_reset,
         }
-        arrays: dict[str, Any] = {
-            "meta": np.array(json.dumps(meta)), **state_dicts, "numpy_global_keys": np_keys,
-            "torch_rng": th.get_rng_state().numpy(), **rows,
-        }
-        atomic_write(path, lambda fh: np.savez(fh, **arrays))
+        checkpoints.write(meta, **state_dicts, numpy_global_keys=np_keys,
+                          torch_rng=th.get_rng_state().numpy(), **rows)
 
     def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
                 seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
@@ -327,8 +311,7 @@ class DQNAgent:
         come through ``weights_only`` and the arrays without pickle.
         """
         what = "DQN checkpoint"
-        arrays = read_npz(path, what, ("meta",))
-        meta = json_member(arrays, "meta", path, what)
+        meta, arrays = read_meta_npz(path, what)
         start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
                                       schedule, seed)
         require_members(arrays, _CHECKPOINT_MEMBERS, path, what)
@@ -406,11 +389,8 @@ class DQNAgent:
                 "obs_scale": self._scale.tolist(), "seed": model.seed,
                 "action_space": {"n": int(act_space.n), "start": int(act_space.start)},
                 "model": counters}
-        arrays: dict[str, Any] = {
-            "meta": np.array(json.dumps(meta)), **state_dicts,
-            "observation_low": obs_space.low, "observation_high": obs_space.high,
-        }
-        atomic_write(path, lambda fh: np.savez(fh, **arrays))
+        write_meta_npz(path, meta, **state_dicts, observation_low=obs_space.low,
+                       observation_high=obs_space.high)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> DQNAgent:
@@ -420,8 +400,7 @@ class DQNAgent:
         an agent. Loading leaves the process's random generators as they were.
         """
         what = "DQN agent file"
-        arrays = read_npz(path, what, ("meta",))
-        meta = json_member(arrays, "meta", path, what)
+        meta, arrays = read_meta_npz(path, what)
         require_format(meta, _FORMAT, path)
         require_members(arrays, _AGENT_MEMBERS, path, what)
         state_dicts = read_state_dicts(arrays, path, what)

@@ -28,34 +28,31 @@ not publish raises ``ValueError``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import numbers
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from agents.base import (
+    AgentBase,
     Callback,
+    Checkpoints,
     EpisodeMetrics,
     EpisodeTracker,
     StoredFileError,
-    atomic_write,
-    check_checkpoint_every,
-    checkpoint_due,
     checkpoint_meta,
     config_from_dict,
     generator_states,
-    json_member,
-    read_npz,
+    read_meta_npz,
     require_format,
-    restore_generators,
+    restore_env_generators,
     resume_point,
     stored_fields,
+    write_meta_npz,
 )
 from agents.schedule import Schedule
 from agents.tabular.policies import (
@@ -145,7 +142,7 @@ class TabularConfig:
         return dataclasses.asdict(self)
 
 
-class TabularAgent:
+class TabularAgent(AgentBase):
     """A Q-table learner following a :class:`~agents.schedule.Schedule` (see module docstring).
 
     Attributes:
@@ -162,16 +159,8 @@ class TabularAgent:
 
     # ------------------------------------------------------------------ training
 
-    def train(
-        self,
-        env: gym.Env,
-        schedule: Schedule,
-        seed: int,
-        callback: Callback | None = None,
-        *,
-        checkpoint_path: str | os.PathLike[str] | None = None,
-        checkpoint_every: int = 0,
-    ) -> list[EpisodeMetrics]:
+    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
+               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
         """Run the whole protocol from a fresh table; identical seeds give identical tables.
 
         The seed is split into one stream for the agent's own generator and one for the env's
@@ -186,15 +175,14 @@ class TabularAgent:
         for the episodes run in this call, each before that episode's checkpoint is written;
         the returned history also holds the restored episodes.
         """
-        check_checkpoint_every(checkpoint_every)
         n_states, n_actions = self._bind_spaces(env)
         agent_seq, env_seq = np.random.SeedSequence(seed).spawn(2)
         env_seed = int(env_seq.generate_state(1)[0])
         start = 0
         history: list[EpisodeMetrics] = []
-        if checkpoint_path is not None and Path(checkpoint_path).exists():
+        if (resume_from := checkpoints.resume_from()) is not None:
             start, history = self._restore_checkpoint(
-                checkpoint_path, env, schedule, seed, (n_states, n_actions)
+                resume_from, env, schedule, seed, (n_states, n_actions)
             )
         else:
             self.q = np.full((n_states, n_actions), float(self.config.q_init))
@@ -209,32 +197,25 @@ class TabularAgent:
             history.append(metrics)
             if callback is not None:
                 callback(metrics)
-            if checkpoint_path is not None and checkpoint_due(
-                    episode + 1, checkpoint_every, schedule.n_episodes):
-                self._write_checkpoint(checkpoint_path, env, schedule, seed, history)
+            if checkpoints.due(episode + 1, schedule.n_episodes):
+                self._write_checkpoint(checkpoints, env, schedule, seed, history)
         return history
 
     # ------------------------------------------------------------------ checkpoints
 
     def _write_checkpoint(
         self,
-        path: str | os.PathLike[str],
+        checkpoints: Checkpoints,
         env: gym.Env,
         schedule: Schedule,
         seed: int,
         history: list[EpisodeMetrics],
     ) -> None:
-        q = self._require_q()
-        meta = json.dumps({
+        checkpoints.write({
             **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
             "agent_rng": self._rng.bit_generator.state,
             "env_rngs": generator_states(env),
-        })
-
-        def write(fh: Any) -> None:
-            np.savez(fh, q=q, meta=np.array(meta))
-
-        atomic_write(path, write)
+        }, q=self._require_q())
 
     def _restore_checkpoint(
         self,
@@ -254,8 +235,7 @@ class TabularAgent:
         with stored_fields(path, "tabular checkpoint"):
             rng = np.random.default_rng()
             rng.bit_generator.state = meta["agent_rng"]
-            env_rngs = meta["env_rngs"]
-        restore_generators(env, env_rngs, path)
+        restore_env_generators(env, meta, path, "tabular checkpoint")
         self.q, self._rng = q, rng
         return start, history
 
@@ -349,20 +329,9 @@ class TabularAgent:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write an ``.npz`` with the table and the hyperparameters, atomically."""
-        q = self._require_q()
-        meta = json.dumps(
-            {
-                "format": _FORMAT,
-                "config": self.config.to_dict(),
-                "obs_start": self._obs_start,
-                "act_start": self._act_start,
-            }
-        )
-
-        def write(fh: Any) -> None:
-            np.savez(fh, q=q, meta=np.array(meta))
-
-        atomic_write(path, write)
+        write_meta_npz(path, {"format": _FORMAT, "config": self.config.to_dict(),
+                              "obs_start": self._obs_start, "act_start": self._act_start},
+                       q=self._require_q())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TabularAgent:
@@ -414,12 +383,12 @@ class TabularAgent:
 
 def _read_table_file(path: str | os.PathLike[str], what: str) -> tuple[np.ndarray, dict[str, Any]]:
     """The Q-table and the JSON meta of a tabular agent file or checkpoint, checked."""
-    arrays = read_npz(path, what, ("q", "meta"))
+    meta, arrays = read_meta_npz(path, what, ("q",))
     q = arrays["q"]
     if q.ndim != 2 or q.dtype != np.float64:
         raise StoredFileError(f"{path} is not a {what}: member 'q' must be a 2-D float64 "
                               f"table, got dtype {q.dtype} and shape {q.shape}")
-    return np.ascontiguousarray(q), json_member(arrays, "meta", path, what)
+    return np.ascontiguousarray(q), meta
 
 
 def _apf(info: Mapping[str, Any], needed_by: str) -> float:

@@ -35,10 +35,9 @@ from envs.vector import PackedPhysics
 from envs.wrappers.stack import StackParams
 
 __all__ = [
-    "N_STATS", "STATS", "LearnerParams", "Lookahead", "choose_action",
-    "choose_softmax",
-    "learn_step", "run_learner_episodes", "sample_softmax", "shaped_reward", "shield_alarmed",
-    "shield_on",
+    "N_STATS", "STATS", "LearnerParams", "Lookahead", "choose_action", "choose_softmax",
+    "finish_step", "learn_step", "needs_field_after", "put_row", "run_learner_episodes",
+    "sample_softmax", "shaped_reward", "shield_alarmed", "shield_on",
 ]
 
 # Inlined at numba's level: a compiled call that passes arrays pays for reference counting on
@@ -218,6 +217,49 @@ def choose_softmax(q: np.ndarray, s: int, learner: LearnerParams, u_after: np.nd
                           learner.k_softmax, rng, scratch)
 
 
+@_inline
+def needs_field_after(learner: LearnerParams, greedy: bool) -> bool:
+    """Whether choosing an action reads the field after each action (the softmax policies)."""
+    return not greedy and learner.policy >= POLICY_SOFTMAX1
+
+
+@_inline
+def finish_step(q: np.ndarray, learner: LearnerParams, learn: bool, greedy: bool, eps: float,
+                s: int, a: int, executed: int, r: float, s_next: int, terminated: bool,
+                truncated: bool, u_cur: float, u_next: float, u_after: np.ndarray, u_row: int,
+                intervened: bool, penalty: float, prev_s: int, prev_a: int,
+                rng: np.random.Generator, scratch: np.ndarray) -> int:
+    """TabularAgent's end of a step: the next action and the learning, in the agent's order.
+
+    SARSA bootstraps on the next action, so it is chosen before the update (also on a
+    truncation, where it is never executed); Q-learning chooses from the updated row.
+    ``u_after[u_row]`` is the field after each action from ``s_next``, read only where
+    :func:`needs_field_after`. Returns the next action, ``-1`` when the episode is over.
+    """
+    a_next = -1
+    if learner.rule == updates.SARSA and not terminated:
+        a_next = choose_action(q, s_next, greedy, eps, learner, u_next, rng)
+        if a_next < 0:
+            a_next = choose_softmax(q, s_next, learner, u_after[u_row], rng, scratch)
+    if learn:
+        learn_step(q, learner, s, a, executed, r, s_next, a_next, terminated, u_cur, u_next,
+                   intervened, penalty, prev_s, prev_a)
+    if terminated or truncated:
+        return -1
+    if a_next < 0:
+        a_next = choose_action(q, s_next, greedy, eps, learner, u_next, rng)
+        if a_next < 0:
+            a_next = choose_softmax(q, s_next, learner, u_after[u_row], rng, scratch)
+    return a_next
+
+
+@_inline
+def put_row(out: np.ndarray, values: tuple[float, ...]) -> None:
+    """Write ``values`` into the row ``out`` (a step of the trace, an episode's statistics)."""
+    for i in range(len(values)):
+        out[i] = values[i]
+
+
 # --------------------------------------------------------------------------- env-side steps
 
 @_inline
@@ -344,6 +386,8 @@ def run_learner_episodes(
     nxt = np.empty(N_STATES)
     obs = np.empty(6)
     scratch = np.empty(n_actions)
+    # the predicted field after each action, as the one row finish_step reads
+    scratch_rows = scratch.reshape((1, n_actions))
     candidates = np.empty(n_actions, np.int64)
     t_row = 0
     for e in range(eps.shape[0]):
@@ -405,38 +449,20 @@ def run_learner_episodes(
             sum_h2 += h_err * h_err
             max_h = max(max_h, h_abs)
             if t_row < trace.shape[0]:
-                trace[t_row, 0] = s
-                trace[t_row, 1] = a
-                trace[t_row, 2] = executed
-                trace[t_row, 3] = r
-                trace[t_row, 4] = c
-                trace[t_row, 5] = s_next
+                put_row(trace[t_row], (float(s), float(a), float(executed), r, c, float(s_next)))
                 t_row += 1
-            # learn
-            done = terminated or truncated
-            a_next = -1
-            if learner.rule == updates.SARSA and not terminated:
-                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, x, a_row, b_h, h_off,
-                              levels, field, agent_rng, scratch)
-            if learn:
-                learn_step(q, learner, s, a, executed, r, s_next, a_next, terminated, u_cur,
-                           u_next, intervened, stack.penalty, prev_s, prev_a)
-            if done:
-                break
+            # choose the next action, learn
+            if needs_field_after(learner, is_greedy):
+                _predicted_fields(x, a_row, b_h, h_off, levels, field, learner.k_softmax,
+                                  scratch)
+            a_next = finish_step(q, learner, learn, is_greedy, ep_eps, s, a, executed, r, s_next,
+                                 terminated, truncated, u_cur, u_next, scratch_rows, 0,
+                                 intervened, stack.penalty, prev_s, prev_a, agent_rng, scratch)
             if a_next < 0:
-                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, x, a_row, b_h, h_off,
-                              levels, field, agent_rng, scratch)
+                break
             prev_s, prev_a = s, executed
             u_prev, has_prev_u = u_cur, True
             s, a, u_cur = s_next, a_next, u_next
-        stats[e, 0] = ret
-        stats[e, 1] = step
-        stats[e, 2] = cost_sum
-        stats[e, 3] = n_int
-        stats[e, 4] = terminated
-        stats[e, 5] = sum_q
-        stats[e, 6] = sum_h
-        stats[e, 7] = max_h
-        stats[e, 8] = ret_raw
-        stats[e, 9] = sum_q2
-        stats[e, 10] = sum_h2
+        put_row(stats[e], (ret, float(step), cost_sum, float(n_int),
+                           1.0 if terminated else 0.0, sum_q, sum_h, max_h, ret_raw, sum_q2,
+                           sum_h2))

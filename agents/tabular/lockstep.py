@@ -110,13 +110,10 @@ class LockstepTabular(LockstepLearners):
     Args:
         env: the batched LTI vector env whose aircraft and task the learners fly (any
             ``num_envs``: only its model, task and levels are used).
-        configs: one :class:`TabularConfig` per learner, or one for all.
-        seeds: one seed per learner; ``B = len(seeds)``.
+        configs, seeds: as for :class:`~agents.tabular.lockstep_base.LockstepLearners`, which
+            also holds the tables ``q``.
         stack: the env-side integrations (field, shaping, shield, bins), shared by the
             batch; it must have bins, and a field wherever a layer or a learner reads one.
-
-    Attributes:
-        q: the tables, ``(B, S, A)`` float64.
     """
 
     def __init__(

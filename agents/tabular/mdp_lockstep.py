@@ -46,7 +46,6 @@ from agents.schedule import Schedule
 from agents.tabular import batched, lockstep_base
 from agents.tabular.agent import TabularConfig
 from agents.tabular.lockstep_base import LockstepLearners, episode_epsilons
-from agents.tabular.updates import SARSA
 from envs import fused
 from envs.gridworld import TERMINATIONS, FiniteMDP
 from envs.wrappers.stack import StackParams, WrapperStack
@@ -195,29 +194,17 @@ def run_mdp_learner(
             cost_sum += mdp.cost[s, executed]
             n_int += 1 if intervened else 0
             visits[s_next] += 1
-            # learn
-            done = terminated or truncated
-            a_next = -1
-            if learner.rule == SARSA and not terminated:
-                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, mdp.field_after,
-                              agent_rng, scratch)
-            if learn:
-                batched.learn_step(q, learner, s, a, executed, r, s_next, a_next, terminated,
-                                   u_cur, u_next, intervened, stack.penalty, prev_s, prev_a)
-            if done:
-                break
+            # choose the next action, learn
+            a_next = batched.finish_step(q, learner, learn, is_greedy, ep_eps, s, a, executed, r,
+                                         s_next, terminated, truncated, u_cur, u_next,
+                                         mdp.field_after, s_next, intervened, stack.penalty,
+                                         prev_s, prev_a, agent_rng, scratch)
             if a_next < 0:
-                a_next = _act(q, s_next, is_greedy, ep_eps, learner, u_next, mdp.field_after,
-                              agent_rng, scratch)
+                break
             prev_s, prev_a = s, executed
             u_prev, has_prev_u = u_cur, True
             s, a, u_cur = s_next, a_next, u_next
-        stats[e, 0] = ret
-        stats[e, 1] = raw
-        stats[e, 2] = step
-        stats[e, 3] = cost_sum
-        stats[e, 4] = n_int
-        stats[e, 5] = code
+        batched.put_row(stats[e], (ret, raw, float(step), cost_sum, float(n_int), float(code)))
 
 
 class LockstepMDP(LockstepLearners):
@@ -225,13 +212,10 @@ class LockstepMDP(LockstepLearners):
 
     Args:
         mdp: the tables.
-        configs: one :class:`TabularConfig` per learner, or one for all.
-        seeds: one seed per learner; ``B = len(seeds)``.
+        configs, seeds: as for :class:`~agents.tabular.lockstep_base.LockstepLearners`, which
+            also holds the tables ``q``.
         stacks: one :class:`~envs.wrappers.stack.WrapperStack` per learner, or one for all
             (without field or bins: the tables hold the MDP's field and states).
-
-    Attributes:
-        q: the tables, ``(B, S, A)`` float64.
     """
 
     def __init__(

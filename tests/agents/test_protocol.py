@@ -40,3 +40,33 @@ def test_protocol_declares_the_checkpoint_and_info_arguments():
 @pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
 def test_instances_are_agents(cls):
     assert isinstance(cls(), Agent)
+
+
+@pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
+def test_agents_share_the_protocols_one_train(cls):
+    assert cls.train is Agent.train
+
+
+def test_an_agent_need_not_subclass_the_base():
+    class Structural:
+        def train(self, env, schedule, seed, callback=None, *, checkpoint_path=None,
+                  checkpoint_every=0):
+            return []
+
+        def act(self, obs, greedy=True, info=None):
+            return 0
+
+        def save(self, path):
+            pass
+
+        @classmethod
+        def load(cls, path):
+            return cls()
+
+    assert isinstance(Structural(), Agent)
+
+
+@pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
+def test_bad_checkpoint_every_is_refused_before_anything_runs(cls):
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        cls().train(None, None, 0, checkpoint_every=-1)
