@@ -190,7 +190,8 @@ class TabularAgent(AgentBase):
         for episode in range(start, schedule.n_episodes):
             greedy = schedule.is_greedy(episode) or self.config.policy == "greedy"
             eps = 0.0 if greedy else schedule.epsilon(episode, self.config.epsilon)
-            with episode_shield(env, greedy):
+            # the shield follows the schedule's greedy phase, as in the lock-step kernels
+            with episode_shield(env, schedule.is_greedy(episode)):
                 metrics = self._run_episode(
                     env, episode, greedy, eps, seed=env_seed if episode == 0 else None
                 )

@@ -129,3 +129,17 @@ def test_bad_arguments():
         mdp_stack(u_high=0.0)
     with pytest.raises(ValueError, match="field=None"):
         LockstepMDP(mdp, TabularConfig(), [0], WrapperStack(field=PotentialField()))
+
+
+def test_the_greedy_policy_is_shielded_outside_the_schedule_s_greedy_phase():
+    # policy="greedy" never explores, but only the schedule's greedy episodes are the greedy
+    # phase that a shield with in_greedy=False sits out, on both paths
+    cfg = TabularConfig(alpha=0.8, gamma=0.95, policy="greedy", penalty_target="previous")
+    schedule = Schedule(n_episodes=30, greedy_every=10, greedy_last=5, decay_at=())
+    learners = LockstepMDP(GridworldEnv().mdp, cfg, [3], mdp_stack(shield=True))
+    history = learners.train(schedule)
+    agent = TabularAgent(cfg)
+    expected = agent.train(mdp_stack(shield=True).wrap(GridworldEnv()), schedule, seed=3)
+    np.testing.assert_array_equal(learners.q[0], agent.q)
+    assert [m.interventions for m in history.metrics(0)] == [m.interventions for m in expected]
+    assert sum(m.interventions for m in expected) > 0
