@@ -1,15 +1,16 @@
-"""Agents of flightbench: tabular Q-learning/SARSA, DQN, and the classical LQR baseline.
+"""Agents of flightbench: tabular Q-learning/SARSA, DQN, the LQR, and the reference rows.
 
 Every agent offers the :class:`~agents.base.Agent` surface, so the runner treats them alike.
 """
 
 from agents.base import Agent, Callback, EpisodeMetrics
 from agents.classical import LQRAgent, LQRConfig
+from agents.reference import ReferenceAgent, ReferenceConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularAgent, TabularConfig
 
-__all__ = ["Agent", "Callback", "EpisodeMetrics", "LQRAgent", "LQRConfig", "Schedule",
-           "TabularAgent", "TabularConfig"]
+__all__ = ["Agent", "Callback", "EpisodeMetrics", "LQRAgent", "LQRConfig", "ReferenceAgent",
+           "ReferenceConfig", "Schedule", "TabularAgent", "TabularConfig"]
 
 # DQN needs torch and stable-baselines3, which take seconds to import: load them on first use.
 _LAZY = {"DQNAgent": "agents.dqn", "DQNConfig": "agents.dqn.config"}

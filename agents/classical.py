@@ -64,12 +64,12 @@ from aircraft.errors import UnknownConditionError
 from aircraft.lti import LTIModel, thesis_model_for
 from aircraft.state import TrimCondition, TrimPoint
 
-__all__ = ["DESIGN_MODELS", "LQRAgent", "LQRConfig", "LinearModelEnv", "reference_of"]
+__all__ = ["DESIGN_MODELS", "DesignedAgent", "LQRAgent", "LQRConfig", "LinearModelEnv",
+           "action_levels", "reference_of", "state_and_time"]
 
 #: Where :attr:`LQRConfig.design_on` takes the design model from.
 DESIGN_MODELS = ("env", "thesis")
 _FORMAT = "flightbench.lqr/1"
-_CHECKPOINT_FORMAT = "flightbench.lqr-checkpoint/1"
 _ARRAYS = ("A", "B", "K_x", "K_r", "levels_deg", "poles", "trim")
 
 
@@ -131,19 +131,150 @@ class LQRConfig:
         return dataclasses.asdict(self)
 
 
+def action_levels(env: gym.Env, who: str) -> tuple[np.ndarray | None, int]:
+    """How a designed agent acts on ``env``: ``(levels, start)`` or ``(None, 0)`` for degrees.
+
+    A ``Discrete`` action space must have one action per level of
+    ``env.unwrapped.action_levels_deg`` (ascending): the agent then returns the index of a
+    level plus the space's ``start``. A ``(1,)`` ``Box`` takes the elevator in degrees about
+    trim. Raises ``ValueError`` naming ``who`` for any other space.
+    """
+    space = env.action_space
+    if isinstance(space, gym.spaces.Discrete):
+        levels = np.asarray(getattr(env.unwrapped, "action_levels_deg", ()),
+                            dtype=np.float64).reshape(-1)
+        if levels.shape != (int(space.n),) or np.any(np.diff(levels) <= 0):
+            raise ValueError(f"{who} needs ascending action_levels_deg, one per action of "
+                             f"{space}; got {levels.tolist()}")
+        levels.setflags(write=False)
+        return levels, int(space.start)
+    if isinstance(space, gym.spaces.Box) and space.shape == (1,):
+        return None, 0
+    raise ValueError(f"{who} needs a Discrete or a (1,) Box action space, got {space}")
+
+
+def state_and_time(info: Mapping[str, Any] | None, who: str) -> tuple[np.ndarray, float]:
+    """The deviation state ``(5,)`` and the time since reset that the env published in ``info``.
+
+    :class:`envs.f16.F16PitchTrackEnv` publishes both on reset and on every step (the
+    observation carries no airspeed and is scaled, so a model-based agent reads these).
+    """
+    if info is None or "state" not in info or "time_s" not in info:
+        keys = None if info is None else sorted(info)
+        raise ValueError(f"{who} acts on info['state'] and info['time_s']; the env "
+                         f"published {keys}")
+    state = np.asarray(info["state"], dtype=float)
+    if state.shape != (5,):
+        raise ValueError(f"info['state'] has shape {state.shape}: expected (5,)")
+    return state, float(info["time_s"])
+
+
 def reference_of(task: Any) -> PitchReference:
     """The references an :class:`envs.task.TaskConfig` scores against, as the LQR tracks them."""
     return PitchReference(float(task.q_ref_amplitude_deg_s), float(task.q_ref_omega_rad_s),
                           float(task.h_ref_offset_ft))
 
 
-class LQRAgent:
+class DesignedAgent:
+    """An agent that is designed, not learned: the shared training loop of the references.
+
+    ``train`` calls :meth:`design` on the env (a subclass's: gains, a model, a plan), then
+    flies every episode of the schedule greedily with :meth:`act`, so that its history has the
+    same rows as a learner's. Checkpoints hold the episode index, the metrics so far and the
+    env stack's generators (the design is deterministic, so it is redone on resume).
+    Subclasses set :attr:`CHECKPOINT_FORMAT` and :attr:`config` (with ``to_dict``).
+    """
+
+    #: The ``format`` field of the agent's checkpoints.
+    CHECKPOINT_FORMAT = ""
+    config: Any
+    #: The seed of the last :meth:`train` (0 before any).
+    seed = 0
+
+    def design(self, env: gym.Env) -> object:
+        """Prepare to act on ``env`` (overridden by each agent)."""
+        raise NotImplementedError
+
+    def act(self, obs: Any, greedy: bool = True, info: Mapping[str, Any] | None = None) -> Any:
+        """The agent's action (overridden by each agent)."""
+        raise NotImplementedError
+
+    def train(
+        self,
+        env: gym.Env,
+        schedule: Schedule,
+        seed: int,
+        callback: Callback | None = None,
+        *,
+        checkpoint_path: str | os.PathLike[str] | None = None,
+        checkpoint_every: int = 0,
+    ) -> list[EpisodeMetrics]:
+        """Design (:meth:`design`), then fly every episode of ``schedule`` greedily.
+
+        The first episode resets with ``seed``, later ones continue the env's generator. With
+        ``checkpoint_path``, the episode index, the metrics so far and the env stack's
+        generators are written there atomically every ``checkpoint_every`` episodes (0: only
+        at the end); an existing file there is resumed from (the design is made again,
+        deterministically). ``callback`` sees each episode flown in this call.
+        """
+        check_checkpoint_every(checkpoint_every)
+        self.seed = int(seed)
+        self.design(env)
+        start, history = 0, list[EpisodeMetrics]()
+        if checkpoint_path is not None and Path(checkpoint_path).exists():
+            start, history = self._resume(checkpoint_path, env, schedule, seed)
+        for episode in range(start, schedule.n_episodes):
+            metrics = self._fly(env, episode, seed=int(seed) if episode == 0 else None)
+            history.append(metrics)
+            if callback is not None:
+                callback(metrics)
+            if checkpoint_path is not None and checkpoint_due(
+                    episode + 1, checkpoint_every, schedule.n_episodes):
+                meta = {**checkpoint_meta(self.CHECKPOINT_FORMAT, self.config.to_dict(),
+                                          schedule, seed, history),
+                        "env_rngs": generator_states(env)}
+                self._write_checkpoint(checkpoint_path, meta)
+        self._trained()
+        return history
+
+    def _trained(self) -> None:
+        """Called when training has flown its last episode (a hook for subclasses)."""
+
+    @staticmethod
+    def _write_checkpoint(path: str | os.PathLike[str], meta: Mapping[str, Any]) -> None:
+        text = np.array(json.dumps(meta))
+        atomic_write(path, lambda fh: np.savez(fh, meta=text))
+
+    def _fly(self, env: gym.Env, episode: int, seed: int | None) -> EpisodeMetrics:
+        tracker = EpisodeTracker(episode, greedy=True, epsilon=0.0)
+        obs, info = env.reset(seed=seed)
+        while True:
+            obs, reward, terminated, truncated, info = env.step(self.act(obs, True, info))
+            tracker.record(float(reward), info)
+            if terminated or truncated:
+                return tracker.finish(terminated, truncated, info)
+
+    def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
+                seed: int) -> tuple[int, list[EpisodeMetrics]]:
+        what = f"{type(self).__name__} checkpoint"
+        meta = json_member(read_npz(path, what, ("meta",)), "meta", path, what)
+        start, history = resume_point(meta, path, self.CHECKPOINT_FORMAT,
+                                      self.config.to_dict(), schedule, seed)
+        with stored_fields(path, what):
+            env_rngs = meta["env_rngs"]
+        restore_generators(env, env_rngs, path)
+        return start, history
+
+
+class LQRAgent(DesignedAgent):
     """The LQR tracker of :mod:`aircraft.control` as an :class:`~agents.base.Agent`.
 
     Attributes:
         config: the design parameters.
         controller: the designed controller; ``None`` before training or loading.
     """
+
+    CHECKPOINT_FORMAT = "flightbench.lqr-checkpoint/1"
 
     def __init__(self, config: LQRConfig | None = None) -> None:
         self.config = config if config is not None else LQRConfig()
@@ -164,19 +295,8 @@ class LQRAgent:
         if not isinstance(base, LinearModelEnv):
             raise ValueError(f"the LQR agent needs an env whose unwrapped offers "
                              f"linear_model(); {type(base).__name__} does not")
-        space = env.action_space
-        levels = None
-        if isinstance(space, gym.spaces.Discrete):
-            levels = np.asarray(base.action_levels_deg, dtype=np.float64).reshape(-1)
-            if levels.shape != (int(space.n),) or np.any(np.diff(levels) <= 0):
-                raise ValueError(f"the LQR agent needs ascending action_levels_deg, one per "
-                                 f"action of {space}; got {levels.tolist()}")
-            self._discrete, self._act_start = True, int(space.start)
-        elif isinstance(space, gym.spaces.Box) and space.shape == (1,):
-            self._discrete, self._act_start = False, 0
-        else:
-            raise ValueError(f"the LQR agent needs a Discrete or a (1,) Box action space, got "
-                             f"{space}")
+        levels, self._act_start = action_levels(env, "the LQR agent")
+        self._discrete = levels is not None
         self.controller = design_lqr(
             self._design_model(base.linear_model()), float(base.task.dt), self.config.weights(),
             reference_of(base.task), limit_deg=float(self.config.limit_deg), levels_deg=levels,
@@ -191,67 +311,6 @@ class LQRAgent:
                 pass  # the thesis has no model there
         return env_model
 
-    def train(
-        self,
-        env: gym.Env,
-        schedule: Schedule,
-        seed: int,
-        callback: Callback | None = None,
-        *,
-        checkpoint_path: str | os.PathLike[str] | None = None,
-        checkpoint_every: int = 0,
-    ) -> list[EpisodeMetrics]:
-        """Design the gains (:meth:`design`), then fly every episode of ``schedule`` greedily.
-
-        The first episode resets with ``seed``, later ones continue the env's generator. With
-        ``checkpoint_path``, the episode index, the metrics so far and the env stack's
-        generators are written there atomically every ``checkpoint_every`` episodes (0: only
-        at the end); an existing file there is resumed from (the gains are designed again,
-        deterministically). ``callback`` sees each episode flown in this call.
-        """
-        check_checkpoint_every(checkpoint_every)
-        self.design(env)
-        start, history = 0, list[EpisodeMetrics]()
-        if checkpoint_path is not None and Path(checkpoint_path).exists():
-            start, history = self._resume(checkpoint_path, env, schedule, seed)
-        for episode in range(start, schedule.n_episodes):
-            metrics = self._fly(env, episode, seed=int(seed) if episode == 0 else None)
-            history.append(metrics)
-            if callback is not None:
-                callback(metrics)
-            if checkpoint_path is not None and checkpoint_due(
-                    episode + 1, checkpoint_every, schedule.n_episodes):
-                meta = {**checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule,
-                                          seed, history),
-                        "env_rngs": generator_states(env)}
-                self._write_checkpoint(checkpoint_path, meta)
-        return history
-
-    @staticmethod
-    def _write_checkpoint(path: str | os.PathLike[str], meta: Mapping[str, Any]) -> None:
-        text = np.array(json.dumps(meta))
-        atomic_write(path, lambda fh: np.savez(fh, meta=text))
-
-    def _fly(self, env: gym.Env, episode: int, seed: int | None) -> EpisodeMetrics:
-        tracker = EpisodeTracker(episode, greedy=True, epsilon=0.0)
-        obs, info = env.reset(seed=seed)
-        while True:
-            obs, reward, terminated, truncated, info = env.step(self.act(obs, True, info))
-            tracker.record(float(reward), info)
-            if terminated or truncated:
-                return tracker.finish(terminated, truncated, info)
-
-    def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
-                seed: int) -> tuple[int, list[EpisodeMetrics]]:
-        what = "LQR checkpoint"
-        meta = json_member(read_npz(path, what, ("meta",)), "meta", path, what)
-        start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
-                                      schedule, seed)
-        with stored_fields(path, what):
-            env_rngs = meta["env_rngs"]
-        restore_generators(env, env_rngs, path)
-        return start, history
-
     # ------------------------------------------------------------------ acting
 
     def act(self, obs: Any, greedy: bool = True, info: Mapping[str, Any] | None = None) -> Any:
@@ -262,14 +321,8 @@ class LQRAgent:
         apart from its law, so ``greedy`` changes nothing.
         """
         controller = self._require_controller()
-        if info is None or "state" not in info or "time_s" not in info:
-            keys = None if info is None else sorted(info)
-            raise ValueError(f"the LQR agent acts on info['state'] and info['time_s']; the env "
-                             f"published {keys}")
-        state = np.asarray(info["state"], dtype=float)
-        if state.shape != (5,):
-            raise ValueError(f"info['state'] has shape {state.shape}: expected (5,)")
-        command = controller.command(state, float(info["time_s"]))
+        state, time_s = state_and_time(info, "the LQR agent")
+        command = controller.command(state, time_s)
         if self._discrete:
             return int(controller.nearest_level(command)[0]) + self._act_start
         return command.astype(np.float32)

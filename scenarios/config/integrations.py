@@ -20,6 +20,9 @@ dqn ``q-modifier``            PotentialFieldWrapper; integration = q-modifier
 dqn ``shield``                PotentialFieldWrapper, BacktrackingShield; integration = shield
 dqn ``backtracking``          as ``shield``, and ``field_epsilon_factor`` = 0.5 (unless
                               set): the tabular backtracking policy's halved ε in the field
+lqr ``classical``             (none): the controller's own command saturation
+reference ``none``            (none); mpc and oracle hold the band as a constraint of
+                              their own, and fly the env's continuous actions
 ============================  =====================================================  ======
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
@@ -38,7 +41,7 @@ from envs.wrappers import PotentialField, WrapperStack
 if TYPE_CHECKING:
     from scenarios.config.schema import Scenario
 
-__all__ = ["DQN_SAFETY", "LQR_SAFETY", "TABULAR_SAFETY", "integration"]
+__all__ = ["DQN_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "TABULAR_SAFETY", "integration"]
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
@@ -48,6 +51,9 @@ TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
 #: The LQR reference row's one integration: the controller's own saturation, no wrapper.
 LQR_SAFETY = ("classical",)
+#: The reference rows' one integration (agents.reference): no wrapper; the band is a hard
+#: constraint of the mpc and oracle plans, and hold-trim and random have no safety at all.
+REFERENCE_SAFETY = ("none",)
 
 
 def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -111,6 +117,6 @@ def integration(
     """The agent parameters and the wrapper stack of ``agent`` under integration ``safety``."""
     if agent.kind == "tabular":
         return _tabular(safety, agent.params.model_dump(), scenario, agent)
-    if agent.kind == "lqr":
+    if agent.kind in ("lqr", "reference"):
         return agent.params.model_dump(), WrapperStack()
     return _dqn(safety, dict(agent.params), scenario, agent)

@@ -11,6 +11,7 @@ from aircraft import BACKENDS, TrimCondition
 from envs.vector import LTI_BACKENDS
 
 __all__ = [
+    "AGENT_KINDS",
     "BACKENDS",
     "EXECUTORS",
     "JSBSIM_BACKENDS",
@@ -21,6 +22,8 @@ __all__ = [
     "condition_slug",
 ]
 
+#: Agent families of a scenario's ``agents[].kind`` (the reference rows are ``reference``).
+AGENT_KINDS = ("tabular", "dqn", "lqr", "reference")
 #: Executors of :mod:`scenarios.run.executors`: the local process pool and Ray.
 EXECUTORS = ("local", "ray")
 #: Backends that need a JSBSim trim before a run (the nonlinear model and its linearisation).

@@ -203,7 +203,7 @@ def job_memory(
         needs.append(MemoryNeed(key, f"Q-tables ({states:.3g} states x {levels} levels)",
                                 states * levels * 8 * learners * _TABLE_COPIES))
         return needs
-    if agent.kind == "lqr":  # a 5-state design: only its episode records count
+    if agent.kind in ("lqr", "reference"):  # designed, not learned: only its records count
         return needs
     from agents.dqn import DQNConfig  # no torch import
 

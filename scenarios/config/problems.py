@@ -17,6 +17,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ValidationError
 
 from scenarios.config.limits import MAX_PATH_KEYS
+from scenarios.config.names import AGENT_KINDS
 from scenarios.errors import UserError
 
 __all__ = ["Overrides", "ScenarioError", "describe", "error_lines", "format_path",
@@ -109,9 +110,9 @@ def _model_at(
 
 
 def _strip_tags(loc: Sequence[str | int]) -> tuple[str | int, ...]:
-    # A discriminated union puts the tag ("tabular", "dqn", "lqr") after the list index.
+    # A discriminated union puts the tag (the agent's kind) after the list index.
     out = list(loc)
-    if len(out) > 2 and out[0] == "agents" and out[2] in ("tabular", "dqn", "lqr"):
+    if len(out) > 2 and out[0] == "agents" and out[2] in AGENT_KINDS:
         del out[2]
     return tuple(out)
 
@@ -158,7 +159,7 @@ def error_lines(
             lines.append(f"{where}: {format_path(loc)}: unknown key; {expected}")
             continue
         if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
-            tags = "'tabular', 'dqn', 'lqr'"
+            tags = ", ".join(repr(kind) for kind in AGENT_KINDS)
             loc = (*loc, "kind")
             found, value = _value_at(raw, loc)
             got = f"got {describe(value)}; " if found else "missing; "

@@ -24,13 +24,19 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, Field, create_model, model_validator
 
 from agents.classical import LQRConfig
+from agents.reference import ReferenceConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
 from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
-from scenarios.config.integrations import DQN_SAFETY, LQR_SAFETY, TABULAR_SAFETY
+from scenarios.config.integrations import (
+    DQN_SAFETY,
+    LQR_SAFETY,
+    REFERENCE_SAFETY,
+    TABULAR_SAFETY,
+)
 from scenarios.config.limits import (
     DT_RANGE_S,
     MAX_EPISODE_STEPS,
@@ -152,6 +158,10 @@ TabularParams = section_model(
 )
 LQRParams = section_model(
     LQRConfig, "LQRParams", "Design parameters of the LQR reference agent (LQRConfig)."
+)
+ReferenceParams = section_model(
+    ReferenceConfig, "ReferenceParams", "The reference controller and its settings "
+    "(agents.reference.ReferenceConfig)."
 )
 FieldSection = section_model(
     PotentialField, "FieldSection", "The potential field over the altitude error (SPEC §5)."
@@ -493,10 +503,25 @@ class LQRAgentSpec(_AgentBase):
     )
 
 
-AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec,
+class ReferenceAgentSpec(_AgentBase):
+    """A reference row (agents.reference): hold-trim, random, mpc or the episode oracle."""
+
+    kind: Literal["reference"] = Field(description="Agent family.")
+    params: ReferenceParams = Field(  # type: ignore[valid-type]
+        default_factory=lambda: ReferenceParams(),
+        description="The controller (hold-trim, random, mpc, oracle) and its settings.",
+    )
+    safety: list[Literal[REFERENCE_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {REFERENCE_SAFETY}.",
+    )
+
+
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec | ReferenceAgentSpec,
                       Field(discriminator="kind")]
 #: The safety integrations each agent kind accepts.
-SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY}
+SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY,
+                  "reference": REFERENCE_SAFETY}
 
 
 def _default_agents() -> list[Any]:

@@ -38,7 +38,8 @@ incomplete ones; the leaderboard averages complete runs only and lists the other
     ``format``, ``run_id``, ``scenario`` (name), ``grid`` (``backend``, ``vt_fps``,
     ``h_ft``, ``agent``, ``kind`` = ``tabular`` | ``dqn``, ``safety``, ``seed``), ``task``
     (every :class:`~envs.task.TaskConfig` field), ``env`` (``pitch_mode``, ``rate_hz``,
-    ``thesis_corrected``), ``safety`` (the scenario's safety section), ``agent`` (``name``,
+    ``thesis_corrected``; ``continuous: true`` where the agent commands the elevator
+    continuously), ``safety`` (the scenario's safety section), ``agent`` (``name``,
     ``kind``, ``params``: the agent config actually used, after the integration set
     ``policy``/``qpf`` or ``integration``), ``wrappers`` (the env stack, bottom to top),
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``eval_seeds``,
@@ -59,7 +60,10 @@ Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line: 
     when the summary was written; summaries without it, from older versions, are not
     checked), ``telemetry`` (file name or ``null``), ``provenance``
     (:func:`scenarios.results.provenance.collect`: ``git_commit``, ``git_dirty``, ``packages``,
-    ``python``, ``platform``, ``cpu``, ``cpu_count``, ``time_utc``).
+    ``python``, ``platform``, ``cpu``, ``cpu_count``, ``time_utc``), and, for an agent that
+    reports what it computed while evaluated, ``agent_notes``
+    (:meth:`agents.reference.ReferenceAgent.evaluation_notes`: the oracle's bound per eval
+    episode, the MPC's solve time).
 
 :func:`aggregate` keys: ``episodes``, ``steps``, ``mean_return``, ``mean_return_raw``,
 ``mean_q_rmse_deg_s``, ``mean_h_rmse_ft``, ``max_abs_h_err_ft``, ``total_cost``,
@@ -131,7 +135,8 @@ TELEMETRY = "telemetry.mcap"
 TELEMETRY_TRAIN = "telemetry-train.mcap"
 LOCK = ".lock"
 #: The trained agent's file by agent kind.
-AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "lqr": "agent.npz"}
+AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "lqr": "agent.npz",
+               "reference": "agent.npz"}
 #: Every file a run writes (the lock file aside): what :func:`clear_run` may remove.
 RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_TRAIN,
              *AGENT_FILES.values())

@@ -19,6 +19,7 @@ import gymnasium as gym
 
 from envs.wrappers import WrapperStack
 from scenarios.config.integrations import integration
+from scenarios.config.names import AGENT_KINDS
 from scenarios.config.schema import RunSpec, Scenario
 from scenarios.results import store
 from scenarios.run.episodes import EpisodeStats
@@ -30,6 +31,12 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     """The plain config of one run (``config.json``; see :mod:`scenarios.results.store`)."""
     agent = next(a for a in scenario.agents if a.name == spec.agent)
     params, stack = integration(spec.safety, scenario, agent)
+    env = scenario.env.model_dump()
+    if agent.kind == "reference":
+        from agents.reference import acts_continuously
+
+        if acts_continuously(params):  # only then: every other config stays as it was
+            env["continuous"] = True
     schedule = scenario.schedule_kwargs()
     schedule["decay_at"] = list(schedule["decay_at"])
     return {
@@ -38,7 +45,7 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
         "scenario": scenario.name,
         "grid": asdict(spec),
         "task": asdict(scenario.task_config()),
-        "env": scenario.env.model_dump(),
+        "env": env,
         "safety": scenario.safety.model_dump(),
         "agent": {"name": agent.name, "kind": agent.kind, "params": params},
         "wrappers": stack.to_layers(),
@@ -53,7 +60,11 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
 def build_env(
     config: Mapping[str, Any], telemetry: Callable[[gym.Env], gym.Env] | None = None
 ) -> EpisodeStats:
-    """The env stack of a resolved config, topped by :class:`EpisodeStats`."""
+    """The env stack of a resolved config, topped by :class:`EpisodeStats`.
+
+    ``env.continuous`` (set by :func:`resolve` for the reference controllers that command the
+    elevator continuously) builds the env with ``Box`` actions in degrees.
+    """
     from envs.f16 import F16PitchTrackEnv
 
     grid, env_cfg = config["grid"], config["env"]
@@ -61,6 +72,7 @@ def build_env(
         backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
         task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
         rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
+        continuous=bool(env_cfg.get("continuous", False)),
     )
     env = WrapperStack.from_layers(config["wrappers"]).wrap(env)
     if telemetry is not None:
@@ -78,6 +90,10 @@ def _config_class(kind: str) -> Any:
         from agents.classical import LQRConfig
 
         return LQRConfig
+    if kind == "reference":
+        from agents.reference import ReferenceConfig
+
+        return ReferenceConfig
     from agents.dqn import DQNConfig
 
     return DQNConfig
@@ -94,6 +110,10 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.classical import LQRAgent
 
         return LQRAgent(_config_class("lqr").from_dict(agent["params"]))
+    if agent["kind"] == "reference":
+        from agents.reference import ReferenceAgent
+
+        return ReferenceAgent(_config_class("reference").from_dict(agent["params"]))
     from agents.dqn.agent import DQNAgent  # torch and SB3, only for a DQN run
 
     return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
@@ -117,7 +137,7 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
     agent = stored.get("agent") if isinstance(stored, dict) else None
     if not isinstance(agent, dict) or not isinstance(agent.get("params"), dict):
         return False
-    if agent.get("kind") not in ("dqn", "lqr", "tabular"):
+    if agent.get("kind") not in AGENT_KINDS:
         return False
     try:
         params = _config_class(agent["kind"]).from_dict(agent["params"]).to_dict()

@@ -258,6 +258,9 @@ def _execute_locked(
     eval_rows = _evaluate(config, trained.agent, out, tele, meta, report)
     store.write_jsonl(out / store.EVAL, eval_rows)
     summary = _summary(config, out, schedule, trained, eval_rows, agent_file, provenance, began)
+    notes = getattr(trained.agent, "evaluation_notes", None)
+    if callable(notes) and (agent_notes := notes()) is not None:
+        summary["agent_notes"] = agent_notes  # e.g. the oracle's bound on its model
     store.write_json(out / store.SUMMARY, summary)
     (out / store.CHECKPOINT).unlink(missing_ok=True)
     return summary

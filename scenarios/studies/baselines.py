@@ -157,6 +157,10 @@ def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Agent:
         from agents.classical import LQRAgent
 
         return LQRAgent.load(path)
+    if kind == "reference":
+        from agents.reference import ReferenceAgent
+
+        return ReferenceAgent.load(path)
     from agents.dqn.agent import DQNAgent  # torch, imported only when needed
 
     return DQNAgent.load(path)
