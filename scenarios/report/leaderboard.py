@@ -18,6 +18,14 @@ the same agent x safety x protocol at the same condition across a linear and the
 backend: ``jsbsim`` minus the LTI backend, in greedy pitch-rate RMSE
 (deg/s). It is what a policy's tracking loses, or gains, when the linear model is replaced by
 JSBSim.
+
+The reference rows (``flightbench baseline``: hold-trim, random, LQR, MPC, oracle) are rows
+like any other, ranked by the same rule. The column ``q RMSE / oracle`` divides each row's
+greedy q RMSE by that of the ``oracle`` row (:mod:`agents.reference`) of the same backend x
+condition (blank where the table has no oracle row): 1 is the best any policy that stays in
+the band can do on a linear backend. On ``jsbsim`` the oracle flies its open-loop plan on
+JSBSim; the bound itself, its q RMSE on the linearisation it planned on, is stated under the
+table (and is the csv metric ``oracle bound q RMSE (deg/s)`` of the oracle row).
 """
 
 from __future__ import annotations
@@ -83,6 +91,15 @@ COLUMNS: dict[str, Callable[[Mapping[str, Any]], float | None]] = {
 }
 RANK_KEYS = ("training cost / episode", "greedy q RMSE (deg/s)")
 GAP_COLUMN = "fidelity gap, q RMSE (jsbsim − LTI)"
+RATIO_COLUMN = "q RMSE / oracle"
+RATIO_NOTE = (
+    f"`{RATIO_COLUMN}`: greedy q RMSE over that of the `oracle` reference row of the same "
+    "table (the open-loop optimum that never leaves the band, from each episode's start); "
+    "blank where the table has none."
+)
+#: The csv metric of the oracle's bound: its q RMSE on the linear model it planned on.
+BOUND_METRIC = "oracle bound q RMSE (deg/s)"
+_Q = "greedy q RMSE (deg/s)"
 
 
 @dataclass
@@ -172,6 +189,35 @@ def _key(group: _Group) -> tuple:
     return (*group.table_key, *group.row_key)
 
 
+def _is_oracle(group: _Group) -> bool:
+    """Whether the group is the episode oracle's reference row."""
+    agent = (group.summaries[0].get("config") or {}).get("agent") or {}
+    return agent.get("kind") == "reference" and (
+        agent.get("params") or {}).get("controller") == "oracle"
+
+
+def _oracle(groups: Sequence[_Group],
+            cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> _Group | None:
+    """The table's oracle row (the lowest greedy q RMSE if several protocols left one each)."""
+    oracles = [g for g in groups if _is_oracle(g) and cells_by_group[_key(g)][_Q].mean is not None]
+    return min(oracles, key=lambda g: cells_by_group[_key(g)][_Q].mean, default=None)
+
+
+def _ratio(group: _Group, oracle: _Group | None,
+           cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> float | None:
+    """The group's greedy q RMSE over the oracle's, on the same backend x condition."""
+    if oracle is None:
+        return None
+    own, best = cells_by_group[_key(group)][_Q].mean, cells_by_group[_key(oracle)][_Q].mean
+    return None if own is None or not best else own / best
+
+
+def _bound(group: _Group) -> Cell:
+    """The oracle's bound over its seeds: mean q RMSE of its plans on its own model."""
+    return bootstrap_ci([(s.get("agent_notes") or {}).get("mean_bound_q_rmse_deg_s")
+                         for s in group.summaries])
+
+
 def build_leaderboard(
     root: str | Path = DEFAULT_ROOT, out_dir: str | Path | None = DEFAULT_OUT,
     runs: Sequence[store.RunState] | None = None,
@@ -210,27 +256,38 @@ def build_leaderboard(
     lines = ["# flightbench leaderboard", "",
              f"Aggregated from `{root}` by `flightbench leaderboard --results {root}`: "
              f"{len(complete)} complete runs, {n_incomplete} incomplete, {n_corrupt} corrupt.",
-             ""]
+             "", RATIO_NOTE, ""]
     csv_rows: list[dict[str, Any]] = []
-    headers = ["rank", "agent", "safety", "episodes", "seeds", *COLUMNS, GAP_COLUMN]
+    columns = list(COLUMNS)
+    columns.insert(columns.index(_Q) + 1, RATIO_COLUMN)
+    headers = ["rank", "agent", "safety", "episodes", "seeds", *columns, GAP_COLUMN]
     for (backend, vt, h) in sorted(tables):
         rows = sorted(tables[(backend, vt, h)], key=lambda g: _rank_value(cells_by_group[_key(g)]))
+        oracle = _oracle(rows, cells_by_group)
         lines += [f"## {backend} — {vt:g} ft/s @ {h:g} ft", "", RANKING_RULE, "",
                   "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
         for rank, group in enumerate(rows, start=1):
             cells = cells_by_group[_key(group)]
+            ratio = _ratio(group, oracle, cells_by_group)
+            shown = {**{name: cells[name].format() for name in COLUMNS},
+                     RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}"}
             lines.append("| " + " | ".join([
                 str(rank), group.agent, group.safety, str(group.episodes or "—"),
                 str(len(group.summaries)),
-                *(cells[name].format() for name in COLUMNS), _gap(group, cells_by_group),
+                *(shown[name] for name in columns), _gap(group, cells_by_group),
             ]) + " |")
-            for name, cell in cells.items():
+            extra = {RATIO_COLUMN: Cell(ratio, None, None, len(group.summaries))}
+            if group is oracle:
+                extra[BOUND_METRIC] = _bound(group)
+            for name, cell in {**cells, **extra}.items():
                 csv_rows.append({
                     "backend": backend, "vt_fps": vt, "h_ft": h, "agent": group.agent,
                     "safety": group.safety, "episodes": group.episodes, "rank": rank,
                     "metric": name, "mean": cell.mean,
                     "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
                 })
+        if oracle is not None and backend not in LTI_BACKENDS:
+            lines += ["", _bound_line(oracle, cells_by_group)]
         lines += _not_averaged(pending[(backend, vt, h)], corrupt[(backend, vt, h)])
         lines.append("")
     if pending[None] or corrupt[None]:
@@ -243,6 +300,15 @@ def build_leaderboard(
         atomic_write(out / "leaderboard.md", lambda fh: fh.write(markdown.encode()))
         atomic_write(out / "leaderboard.csv", lambda fh: fh.write(_csv(csv_rows).encode()))
     return markdown
+
+
+def _bound_line(oracle: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> str:
+    """The oracle's bound under a nonlinear backend's table, beside what its plan flew."""
+    models = sorted({str((s.get("agent_notes") or {}).get("model")) for s in oracle.summaries})
+    return (f"Oracle bound (its q RMSE on the linear model it planned on, "
+            f"{', '.join(f'`{m}`' for m in models)}): {_bound(oracle).format()} deg/s; its "
+            f"plan flown open loop on this backend: "
+            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s.")
 
 
 def _not_averaged(pending: Sequence[str], corrupt: Sequence[str]) -> list[str]:

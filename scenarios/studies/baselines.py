@@ -1,21 +1,26 @@
 """Non-learning reference rows and the policy-transfer study.
 
 ``flightbench baseline``
-    Builds, in memory, the scenario ``classical`` of one agent ``lqr`` of kind ``lqr``
-    (:class:`agents.classical.LQRAgent`, safety ``classical``) on the requested backends,
+    Builds, in memory, the scenario ``classical`` of the reference rows (:data:`REFERENCES`):
+    ``hold-trim``, ``random``, ``mpc`` and ``oracle`` of kind ``reference``
+    (:mod:`agents.reference`, safety ``none``) and ``lqr`` of kind ``lqr``
+    (:class:`agents.classical.LQRAgent`, safety ``classical``), on the requested backends,
     conditions and evaluation seeds, with the task's defaults and a one-episode protocol
-    (the LQR learns nothing: its "training" designs the gains and flies one greedy
-    episode), and runs it through the same runner as ``flightbench run``: one complete run
-    per backend x condition in the results store, evaluated with the same
-    :func:`~scenarios.run.episodes.evaluate`, under the run lock, with checksums. The
-    leaderboard shows it as the "classical baseline" row. A stored row of another config
+    (nothing is learned: "training" designs the controller and flies one greedy episode),
+    and runs it through the same runner as ``flightbench run``: one complete run per
+    reference x backend x condition in the results store, evaluated with the same
+    :func:`~scenarios.run.episodes.evaluate`, under the run lock, with checksums, and ranked
+    on the leaderboard by the same rule as the learners. A stored row of another config
     (other seeds, another design model, an older format) is replaced, never mixed in.
+    ``--references`` and ``--backends`` pick a subset. For each run it prints the greedy
+    q RMSE, the out-of-band steps and the wall time; for ``oracle`` the bound (its q RMSE on
+    the linear model it planned on), for ``mpc`` its QP time per step.
 
-    ``--design-on env`` (the default) designs on each backend's own linear model: the
-    thesis LTI on ``lti-thesis``, JSBSim's linearisation on ``lti-jsbsim`` and ``jsbsim``.
-    The LQR rows committed under ``results/`` were designed on the thesis model on every
-    backend (where the thesis has one); ``--design-on thesis`` (``design_on: thesis`` in a
-    scenario) reproduces them.
+    ``--design-on env`` (the default) designs the LQR on each backend's own linear model: the
+    thesis LTI on ``lti-thesis``, JSBSim's linearisation on ``lti-jsbsim`` and ``jsbsim``
+    (``mpc`` and ``oracle`` always use that model). The LQR rows committed under
+    ``results/`` were designed on the thesis model on every backend (where the thesis has
+    one); ``--design-on thesis`` (``design_on: thesis`` in a scenario) reproduces them.
 
 ``flightbench transfer``
     Takes every agent x safety that was trained on a linear backend *and* on ``jsbsim`` at
@@ -42,6 +47,7 @@ from rich.markdown import Markdown
 
 from agents.base import Agent, atomic_write
 from agents.classical import DESIGN_MODELS
+from agents.reference import CONTROLLERS
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.config.preflight import check_runs
@@ -52,18 +58,21 @@ from scenarios.run.configs import build_env, holds_config, resolve
 from scenarios.run.episodes import EpisodeRow, evaluate
 from scenarios.run.runner import run_scenarios
 
-__all__ = ["baseline_scenario", "register", "transfer_study"]
+__all__ = ["REFERENCES", "baseline_scenario", "register", "transfer_study"]
 
 DEFAULT_SEEDS = tuple(range(10_000, 10_010))
+#: The reference rows, weakest first: the LQR and the controllers of agents.reference.
+REFERENCES = ("hold-trim", "random", "lqr", "mpc", "oracle")
+assert set(REFERENCES) == {"lqr", *CONTROLLERS}
 #: Where ``flightbench baseline`` reads the scenario it builds from, in its messages.
 _SOURCE = "the scenario of its arguments"
 
 
 def baseline_scenario(
     backends: Sequence[str], condition: TrimCondition, seeds: Sequence[int],
-    design_on: str = "env",
+    design_on: str = "env", references: Sequence[str] = REFERENCES,
 ) -> Scenario:
-    """The reference rows of one condition as a scenario: the LQR on each of ``backends``.
+    """The reference rows of one condition as a scenario: ``references`` on each of ``backends``.
 
     Everything not named here (task, band, env settings) is the scenario default, so the
     rows are scored exactly as a learner's run of the default task. Raises
@@ -73,12 +82,19 @@ def baseline_scenario(
         "name": "classical",
         "backends": list(backends),
         "conditions": [{"vt_fps": condition.vt_fps, "h_ft": condition.h_ft}],
-        "agents": [{"name": "lqr", "kind": "lqr", "safety": ["classical"],
-                    "params": {"design_on": design_on}}],
+        "agents": [_reference_agent(name, design_on) for name in references],
         "protocol": {"episodes": 1, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
                      "train_seeds": [0], "eval_seeds": list(seeds), "checkpoint_every": 0},
         "log": {"telemetry": "none"},
     }, _SOURCE)
+
+
+def _reference_agent(name: str, design_on: str) -> dict[str, Any]:
+    if name == "lqr":
+        return {"name": "lqr", "kind": "lqr", "safety": ["classical"],
+                "params": {"design_on": design_on}}
+    return {"name": name, "kind": "reference", "safety": ["none"],
+            "params": {"controller": name}}
 
 
 def _has_thesis_model(condition: TrimCondition) -> bool:
@@ -104,10 +120,14 @@ def _replace_other_rows(scenarios: Sequence[Scenario], root: Path) -> None:
 
 
 def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
-    """Store the classical rows for every requested backend and condition."""
+    """Store the reference rows for every requested reference, backend and condition."""
     if len(args.vt) != len(args.h):
         raise UserError(f"--vt has {len(args.vt)} values and --h {len(args.h)}: expected one "
                         "altitude per airspeed")
+    unknown = [name for name in args.references if name not in REFERENCES]
+    if unknown:
+        raise UserError(f"--references {unknown[0]!r}: expected some of {', '.join(REFERENCES)}")
+    references = list(dict.fromkeys(args.references))
     root = Path(args.results)
     planned: list[tuple[TrimCondition, Scenario]] = []
     for vt, h in zip(args.vt, args.h, strict=True):
@@ -116,7 +136,7 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
                     if b != "lti-thesis" or _has_thesis_model(condition)]
         if backends:  # the thesis has no model at every condition
             planned.append((condition, baseline_scenario(backends, condition, args.seeds,
-                                                         args.design_on)))
+                                                         args.design_on, references)))
     scenarios = [scenario for _, scenario in planned]
     check_runs([(_SOURCE, scenario) for scenario in scenarios], root, 1)
     _replace_other_rows(scenarios, root)
@@ -125,13 +145,29 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
     for condition, scenario in planned:
         for spec in expand(scenario):
             summary = by_run.get(spec.run_id)
-            if summary is None:
-                continue  # failed or held by another command: run_scenarios said so
-            ev = summary["eval"]["none"]
-            console.print(f"{spec.backend:10s} {condition}: q RMSE "
-                          f"{ev['mean_q_rmse_deg_s']:.3f} deg/s, h RMSE "
-                          f"{ev['mean_h_rmse_ft']:.1f} ft, cost/episode {ev['mean_cost']:.1f}")
+            if summary is not None:  # else failed or held by another command: said so
+                console.print(_result_line(spec.backend, condition, spec.agent, summary),
+                              soft_wrap=True, markup=False, highlight=False)
     return status
+
+
+def _result_line(backend: str, condition: TrimCondition, agent: str,
+                 summary: Mapping[str, Any]) -> str:
+    """One reference row as the command prints it: tracking, safety, time."""
+    ev = summary["eval"]["none"]
+    episodes = max(1, int(ev["episodes"]))
+    line = (f"{backend:10s} {condition} {agent:9s}: q RMSE {ev['mean_q_rmse_deg_s']:.3f} "
+            f"deg/s, h RMSE {ev['mean_h_rmse_ft']:.1f} ft, out-of-band steps "
+            f"{ev['total_cost']:.0f} in {episodes} episodes, "
+            f"{summary['wall_time_s'] / (episodes + 1):.2f} s/episode with the design")
+    notes = summary.get("agent_notes") or {}
+    if "mean_bound_q_rmse_deg_s" in notes:
+        line += (f"; bound on {notes['model']}: q RMSE {notes['mean_bound_q_rmse_deg_s']:.3f}"
+                 f" deg/s, out-of-band steps {sum(notes['bound_out_of_band_steps'])}")
+    if "mean_solve_us_per_step" in notes:
+        line += (f"; QP {notes['mean_solve_us_per_step'] / 1000:.2f} ms/step, soft-band steps "
+                 f"{sum(notes['soft_steps'])}")
+    return line
 
 
 # ------------------------------------------------------------------------------ transfer
@@ -268,14 +304,18 @@ def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench baseline`` and ``flightbench transfer``."""
-    base = subparsers.add_parser("baseline", help="store the LQR reference rows")
+    base = subparsers.add_parser("baseline", help="store the reference rows (hold-trim, random, "
+                                 "LQR, MPC, oracle)")
     base.add_argument("--results", default="results/runs", help="results store to write")
     base.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     base.add_argument("--vt", nargs="+", type=float, default=[900.0, 500.0])
     base.add_argument("--h", nargs="+", type=float, default=[20000.0, 10000.0])
     base.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS))
+    base.add_argument("--references", nargs="+", default=list(REFERENCES), metavar="NAME",
+                      help=f"reference rows to run, some of {', '.join(REFERENCES)} (default: "
+                      "all)")
     base.add_argument("--design-on", default="env", choices=DESIGN_MODELS,
-                      help="model the gains are designed on: the backend's own linear model "
+                      help="model the LQR gains are designed on: the backend's own linear model "
                       "(env), or the thesis LTI where the thesis has one (thesis: the "
                       "committed rows)")
     base.set_defaults(handler=cmd_baseline)
