@@ -199,8 +199,9 @@ def _is_oracle(group: _Group) -> bool:
 def _oracle(groups: Sequence[_Group],
             cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> _Group | None:
     """The table's oracle row (the lowest greedy q RMSE if several protocols left one each)."""
-    oracles = [g for g in groups if _is_oracle(g) and cells_by_group[_key(g)][_Q].mean is not None]
-    return min(oracles, key=lambda g: cells_by_group[_key(g)][_Q].mean, default=None)
+    oracles = [(mean, i, g) for i, g in enumerate(groups)
+               if _is_oracle(g) and (mean := cells_by_group[_key(g)][_Q].mean) is not None]
+    return min(oracles, default=(None, None, None))[2]
 
 
 def _ratio(group: _Group, oracle: _Group | None,

@@ -63,7 +63,8 @@ def without_timing(rows) -> list[dict]:
 @pytest.mark.parametrize(("backend", "condition"), [
     ("lti-thesis", NOMINAL), ("lti-jsbsim", TrimCondition(500.0, 10000.0))])
 def test_design_on_thesis_reproduces_the_former_baseline_rows(tmp_path, backend, condition):
-    scenario = baseline_scenario([backend], condition, [1, 2], design_on="thesis")
+    scenario = baseline_scenario([backend], condition, [1, 2], design_on="thesis",
+                                 references=["lqr"])
     status, summaries = run_scenarios([scenario], tmp_path, 1, quiet())
     assert status == 0 and len(summaries) == 1
     run = tmp_path / summaries[0]["run_id"]
@@ -77,7 +78,8 @@ def test_design_on_env_designs_on_the_backends_own_model(tmp_path):
     condition = TrimCondition(500.0, 10000.0)
     rows = {}
     for design_on in ("env", "thesis"):
-        scenario = baseline_scenario(["lti-jsbsim"], condition, [1], design_on=design_on)
+        scenario = baseline_scenario(["lti-jsbsim"], condition, [1], design_on=design_on,
+                                     references=["lqr"])
         status, summaries = run_scenarios([scenario], tmp_path / design_on, 1, quiet())
         assert status == 0
         rows[design_on] = summaries[0]["eval"]["none"]["mean_q_rmse_deg_s"]
@@ -135,8 +137,8 @@ def test_a_bad_lqr_param_is_exit_2_naming_the_key(tmp_path, key, value):
     assert not (tmp_path / "runs").exists()  # nothing written
 
 
-LINE = re.compile(r"^lti-thesis +900 ft/s @ 20000 ft: q RMSE \d+\.\d{3} deg/s, h RMSE "
-                  r"\d+\.\d ft, cost/episode \d+\.\d$")
+LINE = re.compile(r"^lti-thesis +900 ft/s @ 20000 ft lqr +: q RMSE \d+\.\d{3} deg/s, h RMSE "
+                  r"\d+\.\d ft, out-of-band steps \d+ in 1 episodes, \d+\.\d\d s/episode")
 
 
 def test_flightbench_baseline_stores_the_row_and_replaces_a_row_of_another_config(tmp_path):
@@ -146,7 +148,8 @@ def test_flightbench_baseline_stores_the_row_and_replaces_a_row_of_another_confi
                                             "grid": {"kind": "classical"}})
     for seed in ("1", "2"):
         proc = cli("baseline", "--results", str(tmp_path / "runs"), "--backends", "lti-thesis",
-                   "--vt", "900", "--h", "20000", "--seeds", seed, cwd=tmp_path)
+                   "--vt", "900", "--h", "20000", "--seeds", seed, "--references", "lqr",
+                   cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr
         assert [line for line in proc.stdout.splitlines() if LINE.match(line)], proc.stdout
         assert store.inspect_run(stale).complete
