@@ -309,7 +309,8 @@ def _bound_line(oracle: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell
     return (f"Oracle bound (its q RMSE on the linear model it planned on, "
             f"{', '.join(f'`{m}`' for m in models)}): {_bound(oracle).format()} deg/s; its "
             f"plan flown open loop on this backend: "
-            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s.")
+            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s, the `{RATIO_COLUMN}` "
+            "denominator here (an open-loop plan on JSBSim can be beaten: ratios below 1).")
 
 
 def _not_averaged(pending: Sequence[str], corrupt: Sequence[str]) -> list[str]:
