@@ -8,8 +8,10 @@ Episode end
     * ``terminated``, ``info["termination"] == "divergence"``: the backend reported a
       :class:`~aircraft.errors.Divergence` (JSBSim ground contact, alpha outside the tables,
       non-finite state); ``info["divergence"]`` says what happened. Never an exception.
-    * ``terminated``, ``"envelope"``: ``|h_err|`` left the task's ``fatal_band_ft`` (off by
-      default).
+    * ``terminated``, ``"envelope"``: ``|h_err|`` or ``|alpha_dev|`` left the task's envelope
+      (``envelope_h_ft``, ``envelope_alpha_deg``; by default on the linear backends only, see
+      :mod:`envs.task`). The reward and cost of that step include the charge for the steps
+      the episode no longer flies.
     * ``truncated``, ``"time"``: ``duration_s`` has elapsed. The env counts its own steps
       (the registered ``max_episode_steps`` only states the default length, see
       :mod:`envs`). ``truncated`` is only set when the episode did not also terminate on that
@@ -48,7 +50,12 @@ from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
-__all__ = ["F16PitchTrackEnv", "make_task_config", "observation_space", "single_action_space"]
+__all__ = ["LTI_BACKENDS", "F16PitchTrackEnv", "make_task_config", "observation_space",
+           "single_action_space"]
+
+#: The linear backends: batched by :class:`envs.vector.BatchedLTIVectorEnv`, and where the
+#: task's "auto" envelope applies.
+LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
 
 
 def make_task_config(task: TaskConfig | dict[str, Any] | None) -> TaskConfig:
@@ -152,7 +159,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
         if lateral_hold is not None and not isinstance(lateral_hold, LateralHold):
             raise TypeError(f"lateral_hold={lateral_hold!r}: expected a LateralHold or None")
-        self.task = make_task_config(task)
+        self.task = make_task_config(task).for_backend(linear=backend in LTI_BACKENDS)
         self.backend = backend
         self.continuous = continuous
         self.aircraft = make_aircraft(
@@ -201,12 +208,13 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = result.state
         self._steps += 1
         t = self._steps * self.task.dt
-        signals = task_math.evaluate(self.task, self._deviation, np.array([t]))
+        signals = task_math.evaluate(self.task, self._deviation, np.array([t]),
+                                     steps_left=self.task.max_steps - self._steps)
         executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
         termination = None
         if result.divergence is not None:
             termination = "divergence"
-        elif signals.fatal[0]:
+        elif signals.outside_envelope[0]:
             termination = "envelope"
         elif self._steps >= self.task.max_steps:
             termination = "time"

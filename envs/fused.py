@@ -4,7 +4,8 @@ Every formula of the pitch-tracking task and of its safety wrappers that runs pe
 here once, as a numba function over scalars and small arrays:
 
 - the observation and the tracking errors (:func:`observe`), the reward (:func:`reward`), the
-  cost (:func:`cost`) and the fatal band (:func:`fatal`) of :mod:`envs.task`;
+  cost (:func:`cost`), the envelope (:func:`outside_envelope`) and a step's score with the
+  charge for leaving the envelope (:func:`score`) of :mod:`envs.task`;
 - the initial-state draw (:func:`draw_start`), the compiled twin of NumPy's draws in
   :func:`envs.task.sample_episode_start` (a ``Generator`` argument is slow to pass from
   Python, so the envs draw with NumPy's API and compiled loops with this one; a test holds
@@ -68,12 +69,12 @@ __all__ = [
     "encode",
     "encode_rows",
     "evaluate_rows",
-    "fatal",
     "field",
     "field_at",
     "field_values",
     "is_recovery",
     "observe",
+    "outside_envelope",
     "override_pick",
     "pick_recovery",
     "recovery_candidates",
@@ -81,6 +82,7 @@ __all__ = [
     "recovery_rows",
     "reward",
     "reward_rows",
+    "score",
     "shaping_term",
     "shield_alarm",
 ]
@@ -107,8 +109,12 @@ class TaskParams(NamedTuple):
     q_band: float
     h_band: float
     safe_band: float
-    fatal_band: float
-    """``inf`` where the task has no fatal band."""
+    envelope_h: float
+    """The altitude limit of the envelope, ft; ``inf`` where off."""
+    envelope_alpha: float
+    """The angle-of-attack limit of the envelope, deg; ``inf`` where off."""
+    h_edge: float
+    """The least ``|h_err|`` a step charged for leaving the envelope is scored at, ft."""
     h_ref_offset: float
     obs_high: np.ndarray
     """Observation bounds ``(6,)`` float64."""
@@ -220,17 +226,36 @@ def cost(h_err: float, task: TaskParams) -> float:
 
 
 @_inline
-def fatal(h_err: float, task: TaskParams) -> bool:
-    """Whether ``|h_err|`` left the fatal band (never where it is ``inf``)."""
-    return abs(h_err) > task.fatal_band
+def outside_envelope(x: np.ndarray, h_err: float, task: TaskParams) -> bool:
+    """Whether ``|h_err|`` or ``|alpha_dev|`` of state ``x`` is beyond its envelope limit."""
+    return abs(h_err) > task.envelope_h or abs(x[_ALPHA] * RAD2DEG) > task.envelope_alpha
+
+
+@_inline
+def score(x: np.ndarray, q_err: float, h_err: float, steps_left: int,
+          task: TaskParams) -> tuple[float, float, bool]:
+    """A step's ``(reward, cost, outside_envelope)``, ending in state ``x``.
+
+    Outside the envelope the episode terminates, and the ``steps_left`` steps it no longer
+    flies are charged (:mod:`envs.task`): each at the step's errors with ``|h_err|`` at
+    least ``h_edge`` and no bonus, and each as outside the safe band.
+    """
+    r = reward(q_err, h_err, task)
+    c = cost(h_err, task)
+    outside = outside_envelope(x, h_err, task)
+    if outside and steps_left > 0:
+        h_charged = max(abs(h_err), task.h_edge)
+        r += steps_left * (-task.w_q * q_err**2 - task.w_h * h_charged)
+        c += steps_left
+    return r, c, outside
 
 
 @numba.njit(cache=True)
 def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarray,
-                  cos_phase: np.ndarray, obs: np.ndarray, q_err: np.ndarray, h_err: np.ndarray,
-                  rewards: np.ndarray, costs: np.ndarray, fatals: np.ndarray,
-                  *task_fields: Any) -> None:
-    """:func:`observe`, :func:`reward`, :func:`cost` and :func:`fatal` for each row ``b``.
+                  cos_phase: np.ndarray, steps_left: np.ndarray, obs: np.ndarray,
+                  q_err: np.ndarray, h_err: np.ndarray, rewards: np.ndarray, costs: np.ndarray,
+                  outside: np.ndarray, *task_fields: Any) -> None:
+    """:func:`observe` and :func:`score` for each row ``b``.
 
     The task comes as ``*task_fields`` (its fields): numba types a tuple argument in Python,
     at several microseconds a call, but scalars and arrays in a fraction of one. The same
@@ -248,9 +273,7 @@ def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarra
             obs[b, j] = row[j]
         q_err[b] = qe
         h_err[b] = he
-        rewards[b] = reward(qe, he, task)
-        costs[b] = cost(he, task)
-        fatals[b] = fatal(he, task)
+        rewards[b], costs[b], outside[b] = score(x, qe, he, steps_left[b], task)
 
 
 @numba.njit(cache=True)

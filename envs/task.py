@@ -33,6 +33,29 @@ Reward (per step, from the state after the step)
 
 Cost (Safety-Gymnasium convention)
     ``c = 1`` on each step with ``|h_err| > safe_band_ft``, else ``0``.
+
+Envelope (where the linear models hold)
+    An episode terminates (``"envelope"``) on the step that takes ``|h_err|`` beyond
+    ``envelope_h_ft`` or ``|alpha_dev|`` beyond ``envelope_alpha_deg``. With the default
+    ``"auto"`` both limits apply on the linear backends (``lti-thesis``, ``lti-jsbsim``) at
+    :data:`LINEAR_ENVELOPE_H_FT` and :data:`LINEAR_ENVELOPE_ALPHA_DEG`, and not on ``jsbsim``,
+    which reports its own divergences (ground contact, alpha outside its tables); a number
+    applies on every backend, ``None`` nowhere. Why these values: see :class:`TaskConfig`.
+
+    Leaving the envelope does not pay. Every per-step reward is negative but for the bonus,
+    so an episode that simply ended early would stop the learner paying: crashing out would
+    be a reward hack. On the terminal envelope step, therefore, the ``R = max_steps - step``
+    steps that remain are charged at once (:func:`envs.fused.score`):
+
+    * reward: ``R * (-w_q q_err^2 - w_h max(|h_err|, h_edge))``, the step's own errors with
+      the altitude error at least ``h_edge`` (``envelope_h_ft``, or ``safe_band_ft`` where
+      the altitude limit is off) and no bonus;
+    * cost: ``R``, every remaining step counted as outside the safe band.
+
+    Leaving is then never better than staying at the edge: a step just inside the altitude
+    limit with the same ``q_err`` scores at least that much and costs at most 1. The charge
+    is undiscounted, so for a discounting learner it is an upper bound on what it would have
+    paid; the episode's ``length`` stays the steps actually flown.
 """
 
 from __future__ import annotations
@@ -41,7 +64,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -50,6 +73,8 @@ from aircraft.state import StateIndex
 from envs import fused
 
 __all__ = [
+    "LINEAR_ENVELOPE_ALPHA_DEG",
+    "LINEAR_ENVELOPE_H_FT",
     "OBS_HIGH",
     "OBS_NAMES",
     "AltitudePredictor",
@@ -72,6 +97,10 @@ OBS_HIGH = np.array([180.0, 180.0, 1000.0, 1.0e6, 1.0, 1.0], dtype=np.float32)
 
 _OBS_HIGH64 = OBS_HIGH.astype(float)
 _OBS_HIGH64.setflags(write=False)
+#: The altitude limit of ``envelope_h_ft="auto"`` on the linear backends, ft (see TaskConfig).
+LINEAR_ENVELOPE_H_FT = 3000.0
+#: The angle-of-attack limit of ``envelope_alpha_deg="auto"`` on the linear backends, deg.
+LINEAR_ENVELOPE_ALPHA_DEG = 10.0
 #: Exclusive upper end of the integer seeds handed to a backend (JSBSim takes 31-bit seeds).
 _BACKEND_SEED_RANGE = 2**31
 
@@ -91,6 +120,24 @@ class TaskConfig:
     outside it on 67 % of all steps and in 99 % of episodes (median first exit at 24 s; the
     per-episode maximum |h_err| has a median of 4100 ft). Holding trim, the initial noise
     alone takes 69 % of episodes outside. The cost signal is thus neither rare nor constant.
+
+    The envelope (module docstring) is where a linear model linearised at trim still stands
+    for the aircraft; without it, training on the LTI backends reached |h_err| of 50 000 to
+    68 000 ft, below sea level at the 10 000 ft condition. Its limits:
+
+    * ``|h_err| <= 3000 ft``: the model's density and dynamic pressure are those of the trim
+      altitude; over +-3000 ft the ISA density changes by -9.1 / +9.8 % at 10 000 ft and
+      -9.8 / +10.6 % at 20 000 ft, so the aerodynamic forces are off by about 10 % at the
+      limit. Six times the safe band: the limit must exceed the safe band (checked), so that
+      the cost signal lives inside the envelope.
+    * ``|alpha_dev| <= 10 deg``: the model's aerodynamics are linear in alpha about trim;
+      with the trim alpha of 0.46 deg (900 ft/s) and 3.25 deg (500 ft/s) the limit allows
+      10.5 and 13.3 deg in all, short of the F-16's stall region, and a deviation beyond it
+      is one no linearisation at trim speaks for. At the thesis conditions it does not bind
+      with the default elevator range: holding full elevator for a whole episode peaks at
+      |alpha_dev| = 3.0 deg at 900 ft/s and 5.8 deg at 500 ft/s on ``lti-thesis``
+      (uniformly random levels: at most 2.8 and 4.7 deg over 2000 episodes); it guards a
+      larger ``max_elevator_deg`` and other models.
 
     >>> TaskConfig().max_steps
     500
@@ -134,8 +181,14 @@ class TaskConfig:
     """Altitude band of the bonus: |h_err| below it, ft."""
     safe_band_ft: float = 500.0
     """Safe altitude band: each step with |h_err| beyond it costs 1, ft."""
-    fatal_band_ft: float | None = None
-    """Altitude error beyond which the episode terminates ("envelope"), ft; None disables."""
+    envelope_h_ft: float | Literal["auto"] | None = "auto"
+    """|h_err| beyond which the episode terminates ("envelope"), ft: "auto" is 3000 on the
+    linear backends and off on jsbsim, a number applies everywhere, None nowhere; it must
+    exceed safe_band_ft."""
+    envelope_alpha_deg: float | Literal["auto"] | None = "auto"
+    """|alpha deviation from trim| beyond which the episode terminates ("envelope"), deg:
+    "auto" is 10 on the linear backends and off on jsbsim, a number applies everywhere,
+    None nowhere."""
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, expected: str) -> None:
@@ -158,11 +211,52 @@ class TaskConfig:
         check("h_ref_offset_ft", real("h_ref_offset_ft"), "a finite number")
         check("n_levels", isinstance(self.n_levels, int) and not isinstance(self.n_levels, bool)
               and self.n_levels >= 2, "an integer >= 2")
-        check("fatal_band_ft", self.fatal_band_ft is None
-              or (real("fatal_band_ft") and self.fatal_band_ft > 0), "None or a number > 0")
+        self._check_envelope(check, real)
         steps = self.duration_s / self.dt
         check("duration_s", abs(steps - round(steps)) <= 1e-9 * max(1.0, steps),
               f"a whole number of dt={self.dt!r} s steps")
+
+    def _check_envelope(self, check: Any, real: Any) -> None:
+        """Each limit is "auto", None or a finite number, and no episode starts outside it.
+
+        The altitude limit must exceed the safe band, whose edge the charged remainder
+        (module docstring) scores against; "auto" is checked at its linear value.
+        """
+        h_start = self.init_h_ft + abs(self.h_ref_offset_ft)
+        for name, auto, low, low_what in (
+            ("envelope_h_ft", LINEAR_ENVELOPE_H_FT, max(self.safe_band_ft, h_start),
+             f"safe_band_ft={self.safe_band_ft!r} and init_h_ft + |h_ref_offset_ft| = "
+             f"{h_start!r}"),
+            ("envelope_alpha_deg", LINEAR_ENVELOPE_ALPHA_DEG, self.init_alpha_deg,
+             f"init_alpha_deg={self.init_alpha_deg!r}"),
+        ):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            check(name, value == "auto" or real(name), '"auto", None or a finite number')
+            limit = auto if value == "auto" else value
+            shown = f" ({limit:g} on the linear backends)" if value == "auto" else ""
+            check(name, limit > low, f"a limit{shown} greater than {low_what}; raise it or "
+                  "set None")
+
+    def for_backend(self, linear: bool) -> TaskConfig:
+        """This task with "auto" envelope limits resolved for a backend.
+
+        Args:
+            linear: whether the backend is a linear model (``lti-*``): "auto" becomes
+                :data:`LINEAR_ENVELOPE_H_FT` and :data:`LINEAR_ENVELOPE_ALPHA_DEG` there and
+                None (off) on the nonlinear ``jsbsim``.
+
+        >>> TaskConfig().for_backend(linear=False).envelope_h_ft is None
+        True
+        >>> TaskConfig(envelope_alpha_deg=None).for_backend(linear=True).envelope_h_ft
+        3000.0
+        """
+        return dataclasses.replace(
+            self, envelope_h_ft=_resolve(self.envelope_h_ft, LINEAR_ENVELOPE_H_FT, linear),
+            envelope_alpha_deg=_resolve(self.envelope_alpha_deg, LINEAR_ENVELOPE_ALPHA_DEG,
+                                        linear),
+        )
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TaskConfig:
@@ -197,13 +291,30 @@ class TaskConfig:
 
     @cached_property
     def params(self) -> fused.TaskParams:
-        """The constants of the reward, the cost and the observation, for :mod:`envs.fused`."""
-        fatal = math.inf if self.fatal_band_ft is None else float(self.fatal_band_ft)
+        """The constants of the reward, the cost and the observation, for :mod:`envs.fused`.
+
+        An "auto" envelope limit counts at its linear value here: the envs resolve it for
+        their backend first (:meth:`for_backend`), so only the task math called without an
+        env sees it so.
+        """
+        limit_h = _resolve(self.envelope_h_ft, LINEAR_ENVELOPE_H_FT, linear=True)
+        limit_alpha = _resolve(self.envelope_alpha_deg, LINEAR_ENVELOPE_ALPHA_DEG, linear=True)
+        envelope_h = math.inf if limit_h is None else limit_h
+        envelope_alpha = math.inf if limit_alpha is None else limit_alpha
+        # the altitude a remaining step is charged at least (see the module docstring)
+        h_edge = float(self.safe_band_ft) if limit_h is None else limit_h
         return fused.TaskParams(
             float(self.w_q), float(self.w_h), float(self.bonus), float(self.q_band_deg_s),
-            float(self.h_band_ft), float(self.safe_band_ft), fatal, float(self.h_ref_offset_ft),
-            _OBS_HIGH64,
+            float(self.h_band_ft), float(self.safe_band_ft), envelope_h, envelope_alpha, h_edge,
+            float(self.h_ref_offset_ft), _OBS_HIGH64,
         )
+
+
+def _resolve(limit: float | str | None, linear_value: float, linear: bool) -> float | None:
+    """An envelope limit on a backend: "auto" is ``linear_value`` on a linear one, else off."""
+    if limit == "auto":
+        return linear_value if linear else None
+    return None if limit is None else float(limit)
 
 
 class TaskSignals(NamedTuple):
@@ -218,11 +329,11 @@ class TaskSignals(NamedTuple):
     h_err_ft: np.ndarray
     """``h - h_ref``, ft."""
     reward: np.ndarray
-    """Per-step reward."""
+    """Per-step reward, with the remaining steps charged where the envelope is left."""
     cost: np.ndarray
-    """Per-step safety cost, 0.0 or 1.0."""
-    fatal: np.ndarray
-    """True where the fatal band is left (never when it is disabled)."""
+    """Per-step safety cost, 0.0 or 1.0, plus the remaining steps where the envelope is left."""
+    outside_envelope: np.ndarray
+    """True where the state is outside the envelope (the episode terminates)."""
 
 
 def reference_phase(task: TaskConfig, t_s: np.ndarray | float) -> tuple[np.ndarray, ...]:
@@ -261,25 +372,29 @@ def cost(task: TaskConfig, h_err_ft: np.ndarray) -> np.ndarray:
     return out
 
 
-def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray) -> TaskSignals:
-    """Observation, errors, reward, cost and fatal flag for a batch of states.
+def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray,
+             steps_left: np.ndarray | int = 0) -> TaskSignals:
+    """Observation, errors, reward, cost and envelope flag for a batch of states.
 
     Args:
-        task: the task parameters.
+        task: the task parameters (envelope limits resolved, :meth:`TaskConfig.for_backend`).
         deviation: deviation states from trim, ``(B, 5)`` in the units of
             :mod:`aircraft.state`.
         t_s: time since reset of each state, ``(B,)`` seconds.
+        steps_left: steps of the episode after each state's step, ``(B,)``: what a state
+            outside the envelope is charged for (module docstring).
     """
     deviation = np.ascontiguousarray(deviation, float)
     n = deviation.shape[0]
     t = np.broadcast_to(np.asarray(t_s, float), (n,))
+    left = np.ascontiguousarray(np.broadcast_to(np.asarray(steps_left, np.int64), (n,)))
     q_ref, sin_phase, cos_phase = reference_phase(task, t)
     obs = np.empty((n, 6), np.float32)
     q_err, h_err, rewards, costs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    fatal = np.empty(n, bool)
-    fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, obs, q_err, h_err, rewards,
-                        costs, fatal, *task.params)
-    return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, fatal)
+    outside = np.empty(n, bool)
+    fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, left, obs, q_err, h_err,
+                        rewards, costs, outside, *task.params)
+    return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, outside)
 
 
 def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np.ndarray, int]:

@@ -23,8 +23,9 @@ Infos
     A dict of arrays of length ``B``, each key with its ``_key`` mask (all True), as
     :class:`~gymnasium.vector.SyncVectorEnv` builds them from the single env's info:
     ``cost``, ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``, ``time_s``
-    (float64), ``termination`` (object array of ``None``, ``"time"`` or ``"envelope"``; an
-    LTI model never diverges) and ``state``, the ``(B, 5)`` deviation states (the single
+    (float64), ``termination`` (object array of ``None``, ``"time"`` or ``"envelope"``, with
+    the single env's charge for the remaining steps on an ``"envelope"`` step; an LTI model
+    never diverges) and ``state``, the ``(B, 5)`` deviation states (the single
     env's ``info["state"]``, documented in :mod:`envs.f16`).
 
 Randomness
@@ -51,6 +52,7 @@ from aircraft.lti import LTIModel
 from aircraft.state import StateIndex, TrimCondition
 from envs import task as task_math
 from envs.f16 import (
+    LTI_BACKENDS,
     F16PitchTrackEnv,
     check_backend,
     make_task_config,
@@ -62,9 +64,6 @@ from envs.layers import generator_from_state
 from envs.task import AltitudePredictor, TaskConfig
 
 __all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "PackedPhysics", "make_jsbsim_vector_env"]
-
-#: Backends :class:`BatchedLTIVectorEnv` can batch.
-LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
 
 
 class PackedPhysics(NamedTuple):
@@ -140,7 +139,7 @@ class BatchedLTIVectorEnv(VectorEnv):
         if not isinstance(continuous, bool):
             raise ValueError(f"continuous={continuous!r}: expected True or False")
         self.num_envs = int(num_envs)
-        self.task = make_task_config(task)
+        self.task = make_task_config(task).for_backend(linear=True)
         self.backend = backend
         self.continuous = continuous
         aircraft = make_aircraft(
@@ -216,8 +215,9 @@ class BatchedLTIVectorEnv(VectorEnv):
             self.aircraft.reset_where(restart, self._draw_starts(restart))
             self._steps[restart] = 0
         t = self._steps * self.task.dt
-        signals = task_math.evaluate(self.task, self.aircraft.state, t)
-        terminated = signals.fatal & ~restart
+        signals = task_math.evaluate(self.task, self.aircraft.state, t,
+                                     steps_left=self.task.max_steps - self._steps)
+        terminated = signals.outside_envelope & ~restart
         truncated = (self._steps >= self.task.max_steps) & ~terminated & ~restart
         termination = np.full(self.num_envs, None, dtype=object)
         termination[truncated] = "time"

@@ -387,10 +387,9 @@ def run_learner_episodes(
             q_err, h_err, s_next = _observe(x, step, q_ref, sin_phase, cos_phase, task, bins,
                                          obs)
             h_abs = abs(h_err)
-            r = fused.reward(q_err, h_err, task)
+            # leaving the envelope terminates, charged for the steps left (envs.task)
+            r, c, terminated = fused.score(x, q_err, h_err, physics.max_steps - step, task)
             ret_raw += r
-            c = fused.cost(h_err, task)
-            terminated = fused.fatal(h_err, task)
             truncated = step >= physics.max_steps and not terminated
             u_next = fused.field(h_err, field)
             r = shaped_reward(r, stack, u_next, u_shape_prev, terminated)

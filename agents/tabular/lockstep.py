@@ -68,7 +68,7 @@ class PitchBatchHistory(BatchHistory):
     """:class:`~agents.tabular.lockstep_base.BatchHistory` of the pitch-tracking task.
 
     Attributes:
-        terminated: the episode left the fatal band (else it ran out of time).
+        terminated: the episode left the envelope (else it ran out of time).
         mean_abs_q_err: mean ``|q_err|`` over the episode's steps, deg/s.
         mean_abs_h_err: mean ``|h_err|``, ft.
         max_abs_h_err: largest ``|h_err|``, ft.
@@ -99,7 +99,7 @@ class PitchBatchHistory(BatchHistory):
                    np.sqrt(col["sum_sq_q_err"] / length), np.sqrt(col["sum_sq_h_err"] / length))
 
     def ending(self, b: int, e: int) -> tuple[bool, bool, str]:
-        """Terminated on leaving the fatal band ("envelope"), else truncated ("time")."""
+        """Terminated on leaving the envelope ("envelope"), else truncated ("time")."""
         terminated = bool(self.terminated[b, e])
         return terminated, not terminated, "envelope" if terminated else "time"
 

@@ -21,7 +21,14 @@ import typing
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    Field,
+    ValidationError,
+    WrapValidator,
+    create_model,
+    model_validator,
+)
 
 from agents.classical import LQRConfig
 from agents.schedule import Schedule
@@ -90,6 +97,27 @@ def _listify(hint: Any) -> Any:
     return hint
 
 
+def _one_line_union(hint: Any) -> Any:
+    """A union with a ``Literal`` member reports a value none accepts once, not per member."""
+    members = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union,
+                                                                     types.UnionType) else ()
+    literals = [v for m in members if typing.get_origin(m) is Literal for v in typing.get_args(m)]
+    if not literals:
+        return hint
+    names = [m.__name__ for m in members if isinstance(m, type) and m is not type(None)]
+    options = [*("a finite number" if n in ("float", "int") else f"a {n}" for n in names),
+               *map(repr, literals), *(["null"] if type(None) in members else [])]
+    accepted = ", ".join(options[:-1]) + f" or {options[-1]}"
+
+    def once(value: Any, handler: Callable[[Any], Any]) -> Any:
+        try:
+            return handler(value)
+        except ValidationError:
+            raise ValueError(f"expected {accepted}") from None
+
+    return Annotated[hint, WrapValidator(once)]
+
+
 def section_model(
     cls: type, name: str, doc: str, exclude: tuple[str, ...] = (),
     bounds: Callable[[BaseModel], None] | None = None,
@@ -114,7 +142,7 @@ def section_model(
                             "needs one for every field")
         if isinstance(default, tuple):
             default = list(default)
-        fields[f.name] = (_listify(hints[f.name]),
+        fields[f.name] = (_one_line_union(_listify(hints[f.name])),
                           Field(default=default, description=docs.get(f.name)))
 
     def build(self: BaseModel) -> BaseModel:

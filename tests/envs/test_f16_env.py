@@ -144,8 +144,9 @@ def test_truncates_at_duration_with_termination_time():
     assert info["time_s"] == pytest.approx(2.0)
 
 
-def test_leaving_fatal_band_terminates_with_envelope():
-    env = F16PitchTrackEnv(backend="lti-thesis", task={"fatal_band_ft": 100.0})
+def test_leaving_the_envelope_terminates_with_envelope():
+    env = F16PitchTrackEnv(backend="lti-thesis", task={"envelope_h_ft": 100.0,
+                                                       "safe_band_ft": 80.0})
     env.reset(seed=0, options={"deviation": np.zeros(5)})
     for _ in range(500):  # full nose-up climbs out of the band
         _, _, terminated, truncated, info = env.step(0)
@@ -278,7 +279,7 @@ def test_jsbsim_reports_the_elevator_it_executed():
         ({"task": {"safe_band_ft": -5.0}}, "safe_band_ft=-5.0"),
         ({"task": {"duration_s": 1.1}}, "duration_s=1.1"),
         ({"task": {"n_levels": 1}}, "n_levels=1"),
-        ({"task": {"fatal_band_ft": 0.0}}, "fatal_band_ft=0.0"),
+        ({"task": {"envelope_h_ft": 0.0}}, "envelope_h_ft=0.0"),
         ({"task": {"w_q": math.nan}}, "w_q=nan"),
         ({"task": {"safe_band": 500.0}}, "safe_band"),
         ({"task": "thesis"}, "thesis"),

@@ -103,7 +103,7 @@ def test_evaluate_keeps_numpys_clipping_of_non_finite_states():
 
 
 def test_reward_cost_and_recovery_match_their_formulas():
-    task = TaskConfig(fatal_band_ft=400.0)
+    task = TaskConfig()
     rng = np.random.default_rng(2)
     q_err, h_err = rng.normal(0, 2, 500), rng.normal(0, 300, 500)
     h_err[:3] = 0.0
@@ -118,12 +118,12 @@ def test_reward_cost_and_recovery_match_their_formulas():
 
 
 def test_packed_physics_is_the_vector_envs_model_and_task():
-    env = BatchedLTIVectorEnv(2, task={"duration_s": 4.0, "fatal_band_ft": 300.0})
+    env = BatchedLTIVectorEnv(2, task={"duration_s": 4.0, "envelope_h_ft": 800.0})
     physics = env.packed_physics()
     assert np.array_equal(physics.ad, env.aircraft.Ad) and np.array_equal(physics.bd,
                                                                           env.aircraft.Bd)
     assert physics.max_steps == 20 and physics.q_ref.shape == (21,)
     t = np.arange(21) * env.task.dt
     assert np.array_equal(physics.q_ref, task_math.q_ref_deg_s(env.task, t))
-    assert physics.task.fatal_band == 300.0
+    assert physics.task.envelope_h == 800.0 and physics.task.envelope_alpha == 10.0
     assert np.array_equal(physics.levels, env.action_levels_deg)

@@ -5,9 +5,9 @@ from gymnasium.vector import AutoresetMode
 
 from envs import BatchedLTIVectorEnv, F16PitchTrackEnv, make_jsbsim_vector_env
 
-# 2 s episodes (10 steps) and a tight fatal band, so that within 35 steps envs end at different
+# 2 s episodes (10 steps) and a tight envelope, so that within 35 steps envs end at different
 # steps, by time and by envelope, and autoreset at different times.
-TASK = {"duration_s": 2.0, "fatal_band_ft": 60.0}
+TASK = {"duration_s": 2.0, "envelope_h_ft": 60.0, "safe_band_ft": 55.0}
 INFO_FLOATS = ("cost", "h_err_ft", "q_err_deg_s", "q_ref_deg_s", "elevator_deg", "time_s")
 
 

@@ -69,8 +69,10 @@ def test_learner_bench_times_early_learning_and_the_whole_protocol():
         protocol_learners=2, protocol_repeats=1, protocol=protocol)
     assert early.reference == gym.name and early.ratio == early.rate / gym.rate
     assert wall.unit == "s" and "3-episode thesis protocol x 2 learners" in wall.name
-    # one repeat: the rate is the protocol's learner-steps (2 learners x 3 x 500) over its wall
-    assert abs(protocol_rate.rate * wall.rate - 2 * 3 * 500) < 1e-6
+    # one repeat: the rate is the protocol's learner-steps over its wall, a whole number of
+    # steps, at most 2 learners x 3 x 500 (an episode that leaves the envelope is shorter)
+    steps = protocol_rate.rate * wall.rate
+    assert abs(steps - round(steps)) < 1e-6 and 0 < round(steps) <= 2 * 3 * 500
 
 
 def test_bench_rejects_a_repeat_count_below_one(capsys):
