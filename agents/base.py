@@ -30,6 +30,7 @@ from agents.storage import (
     require_members,
     stored_fields,
 )
+from envs import configs
 from envs.layers import set_stack_rng_states, stack_rng_states
 
 __all__ = [
@@ -166,12 +167,7 @@ def config_from_dict(cls: type[T], values: Mapping[str, Any], what: str) -> T:
 
     Every agent config reads its section this way, so a misspelt key is never ignored.
     """
-    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown {what} config keys {unknown}; expected some of "
-                         f"{sorted(known)}")
-    return cls(**values)
+    return configs.config_from_dict(cls, values, what)
 
 
 def generator_states(env: gym.Env) -> dict[str, Any]:

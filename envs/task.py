@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Literal, NamedTuple
@@ -71,6 +72,7 @@ import numpy as np
 from aircraft.lti import LTIModel, discretise_zoh
 from aircraft.state import StateIndex
 from envs import fused
+from envs.configs import config_from_dict
 
 __all__ = [
     "LINEAR_ENVELOPE_ALPHA_DEG",
@@ -259,14 +261,9 @@ class TaskConfig:
         )
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> TaskConfig:
+    def from_dict(cls, values: Mapping[str, Any]) -> TaskConfig:
         """Build from a mapping of overrides; an unknown key is an error, not ignored."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown task parameter(s) {unknown}: expected some of "
-                             f"{sorted(known)}")
-        return cls(**values)
+        return config_from_dict(cls, values, "task")
 
     @property
     def max_steps(self) -> int:
