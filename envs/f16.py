@@ -36,7 +36,9 @@ State in ``info``
 
 from __future__ import annotations
 
+import inspect
 import math
+from dataclasses import dataclass
 from numbers import Real
 from typing import Any
 
@@ -50,8 +52,8 @@ from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
-__all__ = ["LTI_BACKENDS", "F16PitchTrackEnv", "make_task_config", "observation_space",
-           "single_action_space"]
+__all__ = ["LTI_BACKENDS", "F16PitchTrackEnv", "PitchTrackArgs", "make_task_config",
+           "observation_space", "single_action_space"]
 
 #: The linear backends: batched by :class:`envs.vector.BatchedLTIVectorEnv`, and where the
 #: task's "auto" envelope applies.
@@ -110,8 +112,13 @@ def _check_flag(name: str, value: Any) -> None:
         raise TypeError(f"{name}={value!r}: expected True or False")
 
 
-class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
-    """Track a sinusoidal pitch-rate reference with the elevator while holding altitude.
+@dataclass(frozen=True)
+class PitchTrackArgs:
+    """The arguments of both pitch-tracking envs, checked by name before they reach a backend.
+
+    :class:`F16PitchTrackEnv` takes exactly these, :class:`envs.vector.BatchedLTIVectorEnv`
+    these after its ``num_envs`` (``gym.make`` passes keyword arguments straight through, so
+    the checks are made here rather than deep inside a backend).
 
     Args:
         backend: aircraft backend, one of ``lti-thesis``, ``lti-jsbsim``, ``jsbsim``.
@@ -120,10 +127,57 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         continuous: Box actions in degrees about trim instead of discrete level indices.
             Box actions are clipped to ``+-max_elevator_deg``.
         task: a :class:`~envs.task.TaskConfig` or a dict of overrides of its defaults.
-        pitch_mode: JSBSim pitch channel, ``direct`` (default) or ``fbw``.
-        rate_hz: JSBSim integration rate.
+        pitch_mode: JSBSim pitch channel, ``direct`` (default) or ``fbw`` (also which
+            linearisation ``lti-jsbsim`` uses).
+        rate_hz: JSBSim integration rate (of that linearisation, on ``lti-jsbsim``).
         thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
         lateral_hold: JSBSim wings-leveller settings (default: on).
+    """
+
+    backend: str = "jsbsim"
+    vt_fps: float = 900.0
+    h_ft: float = 20000.0
+    continuous: bool = False
+    task: TaskConfig | dict[str, Any] | None = None
+    pitch_mode: PitchMode = "direct"
+    rate_hz: float = 120.0
+    thesis_corrected: bool = False
+    lateral_hold: LateralHold | None = None
+
+    def __post_init__(self) -> None:
+        check_backend(self.backend)
+        _check_number("vt_fps", self.vt_fps, "trim airspeed, ft/s")
+        _check_number("h_ft", self.h_ft, "trim altitude, ft")
+        _check_number("rate_hz", self.rate_hz, "JSBSim integration rate, Hz")
+        if self.rate_hz <= 0:
+            raise ValueError(f"rate_hz={self.rate_hz!r}: expected a value > 0 Hz")
+        if not isinstance(self.continuous, bool):
+            raise ValueError(f"continuous={self.continuous!r}: expected True or False")
+        _check_flag("thesis_corrected", self.thesis_corrected)
+        if self.pitch_mode not in ("direct", "fbw"):
+            raise ValueError(f"pitch_mode={self.pitch_mode!r}: expected 'direct' or 'fbw'")
+        if self.lateral_hold is not None and not isinstance(self.lateral_hold, LateralHold):
+            raise TypeError(f"lateral_hold={self.lateral_hold!r}: expected a LateralHold or "
+                            "None")
+
+    def task_config(self) -> TaskConfig:
+        """The task, its "auto" envelope resolved for the backend (:mod:`envs.task`)."""
+        return make_task_config(self.task).for_backend(linear=self.backend in LTI_BACKENDS)
+
+    def make_aircraft(self, dt: float, batch_size: int) -> Any:
+        """``batch_size`` aircraft of the backend at the trim condition, stepping every ``dt``."""
+        return make_aircraft(
+            self.backend, TrimCondition(float(self.vt_fps), float(self.h_ft)), dt=dt,
+            batch_size=batch_size, pitch_mode=self.pitch_mode, rate_hz=self.rate_hz,
+            lateral_hold=self.lateral_hold, thesis_corrected=self.thesis_corrected,
+        )
+
+
+class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
+    """Track a sinusoidal pitch-rate reference with the elevator while holding altitude.
+
+    Takes the arguments of :class:`PitchTrackArgs` (backend, trim condition, action type,
+    task, JSBSim settings), by position or by name.
 
     ``reset(options={"deviation": x})`` starts from the deviation state ``x`` (shape ``(5,)``,
     units of :mod:`aircraft.state`) instead of a random draw; the draw is still made, so the
@@ -132,48 +186,20 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(
-        self,
-        backend: str = "jsbsim",
-        vt_fps: float = 900.0,
-        h_ft: float = 20000.0,
-        continuous: bool = False,
-        task: TaskConfig | dict[str, Any] | None = None,
-        pitch_mode: PitchMode = "direct",
-        rate_hz: float = 120.0,
-        thesis_corrected: bool = False,
-        lateral_hold: LateralHold | None = None,
-    ) -> None:
-        # Every argument is checked here, by name, before it reaches a backend (gym.make
-        # passes keyword arguments straight through).
-        check_backend(backend)
-        _check_number("vt_fps", vt_fps, "trim airspeed, ft/s")
-        _check_number("h_ft", h_ft, "trim altitude, ft")
-        _check_number("rate_hz", rate_hz, "JSBSim integration rate, Hz")
-        if rate_hz <= 0:
-            raise ValueError(f"rate_hz={rate_hz!r}: expected a value > 0 Hz")
-        if not isinstance(continuous, bool):
-            raise ValueError(f"continuous={continuous!r}: expected True or False")
-        _check_flag("thesis_corrected", thesis_corrected)
-        if pitch_mode not in ("direct", "fbw"):
-            raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
-        if lateral_hold is not None and not isinstance(lateral_hold, LateralHold):
-            raise TypeError(f"lateral_hold={lateral_hold!r}: expected a LateralHold or None")
-        self.task = make_task_config(task).for_backend(linear=backend in LTI_BACKENDS)
-        self.backend = backend
-        self.continuous = continuous
-        self.aircraft = make_aircraft(
-            backend, TrimCondition(float(vt_fps), float(h_ft)), dt=self.task.dt,
-            batch_size=1, pitch_mode=pitch_mode, rate_hz=rate_hz, lateral_hold=lateral_hold,
-            thesis_corrected=thesis_corrected,
-        )
-        self._pitch_mode: PitchMode = pitch_mode
-        self._rate_hz = float(rate_hz)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        settings = PitchTrackArgs(*args, **kwargs)
+        self.settings = settings
+        self.task = settings.task_config()
+        self.backend = settings.backend
+        self.continuous = settings.continuous
+        self.aircraft = settings.make_aircraft(self.task.dt, batch_size=1)
+        self._pitch_mode: PitchMode = settings.pitch_mode
+        self._rate_hz = float(settings.rate_hz)
         self._predictor: AltitudePredictor | None = None
         self._linear_model: LTIModel | None = None
         self.action_levels_deg = np.array(self.task.action_levels_deg)
         self.observation_space = observation_space()
-        self.action_space = single_action_space(self.task, continuous)
+        self.action_space = single_action_space(self.task, self.continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
@@ -286,3 +312,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             "termination": termination,
             "state": self._deviation[0].copy(),
         }
+
+
+# help() and inspect show the arguments F16PitchTrackEnv takes, not (*args, **kwargs)
+F16PitchTrackEnv.__signature__ = inspect.signature(PitchTrackArgs)  # type: ignore[attr-defined]

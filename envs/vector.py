@@ -46,22 +46,21 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from aircraft import LTIAircraft, make_aircraft
-from aircraft.jsbsim_f16 import PitchMode
+from aircraft import LTIAircraft
 from aircraft.lti import LTIModel
-from aircraft.state import StateIndex, TrimCondition
+from aircraft.state import StateIndex
 from envs import task as task_math
 from envs.f16 import (
     LTI_BACKENDS,
     F16PitchTrackEnv,
+    PitchTrackArgs,
     check_backend,
-    make_task_config,
     observation_space,
     single_action_space,
 )
 from envs.fused import TaskParams
 from envs.layers import generator_from_state
-from envs.task import AltitudePredictor, TaskConfig
+from envs.task import AltitudePredictor
 
 __all__ = ["LTI_BACKENDS", "BatchedLTIVectorEnv", "PackedPhysics", "make_jsbsim_vector_env"]
 
@@ -100,14 +99,11 @@ class BatchedLTIVectorEnv(VectorEnv):
 
     Args:
         num_envs: number of aircraft ``B``.
-        backend: ``lti-thesis`` or ``lti-jsbsim``.
-        vt_fps: trim airspeed, ft/s.
-        h_ft: trim altitude, ft.
-        continuous: Box actions ``(B, 1)`` in degrees instead of level indices ``(B,)``.
-        task: a :class:`~envs.task.TaskConfig` or a dict of overrides.
-        pitch_mode: which JSBSim linearisation ``lti-jsbsim`` uses.
-        rate_hz: JSBSim rate of that linearisation.
-        thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
+        backend: ``lti-thesis`` (default) or ``lti-jsbsim``.
+        **kwargs: the other arguments of :class:`~envs.f16.PitchTrackArgs` (trim
+            condition, ``continuous``: Box actions ``(B, 1)`` in degrees instead of level
+            indices ``(B,)``, task, the JSBSim settings of ``lti-jsbsim``'s linearisation);
+            not ``lateral_hold``, which only JSBSim flies.
 
     >>> envs = BatchedLTIVectorEnv(3, task={"duration_s": 0.4})
     >>> obs, infos = envs.reset(seed=1)
@@ -121,37 +117,24 @@ class BatchedLTIVectorEnv(VectorEnv):
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(
-        self,
-        num_envs: int,
-        backend: str = "lti-thesis",
-        vt_fps: float = 900.0,
-        h_ft: float = 20000.0,
-        continuous: bool = False,
-        task: TaskConfig | dict[str, Any] | None = None,
-        pitch_mode: PitchMode = "direct",
-        rate_hz: float = 120.0,
-        thesis_corrected: bool = False,
-    ) -> None:
+    def __init__(self, num_envs: int, backend: str = "lti-thesis", **kwargs: Any) -> None:
         if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r}: expected an integer >= 1")
         check_backend(backend, LTI_BACKENDS)
-        if not isinstance(continuous, bool):
-            raise ValueError(f"continuous={continuous!r}: expected True or False")
+        if "lateral_hold" in kwargs:
+            raise TypeError("lateral_hold: the LTI backends have no lateral axis to hold")
+        settings = PitchTrackArgs(backend, **kwargs)
         self.num_envs = int(num_envs)
-        self.task = make_task_config(task).for_backend(linear=True)
+        self.settings = settings
+        self.task = settings.task_config()
         self.backend = backend
-        self.continuous = continuous
-        aircraft = make_aircraft(
-            backend, TrimCondition(float(vt_fps), float(h_ft)), dt=self.task.dt,
-            batch_size=self.num_envs, pitch_mode=pitch_mode, rate_hz=rate_hz,
-            thesis_corrected=thesis_corrected,
-        )
+        self.continuous = settings.continuous
+        aircraft = settings.make_aircraft(self.task.dt, batch_size=self.num_envs)
         assert isinstance(aircraft, LTIAircraft)
         self.aircraft = aircraft
         self.action_levels_deg = np.array(self.task.action_levels_deg)
         self.single_observation_space = observation_space()
-        self.single_action_space = single_action_space(self.task, continuous)
+        self.single_action_space = single_action_space(self.task, self.continuous)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
