@@ -203,6 +203,8 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
+        #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
+        self._last_errors = (0.0, 0.0)
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -223,6 +225,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._steps = 0
         signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
+        self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
         return signals.obs[0], self._info(signals, 0.0, None, cost=0.0)
 
     def step(
@@ -246,10 +249,29 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             termination = "time"
         terminated = termination in ("divergence", "envelope")
         truncated = termination == "time"
-        info = self._info(signals, executed, termination, cost=float(signals.cost[0]))
+        reward, cost = float(signals.reward[0]), float(signals.cost[0])
+        if result.divergence is not None and not signals.outside_envelope[0]:
+            reward, cost = self._charge_divergence(signals, reward, cost)
+        else:
+            self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
+        info = self._info(signals, executed, termination, cost=cost)
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
-        return signals.obs[0], float(signals.reward[0]), terminated, truncated, info
+        return signals.obs[0], reward, terminated, truncated, info
+
+    def _charge_divergence(self, signals: task_math.TaskSignals, reward: float,
+                           cost: float) -> tuple[float, float]:
+        """A diverged step's ``(reward, cost)``: the steps it ends charged, like the envelope.
+
+        Where the diverged state is not finite, the step itself and the rest are charged at
+        the last finite errors (:func:`envs.task.charge_remaining`).
+        """
+        steps_left = self.task.max_steps - self._steps
+        q_err, h_err = float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0])
+        if not (math.isfinite(q_err) and math.isfinite(h_err)):
+            (q_err, h_err), steps_left, reward, cost = self._last_errors, steps_left + 1, 0.0, 0.0
+        reward_left, cost_left = task_math.charge_remaining(self.task, q_err, h_err, steps_left)
+        return reward + reward_left, cost + cost_left
 
     # ------------------------------------------------------- wrapper contract
     @property

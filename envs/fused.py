@@ -75,6 +75,8 @@ __all__ = [
     "is_recovery",
     "observe",
     "outside_envelope",
+    "remainder",
+    "remainder_values",
     "override_pick",
     "pick_recovery",
     "recovery_candidates",
@@ -245,11 +247,32 @@ def score(x: np.ndarray, q_err: float, h_err: float, steps_left: int,
     r = reward(q_err, h_err, task)
     c = cost(h_err, task)
     outside = outside_envelope(x, h_err, task)
-    if outside and steps_left > 0:
-        h_charged = max(abs(h_err), task.h_edge)
-        r += steps_left * (-task.w_q * q_err**2 - task.w_h * h_charged)
-        c += steps_left
+    if outside:
+        r_left, c_left = remainder(q_err, h_err, steps_left, task)
+        r += r_left
+        c += c_left
     return r, c, outside
+
+
+@_inline
+def remainder(q_err: float, h_err: float, steps_left: int,
+              task: TaskParams) -> tuple[float, float]:
+    """What the ``steps_left`` steps an episode no longer flies are charged, ``(reward, cost)``.
+
+    Each step at the errors ``(q_err, h_err)`` with ``|h_err|`` at least ``h_edge`` and no
+    bonus, and each as outside the safe band (:mod:`envs.task`, "Envelope").
+    """
+    if steps_left <= 0:
+        return 0.0, 0.0
+    h_charged = max(abs(h_err), task.h_edge)
+    return steps_left * (-task.w_q * q_err**2 - task.w_h * h_charged), float(steps_left)
+
+
+@numba.njit(cache=True)
+def remainder_values(q_err: float, h_err: float, steps_left: int,
+                     *task_fields: Any) -> tuple[float, float]:
+    """:func:`remainder` for one episode, from Python."""
+    return remainder(q_err, h_err, steps_left, TaskParams(*task_fields))
 
 
 @numba.njit(cache=True)

@@ -56,6 +56,11 @@ Envelope (where the linear models hold)
     limit with the same ``q_err`` scores at least that much and costs at most 1. The charge
     is undiscounted, so for a discounting learner it is an upper bound on what it would have
     paid; the episode's ``length`` stays the steps actually flown.
+
+    A JSBSim divergence (``"divergence"``: ground contact, alpha outside the aerodynamic
+    tables, a non-finite state) ends an episode the same way and is charged the same
+    remainder (:func:`charge_remaining`), at the step's errors, or at the last finite ones
+    where the diverged state is not finite.
 """
 
 from __future__ import annotations
@@ -82,6 +87,7 @@ __all__ = [
     "AltitudePredictor",
     "TaskConfig",
     "TaskSignals",
+    "charge_remaining",
     "cost",
     "evaluate",
     "q_ref_deg_s",
@@ -392,6 +398,18 @@ def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray,
     fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, left, obs, q_err, h_err,
                         rewards, costs, outside, *task.params)
     return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, outside)
+
+
+def charge_remaining(task: TaskConfig, q_err_deg_s: float, h_err_ft: float,
+                     steps_left: int) -> tuple[float, float]:
+    """``(reward, cost)`` charged for the ``steps_left`` steps an episode ended early skips.
+
+    The envelope's rule (module docstring), for the single env to charge a JSBSim divergence
+    with: ground contact or a stall out of the aerodynamic tables ends the episode too, and
+    must not pay either.
+    """
+    return fused.remainder_values(float(q_err_deg_s), float(h_err_ft), int(steps_left),
+                                  *task.params)
 
 
 def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np.ndarray, int]:

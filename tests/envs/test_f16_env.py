@@ -10,7 +10,7 @@ import envs
 from aircraft import BACKENDS, LTIAircraft
 from aircraft.state import StateIndex
 from envs import F16PitchTrackEnv, TaskConfig
-from envs.task import cost, q_ref_deg_s, reward
+from envs.task import charge_remaining, cost, q_ref_deg_s, reward
 
 INFO_KEYS = {"cost", "h_err_ft", "q_err_deg_s", "q_ref_deg_s", "elevator_deg", "time_s",
              "termination", "state"}
@@ -170,6 +170,31 @@ def test_jsbsim_ground_contact_ends_episode_as_divergence_without_exception():
     assert info["termination"] == "divergence"
     assert "ground contact" in info["divergence"]
     assert np.all(np.isfinite(obs)) and info["time_s"] < 5.0
+
+
+def test_a_jsbsim_divergence_is_charged_the_steps_it_ends_like_the_envelope():
+    """Flying into the ground must not pay: the remaining steps are charged on the last step."""
+    env = F16PitchTrackEnv(backend="jsbsim", h_ft=1000.0)
+    env.reset(seed=0, options={"deviation": [0.0, 0.0, math.radians(-30.0), 0.0, 0.0]})
+    rewards, costs = [], []
+    for _ in range(50):
+        _, step_reward, terminated, _, info = env.step(10)
+        rewards.append(step_reward)
+        costs.append(info["cost"])
+        if terminated:
+            break
+    assert info["termination"] == "divergence"
+    steps_left = env.task.max_steps - len(rewards)
+    assert steps_left > 400
+    task = env.task
+    own = reward(task, info["q_err_deg_s"], info["h_err_ft"])
+    charged_reward, charged_cost = charge_remaining(
+        task, info["q_err_deg_s"], info["h_err_ft"], steps_left)
+    assert charged_cost == steps_left
+    # each remaining step at least the safe band's altitude charge (no envelope on jsbsim)
+    assert charged_reward <= -steps_left * task.w_h * task.safe_band_ft
+    assert rewards[-1] == pytest.approx(float(own) + charged_reward)
+    assert costs[-1] == float(cost(task, info["h_err_ft"])) + steps_left
 
 
 def test_q_ref_peaks_at_5_s_with_20_s_period():
