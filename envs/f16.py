@@ -132,6 +132,9 @@ class PitchTrackArgs:
         rate_hz: JSBSim integration rate (of that linearisation, on ``lti-jsbsim``).
         thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
         lateral_hold: JSBSim wings-leveller settings (default: on).
+        model: on a linear backend, fly this :class:`~aircraft.lti.LTIModel` instead of the
+            backend's own (a perturbed or partly swapped model, for a study); its trim must
+            be the env's condition.
     """
 
     backend: str = "jsbsim"
@@ -143,6 +146,7 @@ class PitchTrackArgs:
     rate_hz: float = 120.0
     thesis_corrected: bool = False
     lateral_hold: LateralHold | None = None
+    model: LTIModel | None = None
 
     def __post_init__(self) -> None:
         check_backend(self.backend)
@@ -159,6 +163,14 @@ class PitchTrackArgs:
         if self.lateral_hold is not None and not isinstance(self.lateral_hold, LateralHold):
             raise TypeError(f"lateral_hold={self.lateral_hold!r}: expected a LateralHold or "
                             "None")
+        if self.model is not None:
+            if not isinstance(self.model, LTIModel) or self.backend not in LTI_BACKENDS:
+                raise ValueError(f"model={self.model!r} with backend {self.backend!r}: expected "
+                                 f"an LTIModel on one of {', '.join(LTI_BACKENDS)}")
+            condition = TrimCondition(float(self.vt_fps), float(self.h_ft))
+            if self.model.trim.condition != condition:
+                raise ValueError(f"model {self.model.name!r} is trimmed at "
+                                 f"{self.model.trim.condition}: expected {condition}")
 
     def task_config(self) -> TaskConfig:
         """The task, its "auto" envelope resolved for the backend (:mod:`envs.task`)."""
@@ -166,6 +178,8 @@ class PitchTrackArgs:
 
     def make_aircraft(self, dt: float, batch_size: int) -> Any:
         """``batch_size`` aircraft of the backend at the trim condition, stepping every ``dt``."""
+        if self.model is not None:
+            return LTIAircraft(self.model, dt, batch_size, self.backend)
         return make_aircraft(
             self.backend, TrimCondition(float(self.vt_fps), float(self.h_ft)), dt=dt,
             batch_size=batch_size, pitch_mode=self.pitch_mode, rate_hz=self.rate_hz,

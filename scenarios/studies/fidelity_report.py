@@ -19,11 +19,20 @@ import numpy as np
 from rich.console import Console
 
 from agents.base import atomic_write
-from aircraft import AircraftError, StateIndex, TrimCondition
+from aircraft import (
+    AircraftError,
+    LTIModel,
+    StateIndex,
+    TrimCondition,
+    UnknownConditionError,
+    thesis_model_for,
+)
+from aircraft.linearise import linearise
 from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect
+from scenarios.studies.ablation import SCENARIOS, ablation_from_scenario
 from scenarios.studies.fidelity import (
     MODE_SPLIT_RAD_S,
     REPORT_LABELS,
@@ -104,6 +113,7 @@ def render_markdown(study: Study, command: str, provenance: Mapping[str, Any],
     out += _responses_section(study, figures)
     out += _rates_section(study, figures)
     out += _transfer_section(study, transfer)
+    out += _ablation_section(study)
     return "\n".join(out)
 
 
@@ -273,6 +283,25 @@ def _transfer_section(study: Study, transfer: Mapping[str, Any] | None) -> list[
     return out
 
 
+def _ablation_section(study: Study) -> list[str]:
+    ablation = study.numbers.get("ablation")
+    if not ablation:
+        return []
+    out = ["## 7. Which difference a learner feels", "",
+           f"The pure tabular learner of `{ablation['scenario']}` (agent "
+           f"`{ablation['agent']}`, {ablation['episodes']} episodes, seeds "
+           f"{', '.join(map(str, ablation['seeds']))}), trained on the thesis model with one "
+           "group of entries taken from JSBSim's linearisation at a time "
+           "(`scenarios.studies.ablation`). Final greedy phase (the last "
+           f"{ablation['greedy_last']} episodes): mean over seeds, seed range in brackets; "
+           "cost is steps outside the safe band per episode, envelope exits charged.", ""]
+    rows = [[r["variant"], f"{r['q_rmse_deg_s']:.3f} ({r['q_rmse_range'][0]:.3f}–"
+             f"{r['q_rmse_range'][1]:.3f})", f"{r['h_rmse_ft']:.0f}", f"{r['cost']:.0f}"]
+            for r in ablation["rows"]]
+    out += [_table(["model", "q RMSE (deg/s)", "h RMSE (ft)", "cost / episode"], rows), ""]
+    return out
+
+
 def _stability(stable: bool | str) -> str:
     if isinstance(stable, str):
         return stable
@@ -424,6 +453,10 @@ def _command_line(args: argparse.Namespace, condition: TrimCondition) -> str:
         parts += ["--out", args.out]
     if args.transfer_results:
         parts += ["--transfer-results", args.transfer_results]
+    if args.no_ablation:
+        parts += ["--no-ablation"]
+    elif args.ablation_scenario:
+        parts += ["--ablation-scenario", args.ablation_scenario]
     return shlex.join(parts)
 
 
@@ -453,11 +486,24 @@ def cmd_fidelity(args: argparse.Namespace, console: Console) -> int:
             raise
         except ValueError as exc:
             raise UserError(f"fidelity study at {condition}: {exc}") from exc
+        scenario = args.ablation_scenario or SCENARIOS.get((condition.vt_fps, condition.h_ft))
+        if scenario and not args.no_ablation:
+            console.print(f"[bold]{condition}[/bold]: model ablation with {scenario}")
+            study.numbers["ablation"] = ablation_from_scenario(
+                scenario, condition, _ablation_thesis(condition),
+                linearise(condition, options.pitch_mode))
         path = write_report(study, Path(args.out) / condition.slug,
                             _command_line(args, condition), transfer)
         console.print(f"[bold]{condition}[/bold]: wrote {path}")
         _print_headline(console, study.numbers["headline"])
     return 0
+
+
+def _ablation_thesis(condition: TrimCondition) -> LTIModel:
+    try:
+        return thesis_model_for(condition)
+    except UnknownConditionError as exc:
+        raise UserError(f"the model ablation at {condition} needs a thesis model: {exc}") from exc
 
 
 def _print_headline(console: Console, head: dict[str, Any]) -> None:
@@ -498,5 +544,10 @@ def register(subparsers: Any) -> None:
                    help="JSBSim pitch channel of the time responses")
     p.add_argument("--transfer-results", default=None,
                    help="JSON results of the policy-transfer command, rendered in section 6")
+    p.add_argument("--ablation-scenario", default=None,
+                   help="tabular scenario whose pure learner section 7 trains (default: the "
+                   "thesis tabular scenario of the condition)")
+    p.add_argument("--no-ablation", action="store_true",
+                   help="skip section 7, the model ablation")
     p.set_defaults(handler=cmd_fidelity)
 
