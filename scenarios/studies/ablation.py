@@ -34,8 +34,8 @@ from envs import BatchedLTIVectorEnv
 from envs.task import TaskConfig
 from envs.wrappers import WrapperStack
 
-__all__ = ["SCENARIOS", "VARIANTS", "AblationRow", "ablation_from_scenario", "model_variants",
-           "run_ablation"]
+__all__ = ["DEFAULT_EVAL_SEEDS", "SCENARIOS", "VARIANTS", "AblationRow", "ablation_from_scenario",
+           "model_variants", "run_ablation", "scenario_task_and_seeds"]
 
 #: The groups of entries swapped, as (label, rows of A to take from JSBSim, take B).
 _GROUPS: tuple[tuple[str, tuple[int, ...], bool], ...] = (
@@ -159,3 +159,17 @@ def ablation_from_scenario(path: str, condition: TrimCondition, thesis: LTIModel
     return {"scenario": path, "agent": agent.name, "episodes": schedule.n_episodes,
             "greedy_last": schedule.greedy_last, "seeds": seeds,
             "rows": [row.as_dict() for row in rows]}
+
+
+#: Evaluation seeds where no scenario gives them (the thesis scenarios' own).
+DEFAULT_EVAL_SEEDS = tuple(range(10000, 10010))
+
+
+def scenario_task_and_seeds(path: str | None) -> tuple[TaskConfig, list[int]]:
+    """The task (preset resolved) and evaluation seeds of a scenario; defaults without one."""
+    if path is None:
+        return TaskConfig(), list(DEFAULT_EVAL_SEEDS)
+    from scenarios.config.schema import load_scenario
+
+    scenario = load_scenario(path)
+    return scenario.task_config(), list(scenario.protocol.eval_seeds)

@@ -32,7 +32,8 @@ from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect
-from scenarios.studies.ablation import SCENARIOS, ablation_from_scenario
+from scenarios.studies.ablation import SCENARIOS, ablation_from_scenario, scenario_task_and_seeds
+from scenarios.studies.conflict import conflict_numbers
 from scenarios.studies.fidelity import (
     MODE_SPLIT_RAD_S,
     REPORT_LABELS,
@@ -114,6 +115,7 @@ def render_markdown(study: Study, command: str, provenance: Mapping[str, Any],
     out += _rates_section(study, figures)
     out += _transfer_section(study, transfer)
     out += _ablation_section(study)
+    out += _conflict_section(study)
     return "\n".join(out)
 
 
@@ -302,6 +304,36 @@ def _ablation_section(study: Study) -> list[str]:
     return out
 
 
+def _conflict_section(study: Study) -> list[str]:
+    conflict = study.numbers.get("conflict")
+    if not conflict:
+        return []
+    where = f"the task of `{conflict['scenario']}`" if conflict["scenario"] else "the default task"
+    out = ["## 8. The reference and the safe band", "",
+           "The pitch-rate reference integrates to a pitch angle that is never negative, so "
+           "tracking it perfectly climbs all episode long (`scenarios.studies.conflict`). On "
+           f"{where} (band ±{conflict['band_ft']:g} ft, authority ±{conflict['authority_deg']:g}"
+           f" deg, {conflict['steps']} steps): perfect tracking from trim, and the episode "
+           "oracle with and without the band, mean over the starts of the evaluation seeds "
+           f"{conflict['seeds'][0]}–{conflict['seeds'][-1]}. The oracle's q RMSE with the band "
+           "is the best any policy can do on that model while staying inside it; minus its "
+           "value without the band, it is the price of safety.", ""]
+    rows = []
+    for label, m in conflict["models"].items():
+        rows.append([label, f"{m['perfect_climb_ft']:,.0f}",
+                     f"{m['perfect_out_of_band_steps']} / {conflict['steps']}",
+                     f"{m['perfect_max_elevator_deg']:.3f}",
+                     f"{m['oracle_q_rmse_deg_s']:.4f} ({m['oracle_out_of_band_steps']})",
+                     f"{m['oracle_no_band_q_rmse_deg_s']:.4f} "
+                     f"({m['oracle_no_band_out_of_band_steps']})",
+                     f"{m['oracle_q_rmse_deg_s'] - m['oracle_no_band_q_rmse_deg_s']:.4f}"])
+    out += [_table(["model", "climb of perfect tracking (ft)", "its steps outside the band",
+                    "its largest elevator (deg)", "oracle q RMSE, band (steps out)",
+                    "oracle q RMSE, no band (steps out)", "price of the band (deg/s)"], rows),
+            ""]
+    return out
+
+
 def _stability(stable: bool | str) -> str:
     if isinstance(stable, str):
         return stable
@@ -487,11 +519,19 @@ def cmd_fidelity(args: argparse.Namespace, console: Console) -> int:
         except ValueError as exc:
             raise UserError(f"fidelity study at {condition}: {exc}") from exc
         scenario = args.ablation_scenario or SCENARIOS.get((condition.vt_fps, condition.h_ft))
+        jsbsim = linearise(condition, options.pitch_mode)
+        thesis = _thesis_or_none(condition)
+        task, seeds = scenario_task_and_seeds(scenario)
+        models = {"jsbsim": jsbsim} if thesis is None else {"thesis": thesis, "jsbsim": jsbsim}
+        study.numbers["conflict"] = {"scenario": scenario,
+                                     **conflict_numbers(models, task, seeds)}
         if scenario and not args.no_ablation:
+            if thesis is None:
+                raise UserError(f"the model ablation at {condition} needs a thesis model; "
+                                "there is none at this condition (use --no-ablation)")
             console.print(f"[bold]{condition}[/bold]: model ablation with {scenario}")
-            study.numbers["ablation"] = ablation_from_scenario(
-                scenario, condition, _ablation_thesis(condition),
-                linearise(condition, options.pitch_mode))
+            study.numbers["ablation"] = ablation_from_scenario(scenario, condition, thesis,
+                                                               jsbsim)
         path = write_report(study, Path(args.out) / condition.slug,
                             _command_line(args, condition), transfer)
         console.print(f"[bold]{condition}[/bold]: wrote {path}")
@@ -499,11 +539,11 @@ def cmd_fidelity(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
-def _ablation_thesis(condition: TrimCondition) -> LTIModel:
+def _thesis_or_none(condition: TrimCondition) -> LTIModel | None:
     try:
         return thesis_model_for(condition)
-    except UnknownConditionError as exc:
-        raise UserError(f"the model ablation at {condition} needs a thesis model: {exc}") from exc
+    except UnknownConditionError:
+        return None
 
 
 def _print_headline(console: Console, head: dict[str, Any]) -> None:
