@@ -29,12 +29,47 @@ Validity
     standard atmosphere, or an angle of attack outside the aerodynamic tables (-10 deg to
     45 deg); it never raises.
 
+Trim
+    JSBSim's FGTrim (``simulation/do_simple_trim``) stops at |udot|, |wdot| < 1e-3 ft/s^2
+    and |qdot| < 1e-4 rad/s^2, and trims a path tangent to the Earth rather than one that
+    follows it. Started from its answer, an episode accelerated by 1e-4 to 5e-4 ft/s^2 on
+    its first frame, and udot grew to 4.4e-3 ft/s^2 within 3 s as the horizon turned away.
+    The trim is therefore refined: theta (= alpha), stick trim and throttle are solved for
+    udot = wdot = qdot = 0 on exactly the state :meth:`JSBSimF16.reset` starts from (same
+    model loading, initial-condition settling and flight-control state), to below 1e-6
+    (:data:`_TRIM_TOLERANCE`, in practice 1e-14). Flown from a reset with no input (and no
+    lateral hold), udot and wdot then stay below 1.2e-6 ft/s^2 and pdot, qdot, rdot below
+    5e-8 rad/s^2 for 3 s; vdot reaches 7.3e-6 ft/s^2, the Coriolis force of a path that
+    leaves the equator. The first to reach 1e-4 is vdot at 18 s at 900 ft/s (the
+    longitudinal ones at 23 s in ``fbw``, 54 s in ``direct``, on the unstable phugoid);
+    at 500 ft/s none does in 120 s. Solved once per (condition, pitch mode, rate) and
+    process, about 0.2 s.
+
+Round Earth
+    Level flight follows the curved Earth: flying north at ``V``, the local horizontal turns
+    nose-down at ``V / (meridian radius + h)`` (4.3e-5 rad/s at 900 ft/s, 20 000 ft), and
+    the aircraft must pitch with it to hold theta, and needs 0.12 % less lift for the
+    centripetal acceleration. JSBSim's body rates are relative to the Earth-fixed frame, so
+    the trim's q is that rate, measured on JSBSim's own Earth model (the latitude change
+    over one frame). The state's q is relative to the local horizontal, JSBSim's q less
+    the trim's, so that it is zero at trim as in the flat-earth LTI models; a deviation in
+    q is a pitch rate relative to level flight.
+
+Pitch law integrators
+    The PIDs of the flight-control laws integrate only when their triggers read zero,
+    below 5 to 20 kt; in flight they are held, so the ``fbw`` law is proportional. Their
+    one integration happens on a new model's first initial-condition pass, where the laws
+    run before the air data at zero airspeed, and it left 6e-6 to 1e-5 in the g-load
+    integrator, different on the trim's model and on a reset's (qdot = 1.1e-4 rad/s^2 on
+    the first frame). Every reset zeroes them after that pass; the trim is solved with them
+    at zero.
+
 Reset
     Every ``reset`` starts from a newly loaded model (about 5 ms; re-initialising the model
-    in use took 0.3, a trim takes 6), placed at the trim's controls and ``trim +
-    deviation``, with fuel frozen so the mass is that of the trim, and the
-    initial-condition pass repeated until the flight-control outputs reach their fixed
-    point. The trim itself is done once per condition, on a model of its own.
+    in use took 0.3), placed at the trim's controls and ``trim + deviation``, with fuel
+    frozen so the mass is that of the trim, and the initial-condition pass repeated until
+    the flight-control outputs reach their fixed point. The trim itself is done once per
+    condition, on models of its own.
 
     Why a new model: one that has flown keeps state that no initial-condition pass clears.
     The leading-edge flaps move at a limited rate (3 s for full travel) and were left where
@@ -72,6 +107,7 @@ from typing import Literal, NamedTuple
 
 import jsbsim
 import numpy as np
+import scipy.optimize
 
 from aircraft.base import StepResult
 from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
@@ -102,13 +138,28 @@ _SETTLE_PROPERTIES = (
     "accelerations/n-pilot-y-norm",
 )
 _MAX_IC_PASSES = 30
+#: Settled: no watched output moved by more than this between passes. Not exact equality:
+#: the yaw damper's outputs (about 1e-20 at trim) end in a two-pass cycle in their last bits.
+_SETTLED = 1e-15
 _WIND_PROPERTIES = (
     "atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps",
 )
 
-#: F-16 flight-control PIDs whose integrators ``run_ic`` leaves alone; zeroed on every reset
-#: so that an episode does not inherit the previous one's controller memory.
+#: F-16 flight-control PIDs whose integrators ``run_ic`` leaves alone; zeroed on every reset.
+#: Their triggers hold them in flight (above 5 to 20 kt calibrated airspeed).
 _FCS_INTEGRATORS = ("fcs/roll-rate-pid", "fcs/g-load-pid", "fcs/yaw-load-pid")
+
+#: JSBSim's body accelerations (FGAccelerations' UVWdot in ft/s^2, PQRdot in rad/s^2).
+_BODY_ACCELERATIONS = (
+    "accelerations/udot-ft_sec2", "accelerations/vdot-ft_sec2", "accelerations/wdot-ft_sec2",
+    "accelerations/pdot-rad_sec2", "accelerations/qdot-rad_sec2", "accelerations/rdot-rad_sec2",
+)
+#: The longitudinal ones the trim refinement drives to zero.
+_TRIM_RESIDUALS = (
+    "accelerations/udot-ft_sec2", "accelerations/wdot-ft_sec2", "accelerations/qdot-rad_sec2",
+)
+#: Largest body acceleration (ft/s^2 or rad/s^2) a refined trim may leave at the start.
+_TRIM_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -142,14 +193,31 @@ def _quiet_stdout() -> Iterator[None]:
 
 @dataclass(frozen=True)
 class _TrimControls:
+    """What a reset restores: the trim point, its stick and throttle, and its pitch rate.
+
+    ``level_pitch_rate`` is JSBSim's body pitch rate (relative to the Earth) in level flight,
+    where the local horizontal turns under the aircraft (module docstring, Round Earth).
+    """
+
     point: TrimPoint
     pitch_trim_norm: float
     throttle_cmd: float
+    level_pitch_rate: float = 0.0
 
     @functools.cached_property
     def trim_state(self) -> np.ndarray:
-        """``point.state``, built once: it is subtracted every agent step."""
-        return self.point.state
+        """The absolute JSBSim readings at trim, built once: subtracted every agent step.
+
+        ``point.state`` except q, which is ``level_pitch_rate``: the state's q is the pitch
+        rate relative to the local horizontal, zero at trim as in the flat-earth LTI models.
+        """
+        state = self.point.state
+        state[StateIndex.Q] = self.level_pitch_rate
+        return state
+
+
+#: Every trim solved in this process, by (condition, pitch mode, integration rate).
+_SOLVED_TRIMS: dict[tuple[TrimCondition, PitchMode, float], _TrimControls] = {}
 
 
 class _Nodes(NamedTuple):
@@ -266,18 +334,30 @@ class JSBSimF16:
         return self._controls.point
 
     def set_condition(self, condition: TrimCondition) -> TrimPoint:
-        """Trim at ``condition`` unless it is already the cached one."""
+        """Trim at ``condition`` unless it is already the cached one.
+
+        A trim depends only on the condition, the pitch mode and the integration rate, so it
+        is solved once per process for each (about 0.2 s) and shared by every aircraft.
+        """
         if self._controls is None or self._controls.point.condition != condition:
-            self._controls = self._trim(condition)
+            key = (condition, self.pitch_mode, self.rate_hz)
+            if key not in _SOLVED_TRIMS:
+                _SOLVED_TRIMS[key] = self._trim(condition)
+            self._controls = _SOLVED_TRIMS[key]
             self.reset()
         return self._controls.point
 
     def _trim(self, condition: TrimCondition) -> _TrimControls:
+        """JSBSim's own trim, refined on the state every episode starts from."""
         if condition.h_ft > ALTITUDE_RANGE_FT[1]:
             raise TrimFailureError(
                 f"trim altitude h_ft={condition.h_ft:g}: expected at most "
                 f"{ALTITUDE_RANGE_FT[1]:g} ft, the top of JSBSim's standard atmosphere"
             )
+        return self._refine_trim(self._jsbsim_trim(condition))
+
+    def _jsbsim_trim(self, condition: TrimCondition) -> _TrimControls:
+        """FGTrim (``simulation/do_simple_trim``): the starting point of the refinement."""
         self._load_model()  # a trim, too, depends only on its condition
         fdm = self.fdm
         for name, value in (
@@ -296,7 +376,18 @@ class JSBSimF16:
                 f"JSBSim cannot trim the F-16 at {condition} ({self.pitch_mode} pitch mode): "
                 "expected a straight-and-level condition inside the flight envelope"
             ) from exc
-        alpha = fdm["aero/alpha-rad"]
+        self._check_trim_alpha(condition, fdm["aero/alpha-rad"])
+        point = TrimPoint(
+            condition=condition,
+            alpha_rad=fdm["aero/alpha-rad"],
+            theta_rad=fdm["attitude/theta-rad"],
+            elevator_deg=fdm["fcs/elevator-pos-deg"],
+            throttle=fdm["fcs/throttle-cmd-norm"],
+        )
+        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
+
+    @staticmethod
+    def _check_trim_alpha(condition: TrimCondition, alpha: float) -> None:
         if not math.isfinite(alpha) or not (
             math.radians(ALPHA_TABLE_DEG[0]) < alpha < math.radians(ALPHA_TABLE_DEG[1])
         ):
@@ -304,14 +395,70 @@ class JSBSimF16:
                 f"JSBSim trim at {condition} gave alpha={math.degrees(alpha):.2f} deg: expected "
                 f"a value inside the aerodynamic tables {ALPHA_TABLE_DEG} deg"
             )
+
+    def _refine_trim(self, fgtrim: _TrimControls) -> _TrimControls:
+        """Solve udot = wdot = qdot = 0 on the reset path, from FGTrim's answer.
+
+        FGTrim stops at |udot|, |wdot| < 1e-3 ft/s^2 and |qdot| < 1e-4 rad/s^2, on its own
+        model, on a flat local horizon, and in ``fbw`` mode with the pitch law's integrator
+        where its first pass left it. A reset starts elsewhere by about that much (module
+        docstring, Trim). Here the unknowns theta (= alpha, level flight), stick trim and
+        throttle are solved (MINPACK's hybrid Newton method, finite-difference Jacobian) so
+        that the accelerations vanish on exactly the state :meth:`reset` starts from, at the
+        level-flight pitch rate of the round Earth.
+
+        Raises:
+            TrimFailureError: the solution leaves an acceleration above
+                :data:`_TRIM_TOLERANCE`; the message names the condition and the residual.
+        """
+        condition = fgtrim.point.condition
+        level_pitch_rate = self._level_pitch_rate(fgtrim)
+
+        def controls(unknowns: np.ndarray) -> _TrimControls:
+            theta, stick, throttle = (float(value) for value in unknowns)
+            point = TrimPoint(condition, theta, theta, math.nan, throttle)
+            return _TrimControls(point, stick, throttle, level_pitch_rate)
+
+        def residual(unknowns: np.ndarray) -> np.ndarray:
+            self._place(controls(unknowns), np.zeros(5))
+            return np.array([self.fdm[name] for name in _TRIM_RESIDUALS])
+
+        start = np.array([fgtrim.point.theta_rad, fgtrim.pitch_trim_norm, fgtrim.throttle_cmd])
+        solution = scipy.optimize.root(residual, start, method="hybr",
+                                       options={"xtol": 1e-13})
+        refined = controls(solution.x)
+        self._place(refined, np.zeros(5))
+        fdm = self.fdm
+        accelerations = {name: fdm[name] for name in _BODY_ACCELERATIONS}
+        worst = max(accelerations, key=lambda name: abs(accelerations[name]))
+        if not abs(accelerations[worst]) < _TRIM_TOLERANCE:
+            raise TrimFailureError(
+                f"trim refinement at {condition} ({self.pitch_mode} pitch mode) left "
+                f"{worst}={accelerations[worst]:.3g} ({solution.message.strip()}): expected "
+                f"every body acceleration below {_TRIM_TOLERANCE:g}"
+            )
+        self._check_trim_alpha(condition, fdm["aero/alpha-rad"])
         point = TrimPoint(
             condition=condition,
-            alpha_rad=alpha,
+            alpha_rad=fdm["aero/alpha-rad"],
             theta_rad=fdm["attitude/theta-rad"],
             elevator_deg=fdm["fcs/elevator-pos-deg"],
-            throttle=fdm["fcs/throttle-cmd-norm"],
+            throttle=refined.throttle_cmd,
         )
-        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
+        return _TrimControls(point, refined.pitch_trim_norm, refined.throttle_cmd,
+                             level_pitch_rate)
+
+    def _level_pitch_rate(self, controls: _TrimControls) -> float:
+        """The body pitch rate that keeps theta constant in level flight north over the Earth.
+
+        Heading north, the local horizontal turns nose-down at the rate the geodetic latitude
+        grows (v_north / (meridian radius + h), 4.3e-5 rad/s at 900 ft/s): one frame of
+        flight from the trim measures it on JSBSim's own Earth model.
+        """
+        self._place(controls, np.zeros(5))
+        latitude = self.fdm["position/lat-geod-rad"]
+        self.fdm.run()
+        return -(self.fdm["position/lat-geod-rad"] - latitude) * self.rate_hz
 
     # --------------------------------------------------------------- episode
     def reset(
@@ -329,13 +476,27 @@ class JSBSimF16:
         dev = given.reshape(-1)
         if dev.shape != (5,):
             raise ValueError(f"deviation has shape {given.shape}: expected (5,) or (1, 5)")
+        self._place(self._controls, dev, seed)
+        self._t = 0.0
+        self.elevator_cmd_deg = 0.0
+        self._x = self._read_state()
+        self._divergence = self._check_start()
+        return self._x.copy()
+
+    def _place(
+        self, controls: _TrimControls, deviation: np.ndarray, seed: int | None = None,
+    ) -> None:
+        """Load a new model and put it at ``controls`` and ``trim + deviation``, not flown.
+
+        The one start of every episode, and the state the trim is refined on.
+        """
         # The model that flew the last episode remembers it (module docstring, Reset).
         self._load_model()
-        fdm, controls = self.fdm, self._controls
+        fdm = self.fdm
         if seed is not None:
             fdm["simulation/randomseed"] = int(seed) % 2**31
             fdm["atmosphere/randomseed"] = int(seed) % 2**31
-        vt, alpha, theta, q, h = controls.point.state + dev
+        vt, alpha, theta, q, h = controls.trim_state + deviation
         # Velocity goes in as north/down components of the flight path (gamma = theta - alpha,
         # wings level, heading north) in still air, so that no airspeed or alpha has to be
         # resolved against whatever the initial condition held before.
@@ -349,8 +510,6 @@ class JSBSimF16:
             ("ic/vn-fps", vt * math.cos(gamma)), ("ic/ve-fps", 0.0),
             ("ic/vd-fps", -vt * math.sin(gamma)), ("ic/vw-mag-fps", 0.0),
             ("ic/p-rad_sec", 0.0), ("ic/q-rad_sec", q), ("ic/r-rad_sec", 0.0),
-
-            *((f"{pid}/initial-integrator-value", 0.0) for pid in _FCS_INTEGRATORS),
             ("fcs/pitch-trim-cmd-norm", controls.pitch_trim_norm),
             ("fcs/throttle-cmd-norm", controls.throttle_cmd),
             ("fcs/elevator-cmd-norm", 0.0), ("fcs/aileron-cmd-norm", 0.0),
@@ -367,11 +526,6 @@ class JSBSimF16:
         fdm.run()  # air data in still air
         fdm.run()  # control laws that read the air data
         fdm.resume_integration()
-        self._t = 0.0
-        self.elevator_cmd_deg = 0.0
-        self._x = self._read_state()
-        self._divergence = self._check_start()
-        return self._x.copy()
 
     def _check_start(self) -> Divergence | None:
         """A start the model cannot fly from, reported by the first ``step`` at t = 0."""
@@ -393,11 +547,17 @@ class JSBSimF16:
         damper always, the pitch law in ``fbw`` mode) need several passes to settle; an
         episode starts from their fixed point rather than from a transient.
         """
+        self.fdm.run_ic()
+        # That first pass runs the control laws before the air data, at the new model's zero
+        # airspeed, where the PIDs' triggers let them integrate for one frame: their
+        # integrators start from zero instead, and are held from the next pass on.
+        for pid in _FCS_INTEGRATORS:
+            self.fdm[f"{pid}/initial-integrator-value"] = 0.0
         previous = None
         for _ in range(_MAX_IC_PASSES):
             self.fdm.run_ic()
-            fingerprint = tuple(node.get_double_value() for node in self._nodes.fcs_outputs)
-            if fingerprint == previous:
+            fingerprint = np.array([node.get_double_value() for node in self._nodes.fcs_outputs])
+            if previous is not None and np.all(np.abs(fingerprint - previous) <= _SETTLED):
                 return
             previous = fingerprint
 

@@ -12,6 +12,7 @@ from aircraft import (
     TrimCondition,
     TrimFailureError,
     UnknownBackendError,
+    jsbsim_f16,
     make_aircraft,
 )
 from aircraft.jsbsim_f16 import ALTITUDE_RANGE_FT, ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
@@ -36,22 +37,36 @@ TRANSLATIONAL = ("accelerations/udot-ft_sec2", "accelerations/vdot-ft_sec2",
                  "accelerations/wdot-ft_sec2")
 ROTATIONAL = ("accelerations/pdot-rad_sec2", "accelerations/qdot-rad_sec2",
               "accelerations/rdot-rad_sec2")
+#: Body rates (rad/s) and velocities (ft/s), the quantities JSBSim's CheckTrim watches.
+BODY_VELOCITIES = ("velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
+                   "velocities/u-fps", "velocities/v-fps", "velocities/w-fps")
 #: FGTrimAxis's own tolerances: DEFAULT_TOLERANCE = 1e-3 for udot, vdot, wdot (ft/s^2) and a
 #: tenth of it for pdot, qdot, rdot (rad/s^2); a trim passes when |state| < tolerance.
 FGTRIM_TRANSLATIONAL, FGTRIM_ROTATIONAL = 1e-3, 1e-4
+#: JSBSim's CheckTrim.test_trim_on_ground: body velocities within 1e-4 of trim for 1 s.
+CHECK_TRIM_TOLERANCE = 1e-4
 TRIM_FLIGHT_S = 3.0
 
 
-def accelerations_at_trim(condition, pitch_mode, seconds=TRIM_FLIGHT_S):
-    """|acceleration| on every integration frame after a reset to trim, no input: (frames, 6)."""
+def fly_from_trim(condition, pitch_mode, names, seconds=TRIM_FLIGHT_S):
+    """The properties ``names`` on every integration frame after a reset to trim, no input.
+
+    Returns ``(start, frames)``: their values at the reset, shape ``(len(names),)``, and
+    after each frame, shape ``(frames, len(names))``.
+    """
     plane = JSBSimF16(condition, pitch_mode=pitch_mode)
     plane.reset()
-    names = TRANSLATIONAL + ROTATIONAL
+    start = np.array([plane.fdm[name] for name in names])
     rows = []
     for _ in range(round(seconds * plane.rate_hz)):
         plane.fdm.run()
         rows.append([plane.fdm[name] for name in names])
-    return np.abs(np.array(rows))
+    return start, np.array(rows)
+
+
+def accelerations_at_trim(condition, pitch_mode, seconds=TRIM_FLIGHT_S):
+    """|acceleration| on every integration frame after a reset to trim, no input: (frames, 6)."""
+    return np.abs(fly_from_trim(condition, pitch_mode, TRANSLATIONAL + ROTATIONAL, seconds)[1])
 
 
 @pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
@@ -62,38 +77,69 @@ def test_first_frame_after_reset_meets_fgtrims_translational_tolerance(condition
     assert np.all(first[:3] < FGTRIM_TRANSLATIONAL), first[:3]
 
 
-@pytest.mark.parametrize("pitch_mode", [
-    "direct",
-    pytest.param("fbw", marks=pytest.mark.xfail(strict=True, reason=(
-        "fbw at 900 ft/s: the reset restarts the flight-control integrators at 0, which "
-        "gives qdot = 1.13e-4 rad/s^2 on the first frame (5.8e-7 on the trimmed model)"))),
-])
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
 def test_rotational_accelerations_stay_within_fgtrims_tolerance_on_every_frame(pitch_mode):
+    """Regression: in fbw the first frame had qdot = 1.13e-4 rad/s^2, from the g-load
+    integrator that a new model's first initial-condition pass leaves behind."""
     rows = accelerations_at_trim(NOMINAL, pitch_mode)
     assert np.all(rows[:, 3:] < FGTRIM_ROTATIONAL), rows[:, 3:].max(axis=0)
 
 
 @pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
 @pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: udot is 1e-4..5e-4 ft/s^2 on the first frame (JSBSim's own trim accepts "
-    "< 1e-3) and grows steadily to 2e-3..4.4e-3 after 3 s, also on the trimmed model itself "
-    "(a slow drift the residual starts); wdot is 1.4e-4..5.1e-4 on the first frame and "
-    "reaches 5.5e-3 in fbw; vdot, pdot, rdot stay below 1e-6 and qdot below 1.2e-4"))
 def test_body_accelerations_stay_within_1e_4_on_every_frame_at_trim(condition, pitch_mode):
-    """The strict check: all six accelerations below 1e-4 for 3 s at trim, no input."""
+    """The strict check: all six accelerations below 1e-4 for 3 s at trim, no input.
+
+    Regression: FGTrim's answer left udot 1e-4..5e-4 ft/s^2 on the first frame, growing to
+    4.4e-3 in 3 s as the round Earth's horizon turned away from a path trimmed tangent to
+    it, and wdot up to 5.5e-3 in fbw. (Measured after the refinement: the first axis to
+    reach 1e-4 is vdot at 18 s at 900 ft/s, from the Coriolis force without a lateral hold.)
+    """
     rows = accelerations_at_trim(condition, pitch_mode)
     assert np.all(rows < 1e-4), rows.max(axis=0)
 
 
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+@pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
+def test_body_velocities_stay_within_1e_4_of_the_start_for_one_second(condition, pitch_mode):
+    """JSBSim's CheckTrim, in flight: p, q, r, u, v, w within 1e-4 of their start for 1 s."""
+    start, rows = fly_from_trim(condition, pitch_mode, BODY_VELOCITIES, seconds=1.0)
+    excursion = np.abs(rows - start).max(axis=0)
+    assert np.all(excursion < CHECK_TRIM_TOLERANCE), dict(
+        zip(BODY_VELOCITIES, excursion, strict=True))
+
+
+@pytest.mark.parametrize("condition", [NOMINAL, VALIDATION], ids=str)
+def test_level_flight_holds_pitch_and_altitude_over_the_round_earth(condition):
+    """Regression: trimmed with q = 0, the aircraft kept its attitude relative to the Earth
+    while the horizon turned under it, and theta drifted by V / R (4.3e-5 rad/s)."""
+    start, rows = fly_from_trim(condition, "direct",
+                                ("attitude/theta-rad", "position/h-sl-ft"), seconds=3.0)
+    theta_drift, climb = np.abs(rows - start).max(axis=0)
+    assert theta_drift < 1e-7 and climb < 1e-3, (theta_drift, climb)
+
+
+def test_a_trim_that_does_not_refine_names_the_condition_and_the_residual(monkeypatch):
+    monkeypatch.setattr(jsbsim_f16, "_SOLVED_TRIMS", {})  # trim again, even if solved before
+    monkeypatch.setattr(jsbsim_f16, "_TRIM_TOLERANCE", 0.0)
+    with pytest.raises(TrimFailureError,
+                       match=r"700 ft/s @ 15000 ft \(direct.*accelerations/[\w-]+=.*below 0"):
+        JSBSimF16(TrimCondition(700.0, 15000.0))
+
+
 def test_trim_values_match_the_measured_reference():
-    """The SPEC's JSBSim 1.3.3 trim table, as a guard against a wrong IC or mode."""
+    """The SPEC's JSBSim 1.3.3 trim table, as a guard against a wrong IC or mode.
+
+    The table is FGTrim's; level flight over the round Earth needs 0.12 % less lift, which
+    takes 0.0024 deg off the nominal alpha (0.0017 deg off the validation one), hence the
+    wider alpha tolerance.
+    """
     nominal = JSBSimF16(NOMINAL).trim.as_row()
     validation = JSBSimF16(VALIDATION).trim.as_row()
-    assert nominal["alpha_deg"] == pytest.approx(0.461, abs=2e-3)
+    assert nominal["alpha_deg"] == pytest.approx(0.461, abs=3e-3)
     assert nominal["elevator_deg"] == pytest.approx(-1.184, abs=2e-3)
     assert nominal["throttle"] == pytest.approx(0.466, abs=2e-3)
-    assert validation["alpha_deg"] == pytest.approx(3.251, abs=2e-3)
+    assert validation["alpha_deg"] == pytest.approx(3.251, abs=3e-3)
     assert validation["theta_deg"] == pytest.approx(validation["alpha_deg"], abs=1e-6)
 
 
