@@ -11,7 +11,7 @@ def test_trim_prints_both_pitch_modes(capsys):
     assert main(["trim", "--vt", "500", "--h", "10000"]) == 0
     out = capsys.readouterr().out
     assert "direct" in out and "fbw" in out
-    assert "3.2514" in out  # JSBSim's trim alpha at 500 ft/s, 10 000 ft
+    assert "3.2497" in out  # the refined trim alpha at 500 ft/s, 10 000 ft (FGTrim: 3.2514)
 
 
 def test_linearize_shows_the_thesis_model_and_its_quirks(capsys):
