@@ -28,6 +28,16 @@ Reference
     ``q_ref(t) = A sin(omega t)`` deg/s with the thesis's ``A = 100/180 pi = 1.745`` deg/s and
     ``omega = 0.1 pi`` rad/s (period 20 s, peak at 5 s).
 
+The reference and the safe band conflict
+    ``q_ref`` integrates to a pitch angle ``(A / omega)(1 - cos omega t)`` that is never
+    negative (0 to 11.1 deg, mean 5.6 deg), and ``h_dot ~ Vt (theta - alpha)``: flying the
+    reference perfectly climbs for the whole episode, about ``Vt * 100 s * 0.097 rad`` (8,700
+    ft at 900 ft/s), far outside the +-500 ft band. This is the task's central trade-off, not
+    a bias of the model: an agent kept inside the band must give up some tracking. How much
+    is computed per model by the episode oracle (:mod:`aircraft.predictive`) with and without
+    the band, in ``flightbench fidelity`` section 8 (``results/fidelity/*/report.md``); the
+    leaderboard's ``oracle`` row is that limit and its ratio column is measured against it.
+
 Reward (per step, from the state after the step)
     ``r = -w_q q_err^2 - w_h |h_err| + bonus * [|q_err| < q_band and |h_err| < h_band]``.
 
