@@ -13,6 +13,10 @@ conflict on a discrete linear model ``x[k+1] = Ad x[k] + Bd u[k]`` (the states o
 * :class:`PredictiveController` is causal (model predictive control): at every step it
   solves the same problem over a receding horizon from the measured state and applies the
   first input.
+  On a plant the model only approximates it can be offset-free (``disturbance_gain``):
+  it filters the last step's prediction error into a constant disturbance that every
+  predicted step carries, ``x[k+1] = Ad x[k] + Bd u[k] + d``. ``d`` enters only the
+  right-hand sides of the dynamics rows, so the factorisation and warm start are kept.
 * :func:`perfect_tracking` computes what tracking the reference exactly would need (the
   input and the climb), which is what the band forbids.
 

@@ -161,10 +161,20 @@ class PredictiveController:
             least :data:`MPC_SOLVER_MARGIN_FT`, which covers this tolerance.
         max_iter: OSQP iteration cap per step; a plan that does not converge within it
             falls back to the soft band.
+        disturbance_gain: ``None`` (default) plans on the model as it is. A number ``L`` in
+            ``(0, 1]`` makes the controller offset-free: after each step it compares the
+            measured state with the model's prediction of it and filters the difference
+            into a constant disturbance ``d <- d + L (x_measured - x_predicted)`` (the
+            prediction includes the current ``d``), which every predicted step then carries,
+            ``x_{k+1} = Ad x_k + Bd u_k + d``. It is for a plant the model only
+            approximates (JSBSim flown on its linearisation: see
+            :mod:`agents.reference`); on the model's own plant ``d`` stays at rounding
+            level. ``L = 1`` takes the last step's error as it is.
 
     Attributes:
         soft_steps: steps since :meth:`reset` that used the soft-band fallback.
         solve_times_s: wall time of each step's QP solve(s) since :meth:`reset`.
+        disturbance: the current disturbance estimate ``d`` (zeros when not offset-free).
     """
 
     def __init__(
@@ -178,7 +188,13 @@ class PredictiveController:
         regulariser: float = DEFAULT_REGULARISER,
         eps: float = 1e-5,
         max_iter: int = 10_000,
+        disturbance_gain: float | None = None,
     ) -> None:
+        if disturbance_gain is not None and not (
+                isinstance(disturbance_gain, int | float) and not isinstance(disturbance_gain, bool)
+                and 0 < disturbance_gain <= 1):
+            raise ValueError(f"MPC disturbance_gain={disturbance_gain!r}: expected None or a "
+                             "number in (0, 1]")
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"MPC horizon={horizon!r}: expected an integer >= 1 steps")
         if not (math.isfinite(regulariser) and regulariser >= 0):
@@ -199,25 +215,42 @@ class PredictiveController:
         self._regulariser, self._eps, self._max_iter = regulariser, eps, max_iter
         self._hard = self._problem(soft=False)
         self._soft: TrackingQP | None = None
-        self.soft_steps = 0
-        self.solve_times_s: list[float] = []
+        self.disturbance_gain = disturbance_gain
+        self.reset()
 
     def reset(self) -> None:
-        """Forget the statistics of the last episode (the warm start is kept: it is a guess)."""
+        """Forget the last episode: its statistics and its disturbance estimate.
+
+        The warm start is kept: it is only a guess.
+        """
         self.soft_steps = 0
-        self.solve_times_s = []
+        self.solve_times_s: list[float] = []
+        self.disturbance = np.zeros(5)
+        self._last: tuple[np.ndarray, float] | None = None  # the state and input applied
+
+    def _update_disturbance(self, x: np.ndarray) -> None:
+        """Filter the error of the model's prediction of ``x`` into :attr:`disturbance`."""
+        if self.disturbance_gain is None or self._last is None:
+            return
+        previous, u = self._last
+        predicted = self.model.Ad @ previous + self.model.Bd * u + self.disturbance
+        self.disturbance = self.disturbance + self.disturbance_gain * (x - predicted)
 
     def plan(self, deviation: np.ndarray, t_s: float) -> np.ndarray:
-        """The planned inputs ``(horizon,)`` from the state at time ``t_s`` (continuous)."""
+        """The planned inputs ``(horizon,)`` from the state at time ``t_s`` (continuous).
+
+        An offset-free controller plans with its current :attr:`disturbance`.
+        """
         x = check_state(deviation)
         window = reference_sequence(lambda t: self.q_ref_deg_s(t + t_s), self.model.dt,
                                     self.horizon)
         start = time.perf_counter()
+        disturbance = None if self.disturbance_gain is None else self.disturbance
         qp = self._hard
-        u, result = qp.solve(x, window)
-        if not self._holds_band(x, u, result):
+        u, result = qp.solve(x, window, disturbance)
+        if not self._holds_band(x, u, result, disturbance):
             qp = self._soft_problem()
-            u, result = qp.solve(x, window)
+            u, result = qp.solve(x, window, disturbance)
             self.soft_steps += 1
         self.solve_times_s.append(time.perf_counter() - start)
         if solver_status(result) not in USABLE_STATUSES or not np.all(np.isfinite(u)):
@@ -227,13 +260,21 @@ class PredictiveController:
         return np.clip(u, -self.envelope.u_max_deg, self.envelope.u_max_deg)
 
     def command(self, deviation: np.ndarray, t_s: float) -> float:
-        """The elevator to apply now, deg about trim (snapped if the controller has levels)."""
-        u = float(self.plan(deviation, t_s)[0])
-        if self.levels_deg is None:
-            return u
-        return float(self.levels_deg[np.abs(self.levels_deg - u).argmin()])
+        """The elevator to apply now, deg about trim (snapped if the controller has levels).
 
-    def _holds_band(self, x: np.ndarray, u: np.ndarray, result: object) -> bool:
+        An offset-free controller takes ``deviation`` as the state reached by the input it
+        returned last (since :meth:`reset`) and updates its disturbance estimate first.
+        """
+        x = check_state(deviation)
+        self._update_disturbance(x)
+        u = float(self.plan(x, t_s)[0])
+        if self.levels_deg is not None:
+            u = float(self.levels_deg[np.abs(self.levels_deg - u).argmin()])
+        self._last = (x, u)
+        return u
+
+    def _holds_band(self, x: np.ndarray, u: np.ndarray, result: object,
+                    disturbance: np.ndarray | None = None) -> bool:
         """Whether the hard plan is usable: solved, and its first step lands inside the band.
 
         The step the plan commits to is simulated exactly, so a solver tolerance never costs
@@ -247,6 +288,8 @@ class PredictiveController:
             return True
         u0 = min(max(float(u[0]), -self.envelope.u_max_deg), self.envelope.u_max_deg)
         h_next = float(self.model.Ad[StateIndex.H] @ x + self.model.Bd[StateIndex.H] * u0)
+        if disturbance is not None:
+            h_next += float(disturbance[StateIndex.H])
         return not bool(self.envelope.out_of_band(np.array(h_next)))
 
     def _soft_problem(self) -> TrackingQP:

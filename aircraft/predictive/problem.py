@@ -305,9 +305,25 @@ class TrackingQP:
             upper = [zeros.copy(), np.full(n, hi), authority]
         return np.concatenate(lower), np.concatenate(upper)
 
-    def solve(self, x0: np.ndarray, q_ref_deg_s: np.ndarray) -> tuple[np.ndarray, object]:
-        """Inputs ``(n,)`` from ``x0`` tracking ``q_ref`` (at the states ``x_1 .. x_n``)."""
+    def solve(self, x0: np.ndarray, q_ref_deg_s: np.ndarray,
+              disturbance: np.ndarray | None = None) -> tuple[np.ndarray, object]:
+        """Inputs ``(n,)`` from ``x0`` tracking ``q_ref`` (at the states ``x_1 .. x_n``).
+
+        ``disturbance``, if given, is a constant ``d`` (state units) added to every predicted
+        step, ``x_{k+1} = Ad x_k + Bd u_k + d``: it enters only the right-hand sides of the
+        dynamics rows, so the factorisation and the warm start are kept. Without it those
+        rows are exactly the ones of the plain model.
+        """
         first = self._A_s @ (STATE_SCALE * x0)
+        if disturbance is not None:
+            scaled = STATE_SCALE * disturbance
+            first = first + scaled
+            rest = np.tile(scaled, self.n - 1)
+            self._l[5:self.n_x] = rest
+            self._u[5:self.n_x] = rest
+        else:
+            self._l[5:self.n_x] = 0.0
+            self._u[5:self.n_x] = 0.0
         self._l[:5] = first
         self._u[:5] = first
         self._c[StateIndex.Q:self.n_x:5] = -q_ref_deg_s

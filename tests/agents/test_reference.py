@@ -59,6 +59,8 @@ def test_mpc_and_oracle_never_leave_the_band_on_their_own_model(model_based):
         assert all(r["max_abs_h_err_ft"] <= 500.0 for r in rows[controller])
         assert [r["seed"] for r in rows[controller]] == SEEDS
     assert notes["mpc"]["soft_steps"] == [0] * len(SEEDS)
+    # The plant is the model: the MPC is the plain one, not offset-free.
+    assert notes["mpc"]["offset_free"] is False
 
 
 def test_the_oracle_tracks_at_least_as_well_as_the_mpc_on_every_seed(model_based):
@@ -180,3 +182,28 @@ def test_on_jsbsim_the_oracle_flies_its_plan_and_records_its_bound():
     assert notes["bound_out_of_band_steps"] == [0, 0]
     # JSBSim is not its linearisation: the flown RMSE differs from the bound.
     assert [r["q_rmse_deg_s"] for r in rows] != pytest.approx(notes["bound_q_rmse_deg_s"])
+
+
+def test_on_jsbsim_the_mpc_is_offset_free_and_a_saved_one_stays_so(tmp_path):
+    agent, env = designed("mpc", backend="jsbsim", task={"duration_s": 20.0})
+    rows = scored(agent, env, [10000])
+    assert agent.evaluation_notes()["offset_free"] is True
+    assert rows[0]["cost"] == 0.0 and rows[0]["termination"] == "time"
+    agent.save(tmp_path / "agent.npz")
+    loaded = ReferenceAgent.load(tmp_path / "agent.npz")
+    assert loaded.design_.offset_free is True
+    assert without_timing(scored(loaded, env, [10000])) == without_timing(rows)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vt,h", CONDITIONS, ids=lambda v: f"{v:g}")
+def test_on_jsbsim_the_mpc_holds_the_band_and_tracks_better_than_the_lqr(vt, h):
+    # Without the disturbance estimate the MPC lost the aircraft at 900 ft/s on every
+    # evaluation seed (alpha out of the tables at about 57 s); the LQR's q RMSE there is
+    # 0.49 deg/s, and a reference that knows the reference must do better.
+    agent, env = designed("mpc", vt=vt, h=h, backend="jsbsim", train=False)
+    rows = scored(agent, env, [10000, 10003, 10007])
+    assert [r["termination"] for r in rows] == ["time"] * 3
+    assert [r["cost"] for r in rows] == [0.0] * 3
+    assert all(r["max_abs_h_err_ft"] <= 500.0 for r in rows)
+    assert all(r["q_rmse_deg_s"] < 0.4 for r in rows)

@@ -262,3 +262,78 @@ def test_bad_models_horizons_and_states_are_rejected():
         oracle(model("thesis-900"), [0.0, 0.0, math.nan, 0.0, 0.0], q_ref(10))
     with pytest.raises(ValueError, match="q_ref_deg_s"):
         oracle(model("thesis-900"), np.zeros(5), [])
+
+
+# ----------------------------------------------------------------- offset-free MPC
+
+def fly_kinked(controller, x0, steps, stiffness_jump, alpha_trim_rad):
+    """Fly the thesis model with an extra pitching moment once alpha drops below zero.
+
+    A caricature of JSBSim at 900 ft/s: its aerodynamic tables are piecewise linear in
+    alpha with a breakpoint at 0 deg, 0.46 deg below the trim alpha, and the linearisation
+    only knows the segment above. Here every step below the breakpoint adds
+    ``stiffness_jump * alpha`` (rad/s per rad) to the pitch rate the model predicts.
+    """
+    plant = controller.model
+    controller.reset()
+    states, u = np.empty((steps + 1, 5)), np.empty(steps)
+    states[0] = x0
+    for k in range(steps):
+        u[k] = controller.command(states[k], k * plant.dt)
+        states[k + 1] = plant.Ad @ states[k] + plant.Bd * u[k]
+        states[k + 1, 3] += stiffness_jump * min(states[k, 1] + alpha_trim_rad, 0.0)
+    return states, u
+
+
+def test_offset_free_mpc_on_its_own_model_estimates_nothing_and_flies_as_the_plain_one():
+    plant = model("thesis-900")
+    plain = PredictiveController(plant, REFERENCE.q_ref_deg_s)
+    offset_free = PredictiveController(plant, REFERENCE.q_ref_deg_s, disturbance_gain=0.5)
+    for x0 in starts(range(2)):
+        ours, theirs = fly(offset_free, x0, 200), fly(plain, x0, 200)
+        assert np.abs(offset_free.disturbance).max() <= 1e-12
+        np.testing.assert_allclose(ours.elevator_deg, theirs.elevator_deg, rtol=0, atol=1e-9)
+        assert ours.q_rmse_deg_s == pytest.approx(theirs.q_rmse_deg_s, abs=1e-6)
+        assert ours.out_of_band_steps == theirs.out_of_band_steps == 0
+
+
+def test_offset_free_mpc_holds_the_band_where_a_model_error_makes_the_plain_one_leave_it():
+    plant = model("thesis-900")
+    x0 = np.zeros(5)
+    envelope = Envelope(BAND, TASK.max_elevator_deg)
+    plain = PredictiveController(plant, REFERENCE.q_ref_deg_s, envelope)
+    offset_free = PredictiveController(plant, REFERENCE.q_ref_deg_s,
+                                       Envelope(BAND, TASK.max_elevator_deg, margin_ft=10.0),
+                                       disturbance_gain=0.5)
+    outside = {}
+    for name, controller in (("plain", plain), ("offset-free", offset_free)):
+        states, _ = fly_kinked(controller, x0, 500, stiffness_jump=2.0,
+                               alpha_trim_rad=math.radians(0.46))
+        outside[name] = int(envelope.out_of_band(states[1:, 4]).sum())
+    assert outside["plain"] > 0
+    assert outside["offset-free"] == 0
+    # The estimate is what the model misses below the breakpoint: a pitch-rate error.
+    assert abs(offset_free.disturbance[3]) > 0
+
+
+def test_the_disturbance_is_the_last_steps_prediction_error_and_moves_the_plan():
+    plant = model("thesis-900")
+    controller = PredictiveController(plant, REFERENCE.q_ref_deg_s, disturbance_gain=1.0)
+    x_prev = np.zeros(5)
+    u_prev = controller.command(x_prev, 0.0)
+    error = np.array([0.0, 0.0, 0.0, math.radians(0.5), 0.0])  # 0.5 deg/s more than predicted
+    x_now = plant.Ad @ x_prev + plant.Bd * u_prev + error
+    controller.command(x_now, TASK.dt)
+    np.testing.assert_allclose(controller.disturbance, error, rtol=0, atol=1e-15)
+    # The model pitches up more than predicted on every step: the plan holds the nose down
+    # harder (the elevator is positive nose down) than the plan on the plain model.
+    plain = PredictiveController(plant, REFERENCE.q_ref_deg_s)
+    assert controller.plan(x_now, TASK.dt)[0] > plain.plan(x_now, TASK.dt)[0]
+    controller.reset()
+    assert not controller.disturbance.any()
+
+
+@pytest.mark.parametrize("gain", [0.0, 1.5, -0.1, True, math.nan])
+def test_a_disturbance_gain_outside_0_1_is_refused(gain):
+    with pytest.raises(ValueError, match="disturbance_gain"):
+        PredictiveController(model("thesis-900"), disturbance_gain=gain)
