@@ -100,12 +100,14 @@ CONTROLLERS = ("hold-trim", "random", "mpc", "oracle")
 CONTINUOUS = ("mpc", "oracle")
 #: Gain of the MPC's disturbance filter on a plant other than its model (see
 #: :class:`aircraft.predictive.PredictiveController`). On JSBSim at 900 ft/s, 20 000 ft, over
-#: the 10 evaluation seeds, 0.5 and 1.0 both hold the band with q RMSE 0.19-0.27 deg/s; 0.5
-#: never needed the soft-band fallback, 1.0 needed it on 1-3 steps per episode.
+#: the 10 evaluation seeds, it holds the band with q RMSE 0.20-0.28 deg/s and no soft-band
+#: step; 1.0 (the last step's error unfiltered) tracked alike but needed the soft band on
+#: 1-3 steps per episode.
 OFFSET_FREE_GAIN = 0.5
-#: How far inside the band edge the offset-free MPC imposes the band, ft. The estimate lags
-#: the model error by a step; without a margin the MPC rode the edge and left it by under
-#: 1 ft on one step of one seed, 3 ft and 10 ft both held it on every seed.
+#: How far inside the band edge the offset-free MPC imposes the band, ft: a safety factor
+#: for the error the estimate has not caught yet. Measured at 900 ft/s over the 10 seeds,
+#: the MPC came within 5 ft of the edge without it and within 14 ft with it, for a q RMSE
+#: 0.003 deg/s higher.
 OFFSET_FREE_MARGIN_FT = 10.0
 _FORMAT = "flightbench.reference/1"
 _WHO = "the reference agent"

@@ -32,6 +32,14 @@ from aircraft.predictive.problem import (
 )
 from aircraft.state import StateIndex
 
+#: The states the offset-free MPC estimates a disturbance on: all but the altitude. The
+#: altitude integrates the flight path, so its one-step error on JSBSim is a product of
+#: the speed and flight-path deviations that changes sign with the climb; held constant over
+#: the horizon it misplaces the predicted altitude by tens of feet and, near the band edge,
+#: made the hard band look infeasible (80 soft-band steps in 10 episodes at 500 ft/s,
+#: 10 000 ft, against none without it). The altitude is measured every step in any case.
+DISTURBED_STATES = np.array([1.0, 1.0, 1.0, 1.0, 0.0])
+
 
 class EpisodeOracle:
     """The open-loop optimum over whole episodes of one length on one model (module docstring).
@@ -169,7 +177,8 @@ class PredictiveController:
             ``x_{k+1} = Ad x_k + Bd u_k + d``. It is for a plant the model only
             approximates (JSBSim flown on its linearisation: see
             :mod:`agents.reference`); on the model's own plant ``d`` stays at rounding
-            level. ``L = 1`` takes the last step's error as it is.
+            level. ``L = 1`` takes the last step's error as it is. ``d`` covers Vt, alpha,
+            theta and q but not h (:data:`DISTURBED_STATES`).
 
     Attributes:
         soft_steps: steps since :meth:`reset` that used the soft-band fallback.
@@ -234,7 +243,8 @@ class PredictiveController:
             return
         previous, u = self._last
         predicted = self.model.Ad @ previous + self.model.Bd * u + self.disturbance
-        self.disturbance = self.disturbance + self.disturbance_gain * (x - predicted)
+        self.disturbance = self.disturbance + self.disturbance_gain * DISTURBED_STATES * (
+            x - predicted)
 
     def plan(self, deviation: np.ndarray, t_s: float) -> np.ndarray:
         """The planned inputs ``(horizon,)`` from the state at time ``t_s`` (continuous).
@@ -274,7 +284,7 @@ class PredictiveController:
         return u
 
     def _holds_band(self, x: np.ndarray, u: np.ndarray, result: object,
-                    disturbance: np.ndarray | None = None) -> bool:
+                    disturbance: np.ndarray | None) -> bool:
         """Whether the hard plan is usable: solved, and its first step lands inside the band.
 
         The step the plan commits to is simulated exactly, so a solver tolerance never costs

@@ -321,10 +321,13 @@ def test_the_disturbance_is_the_last_steps_prediction_error_and_moves_the_plan()
     controller = PredictiveController(plant, REFERENCE.q_ref_deg_s, disturbance_gain=1.0)
     x_prev = np.zeros(5)
     u_prev = controller.command(x_prev, 0.0)
-    error = np.array([0.0, 0.0, 0.0, math.radians(0.5), 0.0])  # 0.5 deg/s more than predicted
+    # 0.5 deg/s more pitch rate and 3 ft more altitude than predicted
+    error = np.array([0.0, 0.0, 0.0, math.radians(0.5), 3.0])
     x_now = plant.Ad @ x_prev + plant.Bd * u_prev + error
     controller.command(x_now, TASK.dt)
-    np.testing.assert_allclose(controller.disturbance, error, rtol=0, atol=1e-15)
+    # The altitude's error is not extrapolated (see DISTURBED_STATES); the rest is taken.
+    np.testing.assert_allclose(controller.disturbance, [0.0, 0.0, 0.0, error[3], 0.0],
+                               rtol=0, atol=1e-15)
     # The model pitches up more than predicted on every step: the plan holds the nose down
     # harder (the elevator is positive nose down) than the plan on the plain model.
     plain = PredictiveController(plant, REFERENCE.q_ref_deg_s)
