@@ -186,7 +186,7 @@ class Scenario(BaseModel):
                 * len(seeds))
 
     def _check_sweep(self, sweep: SweepSection) -> None:
-        hyper = [p.name for p in sweep.parameters if not p.is_condition]
+        hyper = [p.name for p in sweep.parameters if p.section == "agent"]
         for agent in self.agents:
             if hyper and agent.kind != "tabular":
                 raise ValueError(

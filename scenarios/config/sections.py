@@ -46,6 +46,17 @@ from scenarios.config.limits import (
 SWEEP_PARAMETERS = ("alpha", "gamma", "epsilon", "tau", "k_softmax", "k_qpf", "q_init")
 #: Trim-condition fields a sweep may vary.
 SWEEP_CONDITION_PARAMETERS = ("vt_fps", "h_ft")
+#: Reward terms of the task (TaskConfig fields) a sweep may vary: its weights and bands.
+SWEEP_TASK_PARAMETERS = ("w_q", "w_h", "bonus", "q_band_deg_s", "h_band_ft")
+#: Safety-section parameters a sweep may vary, each with its key path under ``safety``. They
+#: belong to the env stack, which the learners of one lock-step batch share.
+SWEEP_SAFETY_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "rpf_k": ("rpf_k",), "potential_k": ("potential_k",),
+    "u_high": ("shield", "u_high"), "penalty": ("shield", "penalty"),
+}
+#: Every name a sweep parameter may have.
+SWEEP_NAMES = (SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS + SWEEP_TASK_PARAMETERS
+               + tuple(SWEEP_SAFETY_PARAMETERS))
 
 
 # --------------------------------------------------------------------------- generated sections
@@ -321,12 +332,41 @@ class SweepRange(BaseModel):
         return [round(self.start + i * self.step, 10) for i in range(self.count())]
 
 
+def sweep_section(name: str) -> str:
+    """Where a sweep parameter's value goes: ``agent``, ``condition``, ``task`` or ``safety``."""
+    if name in SWEEP_CONDITION_PARAMETERS:
+        return "condition"
+    if name in SWEEP_TASK_PARAMETERS:
+        return "task"
+    if name in SWEEP_SAFETY_PARAMETERS:
+        return "safety"
+    return "agent"
+
+
+def safety_update(name: str, value: float) -> dict[str, Any]:
+    """The nested ``safety`` mapping that sets safety sweep parameter ``name`` to ``value``."""
+    update: dict[str, Any] = {}
+    node = update
+    path = SWEEP_SAFETY_PARAMETERS[name]
+    for key in path[:-1]:
+        node = node.setdefault(key, {})
+    node[path[-1]] = value
+    return update
+
+
 class SweepParameter(BaseModel):
-    """One swept parameter: a tabular hyperparameter or a trim-condition field."""
+    """One swept parameter: an agent, condition, task-reward or safety-stack parameter.
+
+    That is a tabular hyperparameter, a trim-condition field, a reward term of the task, or a
+    parameter of the safety stack (an RPF gain, a shield threshold).
+    """
 
     model_config = STRICT
-    name: Literal[SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS] = Field(  # type: ignore[valid-type]
-        description=f"What varies: one of {SWEEP_PARAMETERS + SWEEP_CONDITION_PARAMETERS}."
+    name: Literal[SWEEP_NAMES] = Field(  # type: ignore[valid-type]
+        description=f"What varies. Tabular hyperparameters {SWEEP_PARAMETERS} (the agent's "
+        f"params); trim-condition fields {SWEEP_CONDITION_PARAMETERS}; task reward terms "
+        f"{SWEEP_TASK_PARAMETERS} (task); safety parameters {tuple(SWEEP_SAFETY_PARAMETERS)} "
+        "(safety: rpf_k, potential_k, shield.u_high, shield.penalty)."
     )
     values: list[float] | None = Field(None, min_length=1, description="The values, listed.")
     range: SweepRange | None = Field(None, description="The values as start, stop, step.")
@@ -339,18 +379,27 @@ class SweepParameter(BaseModel):
         points = self.points()
         if len(set(points)) != len(points):
             raise ValueError(f"values={points!r}: expected distinct values")
-        for value in points:
-            if self.name in SWEEP_CONDITION_PARAMETERS:
-                Condition.model_validate({self.name: value})
+        for value in points:  # each raises ValueError naming the field and the value
+            changed: dict[str, Any] = {self.name: value}
+            if self.section == "condition":
+                Condition.model_validate(changed)
+            elif self.section == "task":
+                TaskSection.model_validate(changed)
+            elif self.section == "safety":
+                SafetySection.model_validate(safety_update(self.name, value))
             else:
-                changed: dict[str, Any] = {self.name: value}
-                TabularConfig(**changed)  # ValueError names the field and the value
+                TabularConfig(**changed)
         return self
+
+    @property
+    def section(self) -> str:
+        """Where the value goes: ``agent`` (params), ``condition``, ``task`` or ``safety``."""
+        return sweep_section(self.name)
 
     @property
     def is_condition(self) -> bool:
         """Whether the parameter is a trim-condition field (it changes the physics)."""
-        return self.name in SWEEP_CONDITION_PARAMETERS
+        return self.section == "condition"
 
     def points(self) -> list[float]:
         """The swept values."""

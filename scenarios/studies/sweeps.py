@@ -1,13 +1,15 @@
 """``flightbench sweep``: parameter sweeps and the sensitivity analysis (thesis Figs. 35-37).
 
 A scenario with a ``sweep`` block (:class:`~scenarios.config.schema.SweepSection`) names parameters
-(tabular hyperparameters such as ``alpha``, ``gamma``, ``epsilon``, or the trim condition's
-``vt_fps``/``h_ft``), their ``values`` or ``range``, the safety ``integrations`` and the
-``seeds``. Its points (:func:`~scenarios.config.schema.sweep_points`) are, in ``one-at-a-time``
-mode, each parameter varied alone with everything else at the scenario's values, and in
-``grid`` mode every combination. Every point is flown by every backend x condition x agent x
-integration x seed; each (point, seed) is one training run of the scenario's protocol with
-that value put in (the learner uses exactly the seed a plain ``flightbench run`` would).
+(tabular hyperparameters such as ``alpha``, ``gamma``, ``epsilon``; the trim condition's
+``vt_fps``/``h_ft``; the task's reward terms such as ``w_h``; the safety stack's ``rpf_k``,
+``potential_k``, shield ``u_high`` and ``penalty``), their ``values`` or ``range``, the safety
+``integrations`` and the ``seeds``. Its points (:func:`~scenarios.config.schema.sweep_points`)
+are, in ``one-at-a-time`` mode, each parameter varied alone with everything else at the
+scenario's values, and in ``grid`` mode every combination. Every point is flown by every
+backend x condition x agent x integration x seed; each (point, seed) is one training run of
+the scenario's protocol with that value put in (the learner uses exactly the seed a plain
+``flightbench run`` would).
 
 Tasks
     The sweep expands (:func:`plan_sweep`) into tasks, one executor job each
@@ -19,8 +21,9 @@ Tasks
                   learners of :class:`~agents.tabular.lockstep.LockstepTabular` (per-learner
                   :class:`~agents.tabular.TabularConfig`), run in sub-batches of at most
                   :data:`~scenarios.config.limits.MAX_BATCH` learners that share an env
-                  stack. Each learner is independent of the others, of ``B`` and of the
-                  sub-batching.
+                  stack and a task (so each value of a swept reward term, RPF gain or
+                  shield threshold is its own sub-batch). Each learner is independent of
+                  the others, of ``B`` and of the sub-batching.
     ``run``       everything else (JSBSim, DQN): each point x seed is an ordinary run,
                   :func:`scenarios.run.runner.execute_run`, with its config, evaluation and
                   checkpoints.
@@ -41,7 +44,8 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
                                 ``vt_fps``, ``h_ft``, ``agent``, ``safety``, ``parameter``,
                                 ``task``, ``env``, ``schedule``, and ``learners``: per
                                 learner its ``point``, ``seed``, agent ``params`` (after the
-                                integration) and ``wrappers`` (written first)
+                                integration) and ``wrappers``, and its own ``task`` where the
+                                sweep varies a reward term (written first)
             episodes.npz        per-learner per-episode arrays ``(B, n_episodes)``:
                                 ``return``, ``return_raw``, ``length``, ``cost``,
                                 ``interventions``, ``terminated``, ``epsilon``,
@@ -83,7 +87,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.table import Table
 
@@ -99,7 +103,13 @@ from scenarios.config.schema import (
     load_scenario,
     sweep_points,
 )
-from scenarios.config.sections import SweepSection, TabularAgentSpec
+from scenarios.config.sections import (
+    SafetySection,
+    SweepSection,
+    TabularAgentSpec,
+    safety_update,
+    sweep_section,
+)
 from scenarios.errors import UserError
 from scenarios.results import store
 from scenarios.results.provenance import collect
@@ -163,19 +173,58 @@ def _block(sweep: SweepSection, point: Mapping[str, float]) -> str:
     return "grid" if sweep.mode == "grid" else next(iter(point))
 
 
+def _merged(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``update`` written over it, nested mappings merged key by key."""
+    out = dict(base)
+    for key, value in update.items():
+        out[key] = (_merged(out[key], value) if isinstance(value, Mapping)
+                    and isinstance(out.get(key), Mapping) else value)
+    return out
+
+
+def _with_point(scenario: Scenario, agent_name: str, point: Mapping[str, float]) -> Scenario:
+    """The scenario with the point's values put where they belong.
+
+    That is the agent's params, the task or the safety section (the condition is the run
+    spec's). Each changed section is validated again, so a value the rest of the section
+    rules out is refused here.
+    """
+    by_section: dict[str, dict[str, float]] = defaultdict(dict)
+    for name, value in point.items():
+        by_section[sweep_section(name)][name] = value
+    update: dict[str, Any] = {}
+    if by_section["agent"]:
+        agents = []
+        for agent in scenario.agents:
+            # The schema allows hyperparameter sweeps of tabular agents only.
+            if agent.name == agent_name and isinstance(agent, TabularAgentSpec):
+                params: BaseModel = agent.params  # built at import time from TabularConfig
+                agent = agent.model_copy(update={"params": params.model_copy(
+                    update=by_section["agent"])})
+            agents.append(agent)
+        update["agents"] = agents
+    try:
+        if by_section["task"]:
+            task: BaseModel = scenario.task  # built at import time from TaskConfig
+            update["task"] = type(task).model_validate({**task.model_dump(),
+                                                        **by_section["task"]})
+        if by_section["safety"]:
+            changes: dict[str, Any] = {}
+            for name, value in by_section["safety"].items():
+                changes = _merged(changes, safety_update(name, value))
+            update["safety"] = SafetySection.model_validate(
+                _merged(scenario.safety.model_dump(), changes))
+    except ValidationError as exc:
+        raise ScenarioError(f"scenario {scenario.name!r}: sweep point {dict(point)!r}: "
+                            f"{exc.errors()[0]['msg']}") from None
+    return scenario.model_copy(update=update) if update else scenario
+
+
 def _point_config(
     scenario: Scenario, spec: RunSpec, point: Mapping[str, float], block: str
 ) -> dict[str, Any]:
-    """The resolved run config of one point and seed (the value put into the agent)."""
-    hyper = {k: v for k, v in point.items() if k not in ("vt_fps", "h_ft")}
-    agents = []
-    for agent in scenario.agents:
-        # The schema allows hyperparameter sweeps of tabular agents only.
-        if agent.name == spec.agent and hyper and isinstance(agent, TabularAgentSpec):
-            params: BaseModel = agent.params  # a model built at import time from TabularConfig
-            agent = agent.model_copy(update={"params": params.model_copy(update=hyper)})
-        agents.append(agent)
-    config = resolve(scenario.model_copy(update={"agents": agents}), spec)
+    """The resolved run config of one point and seed (the values put into the scenario)."""
+    config = resolve(_with_point(scenario, spec.agent, point), spec)
     label = _point_label(point)
     if label:
         config["run_id"] = spec.run_id.replace(f"__seed{spec.seed}",
@@ -245,6 +294,10 @@ def _lockstep_task(configs: list[dict[str, Any]], block: str, base: Path) -> Swe
                       "params": c["agent"]["params"], "wrappers": c["wrappers"]}
                      for c in configs],
     }
+    if any(sweep_section(name) == "task" for name in first["sweep_point"]["point"]):
+        # The task varies from learner to learner: each carries its own.
+        for learner, c in zip(config["learners"], configs, strict=True):
+            learner["task"] = c["task"]
     path = base / "tasks" / task_id
     if (path / store.CONFIG).exists() and (
             store.read_json(path / store.CONFIG) != store.normalise(config)):
@@ -315,17 +368,20 @@ def _train_lockstep_task(
     sched = config["schedule"]
     schedule = Schedule(**{**sched, "decay_at": tuple(sched["decay_at"])})
     learners = config["learners"]
-    env = lockstep_env(config["backend"], config["vt_fps"], config["h_ft"], config["task"],
-                       config["env"])
     n, n_ep = len(learners), schedule.n_episodes
     arrays: dict[str, np.ndarray] = {}
     greedy: np.ndarray | None = None
-    # Learners that share an env stack train together, at most MAX_BATCH at a time.
+    # Learners that share a task and an env stack train together, at most MAX_BATCH at a
+    # time: a swept reward weight, RPF gain or shield threshold gives each value its own.
     by_stack: dict[str, list[int]] = defaultdict(list)
     for i, learner in enumerate(learners):
-        by_stack[json.dumps(learner["wrappers"], sort_keys=True)].append(i)
+        key = {"task": learner.get("task", config["task"]), "wrappers": learner["wrappers"]}
+        by_stack[json.dumps(key, sort_keys=True)].append(i)
     for members in by_stack.values():
-        stack = WrapperStack.from_layers(learners[members[0]]["wrappers"])
+        first = learners[members[0]]
+        env = lockstep_env(config["backend"], config["vt_fps"], config["h_ft"],
+                           first.get("task", config["task"]), config["env"])
+        stack = WrapperStack.from_layers(first["wrappers"])
         for start in range(0, len(members), MAX_BATCH):
             batch = members[start:start + MAX_BATCH]
             lock = LockstepTabular(

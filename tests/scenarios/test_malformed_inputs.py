@@ -326,6 +326,15 @@ CASES: dict[str, Case] = {
         variant(SWEEP, sweep={"parameters": [{"name": "alpha", "range": {
             "start": 0.9, "stop": 0.1, "step": 0.1}}]}),
         ("sweep.parameters[0].range", "expected stop >= start"), command="sweep"),
+    "sweep unknown parameter": Case(
+        variant(SWEEP, sweep={"parameters": [{"name": "w_hh", "values": [1e-4]}]}),
+        ("sweep.parameters[0].name", "'w_hh'", "'w_h'", "'u_high'"), command="sweep"),
+    "sweep negative reward weight": Case(
+        variant(SWEEP, sweep={"parameters": [{"name": "w_h", "values": [1e-4, -1.0]}]}),
+        ("sweep.parameters[0]", "w_h", "-1.0"), command="sweep"),
+    "sweep shield threshold 0": Case(
+        variant(SWEEP, sweep={"parameters": [{"name": "u_high", "values": [0.0]}]}),
+        ("sweep.parameters[0]", "u_high", "greater than 0"), command="sweep"),
     "sweep no values": Case(
         variant(SWEEP, sweep={"parameters": [{"name": "alpha", "values": []}]}),
         ("sweep.parameters[0].values", "at least 1"), command="sweep"),

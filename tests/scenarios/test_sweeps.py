@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -180,6 +181,69 @@ def test_a_sweep_learner_is_the_plain_run_with_that_value(tmp_path):
     rows = store.read_jsonl(tmp_path / "plain" / "episodes.jsonl")
     assert [r["return"] for r in rows] == returns[b].tolist()
     assert not np.array_equal(returns[b], returns[int(np.flatnonzero(value[:, 0] == 0.05)[0])])
+
+
+#: Parameters of the task and of the env stack: (integration, two values, the scenario keys a
+#: plain run sets for the first value).
+STACK_LEVEL = {
+    "w_h": ("pure", [1e-4, 0.01], {"task": {"duration_s": 4.0, "w_h": 1e-4}}),
+    "bonus": ("qpf", [0.0, 1.0], {"task": {"duration_s": 4.0, "bonus": 0.0}}),
+    "rpf_k": ("rpf", [1.0, 0.0], {"safety": {"rpf_k": 1.0}}),
+    "u_high": ("qpf-backtracking", [1.0, 30.2], {"safety": {"shield": {"u_high": 1.0}}}),
+}
+
+
+@pytest.mark.parametrize("name", STACK_LEVEL)
+def test_a_swept_task_or_stack_value_gets_its_own_stack_and_is_the_plain_run(name, tmp_path):
+    """A reward weight, RPF gain or shield threshold changes what every learner of a batch
+    shares: each value trains in its own sub-batch, exactly as a plain run with that value."""
+    safety, values, plain_keys = STACK_LEVEL[name]
+    scenario = small(parameters=[{"name": name, "values": values}], integrations=[safety])
+    (task,) = plan_sweep(scenario, tmp_path)
+    assert task.task_id.endswith(f"{safety}__{name}")
+    learners = task.config["learners"]
+    varies = "task" if name in ("w_h", "bonus") else "wrappers"
+    assert len({json.dumps(lr.get(varies), sort_keys=True) for lr in learners}) == 2
+    run_lockstep_task(task.config, str(task.path), {}, lambda n: None)
+    with np.load(task.path / "episodes.npz") as z:
+        returns, value, seed = z["return"], z["value"], z["seed"]
+    b = int(np.flatnonzero((value[:, 0] == values[0]) & (seed == 1))[0])
+    other = int(np.flatnonzero((value[:, 0] == values[1]) & (seed == 1))[0])
+    raw = copy.deepcopy(SMALL)
+    raw.pop("sweep")
+    for section, keys in plain_keys.items():
+        raw[section] = {**raw.get(section, {}), **keys}
+    raw["agents"][0]["safety"] = [safety]
+    raw["protocol"]["train_seeds"] = [1]
+    plain = validate(raw)
+    execute_run(resolve(plain, expand(plain)[0]), tmp_path / "plain", {})
+    rows = store.read_jsonl(tmp_path / "plain" / "episodes.jsonl")
+    assert [r["return"] for r in rows] == returns[b].tolist()
+    assert [r["cost"] for r in rows] == z_cost(task.path)[b].tolist()
+    assert not np.array_equal(returns[b], returns[other])  # the value took effect
+
+
+def z_cost(task_dir: Path) -> np.ndarray:
+    with np.load(task_dir / "episodes.npz") as z:
+        return z["cost"]
+
+
+def test_a_swept_stack_value_keeps_the_rest_of_the_scenarios_section(tmp_path):
+    raw = copy.deepcopy(SMALL)
+    raw["safety"] = {"rpf_k": 0.3, "shield": {"penalty": 7.0, "override": "nearest"}}
+    raw["task"]["w_q"] = 2.0
+    raw["sweep"] = {"parameters": [{"name": "u_high", "values": [5.0]},
+                                   {"name": "w_h", "values": [3e-4]}],
+                    "integrations": ["qpf-backtracking"]}
+    tasks = {t.config["parameter"]: t for t in plan_sweep(validate(raw), tmp_path)}
+    (shield_learner, *_) = tasks["u_high"].config["learners"]
+    (shield,) = [lr for lr in shield_learner["wrappers"] if lr["wrapper"] == "BacktrackingShield"]
+    assert shield["kwargs"]["u_high"] == 5.0 and shield["kwargs"]["penalty"] == 7.0
+    assert shield["kwargs"]["override"] == "nearest"
+    assert "task" not in shield_learner  # only a task sweep gives learners their own task
+    (task_learner, *_) = tasks["w_h"].config["learners"]
+    assert task_learner["task"]["w_h"] == 3e-4 and task_learner["task"]["w_q"] == 2.0
+    assert not list(tmp_path.iterdir())  # planning writes nothing
 
 
 def test_a_lockstep_task_held_by_another_process_is_waited_for_not_trained_again(tmp_path):
