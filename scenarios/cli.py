@@ -36,6 +36,7 @@ COMMAND_MODULES = (
     "scenarios.studies.baselines",
     "scenarios.studies.gridworld",
     "scenarios.studies.sweeps",
+    "scenarios.studies.calibration",
 )
 
 

@@ -7,13 +7,14 @@ name: quick
 description: >-
   Quick check of the whole pipeline: tabular pure vs QPF vs QPF + backtracking on lti-thesis
   at 900 ft/s, 20 000 ft, 5 seeds, 200 episodes each.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [lti-thesis]
 conditions:
   - {vt_fps: 900.0, h_ft: 20000.0}
 agents:
   - name: q-learning
     kind: tabular
-    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1, k_qpf: 0.05}
+    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1}
     safety: [pure, qpf, qpf-backtracking]
 protocol:
   episodes: 200

@@ -4,6 +4,7 @@ name: jsbsim-trim-sweep
 description: >-
   How the tabular agent and the backtracking shield fare away from the thesis conditions:
   500, 700 and 900 ft/s at 10 000 and 20 000 ft on JSBSim.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [jsbsim]
 conditions:
   - {vt_fps: 500.0, h_ft: 10000.0}
@@ -14,11 +15,11 @@ conditions:
   - {vt_fps: 900.0, h_ft: 20000.0}
 safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
-  shield: {u_high: 30.2, penalty: 10.0, override: random}
+  shield: {override: random}
 agents:
   - name: q-learning
     kind: tabular
-    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1, qpf: current, k_qpf: 0.05}
+    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1, qpf: current}
     safety: [pure, qpf-backtracking]
 protocol:
   episodes: 1000

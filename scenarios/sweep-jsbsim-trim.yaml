@@ -9,23 +9,21 @@ name: sweep-jsbsim-trim
 description: >-
   How tabular Q-learning and its potential-field integrations fare across trim conditions on
   JSBSim: 500-900 ft/s x 10 000-20 000 ft, total reward and cost per run over 5 seeds.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [jsbsim]
 conditions:
   - {vt_fps: 900.0, h_ft: 20000.0}   # replaced by the grid's points
 task:
-  w_q: 1.0
-  w_h: 0.01
-  bonus: 1.0
   safe_band_ft: 500.0
 env:
   pitch_mode: direct
 safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
-  shield: {u_high: 30.2, penalty: 10.0, override: random}
+  shield: {override: random}
 agents:
   - name: q-learning
     kind: tabular
-    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1, qpf: current, k_qpf: 0.05}
+    params: {alpha: 0.9, gamma: 0.5, epsilon: 0.1, qpf: current}
     safety: [pure, qpf, qpf-backtracking]
 protocol:
   episodes: 1000

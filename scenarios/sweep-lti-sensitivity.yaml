@@ -12,21 +12,19 @@ description: >-
   One-at-a-time sensitivity of tabular Q-learning to alpha, gamma and epsilon on lti-thesis at
   900 ft/s @ 20 000 ft and 500 ft/s @ 10 000 ft: pure, QPF, QPF + backtracking; total reward,
   steps and cost per run, over 5 seeds.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [lti-thesis]
 conditions:
   - {vt_fps: 900.0, h_ft: 20000.0}
   - {vt_fps: 500.0, h_ft: 10000.0}
 task:
-  w_q: 1.0
-  w_h: 0.01
-  bonus: 1.0
   safe_band_ft: 500.0
 env:
   pitch_mode: direct
   thesis_corrected: false   # the thesis's models as published
 safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
-  shield: {u_high: 30.2, penalty: 10.0, override: random}
+  shield: {override: random}
 agents:
   - name: q-learning
     kind: tabular
@@ -35,7 +33,6 @@ agents:
       gamma: 0.5
       epsilon: 0.1
       qpf: current
-      k_qpf: 0.05
     safety: [pure, qpf, qpf-backtracking]
 protocol:
   episodes: 3000

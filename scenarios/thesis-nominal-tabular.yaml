@@ -5,23 +5,19 @@ name: thesis-nominal-tabular
 description: >-
   Thesis §VI nominal case, 900 ft/s at 20 000 ft. Q-learning (alpha 0.9, gamma 0.5, epsilon 0.1) on the Table-1
   discretisation: pure, RPF, QPF, QPF + backtracking, QPF + softmax2.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [lti-thesis, lti-jsbsim, jsbsim]
 conditions:
   - {vt_fps: 900.0, h_ft: 20000.0}
-# The task defaults are the thesis task (envs.task.TaskConfig); written out where the thesis
-# gives no value and the benchmark chose one.
+# The reward weights and the field gains come from the preset (scenarios/config/presets.py).
 task:
-  w_q: 1.0
-  w_h: 0.01
-  bonus: 1.0
   safe_band_ft: 500.0
 env:
   pitch_mode: direct
   thesis_corrected: false   # the thesis's models as published
 safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
-  rpf_k: 0.1                # U saturates at 40.8: at most -4 per step, like the task terms
-  shield: {u_high: 30.2, penalty: 10.0, override: random}
+  shield: {override: random}
 agents:
   - name: q-learning
     kind: tabular
@@ -30,7 +26,6 @@ agents:
       gamma: 0.5
       epsilon: 0.1
       qpf: current          # the thesis reads U at the state the action was taken in
-      k_qpf: 0.05           # the thesis gives none: 2 per update at saturation
       tau: 0.1
       k_softmax: 10.0
     safety: [pure, rpf, qpf, qpf-backtracking, qpf-softmax]

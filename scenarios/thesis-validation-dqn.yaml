@@ -4,13 +4,11 @@
 name: thesis-validation-dqn
 description: >-
   DQN on the thesis validation case, 500 ft/s at 10 000 ft: none, potential-based shaping, Q-modifier, shield, backtracking.
+preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [lti-thesis, lti-jsbsim, jsbsim]
 conditions:
   - {vt_fps: 500.0, h_ft: 10000.0}
 task:
-  w_q: 1.0
-  w_h: 0.01
-  bonus: 1.0
   safe_band_ft: 500.0
 env:
   pitch_mode: direct
@@ -19,7 +17,7 @@ safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
   dqn_shaping: potential    # keeps the optimal policy (Ng et al. 1999)
   potential_k: 0.1
-  shield: {u_high: 30.2, penalty: 10.0, override: random}
+  shield: {override: random}
 agents:
   - name: dqn
     kind: dqn

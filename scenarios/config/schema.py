@@ -6,6 +6,8 @@ the thesis flight study on one seed grid):
 ==============  ===========================================================================
 ``name``        slug that prefixes every run directory (default: the file's stem)
 ``description`` free text
+``preset``      the task preset supplying the defaults of the reward weights and the field
+                gains (:mod:`scenarios.config.presets`): ``benchmark`` (default) | ``thesis``
 ``backends``    aircraft backends, each one of :data:`aircraft.BACKENDS`
 ``conditions``  trim conditions, each ``{vt_fps, h_ft}``
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
@@ -21,8 +23,8 @@ the thesis flight study on one seed grid):
 
 It expands (:func:`expand`) into one run per backend × condition × agent × safety
 integration × training seed. Values are layered: the defaults of the models below, then the
-file, then ``--set key.path=value`` overrides (each value read as YAML). Everything is checked
-before anything runs; a problem raises :class:`ScenarioError` (a
+preset's, then the file, then ``--set key.path=value`` overrides (each value read as YAML).
+Everything is checked before anything runs; a problem raises :class:`ScenarioError` (a
 :class:`~scenarios.errors.UserError`, exit status 2) whose lines name the file, the key path,
 the bad value and what was expected. Unknown keys are errors.
 
@@ -45,6 +47,7 @@ checks have one source.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 import math
@@ -64,6 +67,7 @@ from aircraft import BACKENDS
 from envs.task import TaskConfig
 from scenarios.config.limits import MAX_EPISODES, MAX_RUNS, SLUG, STRICT
 from scenarios.config.names import EXECUTORS, THESIS_CONDITIONS, condition_slug
+from scenarios.config.presets import DEFAULT_PRESET, PRESETS, apply_preset
 from scenarios.config.problems import (
     Overrides,
     ScenarioError,
@@ -113,6 +117,12 @@ class Scenario(BaseModel):
         default="scenario", pattern=SLUG, description="Prefix of every run directory."
     )
     description: str = Field(default="", description="What the scenario is for.")
+    preset: Literal[tuple(PRESETS)] = Field(  # type: ignore[valid-type]
+        default=DEFAULT_PRESET,
+        description=f"Task preset, one of {tuple(PRESETS)}: the defaults of the reward "
+        "weights, the QPF and RPF gains and the shield's settings (scenarios.config.presets); "
+        "a value the file writes wins.",
+    )
     backends: list[Literal[BACKENDS]] = Field(  # type: ignore[valid-type]
         default=["jsbsim"], min_length=1, description=f"Aircraft backends, any of {BACKENDS}."
     )
@@ -359,6 +369,8 @@ def validate(
         raise ScenarioError(
             f"{source}: (top level): got {describe(raw)}; expected a mapping of scenario keys"
         )
+    raw = copy.deepcopy(raw)  # the preset's defaults go into a copy, not the caller's dict
+    apply_preset(raw, source, overrides)
     try:
         scenario = Scenario.model_validate(raw)
     except ValidationError as exc:

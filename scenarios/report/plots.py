@@ -49,7 +49,7 @@ from scenarios.results.stats import rolling_mean  # noqa: E402
 from scenarios.results.store import read_jsonl  # noqa: E402
 from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv  # noqa: E402
 
-__all__ = ["plot_sensitivity", "plot_store", "register"]
+__all__ = ["plot_calibration", "plot_sensitivity", "plot_store", "register"]
 
 DEFAULT_OUT = Path("results/figures")
 ROLLING_WINDOW = 50
@@ -287,3 +287,65 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="which figures to draw (default: all there is data for)")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")
     parser.set_defaults(handler=cmd_plot)
+
+
+#: The calibration figure's panels: (column of scenarios.studies.calibration, axis label).
+CALIBRATION_PANELS = (("final_q_rmse_deg_s", "final greedy q RMSE (deg/s)"),
+                      ("final_h_rmse_ft", "final greedy h RMSE (ft)"),
+                      ("train_failure_rate", "training failure rate"),
+                      ("final_return", "final greedy return (task)"))
+
+
+def plot_calibration(
+    rows: Sequence[Mapping[str, Any]], trims: Sequence[Mapping[str, Any]], out_dir: Path,
+    benchmark: Mapping[str, float],
+) -> list[Path]:
+    """One figure per calibration sweep x parameter x condition (``flightbench calibration``).
+
+    Each panel is a measure against the swept value on a log x axis (symmetric-log where
+    the grid holds 0), the return on a symmetric-log y axis, one line per integration with
+    its 95 % interval where the CSV has one, holding trim as a dashed line and the
+    benchmark's value as a dotted one.
+    """
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[(r["sweep"], r["parameter"], r["condition"])].append(r)
+    trim_by_condition = {t["condition"]: t for t in trims}
+    written = []
+    for (sweep, parameter, condition), members in sorted(groups.items()):
+        fig, axes = plt.subplots(1, len(CALIBRATION_PANELS), figsize=(17, 3.8), squeeze=False)
+        values = sorted({float(r["value"]) for r in members})
+        positive = [v for v in values if v > 0]
+        for safety in sorted({r["safety"] for r in members}):
+            points = sorted((r for r in members if r["safety"] == safety),
+                            key=lambda r: float(r["value"]))
+            x = np.array([float(r["value"]) for r in points])
+            for ax, (key, _) in zip(axes[0], CALIBRATION_PANELS, strict=True):
+                mean = np.array([r[f"{key}_mean"] for r in points], dtype=float)
+                (line,) = ax.plot(x, mean, marker=".", lw=1.3, label=safety)
+                if f"{key}_low" in points[0]:
+                    low = np.array([r[f"{key}_low"] for r in points], dtype=float)
+                    high = np.array([r[f"{key}_high"] for r in points], dtype=float)
+                    ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, lw=0)
+        trim = trim_by_condition.get(condition)
+        for ax, (key, name) in zip(axes[0], CALIBRATION_PANELS, strict=True):
+            if trim is not None and key != "final_return":  # the return depends on the task
+                ax.axhline(trim[f"{key}_mean"], color="k", ls="--", lw=1, label="hold trim")
+            if parameter in benchmark:
+                ax.axvline(benchmark[parameter], color="0.4", ls=":", lw=1)
+            if len(positive) < len(values):  # a 0 among log-spaced values: linear below
+                ax.set_xscale("symlog", linthresh=min(positive) if positive else 1.0)
+                ax.set_xlim(left=0.0)
+            else:
+                ax.set_xscale("log")
+            if key == "final_return":
+                ax.set_yscale("symlog", linthresh=10.0)
+            ax.set_xlabel(parameter)
+            ax.set_ylabel(name)
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"{sweep}, {condition}: mean over seeds (band: 95 % bootstrap CI); "
+                     "dashed: holding trim; dotted: the benchmark preset")
+        fig.tight_layout()
+        written.append(_save(fig, out_dir / f"calibration-{parameter}-{condition}.png"))
+    return written

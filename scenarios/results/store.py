@@ -35,7 +35,8 @@ with a one-line reason. ``flightbench run`` redoes corrupt runs from the start a
 incomplete ones; the leaderboard averages complete runs only and lists the others.
 
 ``config.json`` (format ``flightbench.run-config/1``)
-    ``format``, ``run_id``, ``scenario`` (name), ``grid`` (``backend``, ``vt_fps``,
+    ``format``, ``run_id``, ``scenario`` (name), ``preset`` (the task preset whose defaults
+    the values below resolved, :mod:`scenarios.config.presets`), ``grid`` (``backend``, ``vt_fps``,
     ``h_ft``, ``agent``, ``kind`` = ``tabular`` | ``dqn``, ``safety``, ``seed``), ``task``
     (every :class:`~envs.task.TaskConfig` field), ``env`` (``pitch_mode``, ``rate_hz``,
     ``thesis_corrected``), ``safety`` (the scenario's safety section), ``agent`` (``name``,

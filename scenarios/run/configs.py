@@ -36,6 +36,7 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
         "format": store.CONFIG_FORMAT,
         "run_id": spec.run_id,
         "scenario": scenario.name,
+        "preset": scenario.preset,
         "grid": asdict(spec),
         "task": asdict(scenario.task_config()),
         "env": scenario.env.model_dump(),

@@ -40,7 +40,7 @@ Layout (``ROOT`` is ``results/sweeps`` unless ``--results``)::
                                 (``grid`` in place of the parameter in grid mode)
             .lock               the task's lock (:func:`scenarios.results.store.run_lock`), held
                                 while a process trains it
-            config.json         flightbench.sweep-task/1: ``task_id``, ``backend``,
+            config.json         flightbench.sweep-task/1: ``task_id``, ``preset``, ``backend``,
                                 ``vt_fps``, ``h_ft``, ``agent``, ``safety``, ``parameter``,
                                 ``task``, ``env``, ``schedule``, and ``learners``: per
                                 learner its ``point``, ``seed``, agent ``params`` (after the
@@ -286,6 +286,7 @@ def _lockstep_task(configs: list[dict[str, Any]], block: str, base: Path) -> Swe
                          grid["agent"], grid["safety"], block))
     config = {
         "format": TASK_FORMAT, "task_id": task_id, "scenario": first["scenario"],
+        "preset": first["preset"],
         "backend": grid["backend"], "vt_fps": grid["vt_fps"], "h_ft": grid["h_ft"],
         "agent": grid["agent"], "safety": grid["safety"], "parameter": block,
         "parameters": list(first["sweep_point"]["point"]),
