@@ -12,6 +12,7 @@ import yaml
 from rich.console import Console
 
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
+from scenarios.config.presets import PRESETS
 from scenarios.config.schema import validate
 from scenarios.report.leaderboard import build_leaderboard
 from scenarios.results import store
@@ -49,7 +50,9 @@ def lqr_rows_as_before(backend: str, condition: TrimCondition, seeds) -> list[di
         model = thesis_model_for(condition)
     except UnknownConditionError:
         model = linearise(condition)
-    env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft))
+    # The scenario default task: the benchmark preset's reward weights.
+    env = EpisodeStats(F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft,
+                                        task=dict(PRESETS["benchmark"].task)))
     base = env.unwrapped
     controller = design_lqr(model, base.task.dt, levels_deg=base.action_levels_deg)
     return evaluate(env, lambda obs, info: int(controller.nearest_level(
