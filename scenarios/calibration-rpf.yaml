@@ -37,6 +37,6 @@ executor: local
 sweep:
   mode: one-at-a-time
   parameters:
-    - {name: rpf_k, values: [0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0]}
+    - {name: rpf_k, values: [0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0]}
   integrations: [rpf]
   seeds: [0, 1, 2, 3, 4]

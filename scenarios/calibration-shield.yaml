@@ -5,7 +5,7 @@
 #             flightbench calibration --out results/calibration
 name: calibration-shield
 description: >-
-  Calibration sweep of u_high (qpf-backtracking) on lti-thesis at 900 ft/s @ 20 000 ft and
+  Calibration sweep of u_high (qpf-backtracking; the shield penalty on the proposed and on the previous pair) on lti-thesis at 900 ft/s @ 20 000 ft and
   500 ft/s @ 10 000 ft: final greedy q and h RMSE, training cost and failure rate, return.
 preset: benchmark         # swept about the preset's values (scenarios/config/presets.py)
 backends: [lti-thesis]
@@ -23,6 +23,15 @@ agents:
       gamma: 0.5
       epsilon: 0.1
       qpf: current
+    safety: [pure]
+  - name: q-learning-previous   # the thesis's Algorithm 2: the penalty on the previous pair
+    kind: tabular
+    params:
+      alpha: 0.9
+      gamma: 0.5
+      epsilon: 0.1
+      qpf: current
+      penalty_target: previous
     safety: [pure]
 protocol:
   episodes: 3000
