@@ -61,7 +61,7 @@ def _shield_phase(in_greedy: bool) -> dict[str, Any]:
 PRESETS: dict[str, Preset] = {
     "benchmark": Preset(
         task={"w_q": 1.0, "w_h": 1e-4, "bonus": 1.0},
-        safety={"rpf_k": 0.1, "shield": {"u_high": 30.2, "penalty": 10.0, **_shield_phase(True)}},
+        safety={"rpf_k": 3.0, "shield": {"u_high": 30.2, "penalty": 10.0, **_shield_phase(True)}},
         tabular={"k_qpf": 5.0, "penalty_target": "proposed"},
     ),
     "thesis": Preset(
