@@ -376,8 +376,8 @@ def _train_lockstep_task(
     # time: a swept reward weight, RPF gain or shield threshold gives each value its own.
     by_stack: dict[str, list[int]] = defaultdict(list)
     for i, learner in enumerate(learners):
-        key = {"task": learner.get("task", config["task"]), "wrappers": learner["wrappers"]}
-        by_stack[json.dumps(key, sort_keys=True)].append(i)
+        shared = {"task": learner.get("task", config["task"]), "wrappers": learner["wrappers"]}
+        by_stack[json.dumps(shared, sort_keys=True)].append(i)
     for members in by_stack.values():
         first = learners[members[0]]
         env = lockstep_env(config["backend"], config["vt_fps"], config["h_ft"],
