@@ -109,7 +109,7 @@ def test_the_report_writes_trim_rows_claims_verdicts_and_figures(report):
     root, written = report
     names = sorted(p.name for p in written)
     assert names == ["calibration-w_h-vt900-h20000.png", "calibration.csv", "claims.csv",
-                     "verdicts.csv"]
+                     "tables.md", "verdicts.csv"]
     rows = read_csv(root / "out" / "calibration.csv")
     assert [r["condition"] for r in rows if r["safety"] == "hold-trim"] == ["vt900-h20000"]
     claims = read_csv(root / "out" / "claims.csv")
@@ -124,6 +124,10 @@ def test_the_report_writes_trim_rows_claims_verdicts_and_figures(report):
         "backtracking keeps the aircraft inside the bounds during learning",
         "pure RL earns the most reward"}
     assert (root / "out" / names[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    tables = (root / "out" / "tables.md").read_text()
+    assert "## w_h: q / qpf" in tables and "| hold trim |" in tables
+    assert tables.count("| preset thesis |") == len(
+        [r for r in found if r["source"] == "preset thesis"])
 
 
 def test_a_verdict_needs_the_intervals_apart():
