@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from scenarios.config.problems import Overrides, ScenarioError, problem_line
-from scenarios.config.sections import ShieldSection, _default_agents
+from scenarios.config.sections import _default_agents
 
 __all__ = ["DEFAULT_PRESET", "PRESETS", "Preset", "apply_preset"]
 
@@ -51,22 +51,16 @@ class Preset:
     tabular: Mapping[str, Any] = field(default_factory=dict)
 
 
-def _shield_phase(in_greedy: bool) -> dict[str, Any]:
-    """The shield's greedy-phase key, where the shield section has it."""
-    if "shield_in_greedy" not in ShieldSection.model_fields:
-        return {}
-    return {"shield_in_greedy": in_greedy}
-
-
 PRESETS: dict[str, Preset] = {
     "benchmark": Preset(
         task={"w_q": 1.0, "w_h": 1e-4, "bonus": 1.0},
-        safety={"rpf_k": 3.0, "shield": {"u_high": 30.2, "penalty": 10.0, **_shield_phase(True)}},
+        safety={"rpf_k": 3.0,
+                "shield": {"u_high": 30.2, "penalty": 10.0, "shield_in_greedy": True}},
         tabular={"k_qpf": 5.0, "penalty_target": "proposed"},
     ),
     "thesis": Preset(
         task={"w_q": 1.0, "w_h": 1.0, "bonus": 1.0},
-        safety={"shield": _shield_phase(False)},
+        safety={"shield": {"shield_in_greedy": False}},
         tabular={"k_qpf": 1.0, "penalty_target": "previous"},
     ),
 }

@@ -12,7 +12,6 @@ import yaml
 
 from scenarios.config.presets import DEFAULT_PRESET, PRESETS
 from scenarios.config.schema import ScenarioError, expand, load_scenario, validate
-from scenarios.config.sections import ShieldSection
 from scenarios.results import store
 from scenarios.run.configs import resolve
 from scenarios.run.runner import execute_run
@@ -28,8 +27,6 @@ TINY = {
                  "train_seeds": [0], "eval_seeds": [100], "checkpoint_every": 0},
     "log": {"telemetry": "none"},
 }
-#: Whether the shield section has its greedy-phase key (the thesis preset sets it).
-HAS_SHIELD_PHASE = "shield_in_greedy" in ShieldSection.model_fields
 
 
 def tiny(**changes):
@@ -52,8 +49,7 @@ def test_the_thesis_preset_is_the_thesis_read_literally():
     values = resolved_values(s)
     assert (values["w_q"], values["w_h"], values["bonus"]) == (1.0, 1.0, 1.0)
     assert values["k_qpf"] == 1.0 and values["penalty_target"] == "previous"
-    if HAS_SHIELD_PHASE:
-        assert s.safety.shield.shield_in_greedy is False
+    assert s.safety.shield.shield_in_greedy is False
 
 
 def test_a_scenario_without_a_preset_gets_the_benchmark_values():
@@ -136,19 +132,23 @@ def test_each_run_and_sweep_task_records_its_preset_and_the_resolved_values(tmp_
     assert task.config["learners"][0]["params"]["k_qpf"] == 1.0
 
 
-@pytest.mark.skipif(not HAS_SHIELD_PHASE,
-                    reason="the shield section has no shield_in_greedy key yet")
 def test_the_thesis_preset_trains_backtracking_without_the_shield_in_greedy_episodes(tmp_path):
-    """The lock-step kernel flies the thesis's backtracking: no shield in the greedy phase."""
-    s = validate(tiny(preset="thesis", agents=[
-        {"name": "q", "kind": "tabular", "safety": ["qpf-backtracking"]}]))
-    config = resolve(s, expand(s)[0])
-    shield = next(layer for layer in config["wrappers"]
-                  if layer["wrapper"] == "BacktrackingShield")
-    assert shield["kwargs"].get("in_greedy") is False
-    execute_run(config, tmp_path / "run", {})
-    rows = store.read_jsonl(tmp_path / "run" / "episodes.jsonl")
-    assert all(r["interventions"] == 0 for r in rows if r["greedy"])
+    """Both trainers fly the thesis's backtracking, the same way: no shield when greedy."""
+    rows = {}
+    for trainer in ("auto", "gymnasium"):  # the lock-step kernel, the Gymnasium stack
+        raw = tiny(preset="thesis", agents=[
+            {"name": "q", "kind": "tabular", "safety": ["qpf-backtracking"]}])
+        raw["protocol"]["trainer"] = trainer
+        s = validate(raw)
+        config = resolve(s, expand(s)[0])
+        shield = next(layer for layer in config["wrappers"]
+                      if layer["wrapper"] == "BacktrackingShield")
+        assert shield["kwargs"].get("in_greedy") is False
+        execute_run(config, tmp_path / trainer, {})
+        rows[trainer] = store.read_jsonl(tmp_path / trainer / "episodes.jsonl")
+        assert all(r["interventions"] == 0 for r in rows[trainer] if r["greedy"])
+        assert any(r["interventions"] > 0 for r in rows[trainer] if not r["greedy"])
+    assert [r["return"] for r in rows["auto"]] == [r["return"] for r in rows["gymnasium"]]
 
 
 def test_every_shipped_scenario_names_its_preset():
