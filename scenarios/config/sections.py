@@ -21,16 +21,29 @@ import typing
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    Field,
+    ValidationError,
+    WrapValidator,
+    create_model,
+    model_validator,
+)
 
 from agents.classical import LQRConfig
+from agents.reference import ReferenceConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
 from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
 from envs.wrappers.potential import PotentialField
-from scenarios.config.integrations import DQN_SAFETY, LQR_SAFETY, TABULAR_SAFETY
+from scenarios.config.integrations import (
+    DQN_SAFETY,
+    LQR_SAFETY,
+    REFERENCE_SAFETY,
+    TABULAR_SAFETY,
+)
 from scenarios.config.limits import (
     DT_RANGE_S,
     MAX_EPISODE_STEPS,
@@ -101,6 +114,27 @@ def _listify(hint: Any) -> Any:
     return hint
 
 
+def _one_line_union(hint: Any) -> Any:
+    """A union with a ``Literal`` member reports a value none accepts once, not per member."""
+    members = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union,
+                                                                     types.UnionType) else ()
+    literals = [v for m in members if typing.get_origin(m) is Literal for v in typing.get_args(m)]
+    if not literals:
+        return hint
+    names = [m.__name__ for m in members if isinstance(m, type) and m is not type(None)]
+    options = [*("a finite number" if n in ("float", "int") else f"a {n}" for n in names),
+               *map(repr, literals), *(["null"] if type(None) in members else [])]
+    accepted = ", ".join(options[:-1]) + f" or {options[-1]}"
+
+    def once(value: Any, handler: Callable[[Any], Any]) -> Any:
+        try:
+            return handler(value)
+        except ValidationError:
+            raise ValueError(f"expected {accepted}") from None
+
+    return Annotated[hint, WrapValidator(once)]
+
+
 def section_model(
     cls: type, name: str, doc: str, exclude: tuple[str, ...] = (),
     bounds: Callable[[BaseModel], None] | None = None,
@@ -125,7 +159,7 @@ def section_model(
                             "needs one for every field")
         if isinstance(default, tuple):
             default = list(default)
-        fields[f.name] = (_listify(hints[f.name]),
+        fields[f.name] = (_one_line_union(_listify(hints[f.name])),
                           Field(default=default, description=docs.get(f.name)))
 
     def build(self: BaseModel) -> BaseModel:
@@ -163,6 +197,10 @@ TabularParams = section_model(
 )
 LQRParams = section_model(
     LQRConfig, "LQRParams", "Design parameters of the LQR reference agent (LQRConfig)."
+)
+ReferenceParams = section_model(
+    ReferenceConfig, "ReferenceParams", "The reference controller and its settings "
+    "(agents.reference.ReferenceConfig)."
 )
 FieldSection = section_model(
     PotentialField, "FieldSection", "The potential field over the altitude error (SPEC §5)."
@@ -548,10 +586,25 @@ class LQRAgentSpec(_AgentBase):
     )
 
 
-AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec,
+class ReferenceAgentSpec(_AgentBase):
+    """A reference row (agents.reference): hold-trim, random, mpc or the episode oracle."""
+
+    kind: Literal["reference"] = Field(description="Agent family.")
+    params: ReferenceParams = Field(  # type: ignore[valid-type]
+        default_factory=lambda: ReferenceParams(),
+        description="The controller (hold-trim, random, mpc, oracle) and its settings.",
+    )
+    safety: list[Literal[REFERENCE_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {REFERENCE_SAFETY}.",
+    )
+
+
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec | ReferenceAgentSpec,
                       Field(discriminator="kind")]
 #: The safety integrations each agent kind accepts.
-SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY}
+SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY,
+                  "reference": REFERENCE_SAFETY}
 
 
 def _default_agents() -> list[Any]:
