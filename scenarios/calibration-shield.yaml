@@ -23,6 +23,7 @@ agents:
       gamma: 0.5
       epsilon: 0.1
       qpf: current
+      penalty_target: proposed  # the penalty on the vetoed proposal
     safety: [pure]
   - name: q-learning-previous   # the thesis's Algorithm 2: the penalty on the previous pair
     kind: tabular

@@ -55,8 +55,8 @@ PRESETS: dict[str, Preset] = {
     "benchmark": Preset(
         task={"w_q": 1.0, "w_h": 3e-4, "bonus": 1.0},
         safety={"rpf_k": 3.0,
-                "shield": {"u_high": 30.2, "penalty": 10.0, "shield_in_greedy": True}},
-        tabular={"k_qpf": 5.0, "penalty_target": "proposed"},
+                "shield": {"u_high": 35.3, "penalty": 10.0, "shield_in_greedy": True}},
+        tabular={"k_qpf": 2.0, "penalty_target": "previous"},
     ),
     "thesis": Preset(
         task={"w_q": 1.0, "w_h": 1.0, "bonus": 1.0},

@@ -79,7 +79,8 @@ _EVAL = ("eval_on_q_rmse_deg_s", "eval_on_h_rmse_ft", "eval_on_failure_rate",
          "eval_off_q_rmse_deg_s", "eval_off_h_rmse_ft", "eval_off_failure_rate")
 CLAIMS_COLUMNS = ("preset", "scenario", "backend", "condition", "agent", "safety", "seeds",
                   *CALIBRATION_COLUMNS[len(_KEYS) + 1:], *(f"{e}_mean" for e in _EVAL))
-VERDICT_COLUMNS = ("source", "condition", "parameter", "value", "claim", "verdict", "evidence")
+VERDICT_COLUMNS = ("source", "condition", "parameter", "agent", "value", "claim", "verdict",
+                   "evidence")
 
 
 # --------------------------------------------------------------------------- measures
@@ -275,14 +276,15 @@ def verdicts(rows: Sequence[Mapping[str, Any]], claims: Sequence[Mapping[str, An
             reference[r["condition"]][r["safety"]] = r
     groups: dict[tuple[Any, ...], dict[str, Mapping[str, Any]]] = defaultdict(dict)
     for r in rows:
-        groups[(r["sweep"], r["condition"], r["parameter"], r["value"])][r["safety"]] = r
-    for (sweep, condition, parameter, value), by_safety in sorted(
-            groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], float(kv[0][3]))):
+        groups[(r["sweep"], r["condition"], r["parameter"], r["agent"],
+                r["value"])][r["safety"]] = r
+    for (sweep, condition, parameter, agent, value), by_safety in sorted(
+            groups.items(), key=lambda kv: (*kv[0][:4], float(kv[0][4]))):
         if parameter != "w_h":
             by_safety = {**reference[condition], **by_safety}
         for claim, verdict, evidence in _judge(by_safety):
             out.append({"source": sweep, "condition": condition, "parameter": parameter,
-                        "value": value, "claim": claim, "verdict": verdict,
+                        "agent": agent, "value": value, "claim": claim, "verdict": verdict,
                         "evidence": evidence})
     presets: dict[tuple[Any, ...], dict[str, Mapping[str, Any]]] = defaultdict(dict)
     for r in claims:
@@ -290,8 +292,8 @@ def verdicts(rows: Sequence[Mapping[str, Any]], claims: Sequence[Mapping[str, An
     for (preset, condition), by_safety in sorted(presets.items()):
         for claim, verdict, evidence in _judge(by_safety):
             out.append({"source": f"preset {preset}", "condition": condition,
-                        "parameter": "", "value": "", "claim": claim, "verdict": verdict,
-                        "evidence": evidence})
+                        "parameter": "", "agent": "", "value": "", "claim": claim,
+                        "verdict": verdict, "evidence": evidence})
     return out
 
 
@@ -350,12 +352,12 @@ def tables_markdown(rows: Sequence[Mapping[str, Any]], trims: Sequence[Mapping[s
                              for m in ("q_rmse_deg_s", "h_rmse_ft", "failure_rate")) + " |")
         lines.append("")
     lines += ["## Claim 6, by swept value and by preset", "",
-              "| source | condition | parameter | value | claim | verdict | evidence |",
-              "|---" * 7 + "|"]
+              "| source | condition | parameter | agent | value | claim | verdict | evidence |",
+              "|---" * 8 + "|"]
     for v in found:
         value = f"{v['value']:g}" if isinstance(v["value"], float) else v["value"]
-        lines.append(f"| {v['source']} | {v['condition']} | {v['parameter']} | {value} | "
-                     f"{v['claim']} | {v['verdict']} | {v['evidence']} |")
+        lines.append(f"| {v['source']} | {v['condition']} | {v['parameter']} | {v['agent']} | "
+                     f"{value} | {v['claim']} | {v['verdict']} | {v['evidence']} |")
     return "\n".join(lines) + "\n"
 
 

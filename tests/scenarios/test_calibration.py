@@ -132,7 +132,7 @@ def test_the_report_writes_trim_rows_claims_verdicts_and_figures(report):
 
 def test_a_verdict_needs_the_intervals_apart():
     def row(safety, h, q, fail=0.5, reward=-1.0, spread=1.0):
-        return {"sweep": "s", "condition": "c", "parameter": "w_h", "value": 1.0,
+        return {"sweep": "s", "condition": "c", "parameter": "w_h", "agent": "a", "value": 1.0,
                 "safety": safety, "final_h_rmse_ft_mean": h, "final_h_rmse_ft_low": h - spread,
                 "final_h_rmse_ft_high": h + spread, "final_q_rmse_deg_s_mean": q,
                 "final_q_rmse_deg_s_low": q - spread / 100, "final_q_rmse_deg_s_high":
