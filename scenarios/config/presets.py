@@ -5,11 +5,15 @@ makes the benchmark degenerate (SPEC §4, §5). A preset fills those values in o
 scenario says which reading it flies instead of repeating the numbers:
 
 ``benchmark`` (the default)
-    The values calibrated on ``lti-thesis`` at both thesis conditions (``results/calibration``,
-    ``scenarios/calibration-*.yaml``): an altitude weight the Q-table can see, a QPF gain
-    that neither swamps the table nor vanishes in it, the RPF gain and the shield threshold
-    at which those integrations do what they claim, the shield acting in every episode it
-    is part of, and the shield's penalty on the vetoed proposal.
+    The values calibrated on ``lti-thesis`` at both thesis conditions (``results/calibration``
+    holds the evidence; ``scenarios/calibration-*.yaml`` the sweeps): ``w_h = 3e-4`` per ft,
+    the largest altitude weight at which pure Q-learning still tracks better than holding
+    trim; ``k_qpf = 2`` and ``rpf_k = 3``, the largest field gains at which QPF and RPF still
+    track better than holding trim (stronger fields swamp the table, weaker ones vanish in
+    it); the shield overriding from the safe-band edge (``u_high = 35.3 = U(500 ft)``), where
+    its training cost is lowest; the penalty on the previous state-action pair, which cuts
+    the training cost about fivefold; and the shield acting in every episode it is part of
+    (the evaluation reports it on and off).
 ``thesis``
     The thesis read literally where it is explicit: the reward
     ``-q_err^2 - |h_err| + bonus`` (``w_q = 1``, ``w_h = 1`` per ft, ``bonus = 1``), the
