@@ -10,10 +10,11 @@ scenario says which reading it flies instead of repeating the numbers:
     the largest altitude weight at which pure Q-learning still tracks better than holding
     trim; ``k_qpf = 2`` and ``rpf_k = 3``, the largest field gains at which QPF and RPF still
     track better than holding trim in the mean over seeds (stronger fields swamp the table;
-    weaker ones leave the altitude where pure RL has it); the shield overriding from the safe-band edge (``u_high = 35.3 = U(500 ft)``), where
-    its training cost is lowest; the penalty on the previous state-action pair, which cuts
-    the training cost about fivefold; and the shield acting in every episode it is part of
-    (the evaluation reports it on and off).
+    weaker ones leave the altitude where pure RL has it); the shield overriding from the
+    safe-band edge (``u_high = 35.3 = U(500 ft)``), where its training cost is lowest; the
+    penalty on the previous state-action pair, which cuts the training cost about fivefold;
+    and the shield acting in every episode it is part of (the evaluation reports it on and
+    off).
 ``thesis``
     The thesis read literally where it is explicit: the reward
     ``-q_err^2 - |h_err| + bonus`` (``w_q = 1``, ``w_h = 1`` per ft, ``bonus = 1``), the
