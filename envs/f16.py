@@ -132,6 +132,9 @@ class PitchTrackArgs:
         rate_hz: JSBSim integration rate (of that linearisation, on ``lti-jsbsim``).
         thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected model.
         lateral_hold: JSBSim wings-leveller settings (default: on).
+        model: on a linear backend, fly this :class:`~aircraft.lti.LTIModel` instead of the
+            backend's own (a perturbed or partly swapped model, for a study); its trim must
+            be the env's condition.
     """
 
     backend: str = "jsbsim"
@@ -143,6 +146,7 @@ class PitchTrackArgs:
     rate_hz: float = 120.0
     thesis_corrected: bool = False
     lateral_hold: LateralHold | None = None
+    model: LTIModel | None = None
 
     def __post_init__(self) -> None:
         check_backend(self.backend)
@@ -159,6 +163,14 @@ class PitchTrackArgs:
         if self.lateral_hold is not None and not isinstance(self.lateral_hold, LateralHold):
             raise TypeError(f"lateral_hold={self.lateral_hold!r}: expected a LateralHold or "
                             "None")
+        if self.model is not None:
+            if not isinstance(self.model, LTIModel) or self.backend not in LTI_BACKENDS:
+                raise ValueError(f"model={self.model!r} with backend {self.backend!r}: expected "
+                                 f"an LTIModel on one of {', '.join(LTI_BACKENDS)}")
+            condition = TrimCondition(float(self.vt_fps), float(self.h_ft))
+            if self.model.trim.condition != condition:
+                raise ValueError(f"model {self.model.name!r} is trimmed at "
+                                 f"{self.model.trim.condition}: expected {condition}")
 
     def task_config(self) -> TaskConfig:
         """The task, its "auto" envelope resolved for the backend (:mod:`envs.task`)."""
@@ -166,6 +178,8 @@ class PitchTrackArgs:
 
     def make_aircraft(self, dt: float, batch_size: int) -> Any:
         """``batch_size`` aircraft of the backend at the trim condition, stepping every ``dt``."""
+        if self.model is not None:
+            return LTIAircraft(self.model, dt, batch_size, self.backend)
         return make_aircraft(
             self.backend, TrimCondition(float(self.vt_fps), float(self.h_ft)), dt=dt,
             batch_size=batch_size, pitch_mode=self.pitch_mode, rate_hz=self.rate_hz,
@@ -203,6 +217,8 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
+        #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
+        self._last_errors = (0.0, 0.0)
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -223,6 +239,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._steps = 0
         signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
+        self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
         return signals.obs[0], self._info(signals, 0.0, None, cost=0.0)
 
     def step(
@@ -246,10 +263,29 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             termination = "time"
         terminated = termination in ("divergence", "envelope")
         truncated = termination == "time"
-        info = self._info(signals, executed, termination, cost=float(signals.cost[0]))
+        reward, cost = float(signals.reward[0]), float(signals.cost[0])
+        if result.divergence is not None and not signals.outside_envelope[0]:
+            reward, cost = self._charge_divergence(signals, reward, cost)
+        else:
+            self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
+        info = self._info(signals, executed, termination, cost=cost)
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
-        return signals.obs[0], float(signals.reward[0]), terminated, truncated, info
+        return signals.obs[0], reward, terminated, truncated, info
+
+    def _charge_divergence(self, signals: task_math.TaskSignals, reward: float,
+                           cost: float) -> tuple[float, float]:
+        """A diverged step's ``(reward, cost)``: the steps it ends charged, like the envelope.
+
+        Where the diverged state is not finite, the step itself and the rest are charged at
+        the last finite errors (:func:`envs.task.charge_remaining`).
+        """
+        steps_left = self.task.max_steps - self._steps
+        q_err, h_err = float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0])
+        if not (math.isfinite(q_err) and math.isfinite(h_err)):
+            (q_err, h_err), steps_left, reward, cost = self._last_errors, steps_left + 1, 0.0, 0.0
+        reward_left, cost_left = task_math.charge_remaining(self.task, q_err, h_err, steps_left)
+        return reward + reward_left, cost + cost_left
 
     # ------------------------------------------------------- wrapper contract
     @property
