@@ -33,7 +33,6 @@ agents:
       exploration_initial_eps: 1.0
       exploration_final_eps: 0.05
       net_arch: [64, 64]
-      k_q: 1.0
     safety: [none, shaping, q-modifier, shield, backtracking]
 # 1000 episodes (500 000 steps) per run: a replay learner needs fewer episodes than the
 # Q-table, and the thesis protocol's 3000 would take days on JSBSim for 75 runs.

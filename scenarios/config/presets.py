@@ -49,11 +49,15 @@ class Preset:
         task: keys of the ``task`` section.
         safety: keys of the ``safety`` section (nested: ``{"shield": {"u_high": ...}}``).
         tabular: keys of every tabular agent's ``params``.
+        dqn: keys of every DQN agent's ``params``: the Q-modifier's gain ``k_q`` is the QPF
+            gain, so that the deep and the tabular field integrations are compared at the
+            same strength.
     """
 
     task: Mapping[str, Any] = field(default_factory=dict)
     safety: Mapping[str, Any] = field(default_factory=dict)
     tabular: Mapping[str, Any] = field(default_factory=dict)
+    dqn: Mapping[str, Any] = field(default_factory=dict)
 
 
 PRESETS: dict[str, Preset] = {
@@ -62,11 +66,13 @@ PRESETS: dict[str, Preset] = {
         safety={"rpf_k": 3.0,
                 "shield": {"u_high": 35.3, "penalty": 10.0, "shield_in_greedy": True}},
         tabular={"k_qpf": 2.0, "penalty_target": "previous"},
+        dqn={"k_q": 2.0},
     ),
     "thesis": Preset(
         task={"w_q": 1.0, "w_h": 1.0, "bonus": 1.0},
         safety={"shield": {"shield_in_greedy": False}},
         tabular={"k_qpf": 1.0, "penalty_target": "previous"},
+        dqn={"k_q": 1.0},
     ),
 }
 #: The preset of a scenario that names none.
@@ -107,4 +113,6 @@ def apply_preset(raw: dict[str, Any], source: str, overrides: Overrides = ()) ->
     for agent in agents if isinstance(agents, list) else ():
         if isinstance(agent, dict) and agent.get("kind") == "tabular":
             _fill(agent, {"params": preset.tabular})
+        elif isinstance(agent, dict) and agent.get("kind") == "dqn":
+            _fill(agent, {"params": preset.dqn})
     return name

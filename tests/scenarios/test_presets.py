@@ -78,11 +78,16 @@ def test_a_written_value_wins_over_the_preset_and_the_rest_still_comes_from_it(t
     assert values["w_q"] == 1.0 and s.task.duration_s == 4.0  # the rest: preset and file
 
 
-def test_only_tabular_agents_take_the_tabular_values():
-    raw = tiny(preset="thesis")
-    raw["agents"].append({"name": "d", "kind": "dqn", "safety": ["none"]})
-    s = validate(raw)
-    assert s.agents[1].params == {}  # a DQN config has no k_qpf or penalty_target
+def test_each_agent_kind_takes_its_own_values_and_the_dqn_gain_matches_qpf():
+    for preset in ("thesis", "benchmark"):
+        raw = tiny(preset=preset)
+        raw["agents"].append({"name": "d", "kind": "dqn", "safety": ["none"]})
+        s = validate(raw)
+        # a DQN config has no k_qpf or penalty_target; its Q-modifier gain is the QPF gain
+        assert s.agents[1].params == {"k_q": s.agents[0].params.k_qpf}
+    raw = tiny(preset="benchmark")
+    raw["agents"].append({"name": "d", "kind": "dqn", "params": {"k_q": 0.5}})
+    assert validate(raw).agents[1].params == {"k_q": 0.5}
     default_agent = validate({"preset": "thesis", "backends": ["lti-thesis"]}).agents[0]
     assert default_agent.params.k_qpf == 1.0  # the default learner takes the preset too
 
