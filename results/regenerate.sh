@@ -1,0 +1,88 @@
+#!/usr/bin/env bash
+# Regenerate every committed result under results/, stage by stage.
+#
+#   bash results/regenerate.sh               # every stage, in order
+#   bash results/regenerate.sh lti dqn       # only the stages named
+#
+# Every stage resumes: runs already complete in the store (results/runs, results/sweeps) are
+# skipped, so an interrupted regeneration picks up where it stopped. The stages that write
+# committed files (calibration, leaderboard, figures, fidelity, gridworld, sensitivity) are
+# the last of their kind, after the runs they read. Wall times are for one 2-core machine.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+stage_calibration() {  # ~25 min: the calibration sweeps and the claims runs of both presets
+  for sweep in reward qpf rpf shield; do
+    flightbench sweep "scenarios/calibration-$sweep.yaml"
+  done
+  flightbench run scenarios/claims-benchmark.yaml scenarios/claims-thesis.yaml
+  flightbench calibration --out results/calibration
+}
+
+stage_lti() {  # ~3 min: tabular, the thesis protocol (3000 episodes), both LTI backends
+  flightbench run scenarios/thesis-nominal-tabular.yaml scenarios/thesis-validation-tabular.yaml \
+    --set 'backends=[lti-thesis, lti-jsbsim]'
+  # the same under the thesis preset, on the published models
+  for case in nominal validation; do
+    flightbench run "scenarios/thesis-$case-tabular.yaml" --set preset=thesis \
+      --set "name=thesis-$case-tabular-thesis-preset" --set 'backends=[lti-thesis]'
+  done
+}
+
+stage_references() {  # ~12 min: hold-trim, random, LQR, MPC and oracle on every backend
+  flightbench baseline
+}
+
+stage_sensitivity() {  # ~15 min: the flight sensitivity sweep (1860 lock-step runs)
+  flightbench sweep scenarios/sweep-lti-sensitivity.yaml
+  flightbench plot --what sensitivity --out results/sensitivity
+}
+
+stage_gridworld() {  # ~1 min
+  flightbench gridworld --sensitivity
+}
+
+stage_dqn() {  # ~45 min: DQN on the thesis model, 60 and 200 episodes
+  for case in nominal validation; do
+    flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-short" \
+      --set 'backends=[lti-thesis]' --set protocol.episodes=60 --set protocol.greedy_every=20 \
+      --set protocol.greedy_last=10 --set protocol.checkpoint_every=0
+    flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-200" \
+      --set 'backends=[lti-thesis]' --set protocol.episodes=200 --set protocol.greedy_every=50 \
+      --set protocol.greedy_last=20 --set protocol.checkpoint_every=50
+  done
+}
+
+stage_jsbsim() {  # ~15 min: the short protocol on JSBSim and its like-for-like LTI rows
+  for case in nominal validation; do
+    flightbench run "scenarios/thesis-$case-tabular.yaml" \
+      --set "name=thesis-$case-tabular-jsbsim-short" --set 'backends=[jsbsim]' \
+      --set protocol.episodes=100 --set protocol.greedy_last=10 \
+      --set 'protocol.decay_at=[30, 60]' --set protocol.checkpoint_every=25
+    flightbench run "scenarios/thesis-$case-tabular.yaml" --set "name=thesis-$case-tabular-short" \
+      --set 'backends=[lti-thesis, lti-jsbsim]' --set protocol.episodes=100 \
+      --set protocol.greedy_last=10 --set 'protocol.decay_at=[30, 60]' \
+      --set protocol.checkpoint_every=25
+    flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-short" \
+      --set 'backends=[jsbsim]' --set 'agents.0.safety=[none]' --set protocol.episodes=60 \
+      --set protocol.greedy_every=20 --set protocol.greedy_last=10 \
+      --set protocol.checkpoint_every=0
+  done
+}
+
+stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures
+  flightbench transfer
+  flightbench fidelity --transfer-results results/fidelity/transfer.json
+  flightbench leaderboard
+  flightbench plot
+}
+
+stages=("$@")
+if [ ${#stages[@]} -eq 0 ]; then
+  stages=(calibration lti references sensitivity gridworld dqn jsbsim reports)
+fi
+for stage in "${stages[@]}"; do
+  echo "== $(date -u +%H:%M:%S) stage $stage"
+  "stage_$stage"
+done
+echo "== $(date -u +%H:%M:%S) done"
