@@ -376,15 +376,20 @@ class JSBSimF16:
                 f"JSBSim cannot trim the F-16 at {condition} ({self.pitch_mode} pitch mode): "
                 "expected a straight-and-level condition inside the flight envelope"
             ) from exc
+        point = self._trim_point(fdm, condition, fdm["fcs/throttle-cmd-norm"])
+        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
+
+    def _trim_point(self, fdm: jsbsim.FGFDMExec, condition: TrimCondition,
+                    throttle: float) -> TrimPoint:
+        """The trim ``fdm`` holds, its alpha checked against the aerodynamic tables."""
         self._check_trim_alpha(condition, fdm["aero/alpha-rad"])
-        point = TrimPoint(
+        return TrimPoint(
             condition=condition,
             alpha_rad=fdm["aero/alpha-rad"],
             theta_rad=fdm["attitude/theta-rad"],
             elevator_deg=fdm["fcs/elevator-pos-deg"],
-            throttle=fdm["fcs/throttle-cmd-norm"],
+            throttle=throttle,
         )
-        return _TrimControls(point, fdm["fcs/pitch-trim-cmd-norm"], fdm["fcs/throttle-cmd-norm"])
 
     @staticmethod
     def _check_trim_alpha(condition: TrimCondition, alpha: float) -> None:
@@ -437,14 +442,7 @@ class JSBSimF16:
                 f"{worst}={accelerations[worst]:.3g} ({solution.message.strip()}): expected "
                 f"every body acceleration below {_TRIM_TOLERANCE:g}"
             )
-        self._check_trim_alpha(condition, fdm["aero/alpha-rad"])
-        point = TrimPoint(
-            condition=condition,
-            alpha_rad=fdm["aero/alpha-rad"],
-            theta_rad=fdm["attitude/theta-rad"],
-            elevator_deg=fdm["fcs/elevator-pos-deg"],
-            throttle=refined.throttle_cmd,
-        )
+        point = self._trim_point(fdm, condition, refined.throttle_cmd)
         return _TrimControls(point, refined.pitch_trim_norm, refined.throttle_cmd,
                              level_pitch_rate)
 
