@@ -42,11 +42,16 @@ stage_gridworld() {  # ~1 min
   flightbench gridworld --sensitivity
 }
 
-stage_dqn() {  # ~45 min: DQN on the thesis model, 60 and 200 episodes
+stage_dqn() {  # ~12 min: DQN on the thesis model, the 60-episode protocol
   for case in nominal validation; do
     flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-short" \
       --set 'backends=[lti-thesis]' --set protocol.episodes=60 --set protocol.greedy_every=20 \
       --set protocol.greedy_last=10 --set protocol.checkpoint_every=0
+  done
+}
+
+stage_dqn200() {  # ~30 min: DQN on the thesis model, 200 episodes
+  for case in nominal validation; do
     flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-200" \
       --set 'backends=[lti-thesis]' --set protocol.episodes=200 --set protocol.greedy_every=50 \
       --set protocol.greedy_last=20 --set protocol.checkpoint_every=50
@@ -79,7 +84,7 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures
 
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
-  stages=(calibration lti references sensitivity gridworld dqn jsbsim reports)
+  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 reports)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"
