@@ -62,10 +62,12 @@ __all__ = [
     "FieldParams",
     "TaskParams",
     "bounded",
+    "bounded_value",
     "choose_recovery",
     "cost",
     "cost_rows",
     "draw_start",
+    "draw_start_values",
     "encode",
     "encode_rows",
     "evaluate_rows",
@@ -75,6 +77,8 @@ __all__ = [
     "is_recovery",
     "observe",
     "outside_envelope",
+    "predict_h_err",
+    "predict_h_err_rows",
     "remainder",
     "remainder_values",
     "override_pick",
@@ -184,6 +188,19 @@ def draw_start(rng: np.random.Generator, half_widths: np.ndarray, out: np.ndarra
         w = half_widths[j]
         out[j] = -w + (w + w) * rng.random()
     return bounded(rng, 2**31)
+
+
+@numba.njit(cache=True)
+def bounded_value(rng: np.random.Generator, n: int) -> int:
+    """:func:`bounded` from Python: the integer draw of the shield's random override."""
+    return bounded(rng, n)
+
+
+@numba.njit(cache=True)
+def draw_start_values(rng: np.random.Generator, half_widths: np.ndarray,
+                      out: np.ndarray) -> int:
+    """:func:`draw_start` from Python: the one episode-start draw of every env and kernel."""
+    return draw_start(rng, half_widths, out)
 
 
 # --------------------------------------------------------------------------- task signals
@@ -483,6 +500,38 @@ def choose_recovery(proposed: int, recovery: np.ndarray, levels: np.ndarray, ove
     """
     n_c = recovery_candidates(proposed, recovery, candidates)
     return pick_recovery(proposed, candidates, n_c, levels, override, rng)
+
+
+# --------------------------------------------------------------------------- look-ahead
+
+@_inline
+def predict_h_err(x: np.ndarray, a_row: np.ndarray, b_h: float, h_ref_offset: float,
+                  levels: np.ndarray, out: np.ndarray) -> None:
+    """``h_err`` after holding each level over a horizon, into ``out`` (``(n_levels,)``).
+
+    ``a_row``, ``b_h`` are the altitude row of the model discretised over the horizon
+    (:class:`envs.task.AltitudePredictor`): ``h = a_row . x + b_h u``.
+    """
+    h_free = 0.0
+    for j in range(a_row.shape[0]):
+        h_free += x[j] * a_row[j]
+    h_free -= h_ref_offset
+    for i in range(levels.shape[0]):
+        out[i] = h_free + b_h * levels[i]
+
+
+@numba.njit(cache=True)
+def predict_h_err_rows(deviation: np.ndarray, a_row: np.ndarray, b_h: float,
+                       h_ref_offset: float, levels: np.ndarray, out: np.ndarray) -> None:
+    """:func:`predict_h_err` for each row ``b`` of ``deviation`` into ``out[b]``."""
+    x = np.empty(deviation.shape[1])
+    row = np.empty(levels.shape[0])
+    for b in range(deviation.shape[0]):
+        for j in range(x.shape[0]):
+            x[j] = deviation[b, j]
+        predict_h_err(x, a_row, b_h, h_ref_offset, levels, row)
+        for i in range(row.shape[0]):
+            out[b, i] = row[i]
 
 
 # --------------------------------------------------------------------------- discretisation

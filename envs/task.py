@@ -119,8 +119,6 @@ _OBS_HIGH64.setflags(write=False)
 LINEAR_ENVELOPE_H_FT = 3000.0
 #: The angle-of-attack limit of ``envelope_alpha_deg="auto"`` on the linear backends, deg.
 LINEAR_ENVELOPE_ALPHA_DEG = 10.0
-#: Exclusive upper end of the integer seeds handed to a backend (JSBSim takes 31-bit seeds).
-_BACKEND_SEED_RANGE = 2**31
 
 
 @dataclass(frozen=True)
@@ -430,13 +428,12 @@ def sample_episode_start(task: TaskConfig, rng: np.random.Generator) -> tuple[np
     single env seeded with ``seed + i`` does, episode after episode. The backend seed is drawn
     for every backend (only JSBSim uses it) to keep the generators' streams aligned.
 
-    The draw goes through NumPy's own API here (a compiled call that takes a ``Generator``
-    costs about 20 us to dispatch, too much for a vector env's resets);
-    :func:`envs.fused.draw_start` makes the same draws, value for value, in compiled loops.
+    The draw is :func:`envs.fused.draw_start`, the one the lock-step kernels inline, called
+    with the generator itself (``uniform(-w, w)`` as NumPy computes it, then
+    ``integers(2**31)``), so every path draws the same starts.
     """
-    widths = task.init_half_widths
-    deviation = rng.uniform(-widths, widths)
-    backend_seed = int(rng.integers(_BACKEND_SEED_RANGE))
+    deviation = np.empty(task.init_half_widths.shape[0])
+    backend_seed = int(fused.draw_start_values(rng, task.init_half_widths, deviation))
     return deviation, backend_seed
 
 
@@ -492,5 +489,8 @@ class AltitudePredictor:
                       horizon_s: float) -> np.ndarray:
         """Predicted ``h_err`` (ft) after ``horizon_s`` for each level, shape ``(B, n)``."""
         a_row, b = self.rows(horizon_s)
-        h_free = np.asarray(deviation, float) @ a_row - task.h_ref_offset_ft
-        return h_free[:, None] + b * np.asarray(levels_deg, float)[None, :]
+        deviation = np.ascontiguousarray(deviation, float)
+        levels = np.ascontiguousarray(levels_deg, float)
+        out = np.empty((deviation.shape[0], levels.shape[0]))
+        fused.predict_h_err_rows(deviation, a_row, b, float(task.h_ref_offset_ft), levels, out)
+        return out

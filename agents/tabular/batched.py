@@ -319,12 +319,9 @@ def _predicted_fields(x: np.ndarray, a_row: np.ndarray, b_h: float, h_off: float
                       levels: np.ndarray, field: fused.FieldParams, k_soft: float,
                       out: np.ndarray) -> None:
     """PotentialFieldWrapper's ``apf_per_action``: U after holding each level (look-ahead)."""
-    h_free = 0.0
-    for j in range(N_STATES):
-        h_free += x[j] * a_row[j]
-    h_free -= h_off
+    fused.predict_h_err(x, a_row, b_h, h_off, levels, out)
     for i in range(out.shape[0]):
-        out[i] = fused.field(h_free + b_h * levels[i], field) if k_soft > 0.0 else 0.0
+        out[i] = fused.field(out[i], field) if k_soft > 0.0 else 0.0
 
 
 @_inline

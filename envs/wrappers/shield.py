@@ -251,9 +251,10 @@ class BacktrackingShield(
             if n_c == 0:  # already a recovery action, or there is none
                 reason = None
             else:
-                # rng.integers(n_c) is the draw of rng.choice(candidates), and the one
-                # fused.choose_recovery makes in compiled code
-                draw = int(self._rng.integers(n_c)) if self.override == "random" else 0
+                # the draw of rng.integers(n_c) (and rng.choice(candidates)), by the function
+                # fused.choose_recovery makes it with in compiled code
+                draw = (int(fused.bounded_value(self._rng, n_c)) if self.override == "random"
+                        else 0)
                 executed = int(fused.override_pick(proposed, self._candidates, n_c,
                                                    self._levels, self._override_code, draw))
         obs, reward, terminated, truncated, info = self.env.step(np.int64(executed))
