@@ -24,8 +24,10 @@ like any other, ranked by the same rule. The column ``q RMSE / oracle`` divides 
 greedy q RMSE by that of the ``oracle`` row (:mod:`agents.reference`) of the same backend x
 condition (blank where the table has no oracle row): 1 is the best any policy that stays in
 the band can do on a linear backend. On ``jsbsim`` the oracle flies its open-loop plan on
-JSBSim; the bound itself, its q RMSE on the linearisation it planned on, is stated under the
-table (and is the csv metric ``oracle bound q RMSE (deg/s)`` of the oracle row).
+JSBSim, which can diverge (the 900 ft/s condition has an unstable phugoid), so the ratio
+there divides by the bound itself: the oracle's q RMSE on the linearisation it planned on,
+stated under the table (and the csv metric ``oracle bound q RMSE (deg/s)`` of the oracle
+row). It is the limit on the linearised aircraft, not a proven limit on JSBSim.
 """
 
 from __future__ import annotations
@@ -95,6 +97,7 @@ RATIO_COLUMN = "q RMSE / oracle"
 RATIO_NOTE = (
     f"`{RATIO_COLUMN}`: greedy q RMSE over that of the `oracle` reference row of the same "
     "table (the open-loop optimum that never leaves the band, from each episode's start); "
+    "on `jsbsim`, over the oracle's bound, its q RMSE on the linearisation it planned on; "
     "blank where the table has none."
 )
 #: The csv metric of the oracle's bound: its q RMSE on the linear model it planned on.
@@ -205,11 +208,19 @@ def _oracle(groups: Sequence[_Group],
 
 
 def _ratio(group: _Group, oracle: _Group | None,
-           cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> float | None:
-    """The group's greedy q RMSE over the oracle's, on the same backend x condition."""
+           cells_by_group: Mapping[tuple, Mapping[str, Cell]], linear: bool) -> float | None:
+    """The group's greedy q RMSE over the oracle's, on the same backend x condition.
+
+    The oracle's own q RMSE on a linear backend; on a nonlinear one its bound (its plans
+    scored on the linearisation they were made on), where the oracle row records one: the
+    plan flown open loop on JSBSim is no limit, it can diverge.
+    """
     if oracle is None:
         return None
-    own, best = cells_by_group[_key(group)][_Q].mean, cells_by_group[_key(oracle)][_Q].mean
+    own = cells_by_group[_key(group)][_Q].mean
+    best = None if linear else _bound(oracle).mean
+    if best is None:
+        best = cells_by_group[_key(oracle)][_Q].mean
     return None if own is None or not best else own / best
 
 
@@ -269,7 +280,7 @@ def build_leaderboard(
                   "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
         for rank, group in enumerate(rows, start=1):
             cells = cells_by_group[_key(group)]
-            ratio = _ratio(group, oracle, cells_by_group)
+            ratio = _ratio(group, oracle, cells_by_group, backend in LTI_BACKENDS)
             shown = {**{name: cells[name].format() for name in COLUMNS},
                      RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}"}
             lines.append("| " + " | ".join([
@@ -309,8 +320,9 @@ def _bound_line(oracle: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell
     return (f"Oracle bound (its q RMSE on the linear model it planned on, "
             f"{', '.join(f'`{m}`' for m in models)}): {_bound(oracle).format()} deg/s; its "
             f"plan flown open loop on this backend: "
-            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s, the `{RATIO_COLUMN}` "
-            "denominator here (an open-loop plan on JSBSim can be beaten: ratios below 1).")
+            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s. The bound is the "
+            f"`{RATIO_COLUMN}` denominator here: the limit on the linearised aircraft, not a "
+            "proven one on JSBSim.")
 
 
 def _not_averaged(pending: Sequence[str], corrupt: Sequence[str]) -> list[str]:

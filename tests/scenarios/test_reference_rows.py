@@ -120,8 +120,13 @@ def test_on_jsbsim_the_leaderboard_states_the_oracles_bound_beside_its_flown_rms
     line = next(x for x in markdown.splitlines() if x.startswith("Oracle bound"))
     assert f"{notes['mean_bound_q_rmse_deg_s']:.3g}" in line and notes["model"] in line
     with open(tmp_path / "leaderboard.csv") as fh:
-        (bound,) = [r for r in csv.DictReader(fh) if r["metric"] == BOUND_METRIC]
+        rows = list(csv.DictReader(fh))
+    (bound,) = [r for r in rows if r["metric"] == BOUND_METRIC]
     assert float(bound["mean"]) == pytest.approx(notes["mean_bound_q_rmse_deg_s"])
+    # on jsbsim the ratio divides by the bound, not by the open-loop plan flown there
+    (flown,) = [r for r in rows if r["metric"] == "greedy q RMSE (deg/s)"]
+    (ratio,) = [r for r in rows if r["metric"] == RATIO_COLUMN]
+    assert float(ratio["mean"]) == pytest.approx(float(flown["mean"]) / float(bound["mean"]))
 
 
 def test_flightbench_baseline_runs_the_chosen_references(tmp_path):
