@@ -35,7 +35,7 @@ stage_references() {  # ~12 min: hold-trim, random, LQR, MPC and oracle on every
 
 stage_sensitivity() {  # ~15 min: the flight sensitivity sweep (1860 lock-step runs)
   flightbench sweep scenarios/sweep-lti-sensitivity.yaml
-  flightbench plot --what sensitivity --out results/sensitivity
+  flightbench plot --what sensitivity --sweep sweep-lti-sensitivity --out results/sensitivity
 }
 
 stage_gridworld() {  # ~1 min
@@ -79,7 +79,7 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures
   flightbench transfer
   flightbench fidelity --transfer-results results/fidelity/transfer.json
   flightbench leaderboard
-  flightbench plot
+  flightbench plot --what runs
 }
 
 stages=("$@")

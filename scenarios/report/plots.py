@@ -235,10 +235,18 @@ def plot_sensitivity_figure(
     return _save(fig, path)
 
 
-def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
-    """The sensitivity figures and tables of every sweep under ``sweeps_root``."""
+def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT,
+                     names: Sequence[str] = ()) -> list[Path]:
+    """The sensitivity figures and tables of every sweep under ``sweeps_root``.
+
+    ``names`` keeps only the sweeps of those scenario names (all of them when empty), so that
+    the calibration sweeps, reported by ``flightbench calibration``, stay out of a
+    sensitivity folder.
+    """
     root, out, written = Path(sweeps_root), Path(out_dir), []
     for sweep_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else ():
+        if names and sweep_dir.name not in names:
+            continue
         rows = sensitivity_rows(sweep_dir)
         if not rows:
             continue
@@ -268,7 +276,7 @@ def cmd_plot(args: argparse.Namespace, console: Console) -> int:
             if args.what == "runs":
                 raise
     if args.what in ("all", "sensitivity"):
-        written += plot_sensitivity(args.sweeps, args.out)
+        written += plot_sensitivity(args.sweeps, args.out, args.sweep)
     if not written:
         raise UserError(f"nothing to plot: no complete runs in {args.results!r} and no complete"
                         f" sweep tasks in {args.sweeps!r}")
@@ -283,6 +291,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--results", default="results/runs", help="results store to read")
     parser.add_argument("--sweeps", default="results/sweeps",
                         help="sweeps store to read (sensitivity curves)")
+    parser.add_argument("--sweep", action="append", default=[], metavar="NAME",
+                        help="draw only this sweep (a scenario name; repeat for more)")
     parser.add_argument("--what", choices=("all", "runs", "sensitivity"), default="all",
                         help="which figures to draw (default: all there is data for)")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")

@@ -338,6 +338,9 @@ def test_plot_draws_the_sensitivity_curves(tmp_path):
     assert sorted(p.name for p in written) == [
         "sensitivity-small-lti-thesis-vt900-h20000.png", "sensitivity-small.csv"]
     assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --sweep keeps only the named sweeps
+    assert plot_sensitivity(tmp_path / "sweeps", tmp_path / "none", ["other"]) == []
+    assert len(plot_sensitivity(tmp_path / "sweeps", tmp_path / "some", ["small"])) == 2
 
 
 def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
