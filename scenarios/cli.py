@@ -37,6 +37,7 @@ COMMAND_MODULES = (
     "scenarios.studies.gridworld",
     "scenarios.studies.sweeps",
     "scenarios.studies.calibration",
+    "scenarios.studies.safety_check",
 )
 
 

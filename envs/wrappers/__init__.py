@@ -13,9 +13,14 @@ Stack them in this order (each reads what the one below publishes in ``info``)::
 They are generic: any env whose ``info`` carries ``"cost"``, ``"h_err_ft"`` and
 ``"termination"``, and whose ``unwrapped`` offers ``action_levels_deg``,
 ``recovery_actions()`` and optionally ``predict_h_err(horizon_s)``, works with them.
+
+:class:`PredictiveSafetyFilter` is the model-based alternative to the shield (use one or the
+other): it needs ``info["state"]`` and ``unwrapped.linear_model()``, takes Discrete and Box
+actions, and reports in ``info["filter"]`` (:mod:`envs.wrappers.filter`).
 """
 
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec, TableDiscretisation
+from envs.wrappers.filter import DEFAULT_FILTER_MARGIN_FT, PredictiveSafetyFilter
 from envs.wrappers.potential import (
     DEFAULT_LOOKAHEAD_S,
     PotentialField,
@@ -34,6 +39,7 @@ from envs.wrappers.stack import WrapperStack
 
 __all__ = [
     "DEFAULT_LOOKAHEAD_S",
+    "DEFAULT_FILTER_MARGIN_FT",
     "DEFAULT_PENALTY",
     "DEFAULT_U_HIGH",
     "OVERRIDES",
@@ -42,6 +48,7 @@ __all__ = [
     "BinSpec",
     "PotentialField",
     "PotentialFieldWrapper",
+    "PredictiveSafetyFilter",
     "RewardShaping",
     "TableDiscretisation",
     "WrapperStack",
