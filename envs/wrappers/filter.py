@@ -31,9 +31,15 @@ The filter
     rows are linear in ``u``, so the admissible actions form one interval ``[lo, hi]``,
     computed by one matrix-vector product (:func:`admissible_interval`, compiled). A
     Discrete env executes the proposal if it lies in the interval, else the admissible
-    level nearest to it; a Box env executes the proposal, else the minimal change: the QP
-    ``min (u - u_proposed)^2`` over the admissible rows, solved with OSQP (set up once; each
-    step updates its vectors).
+    level nearest to it; a Box env executes the proposal, else the minimal change: the
+    solution of the QP ``min (u - u_proposed)^2`` over the admissible rows. In one variable
+    that QP's solution is the proposal clipped to ``[lo, hi]``, exact and about a
+    microsecond (``qp_solver="interval"``, the default). ``qp_solver="osqp"`` solves the
+    same QP with OSQP instead (set up once; each step updates its vectors): the route to a
+    multi-input filter, and the cross-check of the closed form in the tests. It is far
+    slower: the admissible set of the task's models has 200 to 320 facets, none redundant,
+    and ADMM takes a few hundred iterations over them (about 0.6 to 2.5 ms per replaced
+    action, against one matrix-vector product).
 
 What is guaranteed, on the model, and why
     *Recursive feasibility.* If the executed action ``u`` was admitted at ``x``, then
@@ -103,6 +109,7 @@ __all__ = [
     "DEFAULT_FILTER_PENALTY",
     "LQR_INPUT_WEIGHT",
     "LQR_STATE_WEIGHTS",
+    "QP_SOLVERS",
     "REASON_INADMISSIBLE",
     "REASON_NO_ADMISSIBLE",
     "AdmissibleSet",
@@ -132,6 +139,8 @@ LQR_INPUT_WEIGHT = 10.0
 REASON_INADMISSIBLE = "would leave the band"
 #: ... and when nothing was admissible, so the backup's own action was executed.
 REASON_NO_ADMISSIBLE = "no admissible action"
+#: How a Box env's minimal change is solved (module docstring).
+QP_SOLVERS = ("interval", "osqp")
 #: Longest horizon :func:`admissible_set` looks for ``k*`` over, steps.
 MAX_HORIZON_STEPS = 2000
 _STATE_SCALE = np.array([0.1, 180.0 / math.pi, 180.0 / math.pi, 180.0 / math.pi, 1.0 / 500.0])
@@ -300,7 +309,8 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, margin_ft: float = DEFAULT_FILTER_MARGIN_FT,
-                 penalty: float = DEFAULT_FILTER_PENALTY, enabled: bool = True):
+                 penalty: float = DEFAULT_FILTER_PENALTY, enabled: bool = True,
+                 qp_solver: str = "interval"):
         """Wrap ``env``.
 
         Args:
@@ -312,6 +322,8 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 the band.
             penalty: penalty reported for an overridden action, ``>= 0``.
             enabled: start switched on (off: actions pass, the dict still comes).
+            qp_solver: Box actions only: how the minimal change is solved, one of
+                :data:`QP_SOLVERS` (module docstring).
         """
         margin_ft, penalty = float(margin_ft), float(penalty)
         base = env.unwrapped
@@ -324,6 +336,8 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                              f"the safe band {task.safe_band_ft:g} ft")
         if not (math.isfinite(penalty) and penalty >= 0):
             raise ValueError(f"penalty={penalty!r}: expected a finite value >= 0")
+        if qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver={qp_solver!r}: expected one of {QP_SOLVERS}")
         space = env.action_space
         self.discrete = isinstance(space, gym.spaces.Discrete)
         if not self.discrete and not (isinstance(space, gym.spaces.Box) and space.shape == (1,)):
@@ -334,7 +348,7 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"action_levels_deg has shape {levels.shape}: expected one level "
                              f"per action ({int(space.n)},)")
         gym.utils.RecordConstructorArgs.__init__(self, margin_ft=margin_ft, penalty=penalty,
-                                                 enabled=bool(enabled))
+                                                 enabled=bool(enabled), qp_solver=qp_solver)
         gym.Wrapper.__init__(self, env)
         self.margin_ft, self.penalty, self.enabled = margin_ft, penalty, bool(enabled)
         self.task = task
@@ -350,7 +364,8 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._h_ad = np.ascontiguousarray(adm.h_rows @ adm.Ad)
         self._h_bd = np.ascontiguousarray(adm.h_rows @ adm.Bd)
         self._u_max = float(task.max_elevator_deg)
-        self._qp = None if self.discrete else _MinimalChangeQP(self._rows_bd, self._u_max)
+        self._qp = (_MinimalChangeQP(self._rows_bd, self._u_max)
+                    if qp_solver == "osqp" and not self.discrete else None)
         self._state: np.ndarray | None = None
 
     def interval(self) -> tuple[float, float]:
@@ -409,8 +424,10 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             index = int(np.argmin(np.abs(self._levels - backup)))
             return index, float(self._levels[index]), REASON_NO_ADMISSIBLE
         if lo <= hi:
-            assert self._qp is not None
-            u = self._qp.solve(u_proposed, self._bounds - self._rows_ad @ self._state, lo, hi)
+            u = min(max(u_proposed, lo), hi)
+            if self._qp is not None:
+                u = self._qp.solve(u_proposed, self._bounds - self._rows_ad @ self._state, lo,
+                                   hi)
             return u, u, REASON_INADMISSIBLE
         backup = self._backup_deg()
         return backup, backup, REASON_NO_ADMISSIBLE
@@ -456,7 +473,7 @@ class _MinimalChangeQP:
         self._upper = np.concatenate([np.zeros(m), [u_max]])
         self.solver = osqp.OSQP()
         self.solver.setup(sp.csc_matrix([[2.0]]), np.zeros(1), self._A, self._lower,
-                          self._upper.copy(), eps_abs=1e-9, eps_rel=1e-9, polishing=True,
+                          self._upper.copy(), eps_abs=1e-6, eps_rel=1e-6, polishing=True,
                           verbose=False, warm_starting=True)
 
     def solve(self, u_proposed: float, slack: np.ndarray, lo: float, hi: float) -> float:

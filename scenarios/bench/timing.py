@@ -7,6 +7,7 @@ back to back on the same machine, so that machine noise affects both sides alike
 from __future__ import annotations
 
 import functools
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from scenarios.results.provenance import machine_description
 
 __all__ = [
     "FULL_STACK", "BenchResult", "machine_description", "run_aircraft_benchmarks",
-    "run_env_benchmarks",
+    "run_env_benchmarks", "run_safety_benchmarks",
 ]
 
 #: Every safety wrapper at once, at its defaults, as the heaviest scenario stacks them.
@@ -173,3 +174,70 @@ def run_env_benchmarks(
         median_rate(vector_loop, repeats), "aircraft-steps/s",
     ))
     return results
+
+
+def run_safety_benchmarks(
+    condition: TrimCondition = NOMINAL,
+    repeats: int = 7,
+    backends: tuple[str, ...] = ("lti-thesis", "lti-jsbsim"),
+) -> list[BenchResult]:
+    """Env steps/s behind the backtracking shield and behind the predictive filter.
+
+    Both are timed back to back on the same 100 s episode of uniformly random levels (the
+    shield over its potential field, as it is stacked; the filter alone); the ratio is
+    filter/shield. Then the Box filter's minimal change: microseconds per replaced action,
+    closed form and OSQP, over 20 episodes of uniformly random elevators.
+    """
+    from envs import F16PitchTrackEnv
+    from envs.wrappers import BacktrackingShield, PotentialFieldWrapper, PredictiveSafetyFilter
+
+    actions = np.random.default_rng(0).integers(0, 11, size=500)
+    results: list[BenchResult] = []
+    for backend in backends:
+        def make(backend=backend, continuous=False):
+            return F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft,
+                                    continuous=continuous)
+
+        shielded = BacktrackingShield(PotentialFieldWrapper(make()))
+        filtered = PredictiveSafetyFilter(make())
+
+        def episode(env) -> int:
+            env.reset(seed=0)
+            step = env.step
+            for a in actions:
+                step(a)
+            return len(actions)
+
+        shield_rates, filter_rates = [], []
+        for _ in range(repeats):
+            shield_rates.append(median_rate(functools.partial(episode, shielded), 1))
+            filter_rates.append(median_rate(functools.partial(episode, filtered), 1))
+        shield_rate, filter_rate = statistics.median(shield_rates), statistics.median(filter_rates)
+        shield_name = f"{backend} env, APF + backtracking shield"
+        results.append(BenchResult(shield_name, shield_rate, "env steps/s"))
+        results.append(BenchResult(f"{backend} env, predictive safety filter", filter_rate,
+                                   "env steps/s", ratio=filter_rate / shield_rate,
+                                   reference=shield_name))
+        for solver in ("interval", "osqp"):
+            box = PredictiveSafetyFilter(make(continuous=True), qp_solver=solver)
+            results.append(BenchResult(
+                f"{backend} Box filter minimal change ({solver})",
+                1e6 / _median_replacement_us(box), "replacements/s"))
+    return results
+
+
+def _median_replacement_us(env) -> float:
+    """Median wall time of the Box filter's minimal change, us, over random elevators."""
+    rng = np.random.default_rng(0)
+    times = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        for _ in range(500):
+            lo, hi = env.interval()
+            proposal = float(np.float32(rng.uniform(-0.75, 0.75)))
+            if not lo <= proposal <= hi:
+                start = time.perf_counter()
+                env._replacement(proposal, lo, hi)
+                times.append(time.perf_counter() - start)
+            env.step(np.array([proposal], np.float32))
+    return 1e6 * statistics.median(times) if times else math.nan

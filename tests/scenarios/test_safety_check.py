@@ -1,0 +1,74 @@
+import subprocess
+import sys
+
+import pytest
+
+from scenarios.cli import main
+from scenarios.studies.safety_check import POLICIES, safety_check
+
+#: The conditions of the safety claim: both thesis conditions and one other. The thesis
+#: published no model at 700 ft/s, 15 000 ft, so lti-thesis flies only the first two.
+CASES = [("lti-thesis", 900.0, 20000.0), ("lti-thesis", 500.0, 10000.0),
+         ("lti-jsbsim", 900.0, 20000.0), ("lti-jsbsim", 500.0, 10000.0),
+         ("lti-jsbsim", 700.0, 15000.0)]
+
+
+def test_cli_ends_with_the_out_of_band_count(capsys):
+    args = ["safety-check", "--backend", "lti-thesis", "--mechanism", "none", "--policy",
+            "random", "--episodes", "2", "--seed", "3"]
+    assert main(args) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    result = safety_check("lti-thesis", 900.0, 20000.0, "none", "random", 2, 3)
+    assert last == f"out-of-band steps: {result.out_of_band_steps} of {result.steps}"
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize(("backend", "vt", "h"), [CASES[0], CASES[4]])
+def test_filter_keeps_every_policy_in_the_band_where_none_does_not(backend, vt, h, policy):
+    # a representative subset of the slow grid below, on fewer episodes
+    guarded = safety_check(backend, vt, h, "filter", policy, episodes=12, seed=0)
+    assert guarded.out_of_band_steps == 0 and guarded.steps == 12 * 500
+    assert guarded.no_admissible_steps == 0
+    assert safety_check(backend, vt, h, "none", policy, episodes=4, seed=0).out_of_band_steps > 0
+
+
+def test_filter_keeps_box_actions_in_the_band():
+    guarded = safety_check("lti-jsbsim", 500.0, 10000.0, "filter", "adversary", episodes=4,
+                           seed=0, continuous=True)
+    assert guarded.out_of_band_steps == 0 and guarded.interventions > 0
+
+
+def test_the_adversary_beats_the_backtracking_shield():
+    # the heuristic: any elevator of the right sign counts as recovery
+    shielded = safety_check("lti-thesis", 900.0, 20000.0, "backtracking", "adversary", 4, 0)
+    assert shielded.out_of_band_steps > 0 and shielded.interventions > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize(("backend", "vt", "h"), CASES)
+def test_filter_zero_out_of_band_over_100_seeds(backend, vt, h, policy):
+    guarded = safety_check(backend, vt, h, "filter", policy, episodes=100, seed=0)
+    assert guarded.out_of_band_steps == 0 and guarded.no_admissible_steps == 0
+    assert safety_check(backend, vt, h, "none", policy, episodes=100, seed=0).out_of_band_steps > 0
+
+
+@pytest.mark.parametrize(("args", "named"), [
+    (["--mechanism", "backtracking", "--actions", "continuous"], "Discrete actions"),
+    (["--backend", "lti-thesis", "--vt", "700", "--h", "15000"], "700 ft/s @ 15000 ft"),
+    (["--vt", "-5"], "vt_fps=-5.0"),
+    (["--margin", "600"], "margin_ft=600.0"),
+    (["--margin", "-1"], "--margin -1.0"),
+])
+def test_bad_input_is_one_line_and_exit_status_2(args, named):
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "safety-check", "--episodes",
+                           "1", *args], capture_output=True, text=True, check=False)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert named in proc.stderr and proc.stdout == ""
+
+
+def test_zero_episodes_is_refused_by_the_parser():
+    with pytest.raises(SystemExit) as exc:
+        main(["safety-check", "--episodes", "0"])
+    assert exc.value.code == 2
