@@ -221,7 +221,7 @@ def _compute_admissible_set(model: LTIModel, task: TaskConfig, margin_ft: float,
     lower = np.array([task.h_ref_offset_ft - half, -task.max_elevator_deg])
     kept_rows: list[np.ndarray] = []
     kept_bounds: list[float] = []
-    h_rows = []
+    h_rows: list[np.ndarray] = []
     power = np.eye(N_STATES)
     tightening = np.zeros(2)
     for k in range(MAX_HORIZON_STEPS):
@@ -251,7 +251,8 @@ def _implied(row: np.ndarray, bound: float, rows: list[np.ndarray], bounds: list
     """Whether ``row x <= bound`` holds wherever the kept rows do (an LP)."""
     result = linprog(-row, A_ub=np.array(rows), b_ub=np.array(bounds),
                      bounds=[(None, None)] * N_STATES, method="highs")
-    return result.status == 0 and -result.fun <= bound + _REDUNDANCY_TOLERANCE
+    return bool(result.status == 0 and result.fun is not None
+                and -float(result.fun) <= bound + _REDUNDANCY_TOLERANCE)
 
 
 @numba.njit(cache=True)
@@ -343,16 +344,18 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self.discrete and not (isinstance(space, gym.spaces.Box) and space.shape == (1,)):
             raise ValueError(f"action_space={space!r}: the filter needs Discrete levels or a "
                              "Box of one elevator deviation")
-        levels = np.sort(np.asarray(base.action_levels_deg, float))
-        if self.discrete and levels.shape != (int(space.n),):
+        raw_levels = np.asarray(getattr(base, "action_levels_deg", ()), dtype=np.float64)
+        levels: np.ndarray = np.sort(raw_levels)
+        n_actions = int(space.n) if isinstance(space, gym.spaces.Discrete) else 1
+        if self.discrete and levels.shape != (n_actions,):
             raise ValueError(f"action_levels_deg has shape {levels.shape}: expected one level "
-                             f"per action ({int(space.n)},)")
+                             f"per action ({n_actions},)")
         gym.utils.RecordConstructorArgs.__init__(self, margin_ft=margin_ft, penalty=penalty,
                                                  enabled=bool(enabled), qp_solver=qp_solver)
         gym.Wrapper.__init__(self, env)
         self.margin_ft, self.penalty, self.enabled = margin_ft, penalty, bool(enabled)
         self.task = task
-        self._levels = np.asarray(base.action_levels_deg, float)
+        self._levels: np.ndarray = raw_levels
         spacing = float(np.max(np.diff(levels))) if self.discrete else 0.0
         #: The backup's admissible set on the env's linear model.
         self.admissible = admissible_set(linear_model(), task, margin_ft, spacing / 2.0)
@@ -368,12 +371,15 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     if qp_solver == "osqp" and not self.discrete else None)
         self._state: np.ndarray | None = None
 
-    def interval(self) -> tuple[float, float]:
-        """The admissible elevator interval ``[lo, hi]`` (deg) at the current state."""
+    def _require_state(self) -> np.ndarray:
         if self._state is None:
             raise gym.error.ResetNeeded("PredictiveSafetyFilter: call reset() before step()")
-        return admissible_interval(self._rows_ad, self._rows_bd, self._bounds, self._state,
-                                   self._u_max)
+        return self._state
+
+    def interval(self) -> tuple[float, float]:
+        """The admissible elevator interval ``[lo, hi]`` (deg) at the current state."""
+        return admissible_interval(self._rows_ad, self._rows_bd, self._bounds,
+                                   self._require_state(), self._u_max)
 
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -389,10 +395,11 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step with the proposal if admissible, else with the admissible action nearest it."""
         if self.discrete:
-            proposed: int | float = int(action)
-            if not self.action_space.contains(np.int64(proposed)):
+            index = int(action)
+            if not self.action_space.contains(np.int64(index)):
                 raise ValueError(f"action={action!r}: expected an index in {self.action_space}")
-            u_proposed = float(self._levels[proposed])
+            proposed: int | float = index
+            u_proposed = float(self._levels[index])
         else:
             value = np.asarray(action, float).reshape(-1)
             if value.shape != (1,) or not np.isfinite(value[0]):
@@ -403,7 +410,7 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         executed, u_executed, reason = proposed, u_proposed, None
         if self.enabled and not lo <= u_proposed <= hi:
             executed, u_executed, reason = self._replacement(u_proposed, lo, hi)
-        worst = _max_abs_prediction(self._h_ad, self._h_bd, self._state, u_executed,
+        worst = _max_abs_prediction(self._h_ad, self._h_bd, self._require_state(), u_executed,
                                     self.task.h_ref_offset_ft)
         sent = np.int64(executed) if self.discrete else np.array([executed], np.float32)
         obs, reward, terminated, truncated, info = self.env.step(sent)
@@ -426,16 +433,15 @@ class PredictiveSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if lo <= hi:
             u = min(max(u_proposed, lo), hi)
             if self._qp is not None:
-                u = self._qp.solve(u_proposed, self._bounds - self._rows_ad @ self._state, lo,
-                                   hi)
+                slack = self._bounds - self._rows_ad @ self._require_state()
+                u = self._qp.solve(u_proposed, slack, lo, hi)
             return u, u, REASON_INADMISSIBLE
         backup = self._backup_deg()
         return backup, backup, REASON_NO_ADMISSIBLE
 
     def _backup_deg(self) -> float:
         """The backup's own action at the current state, clipped to the authority."""
-        assert self._state is not None
-        u = -float(self.admissible.gain @ self._state)
+        u = -float(self.admissible.gain @ self._require_state())
         return min(max(u, -self._u_max), self._u_max)
 
     def _report(self, proposed: int | float, executed: int | float, reason: str | None,
