@@ -55,6 +55,17 @@ What is guaranteed, on the model, and why
     rounding (the margin covers it); on ``jsbsim`` the model is JSBSim's linearisation, and
     the guarantee holds only as far as the linearisation does: the margin is the knob.
 
+    Measured (``flightbench safety-check``, the random, bang-bang and adversary policies of
+    :mod:`scenarios.studies.safety_check`, Discrete actions, margin 1 ft): on
+    ``lti-thesis`` (900 ft/s at 20 000 ft, 500 ft/s at 10 000 ft) and ``lti-jsbsim`` (those
+    and 700 ft/s at 15 000 ft), 100 episodes each, no step left the band and no step lacked
+    an admissible action. On ``jsbsim``, 20 episodes each, the random policy stays inside at
+    900 and 500 ft/s with the 1 ft margin; at 700 ft/s, 15 000 ft, where the linearisation
+    under-predicts JSBSim's pitch response several-fold, it leaves on 4.1 % of the steps at
+    1 ft, 1.1 % at 100 ft, 0.74 % at 150 ft and none at 200 ft. Sustained full deflection
+    (bang-bang) is where the linearisation is worst: 7 to 33 % of the steps outside at
+    1 ft, still 0.6 % (500 ft/s) and 6.7 % (900 ft/s) at 100 ft.
+
     Where no action is admissible (off the model only, or a start outside ``O``), the
     filter executes the backup's action, clipped to the authority (the nearest level on a
     Discrete env), and reports ``reason="no admissible action"``.

@@ -2,7 +2,9 @@
 
 It flies ``--episodes`` episodes of one backend and condition with one policy behind one
 mechanism, and prints, as its last line, ``out-of-band steps: K of M``: the steps after
-which ``|h_err|`` exceeded the task's safe band, of all steps flown.
+which ``|h_err|`` exceeded the task's safe band, of all steps flown (an episode that ends
+early, at the linear backends' 3000 ft envelope or a JSBSim divergence, flies fewer than
+its 500 steps; its skipped steps are not counted).
 
 Mechanisms (:data:`MECHANISMS`)
     ``none``: the policy acts alone; ``backtracking``: the thesis's shield
