@@ -180,13 +180,14 @@ def run_safety_benchmarks(
     condition: TrimCondition = NOMINAL,
     repeats: int = 7,
     backends: tuple[str, ...] = ("lti-thesis", "lti-jsbsim"),
+    box_episodes: int = 20,
 ) -> list[BenchResult]:
     """Env steps/s behind the backtracking shield and behind the predictive filter.
 
     Both are timed back to back on the same 100 s episode of uniformly random levels (the
     shield over its potential field, as it is stacked; the filter alone); the ratio is
     filter/shield. Then the Box filter's minimal change: microseconds per replaced action,
-    closed form and OSQP, over 20 episodes of uniformly random elevators.
+    closed form and OSQP, over ``box_episodes`` episodes of uniformly random elevators.
     """
     from envs import F16PitchTrackEnv
     from envs.wrappers import BacktrackingShield, PotentialFieldWrapper, PredictiveSafetyFilter
@@ -222,15 +223,15 @@ def run_safety_benchmarks(
             box = PredictiveSafetyFilter(make(continuous=True), qp_solver=solver)
             results.append(BenchResult(
                 f"{backend} Box filter minimal change ({solver})",
-                1e6 / _median_replacement_us(box), "replacements/s"))
+                1e6 / _median_replacement_us(box, box_episodes), "replacements/s"))
     return results
 
 
-def _median_replacement_us(env) -> float:
+def _median_replacement_us(env, episodes: int) -> float:
     """Median wall time of the Box filter's minimal change, us, over random elevators."""
     rng = np.random.default_rng(0)
     times = []
-    for seed in range(20):
+    for seed in range(episodes):
         env.reset(seed=seed)
         for _ in range(500):
             lo, hi = env.interval()

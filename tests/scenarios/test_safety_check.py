@@ -68,6 +68,14 @@ def test_bad_input_is_one_line_and_exit_status_2(args, named):
     assert named in proc.stderr and proc.stdout == ""
 
 
+def test_bench_times_the_filter_against_the_shield():
+    from scenarios.bench.timing import run_safety_benchmarks
+
+    rows = run_safety_benchmarks(repeats=1, backends=("lti-thesis",), box_episodes=1)
+    assert [row.reference for row in rows[:2]] == [None, rows[0].name]
+    assert all(row.rate > 0 for row in rows) and len(rows) == 4
+
+
 def test_zero_episodes_is_refused_by_the_parser():
     with pytest.raises(SystemExit) as exc:
         main(["safety-check", "--episodes", "0"])
