@@ -40,24 +40,20 @@ step budget, SB3's step-wise ε decay, no greedy episodes.
 from __future__ import annotations
 
 import os
-import random
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs
 
 from agents.base import (
     AgentBase,
     Callback,
     Checkpoints,
     EpisodeMetrics,
-    StoredFileError,
     checkpoint_meta,
     read_meta_npz,
     require_format,
@@ -79,6 +75,15 @@ from agents.dqn.state import (
     restore_buffer,
     restore_model,
 )
+from agents.sb3 import (
+    GENERATOR_MEMBERS,
+    check_generator_members,
+    flat,
+    greedy_episode,
+    process_generators,
+    restore_process_generators,
+    silence,
+)
 from agents.schedule import Schedule
 from envs.wrappers.shield import episode_shield
 
@@ -88,7 +93,7 @@ _FORMAT = "flightbench.dqn/2"
 _CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/2"
 #: The members of an agent file and of a checkpoint (which also holds the buffer's rows).
 _AGENT_MEMBERS = ("meta", "policy", "optimizer", "observation_low", "observation_high")
-_CHECKPOINT_MEMBERS = ("meta", "policy", "optimizer", "numpy_global_keys", "torch_rng",
+_CHECKPOINT_MEMBERS = ("meta", "policy", "optimizer", *GENERATOR_MEMBERS,
                        *(f"buffer_{name}" for name in BUFFER_ARRAYS))
 #: A step budget no episode-bounded ``learn`` call reaches: the episode end stops it.
 _UNBOUNDED = 10**15
@@ -154,7 +159,7 @@ class DQNAgent(AgentBase):
             view.label = (episode, greedy, 0.0 if greedy else eps)
             if greedy:
                 with episode_shield(env, greedy):
-                    self._greedy_episode(vec)
+                    greedy_episode(model, vec)
             else:
                 # SB3 re-reads ε from its schedule after every step; hold it for the episode.
                 model.progress_override = progress
@@ -207,22 +212,6 @@ class DQNAgent(AgentBase):
         model.learn(total_timesteps, log_interval=None)  # type: ignore[arg-type]
         return history
 
-    def _greedy_episode(self, vec: DummyVecEnv) -> None:
-        """One episode of the deterministic policy on the training env; nothing is learnt."""
-        model = self._require_model()
-        if model._last_obs is None:  # a schedule may open with a greedy episode
-            model._last_obs = _flat(vec.reset())
-        obs = model._last_obs
-        while True:
-            action, _ = model.predict(obs, deterministic=True)
-            next_obs, _, dones, _ = vec.step(action)
-            obs = _flat(next_obs)
-            if dones.any():
-                break
-        # The vector env has reset itself; training continues from the new episode's start.
-        model._last_obs = obs
-        model._last_episode_starts = dones
-
     def _view(self, env: gym.Env) -> tuple[AgentView, DummyVecEnv]:
         cfg = self.config
         th.set_num_threads(cfg.torch_threads)
@@ -245,7 +234,7 @@ class DQNAgent(AgentBase):
         # step's, or the reset's after DummyVecEnv's automatic reset.
         self.model = FlightDQN(policy, vec, seed=int(seed),
                                field_present=lambda: _field_present(view.last_info), **kwargs)
-        self._attach()
+        silence(self._require_model())
         return view, vec
 
     def _sb3_arguments(self) -> tuple[Any, dict[str, Any]]:
@@ -274,13 +263,6 @@ class DQNAgent(AgentBase):
             "verbose": 0,
         }
 
-    def _attach(self) -> None:
-        """Run-time settings of the model that are not stored with it."""
-        model = self._require_model()
-        # A logger without outputs: nothing is printed or written, and learn() per episode
-        # does not build a new one each time.
-        model.set_logger(Logger(folder=None, output_formats=[]))
-
     # ------------------------------------------------------------------ checkpoints
 
     def _write_checkpoint(self, checkpoints: Checkpoints, view: AgentView,
@@ -289,19 +271,15 @@ class DQNAgent(AgentBase):
         assert model.replay_buffer is not None
         counters, state_dicts = model_state(model)
         position, rows = buffer_state(model.replay_buffer)
-        np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
-        py_version, py_state, py_gauss = random.getstate()
+        generators, generator_arrays = process_generators(model)
         meta = {
             **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
             "model": counters,
             "buffer": position,
-            "numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
-            "python_random": [py_version, list(py_state), py_gauss],
-            "action_space": model.action_space.np_random.bit_generator.state,
+            **generators,
             "env_rngs": view.generators_before_reset,
         }
-        checkpoints.write(meta, **state_dicts, numpy_global_keys=np_keys,
-                          torch_rng=th.get_rng_state().numpy(), **rows)
+        checkpoints.write(meta, **state_dicts, **generator_arrays, **rows)
 
     def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
                 seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
@@ -316,10 +294,7 @@ class DQNAgent(AgentBase):
                                       schedule, seed)
         require_members(arrays, _CHECKPOINT_MEMBERS, path, what)
         state_dicts = read_state_dicts(arrays, path, what)
-        for name, dtype in (("numpy_global_keys", np.uint32), ("torch_rng", np.uint8)):
-            if arrays[name].dtype != dtype or arrays[name].ndim != 1:
-                raise StoredFileError(f"{path} is not a {what}: member {name!r} must be a "
-                                      f"1-D {np.dtype(dtype)} array")
+        check_generator_members(arrays, path, what)
         view, vec = self._build(env, seed)
         model = self._require_model()
         assert model.replay_buffer is not None
@@ -329,16 +304,9 @@ class DQNAgent(AgentBase):
         # that opened the next episode from the generators it found.
         vec.reset()
         restore_generators(view.env, meta.get("env_rngs"), path)
-        model._last_obs = _flat(vec.reset())
+        model._last_obs = flat(vec.reset())
         model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
-        with stored_fields(path, what):
-            np_name, np_pos, np_has_gauss, np_gauss = meta["numpy_global"]
-            np.random.set_state((np_name, arrays["numpy_global_keys"], np_pos, np_has_gauss,
-                                 np_gauss))
-            py_version, py_state, py_gauss = meta["python_random"]
-            random.setstate((py_version, tuple(py_state), py_gauss))
-            th.set_rng_state(th.from_numpy(arrays["torch_rng"]))
-            model.action_space.np_random.bit_generator.state = meta["action_space"]
+        restore_process_generators(model, meta, arrays, path, what)
         return view, vec, start, history
 
     # ------------------------------------------------------------------ acting
@@ -425,7 +393,7 @@ class DQNAgent(AgentBase):
         model.action_space.seed(seed)
         agent.model, agent._scale, agent._n_apf = model, scale, int(n_apf)
         restore_model(model, meta.get("model", {}), state_dicts, path, what)
-        agent._attach()
+        silence(model)
         return agent
 
     def _require_model(self) -> FlightDQN:
@@ -448,13 +416,6 @@ def _stored_spaces(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]
                          f"{start!r}")
     return (gym.spaces.Box(low, high, dtype=np.float32),
             gym.spaces.Discrete(n, start=start))
-
-
-def _flat(obs: VecEnvObs) -> np.ndarray:
-    """A vector env's observation, which the agent's Box view makes one array, never a dict."""
-    if not isinstance(obs, np.ndarray):
-        raise TypeError(f"expected the agent view's observation array, got {type(obs).__name__}")
-    return obs
 
 
 def _field_present(info: Mapping[str, Any] | None) -> bool:

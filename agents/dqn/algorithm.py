@@ -15,13 +15,9 @@
    intervene repeat their ordinary transition there (with ``n_envs = 1``, the agent's
    setting, this never happens). It needs SB3's plain one-step buffer: the memory-saving
    and n-step buffers read ``s'`` from the next row.
-2. **Episode-bounded rollouts.** With ``stop_at_episode_end`` set, :meth:`collect_rollouts`
-   ends a rollout early at an episode boundary and the next call of ``learn`` returns, so
-   the agent can run the schedule episode by episode (greedy episodes in between) with
-   SB3's own loop, training cadence and target updates. The gradient round of the
-   truncated rollout still runs.
-3. **Progress by episode.** ``progress_remaining`` (what SB3's ε schedule reads) can be set
-   by the agent from the schedule instead of from a step budget.
+2. **Episode-bounded rollouts** and 3. **progress by episode**: :class:`agents.sb3.EpisodeBounded`
+   (shared with SAC): ``learn`` can stop at an episode boundary, and ``progress_remaining``
+   (what SB3's ε schedule reads) can be set from the schedule instead of a step budget.
 4. **Less exploration inside the field.** With ``field_epsilon_factor < 1`` and a
    ``field_present`` probe, :meth:`predict` explores at ``factor * ε`` where the probe says
    the potential field is present (the tabular backtracking policy's halved ε). SB3's
@@ -40,17 +36,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import RolloutReturn, TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.utils import should_collect_more_steps
-from stable_baselines3.common.vec_env import VecEnv
 
 from agents.dqn.policies import ModifiedQNetwork
+from agents.sb3 import EpisodeBounded
 
 __all__ = ["FlightDQN", "shield_columns"]
-
-_ONE_STEP = TrainFreq(1, TrainFrequencyUnit.STEP)
 
 
 def shield_columns(
@@ -83,7 +73,7 @@ def shield_columns(
     return executed, intervened, penalty
 
 
-class FlightDQN(DQN):
+class FlightDQN(EpisodeBounded, DQN):
     """SB3 ``DQN`` that replays shield outcomes and can stop at episode boundaries."""
 
     def __init__(
@@ -109,11 +99,6 @@ class FlightDQN(DQN):
         ``stop_at_episode_end`` and ``progress_override`` start off; the agent switches them
         for its episode-by-episode loop.
         """
-        #: End a rollout (and ``learn``) at the next episode boundary.
-        self.stop_at_episode_end = False
-        #: ``progress_remaining`` set from the schedule instead of the step budget.
-        self.progress_override: float | None = None
-        self._episode_ended = False
         #: How many shield-penalty rows were added to the buffer (telemetry, tests).
         self.penalty_rows = 0
         self.field_epsilon_factor = float(field_epsilon_factor)
@@ -160,56 +145,6 @@ class FlightDQN(DQN):
         reward2 = np.where(intervened, reward - penalty, reward).astype(np.float32)
         super()._store_transition(replay_buffer, penalised, new_obs, reward2, dones, infos)
         self.penalty_rows += int(intervened.sum())
-
-    # --------------------------------------------------------------- episode boundaries
-
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: ActionNoise | None = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        """SB3's rollout, collected one step at a time so it can end at an episode boundary."""
-        if not self.stop_at_episode_end:
-            return super().collect_rollouts(
-                env, callback, train_freq, replay_buffer, action_noise, learning_starts,
-                log_interval,
-            )
-        if self._episode_ended:
-            # The previous rollout ended the episode and its gradient round has run: leave
-            # learn() here.
-            self._episode_ended = False
-            return RolloutReturn(0, 0, continue_training=False)
-        steps = episodes = 0
-        while should_collect_more_steps(train_freq, steps, episodes):
-            part = super().collect_rollouts(
-                env, callback, _ONE_STEP, replay_buffer, action_noise, learning_starts,
-                log_interval,
-            )
-            steps += 1
-            episodes += part.n_episodes
-            if not part.continue_training:
-                return RolloutReturn(steps * env.num_envs, episodes, continue_training=False)
-            if part.n_episodes > 0:
-                self._episode_ended = True
-                break
-        return RolloutReturn(steps * env.num_envs, episodes, continue_training=True)
-
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        # A learn() that ended on its step budget exactly at an episode boundary never came
-        # back for the closing call; the next learn() must not stop before its first step.
-        self._episode_ended = False
-        return super()._setup_learn(*args, **kwargs)
-
-    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
-        if self.progress_override is None:
-            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
-        else:
-            self._current_progress_remaining = self.progress_override
 
     # --------------------------------------------------------------- the Q-value modifier
 

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from agents.base import config_from_dict
+from agents.params import check_choice as _check_choice
+from agents.params import check_int as _check_int
+from agents.params import check_real as _check_real
+from agents.params import int_tuple as _int_tuple
+from agents.params import scale_tuple as _scale_tuple
 
 __all__ = ["EXPLORATION_SCHEDULES", "F16_OBS_SCALE", "INTEGRATIONS", "DQNConfig"]
 
@@ -131,55 +135,3 @@ class DQNConfig:
         out["net_arch"] = list(self.net_arch)
         out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
         return out
-
-
-def _int_tuple(name: str, values: Any) -> tuple[int, ...]:
-    try:
-        items = tuple(values)
-    except TypeError:
-        raise ValueError(f"{name} must be a sequence of integers >= 1, got {values!r}") from None
-    if any(not _is_int(v) or v < 1 for v in items):
-        raise ValueError(f"{name} must be a sequence of integers >= 1, got {values!r}")
-    return tuple(int(v) for v in items)
-
-
-def _scale_tuple(values: Any) -> tuple[float, ...]:
-    try:
-        items = tuple(values)
-    except TypeError:
-        items = ()
-    if not items or any(not _is_real(v) or not 0.0 < v < math.inf for v in items):
-        raise ValueError(
-            f"obs_scale must be None or a non-empty sequence of finite numbers > 0, got {values!r}"
-        )
-    return tuple(float(v) for v in items)
-
-
-def _check_real(
-    name: str, value: Any, low: float, high: float, *, low_open: bool = False
-) -> None:
-    ok = _is_real(value) and (low < value if low_open else low <= value) and value <= high
-    if not ok or (high == math.inf and value == math.inf):
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{name} must be in {bracket}{low}, {high}), got {value!r}"
-                         if high == math.inf else
-                         f"{name} must be in {bracket}{low}, {high}], got {value!r}")
-
-
-def _check_int(name: str, value: Any, low: int) -> None:
-    if not _is_int(value) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-
-
-def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _is_int(value: object) -> bool:
-    # bool is an int subclass; True as a batch size is a bug, not 1.
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
