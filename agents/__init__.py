@@ -1,4 +1,4 @@
-"""Agents of flightbench: tabular Q-learning/SARSA, DQN, the LQR, and the reference rows.
+"""Agents of flightbench: tabular Q-learning/SARSA, DQN, SAC, the LQR, and the reference rows.
 
 Every agent offers the :class:`~agents.base.Agent` surface, so the runner treats them alike.
 """
@@ -12,13 +12,15 @@ from agents.tabular import TabularAgent, TabularConfig
 __all__ = ["Agent", "Callback", "EpisodeMetrics", "LQRAgent", "LQRConfig", "ReferenceAgent",
            "ReferenceConfig", "Schedule", "TabularAgent", "TabularConfig"]
 
-# DQN needs torch and stable-baselines3, which take seconds to import: load them on first use.
-_LAZY = {"DQNAgent": "agents.dqn", "DQNConfig": "agents.dqn.config"}
+# DQN and SAC need torch and stable-baselines3, which take seconds to import: load them on
+# first use.
+_LAZY = {"DQNAgent": "agents.dqn", "DQNConfig": "agents.dqn.config", "SACAgent": "agents.sac",
+         "SACConfig": "agents.sac.config"}
 __all__ += list(_LAZY)
 
 
 def __getattr__(name: str) -> object:
-    """Import the DQN names on first access (PEP 562), so ``import agents`` stays light."""
+    """Import the DQN and SAC names on first access (PEP 562), so ``import agents`` stays light."""
     if name in _LAZY:
         import importlib
 

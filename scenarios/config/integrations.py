@@ -20,6 +20,9 @@ dqn ``q-modifier``            PotentialFieldWrapper; integration = q-modifier
 dqn ``shield``                PotentialFieldWrapper, BacktrackingShield; integration = shield
 dqn ``backtracking``          as ``shield``, and ``field_epsilon_factor`` = 0.5 (unless
                               set): the tabular backtracking policy's halved ε in the field
+sac ``none``                  (none); SACConfig.integration = none; continuous actions
+sac ``shaping``               PotentialFieldWrapper, RewardShaping(potential,
+                              k=safety.potential_k); integration = potential
 lqr ``classical``             (none): the controller's own command saturation
 reference ``none``            (none); mpc and oracle hold the band as a constraint of
                               their own, and fly the env's continuous actions
@@ -41,7 +44,8 @@ from envs.wrappers import PotentialField, WrapperStack
 if TYPE_CHECKING:
     from scenarios.config.schema import Scenario
 
-__all__ = ["DQN_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "TABULAR_SAFETY", "integration"]
+__all__ = ["DQN_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "SAC_SAFETY", "TABULAR_SAFETY",
+           "integration"]
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
@@ -49,6 +53,9 @@ TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
 #: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
 #: shield with backtracking's halved ε in the field.
 DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
+#: Safety integrations of the SAC agent: none, and potential-based reward shaping (Ng et al.
+#: 1999: the optimal policy is kept, so it is the form a continuous learner is compared in).
+SAC_SAFETY = ("none", "shaping")
 #: The LQR reference row's one integration: the controller's own saturation, no wrapper.
 LQR_SAFETY = ("classical",)
 #: The reference rows' one integration (agents.reference): no wrapper; the band is a hard
@@ -63,6 +70,14 @@ def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any
     field = {"field": PotentialField.coerce(field_section.model_dump()),
              "lookahead_s": s.lookahead_s}
     return field, {**field, "shield": True, **s.shield.model_dump()}
+
+
+def _shaping(scenario: Scenario, form: str, gamma: float) -> dict[str, Any]:
+    """The :class:`WrapperStack` fields of reward shaping of ``form`` for a learner's ``gamma``."""
+    s = scenario.safety
+    field, _ = _field_and_shield(scenario)
+    return {**field, "shaping": form, "k_shaping": s.rpf_k if form == "rpf" else s.potential_k,
+            "shaping_gamma": gamma}
 
 
 def _tabular(
@@ -101,14 +116,23 @@ def _dqn(
     config = DQNConfig.from_dict({**params, "integration": integration})
     stacks: dict[str, dict[str, Any]] = {
         "none": {},
-        "shaping": {**field, "shaping": s.dqn_shaping,
-                    "k_shaping": s.rpf_k if s.dqn_shaping == "rpf" else s.potential_k,
-                    "shaping_gamma": config.gamma},
+        "shaping": _shaping(scenario, s.dqn_shaping, config.gamma),
         "q-modifier": field,
         "shield": shield,
         "backtracking": shield,
     }
     return config.to_dict(), WrapperStack(**stacks[safety])
+
+
+def _sac(
+    safety: str, params: dict[str, Any], scenario: Scenario
+) -> tuple[dict[str, Any], WrapperStack]:
+    from agents.sac import SACConfig  # the config only: no torch import
+
+    integration = {"none": "none", "shaping": "potential"}[safety]
+    config = SACConfig.from_dict({**params, "integration": integration})
+    stack = {} if safety == "none" else _shaping(scenario, "potential", config.gamma)
+    return config.to_dict(), WrapperStack(**stack)
 
 
 def integration(
@@ -119,4 +143,6 @@ def integration(
         return _tabular(safety, agent.params.model_dump(), scenario, agent)
     if agent.kind in ("lqr", "reference"):
         return agent.params.model_dump(), WrapperStack()
+    if agent.kind == "sac":
+        return _sac(safety, dict(agent.params), scenario)
     return _dqn(safety, dict(agent.params), scenario, agent)

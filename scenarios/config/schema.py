@@ -13,7 +13,7 @@ the thesis flight study on one seed grid):
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
 ``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
 ``safety``      the potential field, the shaping gains and the shield's parameters
-``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``lqr``), ``params``,
+``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr``), ``params``,
                 ``safety``
 ``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
 ``log``         what to record besides the metrics (telemetry)
@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib
 import itertools
 import math
 import re
@@ -378,9 +379,9 @@ def validate(
                             ) from None
     lines = []
     for i, agent in enumerate(scenario.agents):
-        if agent.kind == "dqn":
+        if agent.kind in _SB3_CONFIGS:
             loc = ("agents", i, "params")
-            lines += _check_dqn_params(agent.params, raw, source, overrides, loc)
+            lines += _check_sb3_params(agent.kind, agent.params, raw, source, overrides, loc)
     lines += _check_integration_steps(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
@@ -404,23 +405,32 @@ def _check_integration_steps(
         {"task": {"dt": dt}}, source, overrides)]
 
 
-def _check_dqn_params(
+#: The SB3 agents' config classes by kind: (module, class name, model name, description).
+_SB3_CONFIGS = {
+    "dqn": ("agents.dqn", "DQNConfig", "DQNParams", "Hyperparameters of the DQN agent."),
+    "sac": ("agents.sac", "SACConfig", "SACParams", "Hyperparameters of the SAC agent."),
+}
+
+
+def _check_sb3_params(
+    kind: str,
     params: Mapping[str, Any],
     raw: Any,
     source: str,
     overrides: Overrides,
     loc: tuple[str | int, ...],
 ) -> list[str]:
-    """Check DQN hyperparameters against ``agents.dqn``'s config dataclass, imported lazily."""
+    """Check DQN or SAC hyperparameters against the agent's config dataclass, imported lazily."""
+    module_name, class_name, model_name, description = _SB3_CONFIGS[kind]
     try:
-        from agents import dqn
+        module = importlib.import_module(module_name)
     except ImportError as exc:
-        return [f"{source}: {format_path(loc[:2])}.kind: got 'dqn'; expected an agent kind "
-                f"whose package is installed (agents.dqn: {exc})"]
-    config_cls = getattr(dqn, "DQNConfig", None)
+        return [f"{source}: {format_path(loc[:2])}.kind: got {kind!r}; expected an agent kind "
+                f"whose package is installed ({module_name}: {exc})"]
+    config_cls = getattr(module, class_name, None)
     if not isinstance(config_cls, type) or not dataclasses.is_dataclass(config_cls):
         return []  # nothing to check against; the agent's own constructor will check
-    model = _dqn_model(config_cls)
+    model = _sb3_model(config_cls, model_name, description)
     try:
         model.model_validate(dict(params))
     except ValidationError as exc:
@@ -431,10 +441,9 @@ def _check_dqn_params(
 
 
 @cache
-def _dqn_model(config_cls: type) -> type[BaseModel]:
+def _sb3_model(config_cls: type, model_name: str, description: str) -> type[BaseModel]:
     # The integration comes from the agent's safety list, not from its hyperparameters.
-    return section_model(config_cls, "DQNParams", "Hyperparameters of the DQN agent.",
-                          exclude=("integration",))
+    return section_model(config_cls, model_name, description, exclude=("integration",))
 
 
 def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scenario:

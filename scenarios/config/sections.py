@@ -42,6 +42,7 @@ from scenarios.config.integrations import (
     DQN_SAFETY,
     LQR_SAFETY,
     REFERENCE_SAFETY,
+    SAC_SAFETY,
     TABULAR_SAFETY,
 )
 from scenarios.config.limits import (
@@ -567,6 +568,20 @@ class DQNAgentSpec(_AgentBase):
     )
 
 
+class SACAgentSpec(_AgentBase):
+    """A SAC learner (agents.sac) flying the elevator continuously (the env's Box actions)."""
+
+    kind: Literal["sac"] = Field(description="Agent family.")
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Hyperparameters, checked against agents.sac's config after the schema.",
+    )
+    safety: list[Literal[SAC_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {SAC_SAFETY}.",
+    )
+
+
 class LQRAgentSpec(_AgentBase):
     """The LQR reference controller (agents.classical): designed, not learned.
 
@@ -600,11 +615,11 @@ class ReferenceAgentSpec(_AgentBase):
     )
 
 
-AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | LQRAgentSpec | ReferenceAgentSpec,
-                      Field(discriminator="kind")]
+AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | SACAgentSpec | LQRAgentSpec
+                      | ReferenceAgentSpec, Field(discriminator="kind")]
 #: The safety integrations each agent kind accepts.
-SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "lqr": LQR_SAFETY,
-                  "reference": REFERENCE_SAFETY}
+SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "sac": SAC_SAFETY,
+                  "lqr": LQR_SAFETY, "reference": REFERENCE_SAFETY}
 
 
 def _default_agents() -> list[Any]:

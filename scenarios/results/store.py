@@ -136,8 +136,8 @@ TELEMETRY = "telemetry.mcap"
 TELEMETRY_TRAIN = "telemetry-train.mcap"
 LOCK = ".lock"
 #: The trained agent's file by agent kind.
-AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "lqr": "agent.npz",
-               "reference": "agent.npz"}
+AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "sac": "agent.npz",
+               "lqr": "agent.npz", "reference": "agent.npz"}
 #: Every file a run writes (the lock file aside): what :func:`clear_run` may remove.
 RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_TRAIN,
              *AGENT_FILES.values())

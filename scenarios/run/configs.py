@@ -38,6 +38,8 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
 
         if acts_continuously(params):  # only then: every other config stays as it was
             env["continuous"] = True
+    if agent.kind == "sac":  # SAC flies the elevator continuously
+        env["continuous"] = True
     schedule = scenario.schedule_kwargs()
     schedule["decay_at"] = list(schedule["decay_at"])
     return {
@@ -64,8 +66,8 @@ def build_env(
 ) -> EpisodeStats:
     """The env stack of a resolved config, topped by :class:`EpisodeStats`.
 
-    ``env.continuous`` (set by :func:`resolve` for the reference controllers that command the
-    elevator continuously) builds the env with ``Box`` actions in degrees.
+    ``env.continuous`` (set by :func:`resolve` for SAC and the reference controllers that
+    command the elevator continuously) builds the env with ``Box`` actions in degrees.
     """
     from envs.f16 import F16PitchTrackEnv
 
@@ -83,7 +85,7 @@ def build_env(
 
 
 def _config_class(kind: str) -> Any:
-    """The agent config class of ``kind`` (no torch import for DQN's)."""
+    """The agent config class of ``kind`` (no torch import for DQN's and SAC's)."""
     if kind == "tabular":
         from agents.tabular import TabularConfig
 
@@ -96,13 +98,17 @@ def _config_class(kind: str) -> Any:
         from agents.reference import ReferenceConfig
 
         return ReferenceConfig
+    if kind == "sac":
+        from agents.sac import SACConfig
+
+        return SACConfig
     from agents.dqn import DQNConfig
 
     return DQNConfig
 
 
 def build_agent(config: Mapping[str, Any]) -> Any:
-    """A fresh agent for a resolved config (DQN imported only when needed)."""
+    """A fresh agent for a resolved config (DQN and SAC imported only when needed)."""
     agent = config["agent"]
     if agent["kind"] == "tabular":
         from agents.tabular import TabularAgent
@@ -116,6 +122,10 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.reference import ReferenceAgent
 
         return ReferenceAgent(_config_class("reference").from_dict(agent["params"]))
+    if agent["kind"] == "sac":
+        from agents.sac.agent import SACAgent  # torch and SB3, only for a SAC run
+
+        return SACAgent(_config_class("sac").from_dict(agent["params"]))
     from agents.dqn.agent import DQNAgent  # torch and SB3, only for a DQN run
 
     return DQNAgent(_config_class("dqn").from_dict(agent["params"]))

@@ -197,6 +197,10 @@ def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Agent:
         from agents.reference import ReferenceAgent
 
         return ReferenceAgent.load(path)
+    if kind == "sac":
+        from agents.sac.agent import SACAgent  # torch, imported only when needed
+
+        return SACAgent.load(path)
     from agents.dqn.agent import DQNAgent  # torch, imported only when needed
 
     return DQNAgent.load(path)
