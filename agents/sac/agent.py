@@ -70,6 +70,7 @@ from agents.sb3 import (
     restore_process_generators,
     scaled_observation,
     silence,
+    stored_number,
 )
 from agents.schedule import Schedule
 
@@ -276,8 +277,10 @@ class SACAgent(AgentBase):
         act_space, obs_space = model.action_space, model.observation_space
         assert isinstance(act_space, gym.spaces.Box) and isinstance(obs_space, gym.spaces.Box)
         counters, state_dicts = model_state(model)
+        # SB3 resolves target_entropy="auto" from the env it is built with; load has none.
         meta = {"format": _FORMAT, "config": self.config.to_dict(),
-                "obs_scale": self._scale.tolist(), "seed": model.seed, "model": counters}
+                "obs_scale": self._scale.tolist(), "seed": model.seed, "model": counters,
+                "target_entropy": float(model.target_entropy)}
         write_meta_npz(path, meta, **state_dicts, observation_low=obs_space.low,
                        observation_high=obs_space.high, action_low=act_space.low,
                        action_high=act_space.high, env_action_low=self._env_space.low,
@@ -307,6 +310,8 @@ class SACAgent(AgentBase):
                                  f"observation of {obs_space.shape[0]} entries")
             if seed is not None and not isinstance(seed, int):
                 raise TypeError(f"seed must be an integer or null, got {seed!r}")
+            target_entropy = float(stored_number(meta["target_entropy"], float,
+                                                 "target_entropy"))
             if agent.config.normalise_actions:
                 agent._scaling = ActionScaling.of(env_space)
                 expected = agent._scaling.agent_space()
@@ -318,7 +323,7 @@ class SACAgent(AgentBase):
         th.set_num_threads(agent.config.torch_threads)
         with th.random.fork_rng(devices=[]):  # the fresh networks' initialisation draws
             model = FlightSAC("MlpPolicy", None, _init_setup_model=False,
-                              **agent._sb3_arguments())
+                              **{**agent._sb3_arguments(), "target_entropy": target_entropy})
             model.observation_space, model.action_space, model.n_envs = obs_space, act_space, 1
             model._setup_model()
         model.seed = seed

@@ -26,13 +26,15 @@ import torch as th
 import yaml
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
-from agents import DQNAgent, DQNConfig, Schedule, TabularAgent, TabularConfig
+from agents import DQNAgent, DQNConfig, SACAgent, SACConfig, Schedule, TabularAgent, TabularConfig
 from agents.base import StoredFileError
+from agents.sac.state import STATE_DICTS as SAC_STATE_DICTS
 from envs import F16PitchTrackEnv
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("aircraft", "envs", "agents", "scenarios")
 QUICK = DQNConfig(learning_starts=5, batch_size=8, buffer_size=200, net_arch=(8,))
+QUICK_SAC = SACConfig(learning_starts=5, batch_size=8, buffer_size=200, net_arch=(8,))
 
 
 class Payload:
@@ -276,6 +278,104 @@ def test_dqn_resume_refuses_malformed_members_naming_the_file(clean_dqn_files, t
     path.write_bytes(b"PK but not a zip")
     with pytest.raises(StoredFileError, match="not an .npz"):
         DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+
+
+# ----------------------------------------------------------------------------- SAC
+
+
+def f16_continuous(duration_s: float = 1.0) -> F16PitchTrackEnv:
+    return F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": duration_s},
+                            continuous=True)
+
+
+def train_sac(callback=None, path=None) -> SACAgent:
+    agent = SACAgent(QUICK_SAC)
+    agent.train(f16_continuous(), schedule(3), seed=0, callback=callback, checkpoint_path=path,
+                checkpoint_every=1)
+    return agent
+
+
+@pytest.fixture(scope="module")
+def clean_sac_files(tmp_path_factory) -> dict[str, bytes]:
+    """A SAC agent file and a checkpoint of an unfinished run, as the project writes them."""
+    folder = tmp_path_factory.mktemp("clean-sac")
+    train_sac().save(folder / "agent.npz")
+    interrupted(lambda cb, p: train_sac(cb, p), folder / "checkpoint.npz")
+    return {name: (folder / name).read_bytes() for name in ("agent.npz", "checkpoint.npz")}
+
+
+def test_clean_sac_files_still_load(clean_sac_files, tmp_path):
+    path = tmp_path / "agent.npz"
+    path.write_bytes(clean_sac_files["agent.npz"])
+    assert SACAgent.load(path).act(np.zeros(6)).shape == (1,)
+    ckpt = tmp_path / "checkpoint.npz"
+    ckpt.write_bytes(clean_sac_files["checkpoint.npz"])
+    assert len(SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
+                                         checkpoint_path=ckpt)) == 3
+
+
+def test_sac_load_refuses_an_sb3_zip_with_a_serialized_entry(tmp_path, marker):
+    path = plant_sb3_zip(tmp_path / "agent.npz", marker)
+    with pytest.raises(StoredFileError, match="lacks the members") as exc_info:
+        SACAgent.load(path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_sb3_zip(path))
+
+
+@pytest.mark.parametrize("member", SAC_STATE_DICTS)
+def test_sac_load_refuses_a_torch_member_holding_an_object(clean_sac_files, tmp_path, marker,
+                                                           member):
+    path = tmp_path / "agent.npz"
+    path.write_bytes(clean_sac_files["agent.npz"])
+    blob = torch_payload(marker)
+    replace_member(path, member, blob)
+    with pytest.raises(StoredFileError, match=f"'{member}' is not a plain tensor") as exc_info:
+        SACAgent.load(path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_torch_payload(blob))
+
+
+@pytest.mark.parametrize("member", ["meta", "observation_low", "env_action_high"])
+def test_sac_load_refuses_an_object_array_member(clean_sac_files, tmp_path, marker, member):
+    path = tmp_path / "agent.npz"
+    path.write_bytes(clean_sac_files["agent.npz"])
+    replace_member(path, member, object_array(marker))
+    with pytest.raises(StoredFileError, match="Object arrays cannot be loaded") as exc_info:
+        SACAgent.load(path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_npz_member(path, member))
+
+
+@pytest.mark.parametrize("member", SAC_STATE_DICTS)
+def test_sac_resume_refuses_a_torch_member_holding_an_object(clean_sac_files, tmp_path, marker,
+                                                             member):
+    path = tmp_path / "checkpoint.npz"
+    path.write_bytes(clean_sac_files["checkpoint.npz"])
+    blob = torch_payload(marker)
+    replace_member(path, member, blob)
+    with pytest.raises(StoredFileError, match="not a plain tensor") as exc_info:
+        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_torch_payload(blob))
+
+
+@pytest.mark.parametrize("member", ["meta", "buffer_actions", "torch_rng"])
+def test_sac_resume_refuses_an_object_array_member(clean_sac_files, tmp_path, marker, member):
+    path = tmp_path / "checkpoint.npz"
+    path.write_bytes(clean_sac_files["checkpoint.npz"])
+    replace_member(path, member, object_array(marker))
+    with pytest.raises(StoredFileError, match="Object arrays") as exc_info:
+        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_npz_member(path, member))
+
+
+def test_sac_resume_refuses_an_sb3_zip_as_checkpoint(tmp_path, marker):
+    path = plant_sb3_zip(tmp_path / "checkpoint.npz", marker)
+    with pytest.raises(StoredFileError) as exc_info:
+        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+    assert_refused(exc_info, path)
+    control(marker, lambda: run_sb3_zip(path))
 
 
 # ----------------------------------------------------------------------------- tabular
