@@ -206,8 +206,11 @@ def job_memory(
     if agent.kind in ("lqr", "reference"):  # designed, not learned: only its records count
         return needs
     from agents.dqn import DQNConfig  # no torch import
+    from agents.sac import SACConfig
 
-    defaults = DQNConfig()
+    defaults = SACConfig() if agent.kind == "sac" else DQNConfig()
+    # SAC holds an actor and two critics (each with its copies) where DQN holds one Q-network.
+    networks = 3 if agent.kind == "sac" else 1
     buffer_size = int(agent.params.get("buffer_size", defaults.buffer_size))
     net_arch = [int(w) for w in agent.params.get("net_arch", defaults.net_arch)]
     widths = [_OBS_SIZE, *net_arch, levels]
@@ -216,7 +219,7 @@ def job_memory(
     needs.append(MemoryNeed(f"agents[{i}].params.buffer_size", "replay buffer",
                             buffer_size * _TRANSITION_BYTES * learners))
     needs.append(MemoryNeed(key, f"Q-network ({parameters:.3g} parameters)",
-                            parameters * 4 * _NETWORK_COPIES * learners))
+                            parameters * 4 * _NETWORK_COPIES * networks * learners))
     return needs
 
 

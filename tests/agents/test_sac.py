@@ -329,7 +329,7 @@ def test_the_shipped_sac_scenario_validates():
     from scenarios.config.schema import expand, load_scenario
 
     scenario = load_scenario(Path(__file__).resolve().parents[2]
-                             / "scenarios" / "thesis-nominal-sac.yaml")
+                             / "scenarios" / "sac-nominal.yaml")
     assert scenario.preset == "benchmark"
     kinds = {(spec.kind, spec.safety) for spec in expand(scenario)}
     assert {("sac", "none"), ("sac", "shaping")} <= kinds
@@ -337,7 +337,7 @@ def test_the_shipped_sac_scenario_validates():
 
 @pytest.mark.parametrize(("params", "text"), [
     ({"tau": 2.0}, "tau"), ({"normalise_actions": "maybe"}, "normalise_actions"),
-    ({"taus": 0.1}, "taus"),
+    ({"taus": 0.1}, "taus"), ({"buffer_size": 10**11}, "buffer_size"),
 ])
 def test_flightbench_run_refuses_a_bad_sac_value_in_one_line(tmp_path, capsys, params, text):
     from scenarios import cli

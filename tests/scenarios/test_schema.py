@@ -165,6 +165,7 @@ EXPECTED_RUNS = {
     "thesis-validation-tabular.yaml": 3 * 5 * 5,
     "thesis-nominal-dqn.yaml": 3 * 5 * 5,
     "thesis-validation-dqn.yaml": 3 * 5 * 5,
+    "sac-nominal.yaml": (2 + 2) * 5,
 }
 
 
