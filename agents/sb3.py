@@ -192,10 +192,13 @@ def process_generators(model: OffPolicyAlgorithm) -> tuple[dict[str, Any], dict[
     """
     np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
     py_version, py_state, py_gauss = random.getstate()
-    meta = {"numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
-            "python_random": [py_version, list(py_state), py_gauss],
-            "action_space": model.action_space.np_random.bit_generator.state}
-    return meta, {"numpy_global_keys": np_keys, "torch_rng": th.get_rng_state().numpy()}
+    meta: dict[str, Any] = {
+        "numpy_global": [np_name, int(np_pos), int(np_has_gauss), float(np_gauss)],
+        "python_random": [py_version, list(py_state), py_gauss],
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+    keys = np.asarray(np_keys)  # already the uint32 key array; typed loosely by NumPy
+    return meta, {"numpy_global_keys": keys, "torch_rng": th.get_rng_state().numpy()}
 
 
 def check_generator_members(arrays: Mapping[str, np.ndarray], path: Any, what: str) -> None:

@@ -149,7 +149,7 @@ class SACAgent(AgentBase):
     def entropy_coefficient(self) -> float:
         """SAC's entropy coefficient α now (learnt with ``ent_coef="auto"``)."""
         model = self._require_model()
-        if model.ent_coef_optimizer is not None:
+        if model.log_ent_coef is not None:
             return float(th.exp(model.log_ent_coef.detach()).item())
         return float(model.ent_coef_tensor.item())
 

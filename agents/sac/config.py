@@ -99,7 +99,7 @@ class SACConfig:
                                  f"{self.ent_coef!r}")
             check_real("ent_coef", self.ent_coef, 0.0, math.inf, low_open=True)
         if self.target_entropy != "auto" and not (
-                is_real(self.target_entropy) and math.isfinite(self.target_entropy)):
+                is_real(self.target_entropy) and math.isfinite(float(self.target_entropy))):
             raise ValueError(f"target_entropy must be 'auto' or a finite number, got "
                              f"{self.target_entropy!r}")
         if not isinstance(self.normalise_actions, bool):

@@ -39,6 +39,7 @@ def model_state(model: FlightSAC) -> tuple[dict[str, Any], dict[str, np.ndarray]
     counters["progress_override"] = None if progress is None else float(progress)
     entropy: dict[str, Any] = {}
     if model.ent_coef_optimizer is not None:
+        assert model.log_ent_coef is not None  # SB3 learns alpha through it
         entropy = {"log_ent_coef": model.log_ent_coef.detach().clone(),
                    "optimizer": model.ent_coef_optimizer.state_dict()}
     blobs = {"policy": tensor_bytes(model.policy.state_dict()),
@@ -73,6 +74,7 @@ def restore_model(model: FlightSAC, counters: Mapping[str, Any],
             raise ValueError(f"entropy state {sorted(entropy)} does not fit "
                              f"ent_coef={'auto' if learnt else 'fixed'}")
         if learnt:
+            assert model.log_ent_coef is not None
             log_ent_coef = entropy["log_ent_coef"]
             if not isinstance(log_ent_coef, th.Tensor) or (
                     log_ent_coef.shape != model.log_ent_coef.shape):
