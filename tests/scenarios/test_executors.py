@@ -225,9 +225,11 @@ def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
 
 def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_path):
     """``flightbench sweep`` shares ``run_jobs``: the same stop, the same resume."""
-    # A lock-step task per integration, run one after the other.
+    # A lock-step task per integration, run one after the other. Each takes about 1.5 s
+    # (5000 episodes): at 20 episodes the second task, 0.1 s long, sometimes finished before
+    # the signal arrived, and the command had nothing left to stop.
     raw = {**SMALL_SWEEP, "task": {"duration_s": 20.0},
-           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 20}}
+           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 5000}}
     scenario = tmp_path / "small.yaml"
     scenario.write_text(yaml.safe_dump(raw))
     reference = tmp_path / "reference"
