@@ -10,8 +10,9 @@ import functools
 import math
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +57,31 @@ def median_rate(loop: Callable[[], int], repeats: int) -> float:
         units = loop()
         rates.append(units / (time.perf_counter() - start))
     return statistics.median(rates)
+
+
+def _interleaved_episode_rates(
+    envs: Sequence[Any], actions: np.ndarray, repeats: int, plain_reset: bool
+) -> list[float]:
+    """Median env steps/s of each env over one fixed episode of ``actions``.
+
+    The envs take turns within every repeat, so the drift of a noisy machine falls on all of
+    them alike and their ratio stays meaningful. ``plain_reset`` times the episode after a
+    second, unseeded reset (the reset of a running benchmark, not a fresh trim).
+    """
+    def episode(env: Any) -> int:
+        env.reset(seed=0)
+        if plain_reset:
+            env.reset()
+        step = env.step
+        for a in actions:
+            step(a)
+        return len(actions)
+
+    rates: list[list[float]] = [[] for _ in envs]
+    for _ in range(repeats):
+        for env, env_rates in zip(envs, rates, strict=True):
+            env_rates.append(median_rate(functools.partial(episode, env), 1))
+    return [statistics.median(env_rates) for env_rates in rates]
 
 
 def run_aircraft_benchmarks(
@@ -139,21 +165,9 @@ def run_env_benchmarks(
         def make(backend=backend):
             return F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft)
 
-        bare, stacked = make(), FULL_STACK.wrap(make())
-
-        def episode(env) -> int:
-            env.reset(seed=0)
-            env.reset()  # time the plain reset of a running benchmark, not a fresh trim
-            step = env.step
-            for a in actions:
-                step(a)
-            return len(actions)
-
-        bare_rates, stack_rates = [], []
-        for _ in range(repeats):
-            bare_rates.append(median_rate(functools.partial(episode, bare), 1))
-            stack_rates.append(median_rate(functools.partial(episode, stacked), 1))
-        bare_rate, stack_rate = statistics.median(bare_rates), statistics.median(stack_rates)
+        # Time the plain reset of a running benchmark, not a fresh trim.
+        bare_rate, stack_rate = _interleaved_episode_rates(
+            (make(), FULL_STACK.wrap(make())), actions, repeats, plain_reset=True)
         results.append(BenchResult(f"{backend} env, bare", bare_rate, "env steps/s"))
         results.append(BenchResult(
             f"{backend} env, APF + shaping + shield + discretisation", stack_rate,
@@ -199,21 +213,9 @@ def run_safety_benchmarks(
             return F16PitchTrackEnv(backend, condition.vt_fps, condition.h_ft,
                                     continuous=continuous)
 
-        shielded = BacktrackingShield(PotentialFieldWrapper(make()))
-        filtered = PredictiveSafetyFilter(make())
-
-        def episode(env) -> int:
-            env.reset(seed=0)
-            step = env.step
-            for a in actions:
-                step(a)
-            return len(actions)
-
-        shield_rates, filter_rates = [], []
-        for _ in range(repeats):
-            shield_rates.append(median_rate(functools.partial(episode, shielded), 1))
-            filter_rates.append(median_rate(functools.partial(episode, filtered), 1))
-        shield_rate, filter_rate = statistics.median(shield_rates), statistics.median(filter_rates)
+        shield_rate, filter_rate = _interleaved_episode_rates(
+            (BacktrackingShield(PotentialFieldWrapper(make())), PredictiveSafetyFilter(make())),
+            actions, repeats, plain_reset=False)
         shield_name = f"{backend} env, APF + backtracking shield"
         results.append(BenchResult(shield_name, shield_rate, "env steps/s"))
         results.append(BenchResult(f"{backend} env, predictive safety filter", filter_rate,
