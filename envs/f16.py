@@ -52,12 +52,15 @@ from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
-__all__ = ["LTI_BACKENDS", "F16PitchTrackEnv", "PitchTrackArgs", "make_task_config",
-           "observation_space", "single_action_space"]
+__all__ = ["LTI_BACKENDS", "RENDER_MODES", "F16PitchTrackEnv", "PitchTrackArgs",
+           "make_task_config", "observation_space", "single_action_space"]
 
 #: The linear backends: batched by :class:`envs.vector.BatchedLTIVectorEnv`, and where the
 #: task's "auto" envelope applies.
 LTI_BACKENDS = ("lti-thesis", "lti-jsbsim")
+
+#: The render modes of the F-16 envs (frames drawn by :mod:`envs.render`).
+RENDER_MODES = ("rgb_array", "human")
 
 
 def make_task_config(task: TaskConfig | dict[str, Any] | None) -> TaskConfig:
@@ -196,11 +199,19 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
     ``reset(options={"deviation": x})`` starts from the deviation state ``x`` (shape ``(5,)``,
     units of :mod:`aircraft.state`) instead of a random draw; the draw is still made, so the
     generator stream stays the same.
+
+    ``render_mode`` (keyword only): ``None``, ``"rgb_array"`` (:meth:`render` returns the
+    frame of :mod:`envs.render` as a ``(480, 640, 3)`` ``uint8`` array) or ``"human"`` (each
+    reset and step draws that frame in a matplotlib window). ``metadata["render_fps"]`` is
+    the control rate ``1 / dt``, so a recorded video plays in sim time.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES)}
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode={render_mode!r}: expected None or one of "
+                             f"{', '.join(RENDER_MODES)}")
         settings = PitchTrackArgs(*args, **kwargs)
         self.settings = settings
         self.task = settings.task_config()
@@ -219,6 +230,15 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._steps = 0
         #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
         self._last_errors = (0.0, 0.0)
+        self.render_mode = render_mode
+        self._renderer: Any = None
+        self._sample_of: Any = None
+        if render_mode is not None:
+            from envs import render  # matplotlib only when rendering
+
+            self._renderer = render.PitchTrackRenderer(self.task.safe_band_ft,
+                                                       self.task.max_elevator_deg)
+            self._sample_of = render.sample_from_info
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -240,7 +260,9 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._steps = 0
         signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
         self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
-        return signals.obs[0], self._info(signals, 0.0, None, cost=0.0)
+        info = self._info(signals, 0.0, None, cost=0.0)
+        self._record_frame(info, new_episode=True)
+        return signals.obs[0], info
 
     def step(
         self, action: np.ndarray | int
@@ -271,7 +293,29 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         info = self._info(signals, executed, termination, cost=cost)
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
+        self._record_frame(info)
         return signals.obs[0], reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (``"rgb_array"``), or draw it in a window (``"human"``).
+
+        ``None`` without a render mode (Gymnasium's convention, with its warning) and in
+        ``"human"`` mode, where the frame is drawn rather than returned.
+        """
+        if self._renderer is None:
+            gym.logger.warn("render() called without a render_mode: pass render_mode="
+                            "'rgb_array' or 'human' to the env")
+            return None
+        if self.render_mode == "human":
+            self._renderer.show()
+            return None
+        return self._renderer.frame()
+
+    def close(self) -> None:
+        """Close the render window, if one is open."""
+        if self._renderer is not None:
+            self._renderer.close()
+        super().close()
 
     def _charge_divergence(self, signals: task_math.TaskSignals, reward: float,
                            cost: float) -> tuple[float, float]:
@@ -322,6 +366,16 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         return task_math.recovery_actions(h_err, self.action_levels_deg)[0]
 
     # -------------------------------------------------------------- helpers
+    def _record_frame(self, info: dict[str, Any], new_episode: bool = False) -> None:
+        """Hand the state just published to the renderer (only when rendering)."""
+        if self._renderer is None:
+            return
+        if new_episode:
+            self._renderer.reset()
+        self._renderer.push(self._sample_of(info))
+        if self.render_mode == "human":
+            self._renderer.show()
+
     def _elevator_deg(self, action: np.ndarray | int) -> float:
         if self.continuous:
             value = np.asarray(action, dtype=float).reshape(-1)
@@ -351,4 +405,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
 
 
 # help() and inspect show the arguments F16PitchTrackEnv takes, not (*args, **kwargs)
-F16PitchTrackEnv.__signature__ = inspect.signature(PitchTrackArgs)  # type: ignore[attr-defined]
+F16PitchTrackEnv.__signature__ = inspect.signature(PitchTrackArgs).replace(  # type: ignore[attr-defined]
+    parameters=[*inspect.signature(PitchTrackArgs).parameters.values(),
+                inspect.Parameter("render_mode", inspect.Parameter.KEYWORD_ONLY, default=None,
+                                  annotation="str | None")])

@@ -36,8 +36,8 @@ def test_the_vector_env_flies_only_the_linear_backends_and_no_lateral_hold():
 
 
 def test_the_single_env_shows_and_accepts_the_shared_arguments():
-    assert list(inspect.signature(F16PitchTrackEnv).parameters) == list(
-        inspect.signature(PitchTrackArgs).parameters)
+    assert list(inspect.signature(F16PitchTrackEnv).parameters) == [
+        *inspect.signature(PitchTrackArgs).parameters, "render_mode"]
     env = F16PitchTrackEnv("lti-thesis", 500.0, 10000.0)  # by position, as before
     assert env.settings == PitchTrackArgs("lti-thesis", 500.0, 10000.0)
     vec = BatchedLTIVectorEnv(2, "lti-thesis", vt_fps=500.0, h_ft=10000.0)
