@@ -56,7 +56,10 @@ Topics
         One message at the end of each episode: ``greedy``, ``steps``, ``return``, ``cost``,
         ``interventions``, ``termination`` (left out when cut short), ``terminated``,
         ``truncated`` and ``complete`` (false when a reset or close cut the episode short),
-        stamped at its last step.
+        stamped at its last step; ``shield_enabled`` / ``filter_enabled`` whether the stack's
+        :class:`~envs.wrappers.BacktrackingShield` / :class:`~envs.wrappers.PredictiveSafetyFilter`
+        was switched on for the episode (each left out when the stack has no such layer; an
+        evaluation flies each seed with the shield on, then off).
 
 Timestamps
     ``log_time == publish_time`` in ns of sim time. The ``n``-th episode written to a file
@@ -84,6 +87,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType, ObsType
 from mcap.writer import CompressionType, Writer
+
+from envs.layers import find_wrapper
+from envs.wrappers import BacktrackingShield, PredictiveSafetyFilter
 
 __all__ = [
     "TOPICS",
@@ -180,8 +186,12 @@ TOPICS: dict[str, dict[str, Any]] = {
          "cost": _NUMBER, "interventions": {"type": "integer"},
          "termination": {"type": "string", "description": "left out when cut short"},
          "terminated": {"type": "boolean"}, "truncated": {"type": "boolean"},
-         "complete": {"type": "boolean"}},
-        optional=("return", "cost", "termination"),
+         "complete": {"type": "boolean"},
+         "shield_enabled": {"type": "boolean",
+                            "description": "the shield was on; left out without a shield"},
+         "filter_enabled": {"type": "boolean",
+                            "description": "the filter was on; left out without a filter"}},
+        optional=("return", "cost", "termination", "shield_enabled", "filter_enabled"),
     ),
 }
 
@@ -444,6 +454,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
         self._next_episode = first_episode
         self._episode = -1
         self._recording = False
+        self._switches: dict[str, bool] = {}
         base = env.unwrapped
         trim = getattr(getattr(base, "aircraft", None), "trim", None)
         self._trim_state = None if trim is None else np.asarray(trim.state, dtype=float)
@@ -471,6 +482,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
         obs, info = self.env.reset(seed=seed, options=options)
         self._episode, self._next_episode = self._next_episode, self._next_episode + 1
         self._recording = self._record(self._episode)
+        self._switches = self._safety_switches()
         if self._recording:
             self.log.begin_episode(self._episode)
             self._steps, self._return, self._cost, self._interventions = 0, 0.0, 0.0, 0
@@ -494,6 +506,19 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
         super().close()
 
     # ---------------------------------------------------------------- helpers
+    def _safety_switches(self) -> dict[str, bool]:
+        """Whether each switchable safety layer below is on for this episode (none: absent).
+
+        Read at reset: an evaluation switches the shield before it resets the env.
+        """
+        switches = {}
+        for name, kind in (("shield_enabled", BacktrackingShield),
+                           ("filter_enabled", PredictiveSafetyFilter)):
+            layer = find_wrapper(self.env, kind)
+            if layer is not None:
+                switches[name] = bool(layer.enabled)
+        return switches
+
     def _deg(self, action: Any) -> float | None:
         if self._levels is not None:
             return float(self._levels[int(action)])
@@ -566,5 +591,6 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
             "interventions": self._interventions,
             "termination": None if termination is None else str(termination),
             "terminated": terminated, "truncated": truncated, "complete": complete,
+            **self._switches,
         }
         self.log.end_episode(self._steps, self._t, **fields)
