@@ -514,7 +514,7 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
         switches = {}
         for name, kind in (("shield_enabled", BacktrackingShield),
                            ("filter_enabled", PredictiveSafetyFilter)):
-            layer = find_wrapper(self.env, kind)
+            layer: Any = find_wrapper(self.env, kind)
             if layer is not None:
                 switches[name] = bool(layer.enabled)
         return switches
