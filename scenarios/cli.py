@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "scenarios.report.replay",
     "scenarios.report.leaderboard",
     "scenarios.report.plots",
+    "scenarios.report.site",
     "scenarios.studies.fidelity_report",
     "scenarios.studies.baselines",
     "scenarios.studies.gridworld",
