@@ -82,9 +82,16 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures
   flightbench plot --what runs
 }
 
+stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debian's chromium)
+  site=$(mktemp -d)/site
+  flightbench site --out "$site"
+  chromium --headless --no-sandbox --hide-scrollbars --window-size=1280,900 \
+    --screenshot=results/site-screenshot.png "file://$site/index.html"
+}
+
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
-  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 reports)
+  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 reports site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"

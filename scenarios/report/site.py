@@ -141,9 +141,9 @@ _STYLE = """
 body{font-family:system-ui,sans-serif;margin:1.5rem auto;max-width:80rem;padding:0 1rem;
 color:#222}
 nav a{margin-right:1rem}table{border-collapse:collapse;margin:.5rem 0 1.5rem;font-size:.85rem}
-th,td{border:1px solid #ccc;padding:.25rem .5rem;text-align:right}
-th{background:#f2f2f2;cursor:pointer;user-select:none}
-td:nth-child(2),td:nth-child(3),td:last-child{text-align:left}
+th,td{border:1px solid #ccc;padding:.25rem .5rem;text-align:left;vertical-align:top}
+td[data-value]{text-align:right}th{background:#f2f2f2}
+table.sortable th{cursor:pointer;user-select:none}
 th[data-order=asc]::after{content:" \\25B2"}
 th[data-order=desc]::after{content:" \\25BC"}.ci{color:#777;font-size:.75rem}
 pre{background:#f6f6f6;padding:.75rem;overflow:auto;font-size:.8rem}
@@ -216,9 +216,11 @@ def _leaderboard_html(tables: Sequence[_Table], run_links: Mapping[tuple, list[s
             runs = " ".join(links) or "—"
             cells = "".join(_cell(*entry[m]) if m in entry else '<td data-value="">—</td>'
                             for m in table.metrics)
-            rows.append(f"<tr><td>{html.escape(entry['rank'])}</td>"
+            rank = html.escape(entry["rank"])
+            rows.append(f'<tr><td data-value="{rank}">{rank}</td>'
                         f"<td>{html.escape(agent)}</td><td>{html.escape(safety)}</td>"
-                        f"<td>{entry['seeds']}</td>{cells}<td>{runs}</td></tr>")
+                        f'<td data-value="{entry["seeds"]}">{entry["seeds"]}</td>{cells}'
+                        f"<td>{runs}</td></tr>")
         parts.append(f'<section class="filterable" data-key="{html.escape(table.title)}">'
                      f"<h2>{html.escape(table.title)}</h2>{_table_html(headers, rows)}"
                      "</section>")
@@ -480,8 +482,9 @@ def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
     report_list = "".join(f'<li><a href="reports/{html.escape(p.as_posix())}">'
                           f"{html.escape(str(p.with_suffix('.md')))}</a></li>" for p in reports)
     body = (f'<p class="note">Leaderboard from {html.escape(source)}. '
-            f"{html.escape(leaderboard.RANKING_RULE)} Click a column header to sort; type "
-            "in the box to keep the rows (and tables) whose text holds every word.</p>"
+            f"{html.escape(leaderboard.RANKING_RULE)} The rank is the leaderboard's, within "
+            "the backend × condition over all protocols. Click a column header to sort; "
+            "type in the box to keep the rows (and tables) whose text holds every word.</p>"
             '<input id="filter" type="search" placeholder="filter: e.g. jsbsim qpf" '
             'aria-label="filter the tables">'
             + (_leaderboard_html(tables, run_links) or '<p class="note">No leaderboard.</p>')
