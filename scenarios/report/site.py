@@ -482,16 +482,18 @@ def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
     report_list = "".join(f'<li><a href="reports/{html.escape(p.as_posix())}">'
                           f"{html.escape(str(p.with_suffix('.md')))}</a></li>" for p in reports)
     body = (f'<p class="note">Leaderboard from {html.escape(source)}. '
-            f"{html.escape(leaderboard.RANKING_RULE)} The rank is the leaderboard's, within "
-            "the backend × condition over all protocols. Click a column header to sort; "
+            "Cells: mean over seeds [95 % bootstrap CI]. The rank is the leaderboard's "
+            "(safety first, then tracking; see leaderboard.md), within the backend × "
+            "condition over all protocols. Click a column header to sort; "
             "type in the box to keep the rows (and tables) whose text holds every word.</p>"
             '<input id="filter" type="search" placeholder="filter: e.g. jsbsim qpf" '
             'aria-label="filter the tables">'
             + (_leaderboard_html(tables, run_links) or '<p class="note">No leaderboard.</p>')
-            + f"<h2>Runs ({len(runs)})</h2>"
-            + (_table_html(["run", "status", "backend", "agent", "safety", "seed"], run_rows)
-               if run_rows else f'<p class="note">The store {html.escape(str(root))} holds '
-               "no runs.</p>")
+            + (f'<section class="filterable" data-key="runs"><h2>Runs ({len(runs)})</h2>'
+               + _table_html(["run", "status", "backend", "agent", "safety", "seed"], run_rows)
+               + "</section>" if run_rows else
+               f'<h2>Runs</h2><p class="note">The store {html.escape(str(root))} holds no '
+               "runs.</p>")
             + f"<h2>Reports</h2><ul>{report_list}</ul>")
     (site / "index.html").write_text(_page("flightbench leaderboard", body))
     return {"tables": len(tables), "runs": len(runs), "reports": len(reports),

@@ -404,8 +404,9 @@ class TelemetryRecorder(gym.Wrapper[ObsType, ActType, ObsType, ActType]):
 
     Reads ``info`` keys ``h_err_ft``, ``q_err_deg_s``, ``q_ref_deg_s``, ``elevator_deg``,
     ``time_s``, ``cost``, ``termination`` and, where present, ``apf``, ``apf_per_action``,
-    ``shield``, ``reward_raw``, ``state`` (the deviation from trim); and from ``env.unwrapped``
-    the optional ``aircraft.trim`` and ``action_levels_deg``.
+    ``shield``, ``reward_raw``, ``state`` (the deviation from trim); from ``env.unwrapped``
+    the optional ``aircraft.trim`` and ``action_levels_deg``; and at each reset the
+    ``enabled`` switch of the stack's shield and filter, if it has them.
 
     Example:
         >>> import tempfile, pathlib

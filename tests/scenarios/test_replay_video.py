@@ -129,3 +129,31 @@ def test_every_topic_and_field_of_the_foxglove_layout_is_written_by_telemetry():
 
     leaves(layout["layout"])
     assert shown == set(layout["configById"])
+
+
+def test_an_evaluation_s_episodes_are_told_apart_by_the_shield_switch(tmp_path):
+    """The runner evaluates each seed with the shield on, then off; replay says which."""
+    from rich.console import Console
+
+    from scenarios.config.schema import validate
+    from scenarios.run.runner import run_scenarios
+    from tests.scenarios.test_site import TINY
+
+    scenario = validate({**TINY, "agents": [{**TINY["agents"][0],
+                                             "safety": ["qpf-backtracking"]}],
+                         "protocol": {**TINY["protocol"], "eval_seeds": [100, 101]}})
+    status, _ = run_scenarios([scenario], tmp_path, 1, Console(file=open("/dev/null", "w")))  # noqa: SIM115
+    assert status == 0
+    (telemetry,) = tmp_path.glob("*/telemetry.mcap")
+    assert [s.safety for s in read_episodes(telemetry)] == [
+        "field, shield on", "field, shield on", "field, shield off", "field, shield off"]
+
+
+def test_the_video_takes_the_band_from_the_run_s_config(switched, tmp_path):
+    from scenarios.report.replay import _task_beside
+
+    mcap = tmp_path / "telemetry.mcap"
+    mcap.write_bytes(switched.read_bytes())
+    assert _task_beside(mcap).safe_band_ft == 500.0  # no config: the default task
+    (tmp_path / "config.json").write_text(json.dumps({"task": {"safe_band_ft": 200.0}}))
+    assert _task_beside(mcap).safe_band_ft == 200.0

@@ -218,11 +218,13 @@ def test_clicking_a_header_sorts_the_rows(site, page):
 
 def test_the_filter_box_hides_rows(site, page):
     page.goto((site / "index.html").as_uri())
-    rows = page.locator("section.filterable tbody tr")
-    assert rows.count() == 2
+    rows = page.locator("section.filterable:not([data-key=runs]) tbody tr")
+    runs = page.locator("section[data-key=runs] tbody tr")
+    assert rows.count() == 2 and runs.count() == 2
     page.fill("#filter", "backtracking")
     visible = [r for r in rows.all() if r.is_visible()]
     assert len(visible) == 1 and "qpf-backtracking" in visible[0].inner_text()
+    assert [r.is_visible() for r in runs.all()].count(True) == 1
     page.fill("#filter", "no-such-agent")
     assert page.locator("section.filterable").first.is_hidden()
     page.fill("#filter", "")
