@@ -357,13 +357,15 @@ def _report_sources(results_dir: Path) -> list[Path]:
     """The results folder's reports and the files beside them that ``reports/`` carries.
 
     Left out: the store (``runs/``), ``figures/`` (the site's own ``figures/``), the
-    leaderboard csv (the site's own) and hidden files.
+    leaderboard csv (the site's own), hidden files, and an earlier site written inside the
+    folder (it would be copied into itself).
     """
+    sites = {marker.parent for marker in results_dir.rglob(MARKER)}
     found = []
     for path in sorted(results_dir.rglob("*")):
         relative = path.relative_to(results_dir)
         if relative.parts[0] in ("runs", "figures") or relative == Path("leaderboard.csv") or (
-                any(p.startswith(".") for p in relative.parts)):
+                any(p.startswith(".") for p in relative.parts)) or sites & set(path.parents):
             continue
         if path.is_file() and path.suffix in (".md", *_COPIED):
             found.append(path)

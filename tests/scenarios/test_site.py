@@ -230,3 +230,14 @@ def test_the_filter_box_hides_rows(site, page):
     page.fill("#filter", "")
     assert all(r.is_visible() for r in rows.all())
     assert page.errors == []
+
+
+def test_a_site_inside_the_results_folder_is_not_copied_into_the_next(tmp_path):
+    results = tmp_path / "results"
+    (results / "sub").mkdir(parents=True)
+    (results / "sub" / "README.md").write_text("# Sub\n")
+    tiny_png(results / "sub" / "plot.png")
+    build_site(results / "site", tmp_path / "none", results)
+    build_site(results / "site", tmp_path / "none", results)
+    assert not (results / "site" / "reports" / "site").exists()
+    assert (results / "site" / "reports" / "sub" / "plot.png").is_file()
