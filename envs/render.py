@@ -49,9 +49,10 @@ __all__ = ["FlightSample", "PitchTrackRenderer", "sample_from_info"]
 #: Frame size in pixels (width, height) at :data:`_DPI`.
 FRAME_SIZE_PX = (640, 480)
 _DPI = 100
-#: How much the side view exaggerates the pitch deviation and the elevator deflection.
+#: How much the side view exaggerates the pitch deviation.
 PITCH_GAIN = 5.0
-ELEVATOR_GAIN = 20.0
+#: The drawn deflection of a full elevator command (``max_elevator_deg``), deg.
+ELEVATOR_FULL_DRAWN_DEG = 15.0
 
 # A side view of a fighter-like fuselage, nose to the right, in units of its length.
 _FUSELAGE = np.array([
@@ -120,6 +121,8 @@ class PitchTrackRenderer:
                  history_s: float = 10.0) -> None:
         self.safe_band_ft = float(safe_band_ft)
         self.max_elevator_deg = float(max_elevator_deg)
+        self._elevator_gain = (ELEVATOR_FULL_DRAWN_DEG / self.max_elevator_deg
+                               if self.max_elevator_deg > 0 else 1.0)
         self.history_s = float(history_s)
         self._samples: deque[FlightSample] = deque()
         self._figure = Figure(figsize=(FRAME_SIZE_PX[0] / _DPI, FRAME_SIZE_PX[1] / _DPI),
@@ -213,7 +216,7 @@ class PitchTrackRenderer:
         axes.add_patch(self._elevator)
         self._side_text = axes.text(
             0.02, 0.03, "", transform=axes.transAxes, fontsize=8, family="monospace")
-        axes.text(0.98, 0.97, f"pitch x{PITCH_GAIN:g}, elevator x{ELEVATOR_GAIN:g}",
+        axes.text(0.98, 0.97, f"pitch x{PITCH_GAIN:g}, elevator x{self._elevator_gain:.3g}",
                   transform=axes.transAxes, fontsize=7, ha="right", va="top", color="0.4")
 
     def _build_altitude(self, axes: Axes) -> None:
@@ -265,7 +268,8 @@ class PitchTrackRenderer:
 
         pitch = PITCH_GAIN * _finite_or(now.theta_deg, 0.0)
         body = Affine2D().rotate_deg(pitch)
-        elevator = (Affine2D().rotate_deg(ELEVATOR_GAIN * _finite_or(now.elevator_deg, 0.0))
+        elevator = (Affine2D().rotate_deg(self._elevator_gain
+                                          * _finite_or(now.elevator_deg, 0.0))
                     .translate(*_ELEVATOR_HINGE).rotate_deg(pitch))
         self._body.set_xy(body.transform(_FUSELAGE))
         self._elevator.set_xy(elevator.transform(_ELEVATOR))
