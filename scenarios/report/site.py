@@ -82,9 +82,32 @@ def leaderboard_rows(store_root: Path, results_dir: Path) -> tuple[list[dict[str
         return list(csv.DictReader(text.splitlines())), f"the results store {store_root}"
     committed = results_dir / "leaderboard.csv"
     if committed.is_file():
-        return (list(csv.DictReader(committed.read_text().splitlines())),
+        return (_read_leaderboard_csv(committed),
                 f"the committed {committed} (the store {store_root} holds no complete run)")
     return [], f"nothing: {store_root} holds no complete run and {committed} does not exist"
+
+
+#: The columns of ``leaderboard.csv`` the site reads.
+CSV_COLUMNS = ("backend", "vt_fps", "h_ft", "agent", "safety", "episodes", "rank", "metric",
+               "mean", "ci_low", "ci_high", "seeds")
+
+
+def _read_leaderboard_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a leaderboard csv; ``UserError`` naming the file for a malformed one."""
+    try:
+        rows = list(csv.DictReader(path.read_text(encoding="utf-8").splitlines()))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise UserError(f"{path}: not a readable leaderboard csv ({exc})") from exc
+    for line, row in enumerate(rows, start=2):
+        missing = [c for c in CSV_COLUMNS if not isinstance(row.get(c), str)]
+        bad = [c for c in ("vt_fps", "h_ft", "episodes") if c not in missing
+               and _number(row[c]) is None]
+        if missing or bad:
+            raise UserError(f"{path}: line {line}: "
+                            + (f"missing column(s) {', '.join(missing)}" if missing else
+                               f"{bad[0]}={row[bad[0]]!r}: expected a number")
+                            + f"; expected the columns {', '.join(CSV_COLUMNS)}")
+    return rows
 
 
 @dataclass
@@ -433,9 +456,7 @@ def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
     rows, source = leaderboard_rows(root, results)
     tables = _tables(rows)
     with (site / "leaderboard.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else
-                                ["backend", "vt_fps", "h_ft", "agent", "safety", "episodes",
-                                 "rank", "metric", "mean", "ci_low", "ci_high", "seeds"],
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else CSV_COLUMNS,
                                 lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)

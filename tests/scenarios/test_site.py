@@ -241,3 +241,20 @@ def test_a_site_inside_the_results_folder_is_not_copied_into_the_next(tmp_path):
     build_site(results / "site", tmp_path / "none", results)
     assert not (results / "site" / "reports" / "site").exists()
     assert (results / "site" / "reports" / "sub" / "plot.png").is_file()
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("backend,agent\njsbsim,q\n", "missing column(s) vt_fps"),
+    ("backend,vt_fps,h_ft,agent,safety,episodes,rank,metric,mean,ci_low,ci_high,seeds\n"
+     "jsbsim,fast,20000,q,pure,100,1,m,1,0,2,5\n", "line 2: vt_fps='fast'"),
+])
+def test_a_malformed_leaderboard_csv_exits_2_naming_it(tmp_path, capsys, text, expected):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "leaderboard.csv").write_text(text)
+    out = tmp_path / "site"
+    assert main(["site", "--out", str(out), "--results", str(tmp_path / "none"),
+                 "--reports", str(results)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "leaderboard.csv" in err[0] and expected in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # nothing written
