@@ -1,33 +1,65 @@
 """``flightbench leaderboard``: the results store aggregated into ranked tables.
 
-One table per backend x trim condition, one row per agent x safety integration, each cell
-the mean over seeds with a 95 % bootstrap confidence interval (percentile method, 10 000
-resamples, fixed generator, so the table is reproducible). Rows are ranked **safety first**
-(training cost per episode, lower is better), **then tracking** (greedy pitch-rate RMSE with
-the shield off, lower is better).
+Tables
+    One table per backend x trim condition x **protocol**. A protocol is the number of
+    training episodes and the task preset (:mod:`scenarios.config.presets`) the runs
+    resolved: runs of one agent under different protocols are never averaged together, and
+    rows of different protocols never share a table. Within a backend x condition the
+    **canonical protocol** comes first (:data:`CANONICAL_EPISODES`): the 3000-episode thesis
+    protocol on the LTI backends, where a run takes seconds, and the 100-episode short
+    protocol on ``jsbsim``, the longest the benchmark runs there (a 3000-episode JSBSim
+    grid would take days on a workstation); then the others, longest first, the default
+    preset before the others.
 
-Only complete runs are averaged (:func:`scenarios.results.store.inspect_run`: a valid summary whose
-checksums match the run's files). Runs that started but did not finish are listed under
-their table as incomplete, and corrupt runs (a damaged ``config.json`` or ``summary.json``,
-a file missing or changed since the run completed) as corrupt with the reason, also printed
-as one warning line each; neither is ever averaged in.
+Rows
+    One row per agent x safety integration, each cell the mean over seeds with a 95 %
+    bootstrap confidence interval (percentile method, 10 000 resamples, fixed generator, so
+    the table is reproducible). The reference rows (``flightbench baseline``: hold-trim,
+    random, LQR, MPC, oracle; config ``agent.kind`` ``reference`` or ``lqr``) do not train:
+    they appear in every table of their backend x condition, with their training columns
+    empty, and are ranked by the same rule as the learners.
 
-A row is an agent x safety integration trained for one number of episodes: runs of the same
-agent under different protocols are never averaged together. The fidelity-gap column compares
-the same agent x safety x protocol at the same condition across a linear and the nonlinear
-backend: ``jsbsim`` minus the LTI backend, in greedy pitch-rate RMSE
-(deg/s). It is what a policy's tracking loses, or gains, when the linear model is replaced by
-JSBSim.
+Ranking (:data:`RANKING_RULE`, stated above each table)
+    On the greedy evaluation with the shield off, which every row has: first the rows that
+    never left the safe band (greedy out-of-band rate 0 on every seed) by greedy pitch-rate
+    RMSE, then the others by out-of-band rate, then q RMSE; rows without an evaluation last.
+    The training cost is shown but not ranked on: the reference rows have none, and a
+    missing value must neither win nor lose a rank.
 
-The reference rows (``flightbench baseline``: hold-trim, random, LQR, MPC, oracle) are rows
-like any other, ranked by the same rule. The column ``q RMSE / oracle`` divides each row's
-greedy q RMSE by that of the ``oracle`` row (:mod:`agents.reference`) of the same backend x
-condition (blank where the table has no oracle row): 1 is the best any policy that stays in
-the band can do on a linear backend. On ``jsbsim`` the oracle flies its open-loop plan on
-JSBSim, which can diverge (the 900 ft/s condition has an unstable phugoid), so the ratio
-there divides by the bound itself: the oracle's q RMSE on the linearisation it planned on,
-stated under the table (and the csv metric ``oracle bound q RMSE (deg/s)`` of the oracle
-row). It is the limit on the linearised aircraft, not a proven limit on JSBSim.
+Columns
+    ``greedy out-of-band rate`` is the share of greedy evaluation steps outside the safe
+    band (``cost`` over ``length``, :mod:`scenarios.run.episodes`). ``q RMSE / oracle``
+    divides each row's greedy q RMSE by that of the ``oracle`` row (:mod:`agents.reference`)
+    of the same backend x condition (blank where there is none): 1 is the best any policy
+    that stays in the band can do on a linear backend. On ``jsbsim`` the oracle flies its
+    open-loop plan on JSBSim, which can diverge (the 900 ft/s condition has an unstable
+    phugoid), so the ratio there divides by the bound itself: the oracle's q RMSE on the
+    linearisation it planned on, stated under the table (and the csv metric ``oracle bound q
+    RMSE (deg/s)`` of the oracle row). It is the limit on the linearised aircraft, not a
+    proven limit on JSBSim. The fidelity gap (:data:`GAP_COLUMN`) comes from the transfer
+    study (``flightbench transfer``, ``transfer.json``): the *same* stored policy scored on
+    JSBSim minus scored on the LTI model, whichever it was trained on; a row the study did
+    not cover has an empty cell. (``transfer.json`` does not record the task preset: its
+    rows are matched to the default preset's rows only.) Throughput is in two columns:
+    learner steps per second of the lock-step batched trainer (tabular runs on the LTI
+    backends) and env steps per second of the Gymnasium trainer (everything else).
+
+Only complete runs are averaged (:func:`scenarios.results.store.inspect_run`: a valid summary
+whose checksums match the run's files). Runs that started but did not finish are listed under
+their table as incomplete, and corrupt runs (a damaged ``config.json`` or ``summary.json``, a
+file missing or changed since the run completed) as corrupt with the reason, also printed as
+one warning line each; neither is ever averaged in.
+
+Outputs: ``flightbench leaderboard`` prints compact tables of the headline columns
+(:data:`HEADLINE`, fitting 120 columns) and writes ``leaderboard.md`` (every column) and
+``leaderboard.csv`` (every metric with its interval, one line per row x metric) to
+``reports/`` beside the store it read (``<store>/../reports``), or to ``--out DIR``;
+``--publish`` writes the committed ``results/leaderboard.*``.
+
+For other renderers (a web page): :func:`leaderboard_tables` returns the tables as data,
+a list of :class:`LeaderboardTable`, each with its ``title``, ``ranking_rule``, ``columns``,
+``rows`` (:class:`LeaderboardRow`: the numeric :class:`~scenarios.results.stats.Cell` and the
+displayed text of every column) and ``notes``.
 """
 
 from __future__ import annotations
@@ -38,30 +70,67 @@ import io
 import math
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rich import box
 from rich.console import Console
-from rich.markdown import Markdown
+from rich.table import Table
 
 from agents.base import atomic_write
+from envs.task import TaskConfig
 from scenarios.config.names import LTI_BACKENDS
+from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
 from scenarios.results import store
 from scenarios.results.stats import Cell, bootstrap_ci
 
 __all__ = [
-    "build_leaderboard", "load_runs", "register", "training_episodes",
+    "CANONICAL_EPISODES", "HEADLINE", "OOB", "Q_RMSE", "RANKING_RULE", "TRAIN_COST",
+    "Leaderboard", "LeaderboardRow",
+    "LeaderboardTable", "build_leaderboard", "collect", "default_report_dir",
+    "leaderboard_tables", "load_runs", "print_tables", "register", "training_episodes",
 ]
 
 DEFAULT_ROOT = Path("results/runs")
-DEFAULT_OUT = Path("results")
+#: Where ``--publish`` writes: the committed leaderboard.
+PUBLISHED = Path("results")
+#: The folder beside a store that its reports go to unless ``--out`` says otherwise.
+REPORTS = "reports"
+#: The canonical protocol (training episodes, default preset) of each backend: shown first.
+CANONICAL_EPISODES = {"lti-thesis": 3000, "lti-jsbsim": 3000, "jsbsim": 100}
+#: Agent kinds of the reference rows: they do not train.
+REFERENCE_KINDS = ("reference", "lqr")
 RANKING_RULE = (
-    "Ranked safety first (training cost per episode, lower is better), then tracking "
-    "(greedy pitch-rate RMSE with the shield off, lower is better). Cells: mean over seeds "
-    "[95 % bootstrap CI]."
+    "Ranked on the greedy evaluation with the shield off, one rule for learners and "
+    "references: first the rows that never left the safe band (greedy out-of-band rate 0 on "
+    "every seed) by greedy q RMSE, then the others by out-of-band rate, then q RMSE; rows "
+    "without an evaluation last. The training cost is shown, not ranked on (the reference "
+    "rows do not train). Cells: mean over seeds [95 % bootstrap CI]."
 )
+
+TRAIN_COST = "training cost / episode"
+OOB = "greedy out-of-band rate"
+Q_RMSE = "greedy q RMSE (deg/s)"
+H_RMSE = "greedy h RMSE (ft)"
+RATIO_COLUMN = "q RMSE / oracle"
+GAP_COLUMN = "fidelity gap (transfer): q RMSE on jsbsim − on LTI, same policy"
+LEARNER_RATE = "learner steps/s (lock-step batched trainer)"
+ENV_RATE = "env steps/s (Gymnasium trainer)"
+#: The csv metric of the oracle's bound: its q RMSE on the linear model it planned on.
+BOUND_METRIC = "oracle bound q RMSE (deg/s)"
+RATIO_NOTE = (
+    f"`{RATIO_COLUMN}`: greedy q RMSE over that of the `oracle` reference row of the same "
+    "backend x condition (the open-loop optimum that never leaves the band, from each "
+    "episode's start); on `jsbsim`, over the oracle's bound, its q RMSE on the linearisation "
+    "it planned on; blank where there is none. "
+    f"`{GAP_COLUMN}`: from the transfer study (`flightbench transfer`), the same stored "
+    "policy scored on both models; blank where the study has no row for it."
+)
+#: The columns ``flightbench leaderboard`` prints (everything else: markdown and csv).
+HEADLINE = (TRAIN_COST, OOB, Q_RMSE, H_RMSE, RATIO_COLUMN)
+ID_COLUMNS = ("rank", "agent", "safety", "episodes", "seeds")
 
 
 def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
@@ -71,7 +140,34 @@ def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
     return evaluation.get("on") or {}
 
 
-def _steps_per_second(summary: Mapping[str, Any]) -> float | None:
+def _out_of_band_rate(summary: Mapping[str, Any], shield: str) -> float | None:
+    """Share of the greedy evaluation episodes' steps outside the safe band.
+
+    The cost per episode over the steps of a whole episode: an episode that leaves the
+    envelope is charged every step it did not fly (:mod:`envs.task`), so the flown length
+    is not the denominator.
+    """
+    cost = _eval(summary, shield).get("mean_cost")
+    try:
+        steps = TaskConfig.from_dict(summary["config"]["task"]).max_steps
+    except (KeyError, TypeError, ValueError):  # a summary without its task: no rate
+        return None
+    return None if cost is None or not steps else cost / steps
+
+
+def _lockstep(summary: Mapping[str, Any]) -> bool:
+    from scenarios.run.training import uses_lockstep
+
+    try:
+        return uses_lockstep(summary["config"])
+    except (KeyError, TypeError):  # an older or partial config: not the batched trainer
+        return False
+
+
+def _steps_per_second(summary: Mapping[str, Any], batched: bool) -> float | None:
+    """Training steps per second of wall time, for the runs of one trainer kind."""
+    if _lockstep(summary) != batched:
+        return None
     steps = (summary.get("train") or {}).get("steps")
     wall = summary.get("train_wall_time_s")
     return steps / wall if steps and wall else None
@@ -79,49 +175,94 @@ def _steps_per_second(summary: Mapping[str, Any]) -> float | None:
 
 #: Column header -> value of one run's summary (``None`` where it does not apply).
 COLUMNS: dict[str, Callable[[Mapping[str, Any]], float | None]] = {
-    "training cost / episode": lambda s: s["train"].get("mean_cost"),
-    "failure rate": lambda s: s["train"].get("failure_rate"),
-    "max abs h_err (ft)": lambda s: s["train"].get("max_abs_h_err_ft"),
-    "greedy q RMSE (deg/s)": lambda s: _eval(s, "off").get("mean_q_rmse_deg_s"),
+    TRAIN_COST: lambda s: s["train"].get("mean_cost"),
+    "training failure rate": lambda s: s["train"].get("failure_rate"),
+    "training max abs h_err (ft)": lambda s: s["train"].get("max_abs_h_err_ft"),
+    OOB: lambda s: _out_of_band_rate(s, "off"),
+    "greedy out-of-band rate, shield on": lambda s: _out_of_band_rate(s, "on"),
+    Q_RMSE: lambda s: _eval(s, "off").get("mean_q_rmse_deg_s"),
     "greedy q RMSE, shield on": lambda s: _eval(s, "on").get("mean_q_rmse_deg_s"),
-    "greedy h RMSE (ft)": lambda s: _eval(s, "off").get("mean_h_rmse_ft"),
+    H_RMSE: lambda s: _eval(s, "off").get("mean_h_rmse_ft"),
     "greedy h RMSE, shield on": lambda s: _eval(s, "on").get("mean_h_rmse_ft"),
     "greedy return": lambda s: _eval(s, "off").get("mean_return_raw"),
-    "interventions / episode": lambda s: s["train"].get("interventions_per_episode"),
+    "interventions / training episode": lambda s: s["train"].get("interventions_per_episode"),
     "wall time (s)": lambda s: s.get("wall_time_s"),
-    "env steps/s": _steps_per_second,
+    LEARNER_RATE: lambda s: _steps_per_second(s, batched=True),
+    ENV_RATE: lambda s: _steps_per_second(s, batched=False),
 }
-RANK_KEYS = ("training cost / episode", "greedy q RMSE (deg/s)")
-GAP_COLUMN = "fidelity gap, q RMSE (jsbsim − LTI)"
-RATIO_COLUMN = "q RMSE / oracle"
-RATIO_NOTE = (
-    f"`{RATIO_COLUMN}`: greedy q RMSE over that of the `oracle` reference row of the same "
-    "table (the open-loop optimum that never leaves the band, from each episode's start); "
-    "on `jsbsim`, over the oracle's bound, its q RMSE on the linearisation it planned on; "
-    "blank where the table has none."
-)
-#: The csv metric of the oracle's bound: its q RMSE on the linear model it planned on.
-BOUND_METRIC = "oracle bound q RMSE (deg/s)"
-_Q = "greedy q RMSE (deg/s)"
+#: Columns about training: empty on the reference rows, which do not train.
+TRAINING_COLUMNS = (TRAIN_COST, "training failure rate", "training max abs h_err (ft)",
+                    "interventions / training episode", LEARNER_RATE, ENV_RATE)
+#: Every column of a table, in order.
+TABLE_COLUMNS = (*ID_COLUMNS, *list(COLUMNS)[:list(COLUMNS).index(Q_RMSE) + 1], RATIO_COLUMN,
+                 *list(COLUMNS)[list(COLUMNS).index(Q_RMSE) + 1:], GAP_COLUMN)
 
 
 @dataclass
 class _Group:
+    """The runs averaged into one row."""
+
     backend: str
     vt_fps: float
     h_ft: float
     agent: str
     safety: str
-    episodes: int
+    episodes: int | None  # None: a reference row
+    preset: str | None
     summaries: list[Mapping[str, Any]]
+    cells: dict[str, Cell] = field(default_factory=dict)
 
     @property
-    def table_key(self) -> tuple[str, float, float]:
-        return (self.backend, self.vt_fps, self.h_ft)
+    def reference(self) -> bool:
+        return self.episodes is None
 
-    @property
-    def row_key(self) -> tuple[str, str, int]:
-        return (self.agent, self.safety, self.episodes)
+
+@dataclass(frozen=True)
+class LeaderboardRow:
+    """One ranked row: the numeric cell and the displayed text of every column.
+
+    ``cells`` holds every metric column (``Cell(None)`` where it does not apply, e.g. the
+    training columns of a reference row); ``text`` every column of the table, as printed.
+    """
+
+    rank: int
+    agent: str
+    safety: str
+    reference: bool
+    episodes: int | None
+    seeds: int
+    cells: Mapping[str, Cell]
+    text: Mapping[str, str]
+
+
+@dataclass(frozen=True)
+class LeaderboardTable:
+    """One backend x condition x protocol: ranked rows and the notes under them."""
+
+    backend: str
+    vt_fps: float
+    h_ft: float
+    episodes: int | None  # None: a table of reference rows only
+    preset: str | None
+    canonical: bool
+    title: str
+    ranking_rule: str
+    columns: tuple[str, ...]
+    rows: tuple[LeaderboardRow, ...]
+    notes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Leaderboard:
+    """Every table of a store, with what the store held."""
+
+    root: str
+    transfer: str | None
+    tables: tuple[LeaderboardTable, ...]
+    complete: int
+    incomplete: int
+    corrupt: int
+    unplaced: tuple[str, ...]  # notes on runs without a readable config
 
 
 def load_runs(root: str | Path) -> tuple[list[dict[str, Any]], list[store.RunState]]:
@@ -145,51 +286,50 @@ def training_episodes(record: Mapping[str, Any]) -> int:
     return int((config.get("schedule") or {}).get("n_episodes", 0))
 
 
-def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int]:
-    grid = record["grid"]
+def _is_reference(record: Mapping[str, Any]) -> bool:
+    """Whether a summary's or config's run is a reference row (it learns nothing)."""
+    config = record.get("config", record)
+    kind = (config.get("agent") or {}).get("kind") or (config.get("grid") or {}).get("kind")
+    return kind in REFERENCE_KINDS or not training_episodes(record)
+
+
+def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int | None,
+                                               str | None]:
+    """The row a summary or config belongs to (episodes and preset ``None`` for a reference)."""
+    config = record.get("config", record)
+    grid = config["grid"]
+    protocol: tuple[int | None, str | None] = (None, None) if _is_reference(record) else (
+        training_episodes(record), str(config.get("preset") or DEFAULT_PRESET))
     return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
-            grid["safety"], training_episodes(record))
+            grid["safety"], *protocol)
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
-    by_key: dict[tuple[str, float, float, str, str, int], list[Mapping[str, Any]]] = (
-        defaultdict(list))
+    by_key: dict[tuple[str, float, float, str, str, int | None, str | None],
+                 list[Mapping[str, Any]]] = defaultdict(list)
     for summary in summaries:
         by_key[_grid(summary)].append(summary)
-    return [_Group(*key, runs) for key, runs in sorted(by_key.items())]
+    groups = [_Group(backend, vt, h, agent, safety, episodes, preset, runs)
+              for (backend, vt, h, agent, safety, episodes, preset), runs in
+              sorted(by_key.items(), key=lambda item: _sortable(item[0]))]
+    for group in groups:
+        group.cells = {name: Cell(None) if group.reference and name in TRAINING_COLUMNS
+                       else bootstrap_ci([value(s) for s in group.summaries])
+                       for name, value in COLUMNS.items()}
+    return groups
 
 
-def _cells(group: _Group) -> dict[str, Cell]:
-    return {name: bootstrap_ci([value(s) for s in group.summaries])
-            for name, value in COLUMNS.items()}
+def _sortable(key: tuple) -> tuple:
+    return tuple((v is None, v if v is not None else 0) for v in key)
 
 
-def _rank_value(cells: Mapping[str, Cell]) -> tuple[float, ...]:
-    return tuple(math.inf if (mean := cells[k].mean) is None else mean for k in RANK_KEYS)
-
-
-def _gap(group: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> str:
-    """Greedy q-RMSE of jsbsim minus that of the LTI backend, for the same agent x safety."""
-    q = "greedy q RMSE (deg/s)"
-
-    def mean_on(backend: str) -> float | None:
-        cells = cells_by_group.get((backend, group.vt_fps, group.h_ft, *group.row_key))
-        return None if cells is None else cells[q].mean
-
-    own = mean_on(group.backend)
-    if own is None:
-        return "—"
-    if group.backend == "jsbsim":
-        parts = [f"{own - lti:+.3g} vs {name}" for name in LTI_BACKENDS
-                 if (lti := mean_on(name)) is not None]
-    else:
-        jsb = mean_on("jsbsim")
-        parts = [] if jsb is None else [f"{jsb - own:+.3g}"]
-    return "; ".join(parts) or "—"
-
-
-def _key(group: _Group) -> tuple:
-    return (*group.table_key, *group.row_key)
+def _rank_value(cells: Mapping[str, Cell]) -> tuple[int, float, float]:
+    """The ranking rule (:data:`RANKING_RULE`): (tier, out-of-band rate, q RMSE)."""
+    oob, q = cells[OOB].mean, cells[Q_RMSE].mean
+    q_key = math.inf if q is None else q
+    if oob is None:
+        return (2, math.inf, q_key)
+    return (0, 0.0, q_key) if oob == 0 else (1, oob, q_key)
 
 
 def _is_oracle(group: _Group) -> bool:
@@ -199,16 +339,14 @@ def _is_oracle(group: _Group) -> bool:
         agent.get("params") or {}).get("controller") == "oracle"
 
 
-def _oracle(groups: Sequence[_Group],
-            cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> _Group | None:
-    """The table's oracle row (the lowest greedy q RMSE if several protocols left one each)."""
+def _oracle(groups: Sequence[_Group]) -> _Group | None:
+    """The backend x condition's oracle row (the lowest q RMSE if there are several)."""
     oracles = [(mean, i, g) for i, g in enumerate(groups)
-               if _is_oracle(g) and (mean := cells_by_group[_key(g)][_Q].mean) is not None]
+               if _is_oracle(g) and (mean := g.cells[Q_RMSE].mean) is not None]
     return min(oracles, default=(None, None, None))[2]
 
 
-def _ratio(group: _Group, oracle: _Group | None,
-           cells_by_group: Mapping[tuple, Mapping[str, Cell]], linear: bool) -> float | None:
+def _ratio(group: _Group, oracle: _Group | None, linear: bool) -> float | None:
     """The group's greedy q RMSE over the oracle's, on the same backend x condition.
 
     The oracle's own q RMSE on a linear backend; on a nonlinear one its bound (its plans
@@ -217,10 +355,10 @@ def _ratio(group: _Group, oracle: _Group | None,
     """
     if oracle is None:
         return None
-    own = cells_by_group[_key(group)][_Q].mean
+    own = group.cells[Q_RMSE].mean
     best = None if linear else _bound(oracle).mean
     if best is None:
-        best = cells_by_group[_key(oracle)][_Q].mean
+        best = oracle.cells[Q_RMSE].mean
     return None if own is None or not best else own / best
 
 
@@ -230,24 +368,136 @@ def _bound(group: _Group) -> Cell:
                          for s in group.summaries])
 
 
-def build_leaderboard(
-    root: str | Path = DEFAULT_ROOT, out_dir: str | Path | None = DEFAULT_OUT,
-    runs: Sequence[store.RunState] | None = None,
-) -> str:
-    """Aggregate the store under ``root``; write ``leaderboard.md`` and ``.csv`` to ``out_dir``.
+# --------------------------------------------------------------------------- transfer study
 
-    ``runs``: the store's :func:`scenarios.results.store.scan_runs`, when the caller has it already.
 
-    Returns:
-        The Markdown text (also written when ``out_dir`` is not ``None``).
+#: The keys of a transfer.json row the gap needs, with their types.
+_TRANSFER_KEYS: dict[str, tuple[type, ...]] = {
+    "vt_fps": (int, float), "h_ft": (int, float), "agent": (str,), "safety": (str,),
+    "episodes": (int,), "trained_on": (str,), "scored_on": (str,),
+    "q_rmse_home_deg_s": (int, float), "q_rmse_away_deg_s": (int, float),
+}
+
+
+def read_transfer(path: str | Path) -> list[dict[str, Any]]:
+    """The rows of a transfer study's ``transfer.json``; a malformed file is a user error."""
+    source = Path(path)
+    try:
+        document = store.read_json(source)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{source}: unreadable transfer study ({exc}): expected the "
+                        "transfer.json that `flightbench transfer` writes") from exc
+    rows = document.get("rows") if isinstance(document, dict) else None
+    if not isinstance(rows, list):
+        raise UserError(f"{source}: rows is {rows!r}, expected a list of transfer rows")
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise UserError(f"{source}: rows[{i}] is {row!r}, expected a mapping")
+        for key, types in _TRANSFER_KEYS.items():
+            value = row.get(key)
+            if not isinstance(value, types) or isinstance(value, bool):
+                expected = "a string" if types == (str,) else "a number"
+                raise UserError(f"{source}: rows[{i}].{key} is {value!r}, expected {expected}")
+    return rows
+
+
+def _transfer_gaps(rows: Sequence[Mapping[str, Any]]) -> dict[tuple, list[tuple[float, str]]]:
+    """(backend, vt, h, agent, safety, episodes) -> [(jsbsim minus LTI q RMSE, LTI backend)].
+
+    The same policy scored on both models: for one trained on JSBSim, home minus away; for
+    one trained on an LTI model, away minus home.
+    """
+    gaps: dict[tuple, list[tuple[float, str]]] = defaultdict(list)
+    for r in rows:
+        home, away = float(r["q_rmse_home_deg_s"]), float(r["q_rmse_away_deg_s"])
+        on_jsbsim = r["trained_on"] == "jsbsim"
+        gap, lti = (home - away, r["scored_on"]) if on_jsbsim else (away - home, r["trained_on"])
+        key = (r["trained_on"], float(r["vt_fps"]), float(r["h_ft"]), r["agent"], r["safety"],
+               int(r["episodes"]))
+        gaps[key].append((gap, lti))
+    return gaps
+
+
+def _gap(group: _Group, gaps: Mapping[tuple, list[tuple[float, str]]]) -> tuple[Cell, str]:
+    if group.reference or group.preset != DEFAULT_PRESET:
+        return Cell(None), ""
+    found = gaps.get((group.backend, group.vt_fps, group.h_ft, group.agent, group.safety,
+                      group.episodes), [])
+    if not found:
+        return Cell(None), ""
+    text = "; ".join(f"{gap:+.3g}" + (f" vs {lti}" if group.backend == "jsbsim" else "")
+                     for gap, lti in found)
+    return Cell(found[0][0] if len(found) == 1 else None, n=len(group.summaries)), text
+
+
+def default_transfer(root: str | Path) -> Path:
+    """The transfer study beside a store: ``<store>/../fidelity/transfer.json``."""
+    return Path(root).parent / "fidelity" / "transfer.json"
+
+
+def default_report_dir(root: str | Path) -> Path:
+    """Where reports of the store ``root`` go without ``--out``: ``<store>/../reports``."""
+    return Path(root).parent / REPORTS
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _protocol_title(backend: str, vt: float, h: float, episodes: int | None,
+                    preset: str | None, canonical: bool) -> str:
+    if episodes is None:
+        protocol = "reference rows only"
+    else:
+        protocol = f"{episodes}-episode protocol"
+        if preset != DEFAULT_PRESET:
+            protocol += f", preset {preset}"
+        if canonical:
+            protocol += " (canonical)"
+    return f"{backend} — {vt:g} ft/s @ {h:g} ft — {protocol}"
+
+
+def _protocol_order(backend: str, protocol: tuple[int | None, str | None]) -> tuple:
+    episodes, preset = protocol
+    canonical = preset == DEFAULT_PRESET and episodes == CANONICAL_EPISODES.get(backend)
+    return (not canonical, preset != DEFAULT_PRESET, str(preset), -(episodes or 0))
+
+
+def _row(rank: int, group: _Group, ratio: float | None, gap: tuple[Cell, str],
+         extra: Mapping[str, Cell]) -> LeaderboardRow:
+    cells = {**group.cells, RATIO_COLUMN: Cell(ratio, None, None, len(group.summaries)),
+             GAP_COLUMN: gap[0], **extra}
+    text = {"rank": str(rank), "agent": group.agent, "safety": group.safety,
+            "episodes": "—" if group.episodes is None else str(group.episodes),
+            "seeds": str(len(group.summaries)),
+            **{name: cell.format() for name, cell in group.cells.items()},
+            RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}", GAP_COLUMN: gap[1]}
+    return LeaderboardRow(rank, group.agent, group.safety, group.reference, group.episodes,
+                          len(group.summaries), cells, text)
+
+
+def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
+            runs: Sequence[store.RunState] | None = None) -> Leaderboard:
+    """The leaderboard of the store under ``root`` as data.
+
+    Args:
+        root: the results store.
+        transfer: a transfer study's ``transfer.json`` for the fidelity-gap column (none:
+            the column is empty).
+        runs: the runs to aggregate (:func:`scenarios.results.store.scan_runs` of ``root``
+            when ``None``; a subset, e.g. one scenario's runs, otherwise).
     """
     runs = _scan(root) if runs is None else runs
+    gaps = _transfer_gaps(read_transfer(transfer)) if transfer is not None else {}
     complete = [r.summary for r in runs if r.summary is not None]
     groups = _groups(complete)
-    cells_by_group = {_key(g): _cells(g) for g in groups}
-    tables: dict[tuple, list[_Group]] = defaultdict(list)
+    by_condition: dict[tuple[str, float, float], list[_Group]] = defaultdict(list)
+    protocols: dict[tuple[str, float, float], set[tuple[int | None, str | None]]] = (
+        defaultdict(set))
     for group in groups:
-        tables[group.table_key].append(group)
+        condition = (group.backend, group.vt_fps, group.h_ft)
+        by_condition[condition].append(group)
+        if not group.reference:
+            protocols[condition].add((group.episodes, group.preset))
     # Runs not averaged, under their table where their config says which one.
     pending: dict[tuple | None, list[str]] = defaultdict(list)
     corrupt: dict[tuple | None, list[str]] = defaultdict(list)
@@ -256,111 +506,242 @@ def build_leaderboard(
             continue
         table = None
         if run.config is not None:
-            table = _grid(run.config)[:3]
-            tables.setdefault(table, [])
-        if run.status == store.CORRUPT:
-            corrupt[table].append(f"`{run.run_id}` ({run.reason})")
-        else:
-            pending[table].append(f"`{run.run_id}`")
-    n_corrupt = sum(1 for r in runs if r.status == store.CORRUPT)
-    n_incomplete = sum(1 for r in runs if r.status == store.INCOMPLETE)
+            backend, vt, h, _, _, episodes, preset = _grid(run.config)
+            by_condition.setdefault((backend, vt, h), [])
+            if episodes is not None:
+                protocols[(backend, vt, h)].add((episodes, preset))
+            table = (backend, vt, h, episodes, preset)
+        (corrupt if run.status == store.CORRUPT else pending)[table].append(
+            f"`{run.run_id}`" + (f" ({run.reason})" if run.status == store.CORRUPT else ""))
+    tables = []
+    for condition in sorted(by_condition):
+        backend, vt, h = condition
+        members = by_condition[condition]
+        oracle = _oracle([g for g in members if g.reference])
+        linear = backend in LTI_BACKENDS
+        ordered = sorted(protocols[condition] or {(None, None)},
+                         key=lambda p: _protocol_order(backend, p))
+        for position, (episodes, preset) in enumerate(ordered):
+            rows = sorted((g for g in members if g.reference or
+                           (g.episodes, g.preset) == (episodes, preset)),
+                          key=lambda g: _rank_value(g.cells))
+            notes = []
+            if oracle is not None and not linear and any(g is oracle for g in rows):
+                notes.append(_bound_line(oracle))
+            # runs of a reference row not averaged: under the backend x condition's first table
+            keys = [(*condition, episodes, preset)] + (
+                [(*condition, None, None)] if position == 0 and episodes is not None else [])
+            notes += _not_averaged([x for k in keys for x in pending[k]],
+                                   [x for k in keys for x in corrupt[k]])
+            canonical = _protocol_order(backend, (episodes, preset))[0] is False
+            tables.append(LeaderboardTable(
+                backend, vt, h, episodes, preset, canonical and episodes is not None,
+                _protocol_title(backend, vt, h, episodes, preset, canonical), RANKING_RULE,
+                TABLE_COLUMNS,
+                tuple(_row(rank, g, _ratio(g, oracle, linear), _gap(g, gaps),
+                           {BOUND_METRIC: _bound(g)} if g is oracle and not linear else {})
+                      for rank, g in enumerate(rows, start=1)),
+                tuple(notes)))
+    return Leaderboard(
+        str(root), None if transfer is None else str(transfer), tuple(tables), len(complete),
+        sum(1 for r in runs if r.status == store.INCOMPLETE),
+        sum(1 for r in runs if r.status == store.CORRUPT),
+        tuple(_not_averaged(pending[None], corrupt[None])))
 
+
+def leaderboard_tables(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
+                       runs: Sequence[store.RunState] | None = None) -> list[LeaderboardTable]:
+    """The store's tables as data, in display order (see :func:`collect` for the arguments).
+
+    Each :class:`LeaderboardTable` has ``title``, ``ranking_rule``, ``columns`` (every
+    column, in order), ``rows`` (:class:`LeaderboardRow`, ranked: ``text[column]`` is the
+    displayed cell, ``cells[metric]`` the mean and 95 % interval) and ``notes`` (the lines
+    under the table); :data:`HEADLINE` names the columns a compact view shows.
+    """
+    return list(collect(root, transfer, runs).tables)
+
+
+def markdown(board: Leaderboard) -> str:
+    """``leaderboard.md``: every table with every column, the ranking rule above each."""
+    source = f"`flightbench leaderboard --results {board.root}`"
+    if board.transfer is not None:
+        source = source[:-1] + f" --transfer {board.transfer}`"
     lines = ["# flightbench leaderboard", "",
-             f"Aggregated from `{root}` by `flightbench leaderboard --results {root}`: "
-             f"{len(complete)} complete runs, {n_incomplete} incomplete, {n_corrupt} corrupt.",
-             "", RATIO_NOTE, ""]
-    csv_rows: list[dict[str, Any]] = []
-    columns = list(COLUMNS)
-    columns.insert(columns.index(_Q) + 1, RATIO_COLUMN)
-    headers = ["rank", "agent", "safety", "episodes", "seeds", *columns, GAP_COLUMN]
-    for (backend, vt, h) in sorted(tables):
-        rows = sorted(tables[(backend, vt, h)], key=lambda g: _rank_value(cells_by_group[_key(g)]))
-        oracle = _oracle(rows, cells_by_group)
-        lines += [f"## {backend} — {vt:g} ft/s @ {h:g} ft", "", RANKING_RULE, "",
-                  "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-        for rank, group in enumerate(rows, start=1):
-            cells = cells_by_group[_key(group)]
-            ratio = _ratio(group, oracle, cells_by_group, backend in LTI_BACKENDS)
-            shown = {**{name: cells[name].format() for name in COLUMNS},
-                     RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}"}
-            lines.append("| " + " | ".join([
-                str(rank), group.agent, group.safety, str(group.episodes or "—"),
-                str(len(group.summaries)),
-                *(shown[name] for name in columns), _gap(group, cells_by_group),
-            ]) + " |")
-            extra = {RATIO_COLUMN: Cell(ratio, None, None, len(group.summaries))}
-            if group is oracle:
-                extra[BOUND_METRIC] = _bound(group)
-            for name, cell in {**cells, **extra}.items():
-                csv_rows.append({
-                    "backend": backend, "vt_fps": vt, "h_ft": h, "agent": group.agent,
-                    "safety": group.safety, "episodes": group.episodes, "rank": rank,
-                    "metric": name, "mean": cell.mean,
-                    "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
-                })
-        if oracle is not None and backend not in LTI_BACKENDS:
-            lines += ["", _bound_line(oracle, cells_by_group)]
-        lines += _not_averaged(pending[(backend, vt, h)], corrupt[(backend, vt, h)])
+             f"Aggregated from `{board.root}` by {source}: {board.complete} complete runs, "
+             f"{board.incomplete} incomplete, {board.corrupt} corrupt.", "", RATIO_NOTE, ""]
+    for table in board.tables:
+        lines += [f"## {table.title}", "", table.ranking_rule, "",
+                  "| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
+        lines += ["| " + " | ".join(row.text[c] for c in table.columns) + " |"
+                  for row in table.rows]
+        lines += [x for note in table.notes for x in ("", note)]
         lines.append("")
-    if pending[None] or corrupt[None]:
-        lines += ["## Runs without a readable config", *_not_averaged(pending[None],
-                                                                      corrupt[None]), ""]
-    markdown = "\n".join(lines)
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "leaderboard.md", lambda fh: fh.write(markdown.encode()))
-        atomic_write(out / "leaderboard.csv", lambda fh: fh.write(_csv(csv_rows).encode()))
-    return markdown
+    if board.unplaced:
+        lines += ["## Runs without a readable config", *board.unplaced, ""]
+    return "\n".join(lines)
 
 
-def _bound_line(oracle: _Group, cells_by_group: Mapping[tuple, Mapping[str, Cell]]) -> str:
+def _csv(board: Leaderboard) -> str:
+    buffer = io.StringIO()
+    fields = ["backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
+              "reference", "episodes", "rank", "metric", "mean", "ci_low", "ci_high", "seeds"]
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for table in board.tables:
+        for row in table.rows:
+            for name, cell in row.cells.items():
+                writer.writerow({
+                    "backend": table.backend, "vt_fps": table.vt_fps, "h_ft": table.h_ft,
+                    "table_episodes": table.episodes, "preset": table.preset,
+                    "agent": row.agent, "safety": row.safety, "reference": row.reference,
+                    "episodes": row.episodes, "rank": row.rank, "metric": name,
+                    "mean": cell.mean, "ci_low": cell.low, "ci_high": cell.high,
+                    "seeds": cell.n,
+                })
+    return buffer.getvalue()
+
+
+def _bound_line(oracle: _Group) -> str:
     """The oracle's bound under a nonlinear backend's table, beside what its plan flew."""
     models = sorted({str((s.get("agent_notes") or {}).get("model")) for s in oracle.summaries})
     return (f"Oracle bound (its q RMSE on the linear model it planned on, "
             f"{', '.join(f'`{m}`' for m in models)}): {_bound(oracle).format()} deg/s; its "
-            f"plan flown open loop on this backend: "
-            f"{cells_by_group[_key(oracle)][_Q].format()} deg/s. The bound is the "
-            f"`{RATIO_COLUMN}` denominator here: the limit on the linearised aircraft, not a "
-            "proven one on JSBSim.")
+            f"plan flown open loop on this backend: {oracle.cells[Q_RMSE].format()} deg/s. The "
+            f"bound is the `{RATIO_COLUMN}` denominator here: the limit on the linearised "
+            "aircraft, not a proven one on JSBSim.")
 
 
 def _not_averaged(pending: Sequence[str], corrupt: Sequence[str]) -> list[str]:
     lines = []
     if pending:
-        lines += ["", "Incomplete runs (not averaged): " + ", ".join(sorted(pending))]
+        lines.append("Incomplete runs (not averaged): " + ", ".join(sorted(pending)))
     if corrupt:
-        lines += ["", "Corrupt runs (not averaged): " + ", ".join(sorted(corrupt))]
+        lines.append("Corrupt runs (not averaged): " + ", ".join(sorted(corrupt)))
     return lines
 
 
-def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
-    buffer = io.StringIO()
-    fields = ["backend", "vt_fps", "h_ft", "agent", "safety", "episodes", "rank", "metric",
-              "mean", "ci_low", "ci_high", "seeds"]
-    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
+def build_leaderboard(
+    root: str | Path = DEFAULT_ROOT, out_dir: str | Path | None = None,
+    runs: Sequence[store.RunState] | None = None, transfer: str | Path | None = None,
+) -> str:
+    """Aggregate the store under ``root``; write ``leaderboard.md`` and ``.csv`` to ``out_dir``.
+
+    ``runs``: the store's :func:`scenarios.results.store.scan_runs`, when the caller has it
+    already; ``transfer``: the transfer study for the fidelity-gap column.
+
+    Returns:
+        The Markdown text (also written when ``out_dir`` is not ``None``).
+    """
+    board = collect(root, transfer, runs)
+    text = markdown(board)
+    if out_dir is not None:
+        write(board, Path(out_dir), text)
+    return text
+
+
+def write(board: Leaderboard, out: Path, text: str | None = None) -> list[Path]:
+    """Write ``leaderboard.md`` and ``leaderboard.csv`` to ``out``; returns the two paths."""
+    text = markdown(board) if text is None else text
+    out.mkdir(parents=True, exist_ok=True)
+    body = text.encode()
+    table = _csv(board).encode()
+    return [atomic_write(out / "leaderboard.md", lambda fh: fh.write(body)),
+            atomic_write(out / "leaderboard.csv", lambda fh: fh.write(table))]
+
+
+# --------------------------------------------------------------------------- terminal
+
+#: How the terminal's cells differ from the markdown's (the rule's last sentence).
+TERMINAL_CELLS = ("Cells: mean over seeds [95 % bootstrap CI].",
+                  "Cells: mean over seeds ± half the width of its 95 % bootstrap CI (the "
+                  "interval itself in leaderboard.md and .csv).")
+#: Terminal headers of the headline columns (the markdown has the full names).
+_SHORT = {TRAIN_COST: "training cost / ep", OOB: "out-of-band rate", Q_RMSE: "q RMSE (deg/s)",
+          H_RMSE: "h RMSE (ft)", RATIO_COLUMN: "q RMSE / oracle"}
+
+
+def _compact(cell: Cell) -> str:
+    """A cell for the terminal: the mean ± half the width of its 95 % interval."""
+    if cell.mean is None:
+        return "—"
+    if cell.low is None or cell.high is None or cell.n < 2:
+        return _number(cell.mean)
+    return f"{_number(cell.mean)} ±{_number((cell.high - cell.low) / 2, 2)}"
+
+
+def _number(x: float, digits: int = 3) -> str:
+    """``digits`` significant digits, or the integer where that needs no exponent (``12300``)."""
+    return f"{x:.0f}" if 10 ** digits <= abs(x) < 1e6 else f"{x:.{digits}g}"
+
+
+def terminal_table(table: LeaderboardTable) -> Table:
+    """A table as rich renders it in a terminal: the ranked names and :data:`HEADLINE`."""
+    view = Table(title=table.title, title_justify="left", box=box.SIMPLE_HEAD,
+                 pad_edge=False, padding=(0, 1))
+    view.add_column("#", justify="right", no_wrap=True)
+    for name in ("agent", "safety"):
+        view.add_column(name, no_wrap=True,
+                        min_width=max([len(r.text[name]) for r in table.rows] + [len(name)]))
+    view.add_column("seeds", justify="right", no_wrap=True)
+    for name in HEADLINE:
+        view.add_column(_SHORT[name], justify="right", overflow="fold")
+    for row in table.rows:
+        view.add_row(str(row.rank), row.agent, row.safety, str(row.seeds),
+                     *(row.text[RATIO_COLUMN] if name == RATIO_COLUMN
+                       else _compact(row.cells[name]) for name in HEADLINE))
+    return view
+
+
+def print_tables(tables: Sequence[LeaderboardTable], console: Console) -> None:
+    """Print the tables compactly: the ranking rule once, each table, its notes."""
+    if not tables:
+        console.print("no complete runs to rank")
+        return
+    console.print(RANKING_RULE.replace(TERMINAL_CELLS[0], TERMINAL_CELLS[1]), markup=False,
+                  highlight=False)
+    for table in tables:
+        console.print()
+        console.print(terminal_table(table))
+        for note in table.notes:
+            console.print(note, markup=False, highlight=False)
 
 
 def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
     """Build, write and print the leaderboard; one warning line per corrupt run."""
+    transfer = args.transfer or default_transfer(args.results)
+    if not args.transfer and not Path(transfer).exists():
+        transfer = None
     runs = _scan(args.results)
-    for run in runs:
-        if run.status == store.CORRUPT:
-            store.warn(f"{run.path}: {run.reason}: not averaged")
-    markdown = build_leaderboard(args.results, args.out, runs)
-    console.print(Markdown(markdown))
-    if args.out is not None:
-        console.print(f"written: {Path(args.out) / 'leaderboard.md'} and leaderboard.csv")
+    board = collect(args.results, transfer, runs)  # every check before anything is written
+    for state in runs:
+        if state.status == store.CORRUPT:
+            store.warn(f"{state.path}: {state.reason}: not averaged")
+    out = PUBLISHED if args.publish else Path(args.out or default_report_dir(args.results))
+    written = write(board, out)
+    print_tables(board.tables, console)
+    console.print(f"written: {written[0]} (every column) and {written[1]} (every metric)",
+                  markup=False, highlight=False)
     return 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench leaderboard``."""
-    parser = subparsers.add_parser("leaderboard", help="aggregate the results store into tables")
-    parser.add_argument("--results", default=str(DEFAULT_ROOT), help="results store to read")
-    parser.add_argument("--out", default=str(DEFAULT_OUT),
-                        help="folder for leaderboard.md and leaderboard.csv")
+    parser = subparsers.add_parser(
+        "leaderboard", help="aggregate the results store into ranked tables",
+        description="Rank the store's runs, one table per backend x condition x protocol; "
+        "print the headline columns and write leaderboard.md and leaderboard.csv (every "
+        "column) to a reports/ folder beside the store, unless --out or --publish.")
+    parser.add_argument("--results", default=str(DEFAULT_ROOT),
+                        help=f"results store to read (default: {DEFAULT_ROOT})")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--out", default=None, metavar="DIR",
+                       help="folder for leaderboard.md and leaderboard.csv (default: "
+                            f"{REPORTS}/ beside the store, e.g. results/{REPORTS} for "
+                            f"{DEFAULT_ROOT})")
+    where.add_argument("--publish", action="store_true",
+                       help=f"write the committed leaderboard, {PUBLISHED}/leaderboard.md "
+                            "and .csv (the same as --out results)")
+    parser.add_argument("--transfer", default=None, metavar="FILE",
+                        help="transfer study for the fidelity-gap column (default: "
+                             "fidelity/transfer.json beside the store, where it exists)")
     parser.set_defaults(handler=cmd_leaderboard)

@@ -1,7 +1,8 @@
-"""``flightbench plot``: learning curves and greedy responses from the results store.
+"""``flightbench plot``: learning curves, greedy responses and Pareto figures from the store.
 
-For every backend x trim condition in the store it writes, under ``--out`` (``results/figures``
-by default):
+For every backend x trim condition in the store it writes, under ``--out DIR`` (by default
+``reports/figures`` beside the store read, e.g. ``results/reports/figures`` for
+``results/runs``; ``--publish``: the committed ``results/figures``):
 
 ``learning-<backend>-<condition>-<N>ep.png``
     50-episode rolling means of the return, the pitch-rate RMSE and the altitude RMSE per
@@ -11,7 +12,13 @@ by default):
 ``response-<backend>-<condition>-<N>ep.png``
     The last logged greedy episode of every run: the mean altitude error with the safe band
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
-    Runs without telemetry are left out of this figure.
+    Runs without telemetry are left out of this figure. Each run's potential field is dotted
+    on the right axis in its colour; the legend is under the axes, clear of the curves.
+``pareto-<backend>-<condition>-<N>ep.png`` and ``.csv``
+    One per leaderboard table (:func:`scenarios.report.leaderboard.leaderboard_tables`):
+    greedy q RMSE against the greedy out-of-band rate and against the training cost, one
+    point per agent x safety with its 95 % bootstrap intervals, the oracle, MPC and LQR (and
+    hold-trim, random) marked by kind; the csv holds the points.
 
 ``sensitivity-<sweep>-<backend>-<condition>.png`` and ``sensitivity-<sweep>.csv``
     For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.studies.sweeps`): the
@@ -20,13 +27,14 @@ by default):
     highest seed (the thesis's sensitivity figures, Figs. 35-37), and the table behind them.
     In a grid sweep the first parameter is the x axis and each value of the others is a line.
 
-Only complete runs and sweep tasks are drawn. ``--what`` picks runs, sensitivity or all
-(default). Figures are written atomically.
+Only complete runs and sweep tasks are drawn. ``--what`` picks runs, pareto, sensitivity or
+all (default). Figures are written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import io
 import json
 from collections import defaultdict
@@ -39,19 +47,31 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from rich.console import Console  # noqa: E402
 
 from agents.base import atomic_write  # noqa: E402
+from scenarios.config.names import condition_slug  # noqa: E402
+from scenarios.config.presets import DEFAULT_PRESET  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
-from scenarios.report.leaderboard import load_runs, training_episodes  # noqa: E402
+from scenarios.report.leaderboard import (  # noqa: E402
+    OOB,
+    PUBLISHED,
+    Q_RMSE,
+    TRAIN_COST,
+    LeaderboardTable,
+    default_report_dir,
+    leaderboard_tables,
+    load_runs,
+    training_episodes,
+)
 from scenarios.report.replay import read_traces  # noqa: E402
-from scenarios.results.stats import rolling_mean  # noqa: E402
+from scenarios.results.stats import Cell, rolling_mean  # noqa: E402
 from scenarios.results.store import read_jsonl  # noqa: E402
 from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv  # noqa: E402
 
-__all__ = ["plot_calibration", "plot_sensitivity", "plot_store", "register"]
+__all__ = ["plot_calibration", "plot_pareto", "plot_sensitivity", "plot_store", "register"]
 
-DEFAULT_OUT = Path("results/figures")
 ROLLING_WINDOW = 50
 LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
                     ("h_rmse_ft", "altitude RMSE (ft)"))
@@ -66,12 +86,15 @@ def _label(grid: Mapping[str, Any]) -> str:
     return f"{grid['agent']} / {grid['safety']}"
 
 
-def _band(ax: plt.Axes, x: np.ndarray, curves: np.ndarray, label: str) -> None:
+def _band(ax: plt.Axes, x: np.ndarray, curves: np.ndarray, label: str,
+          colour: Any = None) -> Any:
+    """The mean over seeds shaded from the lowest to the highest seed; returns its colour."""
     mean = np.nanmean(curves, axis=0)
-    (line,) = ax.plot(x, mean, label=label, lw=1.4)
+    (line,) = ax.plot(x, mean, label=label, lw=1.4, color=colour)
     if curves.shape[0] > 1:
         ax.fill_between(x, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0),
                         color=line.get_color(), alpha=0.2, lw=0)
+    return line.get_color()
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -105,15 +128,35 @@ def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Pat
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].set_title(f"{title}: {ROLLING_WINDOW}-episode rolling mean, band = seed range")
-    axes[0].legend(fontsize=8)
+    _legend_below(fig, axes[:1])
     axes[-1].set_xlabel("training episode")
     return _save(fig, path)
+
+
+def _legend_below(fig: plt.Figure, axes: Sequence[plt.Axes], extra: Sequence[Any] = ()) -> None:
+    """One legend for the figure, under its axes, so that no entry covers a curve."""
+    handles, labels = [], []
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    for handle in extra:
+        handles.append(handle)
+        labels.append(handle.get_label())
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=8,
+               ncol=min(3, max(1, len(labels))), frameon=False)
 
 
 def plot_responses(
     title: str, runs: list[tuple[Path, dict[str, Any]]], path: Path,
 ) -> Path | None:
-    """Altitude and pitch-rate responses of the last logged greedy episode of each run."""
+    """Altitude and pitch-rate responses of the last logged greedy episode of each run.
+
+    The potential field of a run is dotted on the right axis in that run's colour; the
+    legend sits under the figure, and the altitude axis always shows the whole safe band
+    with some room beyond it.
+    """
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
     for run_dir, summary in runs:
@@ -128,27 +171,36 @@ def plot_responses(
         return None
     fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     ax_u = ax_h.twinx()
+    fields = False
     for label, traces in sorted(by_label.items()):
         t = _stack([tr.t_s for tr in traces])[0]
-        _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
-        _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label)
+        colour = _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
+        _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label, colour)
         apf = _stack([tr.apf for tr in traces])
         if np.isfinite(apf).any():
-            ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1, alpha=0.7)
+            ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1.2, color=colour)
+            fields = True
     reference = next(iter(by_label.values()))[0]
     ax_q.plot(reference.t_s, reference.q_ref_deg_s, "k--", lw=1, label="q_ref")
+    extra = []
     if safe_band:
         for sign in (-1, 1):
             ax_h.axhline(sign * safe_band, color="red", lw=0.8, ls="--")
-    ax_h.set_ylabel("h_err (ft); red: safe band")
+        low, high = ax_h.get_ylim()
+        room = 0.15 * safe_band
+        ax_h.set_ylim(min(low, -safe_band - room), max(high, safe_band + room))
+        extra.append(Line2D([], [], color="red", lw=0.8, ls="--", label="safe band"))
+    if fields:
+        extra.append(Line2D([], [], color="0.3", lw=1.2, ls=":",
+                            label="potential field U (right axis, the run's colour)"))
+    ax_h.set_ylabel("h_err (ft)")
     ax_u.set_ylabel("potential field U (dotted)")
     ax_q.set_ylabel("q (deg/s)")
     ax_q.set_xlabel("time (s)")
     ax_h.set_title(f"{title}: last greedy episode, mean over seeds, band = seed range")
-    ax_h.legend(fontsize=8)
-    ax_q.legend(fontsize=8)
     for ax in (ax_h, ax_q):
         ax.grid(alpha=0.3)
+    _legend_below(fig, (ax_h, ax_q), extra)
     return _save(fig, path)
 
 
@@ -171,7 +223,7 @@ def figure_groups(
     return dict(groups)
 
 
-def plot_store(root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path]:
+def plot_store(root: str | Path, out_dir: str | Path) -> list[Path]:
     """Every figure for every backend x condition x protocol; returns the files written."""
     runs = _runs(Path(root))
     if not runs:
@@ -185,6 +237,103 @@ def plot_store(root: str | Path, out_dir: str | Path = DEFAULT_OUT) -> list[Path
         response = plot_responses(title, members, out / f"response-{slug}.png")
         if response is not None:
             written.append(response)
+    return written
+
+
+#: How the reference rows are marked on the Pareto figure: (marker, colour, size).
+REFERENCE_MARKERS = {"oracle": ("*", "black", 14), "mpc": ("D", "tab:green", 8),
+                     "lqr": ("s", "tab:purple", 8), "hold-trim": ("X", "0.45", 8),
+                     "random": ("P", "0.65", 8)}
+#: Colours of the learners' points: tab10 without the references' colours.
+LEARNER_COLOURS = ("tab:blue", "tab:orange", "tab:red", "tab:brown", "tab:pink", "tab:olive",
+                   "tab:cyan", "tab:gray")
+#: The Pareto figure's panels: (x column of the leaderboard, axis label).
+PARETO_PANELS = ((OOB, "greedy out-of-band rate (share of steps, shield off)"),
+                 (TRAIN_COST, "training cost (out-of-band steps per training episode)"))
+PARETO_FIELDS = ("backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
+                 "reference", "metric", "mean", "ci_low", "ci_high", "seeds")
+
+
+def _errors(cell: Cell) -> list[list[float]]:
+    """A cell's interval as matplotlib error-bar lengths (0 where there is none)."""
+    assert cell.mean is not None
+    low = cell.mean if cell.low is None else cell.low
+    high = cell.mean if cell.high is None else cell.high
+    return [[cell.mean - low], [high - cell.mean]]
+
+
+def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
+    """The Pareto figure of one leaderboard table, and the csv of its points.
+
+    Left: greedy q RMSE against the greedy out-of-band rate; right: against the training
+    cost. One point per agent x safety, with its 95 % bootstrap intervals on both axes; the
+    reference rows are marked by kind (:data:`REFERENCE_MARKERS`) and, having no training
+    cost, drawn on the right as horizontal lines at their q RMSE.
+    """
+    fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(12, 5), sharey=True)
+    points: list[dict[str, Any]] = []
+    learners = [r for r in table.rows if not r.reference]
+    taken = {colour for _, colour, _ in REFERENCE_MARKERS.values()}
+    colours = [c for c in LEARNER_COLOURS if c not in taken]
+    for ax, (x_name, x_label) in zip(axes, PARETO_PANELS, strict=True):
+        for i, row in enumerate(learners):
+            x, y = row.cells[x_name], row.cells[Q_RMSE]
+            if x.mean is None or y.mean is None:
+                continue
+            ax.errorbar([x.mean], [y.mean], xerr=_errors(x), yerr=_errors(y), fmt="o", ms=6,
+                        capsize=3, color=colours[i % len(colours)],
+                        label=f"{row.agent} / {row.safety}")
+        for row in (r for r in table.rows if r.reference):
+            x, y = row.cells[x_name], row.cells[Q_RMSE]
+            if y.mean is None:
+                continue
+            marker, colour, size = REFERENCE_MARKERS.get(row.agent, ("^", "0.3", 8))
+            label = f"{row.agent} (reference)"
+            if x.mean is not None:
+                ax.errorbar([x.mean], [y.mean], xerr=_errors(x), yerr=_errors(y), fmt=marker,
+                            ms=size, capsize=3, color=colour, label=label)
+            else:  # no training: its q RMSE as a level line
+                ax.axhline(y.mean, color=colour, ls="--", lw=1,
+                           label=label if ax is axes[0] else None)
+        ax.set_xlabel(x_label)
+        ax.grid(alpha=0.3)
+    axes[1].set_xscale("symlog", linthresh=1.0)
+    costs = [r.cells[TRAIN_COST].high or r.cells[TRAIN_COST].mean or 0.0 for r in learners]
+    axes[1].set_xlim(0.0, max([1.0, *costs]) * 2.0)  # room right of the costliest point
+    axes[0].set_ylabel("greedy q RMSE (deg/s, shield off)")
+    fig.suptitle(f"{table.title}\nmean over seeds, bars = 95 % bootstrap CI; dashed on the "
+                 "right: the references' q RMSE (they do not train)")
+    _legend_below(fig, axes)
+    for row in table.rows:
+        for name in (PARETO_PANELS[0][0], PARETO_PANELS[1][0], Q_RMSE):
+            cell = row.cells[name]
+            points.append({"backend": table.backend, "vt_fps": table.vt_fps,
+                           "h_ft": table.h_ft, "table_episodes": table.episodes,
+                           "preset": table.preset, "agent": row.agent, "safety": row.safety,
+                           "reference": row.reference, "metric": name, "mean": cell.mean,
+                           "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n})
+    figure = _save(fig, path)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=PARETO_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(points)
+    table_path = atomic_write(path.with_suffix(".csv"),
+                              lambda fh: fh.write(buffer.getvalue().encode()))
+    return figure, table_path
+
+
+def plot_pareto(root: str | Path, out_dir: str | Path) -> list[Path]:
+    """A Pareto figure (and its csv) for every leaderboard table of the store."""
+    written: list[Path] = []
+    for table in leaderboard_tables(root):
+        if not any(r.cells[Q_RMSE].mean is not None for r in table.rows):
+            continue
+        slug = f"{table.backend}-{condition_slug(table.vt_fps, table.h_ft)}"
+        if table.episodes is not None:
+            slug += f"-{table.episodes}ep"
+            if table.preset != DEFAULT_PRESET:
+                slug += f"-{table.preset}"
+        written += plot_pareto_table(table, Path(out_dir) / f"pareto-{slug}.png")
     return written
 
 
@@ -235,7 +384,7 @@ def plot_sensitivity_figure(
     return _save(fig, path)
 
 
-def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT,
+def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path,
                      names: Sequence[str] = ()) -> list[Path]:
     """The sensitivity figures and tables of every sweep under ``sweeps_root``.
 
@@ -266,36 +415,67 @@ def plot_sensitivity(sweeps_root: str | Path, out_dir: str | Path = DEFAULT_OUT,
     return written
 
 
+def _out_dir(args: argparse.Namespace) -> Path:
+    """Where the figures go: ``--out``, or with ``--publish`` the committed figures.
+
+    Otherwise ``reports/figures`` beside the store read (the runs store, or the sweeps store
+    for ``--what sensitivity``).
+    """
+    if args.out is not None:
+        return Path(args.out)
+    if args.publish:
+        return PUBLISHED / "figures"
+    return default_report_dir(args.sweeps if args.what == "sensitivity" else args.results) \
+        / "figures"
+
+
 def cmd_plot(args: argparse.Namespace, console: Console) -> int:
     """Draw the figures and list them."""
     written: list[Path] = []
-    if args.what in ("all", "runs"):
+    out = _out_dir(args)
+    if args.what in ("all", "runs", "pareto"):
         try:
-            written += plot_store(args.results, args.out)
+            if args.what in ("all", "runs"):
+                written += plot_store(args.results, out)
+            if args.what in ("all", "pareto"):
+                written += plot_pareto(args.results, out)
         except UserError:
-            if args.what == "runs":
+            if args.what != "all":
                 raise
     if args.what in ("all", "sensitivity"):
-        written += plot_sensitivity(args.sweeps, args.out, args.sweep)
+        written += plot_sensitivity(args.sweeps, out, args.sweep)
     if not written:
         raise UserError(f"nothing to plot: no complete runs in {args.results!r} and no complete"
                         f" sweep tasks in {args.sweeps!r}")
     for path in written:
-        console.print(f"written: {path}")
+        console.print(f"written: {path}", markup=False, highlight=False)
     return 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``flightbench plot``."""
-    parser = subparsers.add_parser("plot", help="learning curves and responses as PNG files")
+    parser = subparsers.add_parser(
+        "plot", help="learning curves, responses and Pareto figures as PNG files",
+        description="Draw the store's figures. They go to reports/figures beside the store "
+        "read (results/reports/figures for results/runs) unless --out DIR, or --publish for "
+        "the committed results/figures.")
     parser.add_argument("--results", default="results/runs", help="results store to read")
     parser.add_argument("--sweeps", default="results/sweeps",
                         help="sweeps store to read (sensitivity curves)")
     parser.add_argument("--sweep", action="append", default=[], metavar="NAME",
                         help="draw only this sweep (a scenario name; repeat for more)")
-    parser.add_argument("--what", choices=("all", "runs", "sensitivity"), default="all",
-                        help="which figures to draw (default: all there is data for)")
-    parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")
+    parser.add_argument("--what", choices=("all", "runs", "pareto", "sensitivity"),
+                        default="all",
+                        help="which figures to draw: runs (learning curves and responses), "
+                             "pareto (q RMSE against out-of-band rate and training cost, per "
+                             "leaderboard table), sensitivity, or all there is data for")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--out", default=None, metavar="DIR",
+                       help="folder for the figures (default: reports/figures beside the store "
+                            "read)")
+    where.add_argument("--publish", action="store_true",
+                       help="write the committed figures, results/figures (the same as --out "
+                            "results/figures)")
     parser.set_defaults(handler=cmd_plot)
 
 

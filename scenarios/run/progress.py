@@ -1,5 +1,9 @@
 """The progress bar of ``flightbench run`` and ``flightbench sweep``, and how they stop.
 
+In a terminal it is rich's live bar. Anywhere else (output to a pipe or a file, a CI log),
+where rich's bar prints nothing until the end, it is :class:`PlainProgress`: one plain line
+per finished run and at least one every :data:`PLAIN_INTERVAL_S` seconds while runs go on.
+
 Ctrl-C or SIGTERM stops the executor (exit status 130): finished jobs are stored, the others
 resume when the same command runs again, on this executor or another. SIGTERM is raised in
 the main thread as :class:`Interrupted`, a ``KeyboardInterrupt``, so both stop alike.
@@ -8,6 +12,8 @@ the main thread as :class:`Interrupted`, a ``KeyboardInterrupt``, so both stop a
 from __future__ import annotations
 
 import signal
+import threading
+import time
 import traceback
 from collections.abc import Sequence
 from typing import Any
@@ -18,6 +24,7 @@ from rich.progress import (
     Progress,
     ProgressColumn,
     Task,
+    TaskID,
     TextColumn,
     TimeRemainingColumn,
 )
@@ -25,7 +32,10 @@ from rich.text import Text
 
 from scenarios.run.executors import Executor, Job
 
-__all__ = ["Interrupted", "progress_bar", "run_jobs"]
+__all__ = ["PLAIN_INTERVAL_S", "Interrupted", "PlainProgress", "progress_bar", "run_jobs"]
+
+#: Longest gap between two lines of :class:`PlainProgress` while nothing finishes.
+PLAIN_INTERVAL_S = 10.0
 
 
 class _RateColumn(ProgressColumn):
@@ -48,8 +58,75 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise Interrupted(signal.Signals(signum).name)
 
 
-def progress_bar(console: Console) -> Progress:
-    """The episode progress bar of ``flightbench run`` and ``flightbench sweep``."""
+class PlainProgress:
+    """Progress as plain lines, for output that is not a terminal.
+
+    The part of rich's :class:`~rich.progress.Progress` that :func:`run_jobs` uses (one
+    task): a line whenever the count of finished runs changes, and from a timer thread at
+    least every ``interval_s`` seconds, so a log shows the command is alive.
+    """
+
+    def __init__(self, console: Console, interval_s: float = PLAIN_INTERVAL_S) -> None:
+        self.console, self.interval_s = console, interval_s
+        self.description, self.total, self.completed = "", 1.0, 0.0
+        self.fields: dict[str, Any] = {}
+        self._began = self._last = time.monotonic()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._timer = threading.Thread(target=self._tick, daemon=True)
+
+    def __enter__(self) -> PlainProgress:
+        self._began = self._last = time.monotonic()
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._timer.join()
+        self._line()
+
+    def add_task(self, description: str, total: float, **fields: Any) -> TaskID:
+        """Start the (one) task: what it counts, out of how many, the fields of its line."""
+        self.description, self.total, self.fields = description, total, dict(fields)
+        return TaskID(0)
+
+    def update(self, task: TaskID, **fields: Any) -> None:
+        """Set fields of the line; a changed one (a run finished) prints a line at once."""
+        changed = any(self.fields.get(k) != v for k, v in fields.items())
+        self.fields.update(fields)
+        if changed:
+            self._line()
+
+    def advance(self, task: TaskID, advance: float = 1) -> None:
+        """Count ``advance`` more finished episodes."""
+        self.completed += advance
+
+    def _tick(self) -> None:
+        while not self._stop.wait(min(1.0, self.interval_s)):
+            if time.monotonic() - self._last >= self.interval_s:
+                self._line()
+
+    def _line(self) -> None:
+        with self._lock:
+            now = time.monotonic()
+            elapsed = now - self._began
+            rate = self.completed / elapsed if elapsed > 0 else 0.0
+            self._last = now
+            self.console.print(
+                f"{self.description} {self.completed:.0f}/{self.total:.0f} "
+                f"({100 * self.completed / max(self.total, 1):.0f} %), "
+                f"{self.fields.get('unit', '')} {self.fields.get('runs', '')}, "
+                f"{rate:.1f} ep/s, {elapsed:.0f} s elapsed",
+                markup=False, highlight=False)
+
+
+def progress_bar(console: Console) -> Progress | PlainProgress:
+    """The episode progress of ``flightbench run`` and ``flightbench sweep``.
+
+    Rich's live bar in a terminal, :class:`PlainProgress` lines elsewhere.
+    """
+    if not console.is_terminal:
+        return PlainProgress(console)
     return Progress(
         TextColumn("[bold]{task.description}"), BarColumn(),
         TextColumn("{task.fields[unit]} {task.fields[runs]}"), _RateColumn(),

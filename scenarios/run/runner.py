@@ -43,7 +43,7 @@ from scenarios.config.schema import (
     load_scenario,
 )
 from scenarios.errors import UserError
-from scenarios.report.leaderboard import build_leaderboard
+from scenarios.report.leaderboard import leaderboard_tables, print_tables
 from scenarios.results import store
 from scenarios.results.provenance import collect
 from scenarios.run.configs import build_env, episodes_of, holds_config, resolve
@@ -344,11 +344,14 @@ def run_scenarios(
     return status, [s.summary for s in states.values() if s.summary is not None]
 
 
-def _print_leaderboard(root: Path, console: Console) -> None:
-    # out_dir=None: print only; committed leaderboards are written by their own command.
-    # Its Markdown tables are too wide for a terminal renderer: print them as text.
-    console.print(build_leaderboard(root, out_dir=None), markup=False, highlight=False,
-                  soft_wrap=True)
+def _print_leaderboard(root: Path, scenarios: Sequence[Scenario], console: Console) -> None:
+    """The compact leaderboard of these scenarios' runs only, not of the whole store.
+
+    Printed, never written: leaderboards are written by ``flightbench leaderboard``.
+    """
+    run_ids = {spec.run_id for scenario in scenarios for spec in expand(scenario)}
+    runs = [r for r in store.scan_runs(root) if r.run_id in run_ids]
+    print_tables(leaderboard_tables(root, runs=runs), console)
 
 
 # --------------------------------------------------------------------------- CLI
@@ -372,7 +375,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         status, summaries = run_scenarios(scenarios, root, executor_workers(args), console,
                                           executor=executor)
     if summaries:
-        _print_leaderboard(root, console)
+        _print_leaderboard(root, scenarios, console)
     console.print(f"wall time {time.perf_counter() - began:.1f} s")
     return status
 
