@@ -75,11 +75,12 @@ stage_jsbsim() {  # ~15 min: the short protocol on JSBSim and its like-for-like 
   done
 }
 
-stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures
+stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
   flightbench transfer
   flightbench fidelity --transfer-results results/fidelity/transfer.json
-  flightbench leaderboard
-  flightbench plot --what runs
+  flightbench leaderboard --out results
+  flightbench plot --what runs --out results/figures
+  flightbench plot --what pareto --out results/figures
 }
 
 stages=("$@")

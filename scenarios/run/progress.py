@@ -73,6 +73,7 @@ class PlainProgress:
         self._began = self._last = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._shown: tuple[float, Any] | None = None
         self._timer = threading.Thread(target=self._tick, daemon=True)
 
     def __enter__(self) -> PlainProgress:
@@ -83,7 +84,8 @@ class PlainProgress:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._timer.join()
-        self._line()
+        if self._shown != (self.completed, self.fields.get("runs")):
+            self._line()  # the count the last line did not show yet
 
     def add_task(self, description: str, total: float, **fields: Any) -> TaskID:
         """Start the (one) task: what it counts, out of how many, the fields of its line."""
@@ -112,6 +114,7 @@ class PlainProgress:
             elapsed = now - self._began
             rate = self.completed / elapsed if elapsed > 0 else 0.0
             self._last = now
+            self._shown = (self.completed, self.fields.get("runs"))
             self.console.print(
                 f"{self.description} {self.completed:.0f}/{self.total:.0f} "
                 f"({100 * self.completed / max(self.total, 1):.0f} %), "

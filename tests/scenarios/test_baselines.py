@@ -14,7 +14,7 @@ from rich.console import Console
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from scenarios.config.presets import PRESETS
 from scenarios.config.schema import validate
-from scenarios.report.leaderboard import build_leaderboard
+from scenarios.report.leaderboard import TABLE_COLUMNS, TRAINING_COLUMNS, build_leaderboard
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
 from scenarios.studies.baselines import baseline_scenario, transfer_study
@@ -122,8 +122,12 @@ def test_an_lqr_scenario_runs_through_flightbench_run_like_a_learner(tmp_path):
     markdown = build_leaderboard(tmp_path / "runs", None)
     lqr, learner = leaderboard_cells(markdown, "lqr"), leaderboard_cells(markdown, "q")
     assert lqr[1:3] == ["lqr", "classical"] and len(lqr) == len(learner)
-    # The same columns as the learner's, filled where the learner's are.
-    assert [c == "—" for c in lqr[3:]] == [c == "—" for c in learner[3:]]
+    # The same columns as the learner's: the training ones empty (it does not train), the
+    # others filled where the learner's are.
+    untrained = {TABLE_COLUMNS.index(c) for c in ("episodes", *TRAINING_COLUMNS)}
+    assert all(lqr[i] == "—" for i in untrained) and learner[3] == "2"
+    assert [c == "—" for i, c in enumerate(lqr) if i not in untrained] == [
+        c == "—" for i, c in enumerate(learner) if i not in untrained]
 
 
 @pytest.mark.parametrize(("key", "value"), [("q_errr", 1.0), ("design_on", "moon"),

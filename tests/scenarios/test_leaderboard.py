@@ -1,25 +1,45 @@
 import csv
+import io
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from scenarios.cli import main
-from scenarios.report.leaderboard import build_leaderboard
+from scenarios.report.leaderboard import (
+    GAP_COLUMN,
+    RANKING_RULE,
+    build_leaderboard,
+    leaderboard_tables,
+    print_tables,
+)
 from scenarios.results.stats import bootstrap_ci
 
+REPO = Path(__file__).resolve().parents[2]
+#: Steps of a whole episode of the fixture's task: 100 s at 0.2 s.
+STEPS = 500
 
-def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100):
-    grid = {"backend": backend, "vt_fps": 900.0, "h_ft": 20000.0, "agent": "q-learning",
-            "kind": "tabular", "safety": safety, "seed": seed}
-    run = root / f"t{episodes}__{backend}__{safety}__seed{seed}"
+
+def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100,
+              eval_cost=0.0, agent="q-learning", kind="tabular", h_rmse=40.0, controller=None):
+    """A run directory as the runner writes it, with the fields the leaderboard reads."""
+    grid = {"backend": backend, "vt_fps": 900.0, "h_ft": 20000.0, "agent": agent,
+            "kind": kind, "safety": safety, "seed": seed}
+    run = root / f"t{episodes}__{backend}__{agent}__{safety}__seed{seed}"
     run.mkdir(parents=True)
-    config = {"run_id": run.name, "grid": grid, "schedule": {"n_episodes": episodes}}
+    params = {} if controller is None else {"controller": controller}
+    config = {"run_id": run.name, "grid": grid, "schedule": {"n_episodes": episodes},
+              "preset": "benchmark", "agent": {"kind": kind, "params": params},
+              "task": {"duration_s": 100.0, "dt": 0.2}}
     (run / "config.json").write_text(json.dumps(config))
     if not complete:
         return
-    evaluation = {"none": {"mean_q_rmse_deg_s": q_rmse, "mean_h_rmse_ft": 40.0,
-                           "mean_return_raw": -100.0}}
+    evaluation = {"none": {"mean_q_rmse_deg_s": q_rmse, "mean_h_rmse_ft": h_rmse,
+                           "mean_return_raw": -100.0, "mean_cost": eval_cost}}
     summary = {
         "status": "complete", "run_id": run.name, "grid": grid, "eval": evaluation,
         "config": config,
@@ -34,43 +54,128 @@ def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes
 def store(tmp_path):
     root = tmp_path / "runs"
     for seed, (c_pure, c_qpf) in enumerate([(30, 10), (34, 12), (32, 11)]):
-        write_run(root, "lti-thesis", "pure", seed, c_pure, 0.5 + 0.01 * seed)
+        # pure tracks better but leaves the band in evaluation; qpf stays in it
+        write_run(root, "lti-thesis", "pure", seed, c_pure, 0.5 + 0.01 * seed, eval_cost=10.0)
         write_run(root, "lti-thesis", "qpf", seed, c_qpf, 0.7)
         write_run(root, "jsbsim", "qpf", seed, c_qpf + 5, 0.9)
     write_run(root, "lti-thesis", "pure", 9, 0.0, 0.0, complete=False)
     return root
 
 
-def table_rows(markdown, backend):
-    section = markdown.split(f"## {backend}")[1].split("## ")[0]
+def sections(markdown, backend):
+    """The markdown's tables of one backend, in order."""
+    return [part.split("\n## ")[0] for part in markdown.split(f"\n## {backend} — ")[1:]]
+
+
+def table_rows(markdown, backend, index=0):
+    section = sections(markdown, backend)[index]
     return [line.split(" | ") for line in section.splitlines() if line.startswith("| ")
             and not line.startswith("| rank")]
 
 
-def test_rows_are_ranked_safety_first_with_means_and_intervals(store, tmp_path):
+def test_rows_are_ranked_by_the_stated_rule_with_means_and_intervals(store, tmp_path):
     markdown = build_leaderboard(store, tmp_path / "out")
+    (section,) = sections(markdown, "lti-thesis")
+    assert RANKING_RULE in section.split("| rank")[0]  # the rule is stated above the table
     rows = table_rows(markdown, "lti-thesis")
-    assert [r[2] for r in rows] == ["qpf", "pure"]  # lower training cost ranks first
+    # qpf never leaves the band in evaluation: it ranks first though pure tracks better
+    assert [r[2] for r in rows] == ["qpf", "pure"]
     pure = rows[1]
     assert pure[3] == "100" and pure[4] == "3"  # the incomplete seed-9 run is not averaged in
     expected = bootstrap_ci([30.0, 34.0, 32.0])
     assert expected.mean == 32.0 and expected.low < 32.0 < expected.high
     assert pure[5] == expected.format()
-    assert "t100__lti-thesis__pure__seed9" in markdown.split("## lti-thesis")[1]
+    assert "t100__lti-thesis__q-learning__pure__seed9" in section
 
 
-def test_runs_under_another_protocol_are_another_row(store, tmp_path):
+def test_runs_under_two_protocol_lengths_are_two_tables_the_canonical_first(store):
     write_run(store, "lti-thesis", "pure", 0, 400.0, 2.0, episodes=3000)
-    rows = table_rows(build_leaderboard(store, None), "lti-thesis")
-    pure = sorted((r[3], r[4]) for r in rows if r[2] == "pure")
-    assert pure == [("100", "3"), ("3000", "1")]
+    markdown = build_leaderboard(store, None)
+    titles = [line for line in markdown.splitlines() if line.startswith("## lti-thesis")]
+    assert titles == [
+        "## lti-thesis — 900 ft/s @ 20000 ft — 3000-episode protocol (canonical)",
+        "## lti-thesis — 900 ft/s @ 20000 ft — 100-episode protocol"]
+    long, short = table_rows(markdown, "lti-thesis", 0), table_rows(markdown, "lti-thesis", 1)
+    assert [(r[2], r[3], r[4]) for r in long] == [("pure", "3000", "1")]
+    assert sorted((r[2], r[3], r[4]) for r in short) == [("pure", "100", "3"),
+                                                         ("qpf", "100", "3")]
+    tables = leaderboard_tables(store)
+    assert [(t.backend, t.episodes, t.canonical) for t in tables] == [
+        ("jsbsim", 100, True), ("lti-thesis", 3000, True), ("lti-thesis", 100, False)]
+    assert all(t.ranking_rule == RANKING_RULE for t in tables)
 
 
-def test_fidelity_gap_is_jsbsim_minus_lti(store, tmp_path):
-    markdown = build_leaderboard(store, tmp_path / "out")
-    assert table_rows(markdown, "jsbsim")[0][-1].startswith("+0.2 vs lti-thesis")
-    qpf_lti = table_rows(markdown, "lti-thesis")[0]
-    assert qpf_lti[-1].strip(" |") == "+0.2"
+def test_a_reference_row_without_training_cost_ranks_by_the_rule_not_last(store):
+    write_run(store, "lti-thesis", "pure", 0, 400.0, 2.0, episodes=3000, eval_cost=10.0)
+    for seed in (0, 1):
+        write_run(store, "lti-thesis", "none", seed, 0.0, 0.3, episodes=1, agent="mpc",
+                  kind="reference", controller="mpc")
+        write_run(store, "lti-thesis", "none", seed, 0.0, 2.5, episodes=1, agent="random",
+                  kind="reference", controller="random", eval_cost=5.0)
+    tables = [t for t in leaderboard_tables(store) if t.backend == "lti-thesis"]
+    assert len(tables) == 2
+    for table in tables:  # the references are in every table of their backend x condition
+        order = [row.agent + "/" + row.safety for row in table.rows]
+        learners = [o for o in order if o.startswith("q-learning")]
+        # in the band first, by q RMSE; then by out-of-band rate: random (1 %) before pure (2 %)
+        expected = (["mpc/none", "q-learning/qpf", "random/none", "q-learning/pure"]
+                    if len(learners) == 2 else ["mpc/none", "random/none", "q-learning/pure"])
+        assert order == expected
+        mpc = table.rows[0]
+        assert mpc.reference and mpc.episodes is None and mpc.seeds == 2
+        assert mpc.cells["training cost / episode"].mean is None
+        assert mpc.text["training cost / episode"] == "—"
+        random = next(r for r in table.rows if r.agent == "random")
+        assert random.cells["greedy out-of-band rate"].mean == pytest.approx(5.0 / STEPS)
+
+
+def test_without_a_transfer_study_the_fidelity_gap_is_empty(store):
+    """The gap is never a subtraction of agents trained separately on each model."""
+    for table in leaderboard_tables(store):
+        assert all(row.text[GAP_COLUMN] == "" and row.cells[GAP_COLUMN].mean is None
+                   for row in table.rows)
+
+
+def write_transfer(path, rows):
+    base = {"vt_fps": 900.0, "h_ft": 20000.0, "agent": "q-learning", "episodes": 100,
+            "seeds": 3}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"rows": [{**base, **r} for r in rows]}))
+
+
+def test_the_fidelity_gap_is_the_transfer_studys_same_policy_difference(store, tmp_path):
+    transfer = tmp_path / "fidelity" / "transfer.json"  # beside the store: found by default
+    write_transfer(transfer, [
+        {"safety": "qpf", "trained_on": "lti-thesis", "scored_on": "jsbsim",
+         "q_rmse_home_deg_s": 0.7, "q_rmse_away_deg_s": 0.95},
+        {"safety": "qpf", "trained_on": "jsbsim", "scored_on": "lti-thesis",
+         "q_rmse_home_deg_s": 0.9, "q_rmse_away_deg_s": 0.6}])
+    markdown = build_leaderboard(store, None, transfer=transfer)
+    headers = [c.strip() for c in sections(markdown, "lti-thesis")[0].split("| rank")[1]
+               .splitlines()[0].split("|")]
+    assert headers[-2] == GAP_COLUMN
+    lti = {r[2]: r[-1].strip(" |") for r in table_rows(markdown, "lti-thesis")}
+    assert lti == {"qpf": "+0.25", "pure": ""}  # pure has no transfer row: empty
+    assert table_rows(markdown, "jsbsim")[0][-1].strip(" |") == "+0.3 vs lti-thesis"
+    out = tmp_path / "out"
+    assert main(["leaderboard", "--results", str(store), "--out", str(out)]) == 0
+    assert "+0.25" in (out / "leaderboard.md").read_text()
+
+
+@pytest.mark.parametrize(("document", "named"), [
+    ({"rows": [{"agent": "q"}]}, "rows[0].vt_fps is None, expected a number"),
+    ({"rows": 3}, "rows is 3, expected a list"),
+    ("not json", "unreadable transfer study")])
+def test_a_malformed_transfer_study_is_one_line_exit_2_and_nothing_written(
+        store, tmp_path, capsys, document, named):
+    transfer = tmp_path / "transfer.json"
+    transfer.write_text(document if isinstance(document, str) else json.dumps(document))
+    out = tmp_path / "out"
+    assert main(["leaderboard", "--results", str(store), "--transfer", str(transfer),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(transfer) in err[0] and named in err[0]
+    assert not out.exists()
 
 
 def test_csv_holds_every_metric_with_its_interval(store, tmp_path):
@@ -80,21 +185,73 @@ def test_csv_holds_every_metric_with_its_interval(store, tmp_path):
     cost = [r for r in rows if r["safety"] == "pure" and r["metric"] == "training cost / episode"]
     assert len(cost) == 1 and float(cost[0]["mean"]) == pytest.approx(np.mean([30, 34, 32]))
     assert float(cost[0]["ci_low"]) <= 32.0 <= float(cost[0]["ci_high"])
+    assert cost[0]["table_episodes"] == "100" and cost[0]["preset"] == "benchmark"
     assert (tmp_path / "out" / "leaderboard.md").read_text().startswith("# flightbench")
+
+
+def long_named_store(root):
+    """Long names and wide numbers: what a terminal table must fit."""
+    for seed in range(3):
+        write_run(root, "lti-jsbsim", "qpf-backtracking", seed, 1234.5 + seed, 1.2345 + seed,
+                  episodes=3000, agent="q-learning-prioritised-sweeping", eval_cost=123.0,
+                  h_rmse=13456.0 + 100 * seed)
+        write_run(root, "lti-jsbsim", "qpf-softmax", seed, 0.0123 + seed, 0.1 + seed,
+                  episodes=3000, agent="dqn-double-dueling-replay")
+    write_run(root, "lti-jsbsim", "none", 0, 0.0, 0.2, episodes=1, agent="hold-trim",
+              kind="reference", controller="hold-trim", eval_cost=33.0)
+
+
+NAMES = ("q-learning-prioritised-sweeping", "dqn-double-dueling-replay", "qpf-backtracking",
+         "qpf-softmax", "hold-trim")
+
+
+def test_terminal_tables_fit_120_columns_with_full_names(tmp_path):
+    root = tmp_path / "runs"
+    long_named_store(root)
+    buffer = io.StringIO()
+    print_tables(leaderboard_tables(root), Console(file=buffer, width=120))
+    lines = buffer.getvalue().splitlines()
+    assert max(len(line) for line in lines) <= 120
+    for name in NAMES:  # each name whole on one line
+        assert any(f" {name} " in f"{line} " for line in lines), name
+    header = next(line for line in lines if "out-of-band" in line)
+    assert "q RMSE" in "".join(lines) and "oracle" in header + "".join(lines)
+    assert not any("wall time" in line or "steps/s" in line for line in lines)  # csv only
+
+
+def test_the_leaderboard_piped_fits_120_columns_and_writes_beside_the_store(tmp_path):
+    root = tmp_path / "store" / "runs"
+    long_named_store(root)
+    work = tmp_path / "work"
+    (work / "results").mkdir(parents=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "scenarios.cli", "leaderboard", "--results", str(root)],
+        capture_output=True, text=True, cwd=work, check=False, timeout=120,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 120
+    assert all(any(name in line for line in lines) for name in NAMES)
+    # nothing under a committed results folder; the files beside the store
+    assert list((work / "results").iterdir()) == []
+    reports = tmp_path / "store" / "reports"
+    assert sorted(p.name for p in reports.iterdir()) == ["leaderboard.csv", "leaderboard.md"]
+    assert f"written: {reports / 'leaderboard.md'}" in proc.stdout
 
 
 def test_missing_store_is_a_user_error(tmp_path, capsys):
     assert main(["leaderboard", "--results", str(tmp_path / "nothing")]) == 2
     assert "nothing" in capsys.readouterr().err
+    assert not (tmp_path / "reports").exists()
 
 
 def test_a_malformed_summary_is_listed_as_corrupt_not_a_crash(store, tmp_path):
     """Regression: one malformed summary.json crashed the leaderboard of the whole store."""
-    run = store / "t100__jsbsim__qpf__seed0"
+    run = store / "t100__jsbsim__q-learning__qpf__seed0"
     (run / "summary.json").write_text('{"status": "complete", "grid": [1]}')
     markdown = build_leaderboard(store, tmp_path / "out")
     assert "8 complete runs, 1 incomplete, 1 corrupt" in markdown
-    jsbsim = markdown.split("## jsbsim")[1].split("## ")[0]
+    (jsbsim,) = sections(markdown, "jsbsim")
     assert f"Corrupt runs (not averaged): `{run.name}` (summary.json: grid is [1], expected " \
         "dict)" in jsbsim
     assert table_rows(markdown, "jsbsim")[0][4] == "2"  # seeds averaged: the two intact ones
@@ -103,7 +260,7 @@ def test_a_malformed_summary_is_listed_as_corrupt_not_a_crash(store, tmp_path):
 def test_a_run_whose_files_changed_is_flagged_not_averaged(store, tmp_path, caplog):
     from scenarios.results import store as results
 
-    run = store / "t100__lti-thesis__qpf__seed1"
+    run = store / "t100__lti-thesis__q-learning__qpf__seed1"
     results.write_jsonl(run / "eval.jsonl", [{"q_rmse_deg_s": 0.7}])
     summary = json.loads((run / "summary.json").read_text())
     summary["sha256"] = results.checksums(run, ["config.json", "eval.jsonl"])

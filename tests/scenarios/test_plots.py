@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import csv
+
+import pytest
 from rich.console import Console
 
+from scenarios.cli import main
 from scenarios.config.schema import validate
-from scenarios.report.plots import _runs, figure_groups, plot_store
+from scenarios.report.plots import _runs, figure_groups, plot_pareto, plot_store
 from scenarios.run.runner import run_scenarios
 
 
@@ -32,3 +36,62 @@ def test_protocols_of_different_length_get_separate_figures(tmp_path):
         f"{kind}-lti-thesis-vt900-h20000-{n}ep.png" for kind in ("learning", "response")
         for n in (4, 6)]
     assert all(p.stat().st_size > 0 for p in written)
+
+
+def references(name: str, controllers: tuple[str, ...]) -> dict:
+    raw = tiny(name, 1)
+    raw["agents"] = [{"name": c, "kind": "reference", "params": {"controller": c}}
+                     for c in controllers]
+    raw["protocol"] = {**raw["protocol"], "train_seeds": [0], "eval_seeds": [7, 8]}
+    raw["log"] = {"telemetry": "none"}
+    return raw
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory):
+    """Two integrations x two seeds of one protocol, and two reference rows."""
+    root = tmp_path_factory.mktemp("store") / "runs"
+    quiet = Console(file=open("/dev/null", "w"), width=200)  # noqa: SIM115
+    scenarios = [validate(tiny("short", 4)), validate(references("refs", ("hold-trim", "oracle")))]
+    assert run_scenarios(scenarios, root, 1, quiet)[0] == 0
+    return root
+
+
+def test_the_pareto_figure_has_one_point_per_agent_and_safety(small_store, tmp_path):
+    written = plot_pareto(small_store, tmp_path / "figures")
+    assert sorted(p.name for p in written) == ["pareto-lti-thesis-vt900-h20000-4ep.csv",
+                                               "pareto-lti-thesis-vt900-h20000-4ep.png"]
+    assert all(p.stat().st_size > 0 for p in written)
+    with open(next(p for p in written if p.suffix == ".csv")) as fh:
+        points = list(csv.DictReader(fh))
+    rows = sorted({(p["agent"], p["safety"], p["reference"]) for p in points})
+    assert rows == [("hold-trim", "none", "True"), ("oracle", "none", "True"),
+                    ("q", "pure", "False"), ("q", "qpf", "False")]
+    for agent, safety, _ in rows:  # one point: each metric once, with its seeds
+        mine = [p for p in points if (p["agent"], p["safety"]) == (agent, safety)]
+        assert sorted(p["metric"] for p in mine) == sorted(
+            ["greedy out-of-band rate", "greedy q RMSE (deg/s)", "training cost / episode"])
+        seeds = {p["metric"]: p["seeds"] for p in mine}
+        assert seeds["greedy q RMSE (deg/s)"] == ("1" if agent in ("hold-trim", "oracle") else "2")
+    learner = [p for p in points if p["agent"] == "q" and p["metric"].startswith("greedy q")]
+    assert all(float(p["ci_low"]) <= float(p["mean"]) <= float(p["ci_high"]) for p in learner)
+
+
+def test_plot_and_leaderboard_without_out_write_beside_the_store_only(small_store, tmp_path,
+                                                                       monkeypatch):
+    work = tmp_path / "work"
+    (work / "results" / "figures").mkdir(parents=True)
+    monkeypatch.chdir(work)
+    store = str(small_store)
+    assert main(["plot", "--what", "pareto", "--results", store]) == 0
+    assert main(["plot", "--what", "runs", "--results", store]) == 0
+    assert main(["leaderboard", "--results", store]) == 0
+    assert [p for p in (work / "results").rglob("*") if p.is_file()] == []  # nothing committed
+    reports = small_store.parent / "reports"
+    assert {"leaderboard.md", "leaderboard.csv", "figures"} == {p.name for p in reports.iterdir()}
+    figures = sorted(p.name for p in (reports / "figures").iterdir())
+    assert "pareto-lti-thesis-vt900-h20000-4ep.png" in figures
+    assert "learning-lti-thesis-vt900-h20000-4ep.png" in figures
+    assert main(["plot", "--what", "pareto", "--results", store, "--out",
+                 str(tmp_path / "chosen")]) == 0
+    assert (tmp_path / "chosen" / "pareto-lti-thesis-vt900-h20000-4ep.png").exists()

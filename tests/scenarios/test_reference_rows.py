@@ -12,7 +12,15 @@ import yaml
 from rich.console import Console
 
 from scenarios.config.schema import validate
-from scenarios.report.leaderboard import BOUND_METRIC, RATIO_COLUMN, build_leaderboard
+from scenarios.report.leaderboard import (
+    BOUND_METRIC,
+    OOB,
+    Q_RMSE,
+    RATIO_COLUMN,
+    TRAIN_COST,
+    build_leaderboard,
+    leaderboard_tables,
+)
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
 
@@ -91,11 +99,15 @@ def test_the_ratio_column_is_each_rows_q_rmse_over_the_oracles(reference_store, 
 
 
 def test_the_rows_are_ranked_by_the_learners_rule(reference_store):
-    rows = table_rows(build_leaderboard(reference_store, None))
-    ranked = sorted(rows.values(), key=lambda r: int(r["rank"]))
-    keys = [(float(r["training cost / episode"].split()[0]),
-             float(r["greedy q RMSE (deg/s)"].split()[0])) for r in ranked]
+    (table,) = leaderboard_tables(reference_store)
+    assert [row.rank for row in table.rows] == list(range(1, 6))
+    # in the band first by q RMSE, then by out-of-band rate and q RMSE: one rule for all rows
+    keys = [(row.cells[OOB].mean > 0, row.cells[OOB].mean, row.cells[Q_RMSE].mean)
+            for row in table.rows]
     assert keys == sorted(keys)
+    references = [row for row in table.rows if row.reference]
+    assert sorted(r.agent for r in references) == sorted(CONTROLLERS)
+    assert all(r.cells[TRAIN_COST].mean is None for r in references)  # they do not train
 
 
 def test_a_table_without_an_oracle_row_leaves_the_ratio_blank(tmp_path):

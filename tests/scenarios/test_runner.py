@@ -190,6 +190,11 @@ def test_a_changed_config_in_the_same_store_is_an_error(tmp_path):
 
 
 def test_cli_runs_a_scenario_file_in_a_process_pool(tmp_path):
+    other = validate({**TINY, "name": "other", "log": {"telemetry": "none"},
+                      "agents": [{"name": "q-other", "kind": "tabular", "safety": ["pure"]}],
+                      "protocol": {**TINY["protocol"], "train_seeds": [0], "episodes": 4,
+                                   "greedy_last": 1, "decay_at": []}})
+    assert run_scenarios([other], tmp_path / "res", 1, quiet())[0] == 0  # another scenario
     scenario = tmp_path / "pool.yaml"
     scenario.write_text(yaml.safe_dump({**TINY, "name": "pool", "log": {"telemetry": "none"}}))
     proc = subprocess.run(
@@ -200,13 +205,41 @@ def test_cli_runs_a_scenario_file_in_a_process_pool(tmp_path):
         env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
     )
     assert proc.returncode == 0, proc.stderr + proc.stdout
-    runs = sorted((tmp_path / "res").iterdir())
+    runs = sorted(p for p in (tmp_path / "res").iterdir() if p.name.startswith("pool"))
     assert len(runs) == 4
     for run in runs:
         summary = json.loads((run / "summary.json").read_text())
         assert summary["config"]["schedule"]["n_episodes"] == 4
         assert summary["files"]["telemetry"] is None
-    assert "qpf-backtracking" in proc.stdout  # the final table
+    assert "qpf-backtracking" in proc.stdout  # the final table: this scenario's runs only
+    assert "q-other" not in proc.stdout
+    # the output is a pipe: a plain progress line at every finished run
+    lines = proc.stdout.splitlines()
+    for finished in range(1, 5):
+        assert any(line.startswith("episodes ") and f"runs {finished}/4" in line
+                   for line in lines), proc.stdout
+
+
+def test_plain_progress_prints_a_line_while_nothing_finishes():
+    """Off a terminal, a log shows a long run is alive: the timer prints between runs."""
+    import io
+    import time
+
+    from scenarios.run.progress import PlainProgress
+
+    buffer = io.StringIO()
+    progress = PlainProgress(Console(file=buffer, width=120), interval_s=0.05)
+    with progress:
+        task = progress.add_task("episodes", total=10, unit="runs", runs="0/2")
+        progress.advance(task, 3)
+        deadline = time.monotonic() + 30.0
+        while not buffer.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        ticked = buffer.getvalue()
+        progress.update(task, runs="1/2")
+    assert ticked.startswith("episodes 3/10 (30 %), runs 0/2")
+    lines = buffer.getvalue().splitlines()
+    assert any("runs 1/2" in line for line in lines)
 
 
 def tiny_dqn(name, safety, episodes=3, duration_s=2.0, learning_starts=5, buffer_size=100,
