@@ -396,7 +396,7 @@ def read_transfer(path: str | Path) -> list[dict[str, Any]]:
         for key, types in _TRANSFER_KEYS.items():
             value = row.get(key)
             if not isinstance(value, types) or isinstance(value, bool):
-                expected = "a string" if types == (str,) else "a number"
+                expected = {(str,): "a string", (int,): "an integer"}.get(types, "a number")
                 raise UserError(f"{source}: rows[{i}].{key} is {value!r}, expected {expected}")
     return rows
 
@@ -456,10 +456,18 @@ def _protocol_title(backend: str, vt: float, h: float, episodes: int | None,
     return f"{backend} — {vt:g} ft/s @ {h:g} ft — {protocol}"
 
 
-def _protocol_order(backend: str, protocol: tuple[int | None, str | None]) -> tuple:
+def _is_canonical(backend: str, protocol: tuple[int | None, str | None]) -> bool:
+    """Whether a protocol is the backend's canonical one (:data:`CANONICAL_EPISODES`)."""
     episodes, preset = protocol
-    canonical = preset == DEFAULT_PRESET and episodes == CANONICAL_EPISODES.get(backend)
-    return (not canonical, preset != DEFAULT_PRESET, str(preset), -(episodes or 0))
+    return (episodes is not None and preset == DEFAULT_PRESET
+            and episodes == CANONICAL_EPISODES.get(backend))
+
+
+def _protocol_order(backend: str, protocol: tuple[int | None, str | None]) -> tuple:
+    """The canonical protocol first, then the default preset's, longest first."""
+    episodes, preset = protocol
+    return (not _is_canonical(backend, protocol), preset != DEFAULT_PRESET, str(preset),
+            -(episodes or 0))
 
 
 def _row(rank: int, group: _Group, ratio: float | None, gap: tuple[Cell, str],
@@ -533,9 +541,9 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
                 [(*condition, None, None)] if position == 0 and episodes is not None else [])
             notes += _not_averaged([x for k in keys for x in pending[k]],
                                    [x for k in keys for x in corrupt[k]])
-            canonical = _protocol_order(backend, (episodes, preset))[0] is False
+            canonical = _is_canonical(backend, (episodes, preset))
             tables.append(LeaderboardTable(
-                backend, vt, h, episodes, preset, canonical and episodes is not None,
+                backend, vt, h, episodes, preset, canonical,
                 _protocol_title(backend, vt, h, episodes, preset, canonical), RANKING_RULE,
                 TABLE_COLUMNS,
                 tuple(_row(rank, g, _ratio(g, oracle, linear), _gap(g, gaps),
@@ -656,8 +664,12 @@ TERMINAL_CELLS = ("Cells: mean over seeds [95 % bootstrap CI].",
                   "Cells: mean over seeds ± half the width of its 95 % bootstrap CI (the "
                   "interval itself in leaderboard.md and .csv).")
 #: Terminal headers of the headline columns (the markdown has the full names).
-_SHORT = {TRAIN_COST: "training cost / ep", OOB: "out-of-band rate", Q_RMSE: "q RMSE (deg/s)",
+_SHORT = {TRAIN_COST: "training cost", OOB: "out-of-band rate", Q_RMSE: "q RMSE (deg/s)",
           H_RMSE: "h RMSE (ft)", RATIO_COLUMN: "q RMSE / oracle"}
+#: What the terminal's short headers mean.
+TERMINAL_LEGEND = ("training cost: out-of-band steps per training episode; out-of-band rate, "
+                   "q RMSE, h RMSE: greedy evaluation, shield off; q RMSE / oracle: see "
+                   "leaderboard.md.")
 
 
 def _compact(cell: Cell) -> str:
@@ -697,8 +709,8 @@ def print_tables(tables: Sequence[LeaderboardTable], console: Console) -> None:
     if not tables:
         console.print("no complete runs to rank")
         return
-    console.print(RANKING_RULE.replace(TERMINAL_CELLS[0], TERMINAL_CELLS[1]), markup=False,
-                  highlight=False)
+    for line in (RANKING_RULE.replace(*TERMINAL_CELLS), TERMINAL_LEGEND):
+        console.print(line, markup=False, highlight=False)
     for table in tables:
         console.print()
         console.print(terminal_table(table))
