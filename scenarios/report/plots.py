@@ -170,16 +170,15 @@ def plot_responses(
     if not by_label:
         return None
     fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    ax_u = ax_h.twinx()
-    fields = False
+    ax_u = None  # the field's axis, only where a run has a field
     for label, traces in sorted(by_label.items()):
         t = _stack([tr.t_s for tr in traces])[0]
         colour = _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
         _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label, colour)
         apf = _stack([tr.apf for tr in traces])
         if np.isfinite(apf).any():
+            ax_u = ax_h.twinx() if ax_u is None else ax_u
             ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1.2, color=colour)
-            fields = True
     reference = next(iter(by_label.values()))[0]
     ax_q.plot(reference.t_s, reference.q_ref_deg_s, "k--", lw=1, label="q_ref")
     extra = []
@@ -190,11 +189,11 @@ def plot_responses(
         room = 0.15 * safe_band
         ax_h.set_ylim(min(low, -safe_band - room), max(high, safe_band + room))
         extra.append(Line2D([], [], color="red", lw=0.8, ls="--", label="safe band"))
-    if fields:
+    if ax_u is not None:
+        ax_u.set_ylabel("potential field U (dotted)")
         extra.append(Line2D([], [], color="0.3", lw=1.2, ls=":",
                             label="potential field U (right axis, the run's colour)"))
     ax_h.set_ylabel("h_err (ft)")
-    ax_u.set_ylabel("potential field U (dotted)")
     ax_q.set_ylabel("q (deg/s)")
     ax_q.set_xlabel("time (s)")
     ax_h.set_title(f"{title}: last greedy episode, mean over seeds, band = seed range")

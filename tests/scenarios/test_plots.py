@@ -95,3 +95,27 @@ def test_plot_and_leaderboard_without_out_write_beside_the_store_only(small_stor
     assert main(["plot", "--what", "pareto", "--results", store, "--out",
                  str(tmp_path / "chosen")]) == 0
     assert (tmp_path / "chosen" / "pareto-lti-thesis-vt900-h20000-4ep.png").exists()
+
+
+def test_the_response_figure_keeps_the_band_in_view_and_colours_each_field_as_its_run(
+        small_store, tmp_path, monkeypatch):
+    from scenarios.report import plots
+
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or path)
+    runs = [r for r in _runs(small_store) if r[1]["config"]["agent"]["kind"] == "tabular"]
+    plots.plot_responses("t", runs, tmp_path / "response.png")
+    (fig,) = figures
+    ax_h, ax_q, ax_u = fig.axes
+    band = runs[0][1]["config"]["task"]["safe_band_ft"]
+    low, high = ax_h.get_ylim()
+    assert low <= -1.1 * band and high >= 1.1 * band  # room beyond both band lines
+    solid = {line.get_label(): line.get_color() for line in ax_h.get_lines()
+             if line.get_linestyle() == "-"}
+    dotted = [line.get_color() for line in ax_u.get_lines()]
+    assert dotted == [solid["q / qpf"]]  # only qpf has a field, drawn in its colour
+    assert not any(ax.get_legend() for ax in fig.axes)  # no legend over the curves
+    (legend,) = fig.legends
+    labels = [text.get_text() for text in legend.get_texts()]
+    assert {"q / pure", "q / qpf", "q_ref", "safe band"} <= set(labels)
+    assert any(label.startswith("potential field U") for label in labels)
