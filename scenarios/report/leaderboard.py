@@ -396,7 +396,8 @@ def read_transfer(path: str | Path) -> list[dict[str, Any]]:
         for key, types in _TRANSFER_KEYS.items():
             value = row.get(key)
             if not isinstance(value, types) or isinstance(value, bool):
-                expected = {(str,): "a string", (int,): "an integer"}.get(types, "a number")
+                expected = ("a string" if types == (str,) else "an integer"
+                            if types == (int,) else "a number")
                 raise UserError(f"{source}: rows[{i}].{key} is {value!r}, expected {expected}")
     return rows
 
