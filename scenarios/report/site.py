@@ -49,6 +49,7 @@ from typing import Any
 import markdown
 from rich.console import Console
 
+from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
 from scenarios.report import leaderboard
 from scenarios.results import store
@@ -60,7 +61,7 @@ __all__ = ["MARKER", "build_site", "leaderboard_rows", "register"]
 MARKER = ".flightbench-site"
 DEFAULT_RESULTS = Path("results")
 #: Columns of a leaderboard row that name its table and its row; the rest are metrics.
-_TABLE_KEYS = ("backend", "vt_fps", "h_ft", "episodes")
+_TABLE_KEYS = ("backend", "vt_fps", "h_ft")
 _ROW_KEYS = ("agent", "safety")
 _COPIED = (".png", ".csv")
 _URL = re.compile(r"\b(https?):/{2}", re.IGNORECASE)
@@ -100,8 +101,9 @@ def _read_leaderboard_csv(path: Path) -> list[dict[str, str]]:
         raise UserError(f"{path}: not a readable leaderboard csv ({exc})") from exc
     for line, row in enumerate(rows, start=2):
         missing = [c for c in CSV_COLUMNS if not isinstance(row.get(c), str)]
+        # a reference row (no training) has no episodes
         bad = [c for c in ("vt_fps", "h_ft", "episodes") if c not in missing
-               and _number(row[c]) is None]
+               and _number(row[c]) is None and (c != "episodes" or row[c])]
         if missing or bad:
             raise UserError(f"{path}: line {line}: "
                             + (f"missing column(s) {', '.join(missing)}" if missing else
@@ -120,25 +122,40 @@ class _Table:
 
     @property
     def title(self) -> str:
-        backend, vt, h, episodes = self.key
-        protocol = f"{episodes} training episodes" if int(episodes) else "no training"
+        backend, vt, h, episodes, preset = self.key
+        count = _number(episodes)
+        protocol = f"{count:g} training episodes" if count else "no training"
+        if preset and preset != DEFAULT_PRESET:
+            protocol += f", {preset} preset"
         return f"{backend} — {float(vt):g} ft/s @ {float(h):g} ft — {protocol}"
 
 
+def _table_key(row: Mapping[str, str]) -> tuple[str, ...]:
+    """backend, condition and protocol of the table a csv line belongs to.
+
+    The leaderboard's csv names each line's table (``table_episodes``, ``preset``): a
+    reference row stands in every table of its backend x condition. A csv written before
+    those columns has one table per row protocol (``episodes``) and no preset.
+    """
+    episodes = row.get("table_episodes", row["episodes"])
+    return (*(row[k] for k in _TABLE_KEYS), episodes, row.get("preset") or "")
+
+
 def _tables(rows: Iterable[Mapping[str, str]]) -> list[_Table]:
+    """The csv's tables in its own order (the leaderboard's: canonical protocol first)."""
     tables: dict[tuple[str, ...], _Table] = {}
     for row in rows:
-        key = tuple(row[k] for k in _TABLE_KEYS)
+        key = _table_key(row)
         table = tables.setdefault(key, _Table(key))
         if row["metric"] not in table.metrics:
             table.metrics.append(row["metric"])
         entry = table.rows.setdefault(tuple(row[k] for k in _ROW_KEYS),
-                                      {"rank": row["rank"], "seeds": 0})
+                                      {"rank": row["rank"], "seeds": 0,
+                                       "episodes": row["episodes"]})
         entry[row["metric"]] = (row["mean"], row["ci_low"], row["ci_high"])
         # a metric's seeds are those where it applies: the row's, the most of any metric
         entry["seeds"] = max(entry["seeds"], int(_number(row["seeds"]) or 0))
-    return [tables[k] for k in sorted(tables, key=lambda k: (k[0], float(k[1]), float(k[2]),
-                                                               int(k[3])))]
+    return list(tables.values())
 
 
 def _number(text: str) -> float | None:
@@ -235,7 +252,7 @@ def _leaderboard_html(tables: Sequence[_Table], run_links: Mapping[tuple, list[s
         headers = ["rank", "agent", "safety", "seeds", *table.metrics, "runs"]
         rows = []
         for (agent, safety), entry in table.rows.items():
-            links = run_links.get((*table.key[:3], agent, safety, table.key[3]), [])
+            links = run_links.get((*table.key[:3], agent, safety, entry["episodes"]), [])
             runs = " ".join(links) or "—"
             cells = "".join(_cell(*entry[m]) if m in entry else '<td data-value="">—</td>'
                             for m in table.metrics)
@@ -505,9 +522,7 @@ def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
     report_list = "".join(f'<li><a href="reports/{html.escape(p.as_posix())}">'
                           f"{html.escape(str(p.with_suffix('.md')))}</a></li>" for p in reports)
     body = (f'<p class="note">Leaderboard from {html.escape(source)}. '
-            "Cells: mean over seeds [95 % bootstrap CI]. The rank is the leaderboard's "
-            "(safety first, then tracking; see leaderboard.md), within the backend × "
-            "condition over all protocols. Click a column header to sort; "
+            f"{html.escape(leaderboard.RANKING_RULE)} Click a column header to sort; "
             "type in the box to keep the rows (and tables) whose text holds every word.</p>"
             '<input id="filter" type="search" placeholder="filter: e.g. jsbsim qpf" '
             'aria-label="filter the tables">'
