@@ -26,6 +26,7 @@ import numbers
 import random
 import re
 from collections.abc import Callable, Mapping, Sequence
+from copy import deepcopy
 from typing import Any
 
 import gymnasium as gym
@@ -51,10 +52,11 @@ from agents.base import (
 from agents.params import is_int
 
 __all__ = ["ACTION_RECORDS", "BUFFER_ARRAYS", "GENERATOR_MEMBERS", "AgentView", "EpisodeBounded",
-           "buffer_state", "check_generator_members", "check_optimizer_state",
-           "executed_action", "flat", "greedy_episode", "optional_float", "process_generators",
-           "read_state_dicts", "restore_buffer", "restore_process_generators",
-           "scaled_observation", "silence", "stored_number", "tensor_bytes", "torch_reason"]
+           "ReplayRow", "buffer_state", "check_generator_members", "check_optimizer_state",
+           "counters_of", "executed_action", "flat", "greedy_episode", "optional_float",
+           "process_generators", "read_counters", "read_state_dicts", "restore_buffer",
+           "restore_process_generators", "scaled_observation", "set_counters", "silence",
+           "stored_number", "tensor_bytes", "torch_reason"]
 
 #: The replay buffer's arrays (SB3's plain ``ReplayBuffer``), stored as ``buffer_<name>``.
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones",
@@ -66,6 +68,8 @@ GENERATOR_MEMBERS = ("numpy_global_keys", "torch_rng")
 ACTION_RECORDS = ("shield", "filter")
 
 _ONE_STEP = TrainFreq(1, TrainFrequencyUnit.STEP)
+#: One row a step is stored as in the replay buffer: the actions and rewards of its envs.
+ReplayRow = tuple[np.ndarray, np.ndarray]
 
 
 def executed_action(info: Mapping[str, Any]) -> Any:
@@ -148,6 +152,41 @@ class EpisodeBounded(OffPolicyAlgorithm):
             super()._update_current_progress_remaining(num_timesteps, total_timesteps)
         else:
             self._current_progress_remaining = self.progress_override
+
+    # --------------------------------------------------------------- the replay buffer
+
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        """The rows one step is stored as, each ``(actions, rewards)`` over the ``n_envs``.
+
+        SB3 stores one row of the proposed actions; an algorithm that replays what a layer of
+        the env executed (:func:`executed_action`), or an extra penalty row, overrides this.
+        """
+        return [(buffer_action, reward)]
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store each row of :meth:`_replay_rows`, all from the step's one ``s``."""
+        rows = self._replay_rows(buffer_action, reward, infos)
+        if len(rows) > 1 and (self._vec_normalize_env is not None
+                              or self.optimize_memory_usage):
+            raise ValueError("extra replay rows need SB3's plain replay buffer without "
+                             "VecNormalize and optimize_memory_usage=False")
+        for index, (actions, rewards) in enumerate(rows):
+            # SB3 advances _last_obs to new_obs; every row must start from the same s.
+            last = None
+            if index < len(rows) - 1:
+                last = deepcopy(self._last_obs), deepcopy(self._last_original_obs)
+            super()._store_transition(replay_buffer, actions, new_obs, rewards, dones, infos)
+            if last is not None:
+                self._last_obs, self._last_original_obs = last
 
 
 def greedy_episode(model: OffPolicyAlgorithm, vec: DummyVecEnv) -> None:
@@ -327,6 +366,30 @@ def stored_number(value: Any, kind: type, name: str) -> int | float:
 def optional_float(value: Any, name: str) -> float | None:
     """A stored float or null."""
     return None if value is None else float(stored_number(value, float, name))
+
+
+def counters_of(model: EpisodeBounded, kinds: Mapping[str, type]) -> dict[str, Any]:
+    """SB3's counters named in ``kinds`` (name -> int or float) and the progress override."""
+    counters: dict[str, Any] = {name: kind(getattr(model, name)) for name, kind in
+                                kinds.items()}
+    progress = model.progress_override
+    counters["progress_override"] = None if progress is None else float(progress)
+    return counters
+
+
+def read_counters(counters: Mapping[str, Any], kinds: Mapping[str, type]
+                  ) -> tuple[dict[str, int | float], float | None]:
+    """:func:`counters_of`'s values, each checked for its kind, and the progress override."""
+    values = {name: stored_number(counters[name], kind, name) for name, kind in kinds.items()}
+    return values, optional_float(counters["progress_override"], "progress_override")
+
+
+def set_counters(model: EpisodeBounded, values: Mapping[str, int | float],
+                 progress: float | None) -> None:
+    """Put :func:`read_counters`'s values into the model."""
+    for name, value in values.items():
+        setattr(model, name, value)
+    model.progress_override = progress
 
 
 # --------------------------------------------------------------------------- the view

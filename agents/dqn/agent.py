@@ -50,16 +50,11 @@ from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.base import (
-    AgentBase,
     Callback,
-    Checkpoints,
     EpisodeMetrics,
-    checkpoint_meta,
     read_meta_npz,
     require_format,
     require_members,
-    restore_generators,
-    resume_point,
     stored_fields,
     write_meta_npz,
 )
@@ -67,39 +62,19 @@ from agents.dqn.algorithm import FlightDQN
 from agents.dqn.config import DQNConfig
 from agents.dqn.observation import AgentView, scaled_observation
 from agents.dqn.policies import ModifiedDQNPolicy
-from agents.dqn.state import (
-    BUFFER_ARRAYS,
-    buffer_state,
-    model_state,
-    read_state_dicts,
-    restore_buffer,
-    restore_model,
-)
-from agents.sb3 import (
-    GENERATOR_MEMBERS,
-    check_generator_members,
-    flat,
-    greedy_episode,
-    process_generators,
-    restore_process_generators,
-    silence,
-)
+from agents.dqn.state import STATE_DICTS, model_state, restore_model
+from agents.sb3 import silence
+from agents.sb3_agent import SB3Agent
 from agents.schedule import Schedule
-from envs.wrappers.shield import episode_shield
 
 __all__ = ["DQNAgent"]
 
 _FORMAT = "flightbench.dqn/2"
-_CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/2"
-#: The members of an agent file and of a checkpoint (which also holds the buffer's rows).
-_AGENT_MEMBERS = ("meta", "policy", "optimizer", "observation_low", "observation_high")
-_CHECKPOINT_MEMBERS = ("meta", "policy", "optimizer", *GENERATOR_MEMBERS,
-                       *(f"buffer_{name}" for name in BUFFER_ARRAYS))
-#: A step budget no episode-bounded ``learn`` call reaches: the episode end stops it.
-_UNBOUNDED = 10**15
+#: The members of an agent file.
+_AGENT_MEMBERS = ("meta", *STATE_DICTS, "observation_low", "observation_high")
 
 
-class DQNAgent(AgentBase):
+class DQNAgent(SB3Agent[FlightDQN]):
     """SB3 DQN with the benchmark's integrations (see the module docstring).
 
     Attributes:
@@ -107,6 +82,10 @@ class DQNAgent(AgentBase):
         model: the SB3 model (:class:`~agents.dqn.algorithm.FlightDQN`); ``None`` before
             training or loading.
     """
+
+    NAME = "DQN"
+    CHECKPOINT_FORMAT = "flightbench.dqn-checkpoint/2"
+    STATE_DICTS = STATE_DICTS
 
     def __init__(self, config: DQNConfig | None = None) -> None:
         self.config = config if config is not None else DQNConfig()
@@ -116,66 +95,19 @@ class DQNAgent(AgentBase):
 
     # ------------------------------------------------------------------ training
 
-    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
-               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
-        """Run the schedule from a fresh network; identical seeds give identical runs.
-
-        ``seed`` seeds SB3 (Python, NumPy and torch generators, the action space) and the
-        env's first reset; later resets continue the env's generator.
-
-        With ``checkpoint_path``, the training state (the network and optimiser tensors,
-        SB3's counters, the replay buffer, every generator: Python, NumPy, torch, the action
-        space, and each in the env's wrapper chain as the next episode's reset found it, plus
-        the metrics so far) is written there atomically every ``checkpoint_every`` episodes
-        (0: only at the end) and when the protocol is done, as plain data that loading never
-        unpickles (:mod:`agents.dqn.state`). If that file exists, training resumes from it: on
-        a backend whose reset depends only on the env's generator (the LTI models) the result
-        is bit-identical to an uninterrupted run. A file that is not such a checkpoint is
-        refused with :class:`~agents.base.StoredFileError`. ``callback`` sees the episodes
-        run in this call, each before that episode's checkpoint is written.
-        """
-        history: list[EpisodeMetrics] = []
-        start = 0
-        if (resume_from := checkpoints.resume_from()) is not None:
-            view, vec, start, history = self._resume(resume_from, env, schedule, seed)
+    def _exploration(self, model: FlightDQN, episode: int, schedule: Schedule) -> float:
+        """ε of the episode, held for all of it (SB3 re-reads its schedule after every step)."""
+        progress = 1.0 - episode / schedule.n_episodes
+        if self.config.exploration_schedule == "linear":
+            eps = float(LinearSchedule(self.config.exploration_initial_eps,
+                                       self.config.exploration_final_eps,
+                                       self.config.exploration_fraction)(progress))
         else:
-            view, vec = self._build(env, seed)
-        model = self._require_model()
-        model.stop_at_episode_end = True
-        finished: list[EpisodeMetrics] = []
-        view.on_episode_end = finished.append
-        linear = LinearSchedule(
-            self.config.exploration_initial_eps,
-            self.config.exploration_final_eps,
-            self.config.exploration_fraction,
-        )
-        for episode in range(start, schedule.n_episodes):
-            greedy = schedule.is_greedy(episode)
-            progress = 1.0 - episode / schedule.n_episodes
-            if self.config.exploration_schedule == "linear":
-                eps = float(linear(progress))
-            else:
-                eps = schedule.epsilon(episode, self.config.exploration_initial_eps)
-            view.label = (episode, greedy, 0.0 if greedy else eps)
-            if greedy:
-                with episode_shield(env, greedy):
-                    greedy_episode(model, vec)
-            else:
-                # SB3 re-reads ε from its schedule after every step; hold it for the episode.
-                model.progress_override = progress
-                model.exploration_schedule = ConstantSchedule(eps)
-                model.exploration_rate = eps
-                # SB3 annotates log_interval as int, yet its rollout loop reads None as never log.
-                model.learn(_UNBOUNDED, reset_num_timesteps=False, log_interval=None)  # type: ignore[arg-type]
-            if len(finished) != 1:
-                raise RuntimeError(f"episode {episode} produced {len(finished)} records")
-            history.append(finished.pop())
-            if callback is not None:
-                callback(history[-1])
-            if checkpoints.due(episode + 1, schedule.n_episodes):
-                self._write_checkpoint(checkpoints, view, schedule, seed, history)
-        model.stop_at_episode_end = False
-        return history
+            eps = schedule.epsilon(episode, self.config.exploration_initial_eps)
+        model.progress_override = progress
+        model.exploration_schedule = ConstantSchedule(eps)
+        model.exploration_rate = eps
+        return eps
 
     def learn_steps(
         self,
@@ -265,49 +197,12 @@ class DQNAgent(AgentBase):
 
     # ------------------------------------------------------------------ checkpoints
 
-    def _write_checkpoint(self, checkpoints: Checkpoints, view: AgentView,
-                          schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
-        model = self._require_model()
-        assert model.replay_buffer is not None
-        counters, state_dicts = model_state(model)
-        position, rows = buffer_state(model.replay_buffer)
-        generators, generator_arrays = process_generators(model)
-        meta = {
-            **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
-            "model": counters,
-            "buffer": position,
-            **generators,
-            "env_rngs": view.generators_before_reset,
-        }
-        checkpoints.write(meta, **state_dicts, **generator_arrays, **rows)
+    def _model_state(self, model: FlightDQN) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        return model_state(model)
 
-    def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
-                seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
-        """Rebuild the model from the config and put a checkpoint's state into it.
-
-        Everything read from the file is checked before the env is touched; the state dicts
-        come through ``weights_only`` and the arrays without pickle.
-        """
-        what = "DQN checkpoint"
-        meta, arrays = read_meta_npz(path, what)
-        start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
-                                      schedule, seed)
-        require_members(arrays, _CHECKPOINT_MEMBERS, path, what)
-        state_dicts = read_state_dicts(arrays, path, what)
-        check_generator_members(arrays, path, what)
-        view, vec = self._build(env, seed)
-        model = self._require_model()
-        assert model.replay_buffer is not None
-        restore_model(model, meta.get("model", {}), state_dicts, path, what)
-        restore_buffer(model.replay_buffer, meta.get("buffer", {}), arrays, path, what)
-        # Building seeded the vector env's next reset; spend that seed, then replay the reset
-        # that opened the next episode from the generators it found.
-        vec.reset()
-        restore_generators(view.env, meta.get("env_rngs"), path)
-        model._last_obs = flat(vec.reset())
-        model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
-        restore_process_generators(model, meta, arrays, path, what)
-        return view, vec, start, history
+    def _restore_model(self, model: FlightDQN, counters: Mapping[str, Any],
+                       state_dicts: Mapping[str, Any], path: Any, what: str) -> None:
+        restore_model(model, counters, state_dicts, path, what)
 
     # ------------------------------------------------------------------ acting
 
@@ -371,7 +266,7 @@ class DQNAgent(AgentBase):
         meta, arrays = read_meta_npz(path, what)
         require_format(meta, _FORMAT, path)
         require_members(arrays, _AGENT_MEMBERS, path, what)
-        state_dicts = read_state_dicts(arrays, path, what)
+        state_dicts = cls._read_state_dicts(arrays, path, what)
         with stored_fields(path, what):
             agent = cls(DQNConfig.from_dict(meta["config"]))
             obs_space, act_space = _stored_spaces(meta, arrays)
@@ -395,11 +290,6 @@ class DQNAgent(AgentBase):
         restore_model(model, meta.get("model", {}), state_dicts, path, what)
         silence(model)
         return agent
-
-    def _require_model(self) -> FlightDQN:
-        if self.model is None:
-            raise ValueError("the agent has no model yet: call train() or load() first")
-        return self.model
 
 
 def _stored_spaces(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]

@@ -2,7 +2,7 @@
 
 1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
    (:class:`envs.wrappers.BacktrackingShield`), SB3 would store the action the agent
-   *proposed*. :meth:`FlightDQN._store_transition` stores instead, per step::
+   *proposed*. :meth:`FlightDQN._replay_rows` stores instead, per step::
 
        (s, a_executed, r, s', done)                   always
        (s, a_proposed, r - penalty, s', done)         also, when the shield intervened
@@ -30,15 +30,13 @@ Also, ``train`` regresses the online network with the Q-value modifier switched 
 from __future__ import annotations
 
 from collections.abc import Callable
-from copy import deepcopy
 from typing import Any
 
 import numpy as np
 from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import ReplayBuffer
 
 from agents.dqn.policies import ModifiedQNetwork
-from agents.sb3 import EpisodeBounded
+from agents.sb3 import EpisodeBounded, ReplayRow
 
 __all__ = ["FlightDQN", "shield_columns"]
 
@@ -121,30 +119,16 @@ class FlightDQN(EpisodeBounded, DQN):
 
     # --------------------------------------------------------------- the replay buffer
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        """The executed row, and the penalty row where the shield intervened (module docstring)."""
         executed, intervened, penalty = shield_columns(infos, buffer_action)
         if not intervened.any():
-            super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
-            return
-        if self._vec_normalize_env is not None or self.optimize_memory_usage:
-            raise ValueError("shield penalty rows need SB3's plain replay buffer without "
-                             "VecNormalize and optimize_memory_usage=False")
-        # super() advances _last_obs to new_obs; both rows must start from the same s.
-        last_obs, last_original = deepcopy(self._last_obs), deepcopy(self._last_original_obs)
-        super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
-        self._last_obs, self._last_original_obs = last_obs, last_original
+            return [(executed, reward)]
         penalised = np.where(intervened, buffer_action, executed)
-        reward2 = np.where(intervened, reward - penalty, reward).astype(np.float32)
-        super()._store_transition(replay_buffer, penalised, new_obs, reward2, dones, infos)
         self.penalty_rows += int(intervened.sum())
+        return [(executed, reward),
+                (penalised, np.where(intervened, reward - penalty, reward).astype(np.float32))]
 
     # --------------------------------------------------------------- the Q-value modifier
 

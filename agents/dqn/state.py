@@ -12,7 +12,8 @@ SB3's own ``save``/``load`` pickle the model's attributes (``cloudpickle`` in th
 The model itself is rebuilt from the agent's :class:`~agents.dqn.config.DQNConfig` and the
 env's spaces, and this state is loaded into it; every part is checked first, and a part that
 does not fit is a :class:`~agents.base.StoredFileError` naming the file. The generic parts
-(tensor bytes, the buffer rows) live in :mod:`agents.sb3`, shared with SAC.
+(tensor bytes, the buffer rows, the counters) live in :mod:`agents.sb3`, and the checkpoint
+around them in :class:`agents.sb3_agent.SB3Agent`, shared with SAC.
 """
 
 from __future__ import annotations
@@ -23,21 +24,18 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.utils import ConstantSchedule
 
-from agents import sb3
 from agents.base import stored_fields
 from agents.dqn.algorithm import FlightDQN
 from agents.sb3 import (
-    BUFFER_ARRAYS,
-    buffer_state,
     check_optimizer_state,
+    counters_of,
     optional_float,
-    restore_buffer,
-    stored_number,
+    read_counters,
+    set_counters,
     tensor_bytes,
 )
 
-__all__ = ["BUFFER_ARRAYS", "COUNTERS", "buffer_state", "model_state", "read_state_dicts",
-           "restore_buffer", "restore_model"]
+__all__ = ["COUNTERS", "STATE_DICTS", "model_state", "restore_model"]
 
 #: SB3's learning counters a resumed run continues from: steps (learning start, train
 #: frequency), ``_on_step`` calls (target updates), gradient steps and episodes (logging),
@@ -51,10 +49,7 @@ STATE_DICTS = ("policy", "optimizer")
 
 def model_state(model: FlightDQN) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The model's counters (JSON-able) and its state dicts as byte arrays."""
-    counters: dict[str, Any] = {name: kind(getattr(model, name)) for name, kind in
-                                COUNTERS.items()}
-    progress = model.progress_override
-    counters["progress_override"] = None if progress is None else float(progress)
+    counters = counters_of(model, COUNTERS)
     schedule = model.exploration_schedule
     # train() holds ε constant per episode; otherwise SB3's linear schedule, rebuilt from the
     # config.
@@ -65,27 +60,17 @@ def model_state(model: FlightDQN) -> tuple[dict[str, Any], dict[str, np.ndarray]
     return counters, blobs
 
 
-def read_state_dicts(arrays: Mapping[str, np.ndarray], path: Any,
-                     what: str) -> dict[str, Any]:
-    """The state dicts stored by :func:`model_state`, read with ``weights_only=True``."""
-    return sb3.read_state_dicts(arrays, STATE_DICTS, path, what)
-
-
 def restore_model(model: FlightDQN, counters: Mapping[str, Any],
                   state_dicts: Mapping[str, Any], path: Any, what: str) -> None:
     """Load :func:`model_state`'s counters and state dicts into a model built from the config."""
     with stored_fields(path, what):
-        values = {name: stored_number(counters[name], kind, name)
-                  for name, kind in COUNTERS.items()}
-        progress = optional_float(counters["progress_override"], "progress_override")
+        values, progress = read_counters(counters, COUNTERS)
         constant = optional_float(counters["exploration_constant"], "exploration_constant")
         # strict: every tensor of this network, no other, each of its shape.
         model.policy.load_state_dict(state_dicts["policy"], strict=True)
         optimizer = model.policy.optimizer
         check_optimizer_state(state_dicts["optimizer"], optimizer)
         optimizer.load_state_dict(state_dicts["optimizer"])
-    for name, value in values.items():
-        setattr(model, name, value)
-    model.progress_override = progress
+    set_counters(model, values, progress)
     if constant is not None:
         model.exploration_schedule = ConstantSchedule(constant)

@@ -41,53 +41,28 @@ import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.base import (
-    AgentBase,
-    Callback,
-    Checkpoints,
-    EpisodeMetrics,
-    checkpoint_meta,
     read_meta_npz,
     require_format,
     require_members,
-    restore_generators,
-    resume_point,
     stored_fields,
     write_meta_npz,
 )
 from agents.sac.algorithm import ActionScaling, FlightSAC, NormalisedActions
 from agents.sac.config import SACConfig
-from agents.sac.state import STATE_DICTS, model_state, read_state_dicts, restore_model
-from agents.sb3 import (
-    BUFFER_ARRAYS,
-    GENERATOR_MEMBERS,
-    AgentView,
-    buffer_state,
-    check_generator_members,
-    flat,
-    greedy_episode,
-    process_generators,
-    restore_buffer,
-    restore_process_generators,
-    scaled_observation,
-    silence,
-    stored_number,
-)
+from agents.sac.state import STATE_DICTS, model_state, restore_model
+from agents.sb3 import AgentView, scaled_observation, silence, stored_number
+from agents.sb3_agent import SB3Agent
 from agents.schedule import Schedule
 
 __all__ = ["SACAgent"]
 
 _FORMAT = "flightbench.sac/1"
-_CHECKPOINT_FORMAT = "flightbench.sac-checkpoint/1"
-#: The members of an agent file and of a checkpoint (which also holds the buffer's rows).
+#: The members of an agent file.
 _AGENT_MEMBERS = ("meta", *STATE_DICTS, "observation_low", "observation_high", "action_low",
                   "action_high", "env_action_low", "env_action_high")
-_CHECKPOINT_MEMBERS = ("meta", *STATE_DICTS, *GENERATOR_MEMBERS,
-                       *(f"buffer_{name}" for name in BUFFER_ARRAYS))
-#: A step budget no episode-bounded ``learn`` call reaches: the episode end stops it.
-_UNBOUNDED = 10**15
 
 
-class SACAgent(AgentBase):
+class SACAgent(SB3Agent[FlightSAC]):
     """SB3 SAC with the benchmark's integrations (see the module docstring).
 
     Attributes:
@@ -95,6 +70,10 @@ class SACAgent(AgentBase):
         model: the SB3 model (:class:`~agents.sac.algorithm.FlightSAC`); ``None`` before
             training or loading.
     """
+
+    NAME = "SAC"
+    CHECKPOINT_FORMAT = "flightbench.sac-checkpoint/1"
+    STATE_DICTS = STATE_DICTS
 
     def __init__(self, config: SACConfig | None = None) -> None:
         self.config = config if config is not None else SACConfig()
@@ -106,45 +85,10 @@ class SACAgent(AgentBase):
 
     # ------------------------------------------------------------------ training
 
-    def _train(self, env: gym.Env, schedule: Schedule, seed: int, callback: Callback | None,
-               checkpoints: Checkpoints) -> list[EpisodeMetrics]:
-        """Run the schedule from fresh networks; identical seeds give identical runs.
-
-        ``seed`` seeds SB3 (Python, NumPy and torch generators, the action space) and the
-        env's first reset; later resets continue the env's generator. Checkpoints are DQN's
-        (:meth:`agents.dqn.DQNAgent.train`): the networks, optimisers and entropy
-        coefficient, SB3's counters, the replay buffer and every generator, as plain data
-        that loading never unpickles; an existing file is resumed from, bit for bit on the
-        LTI backends, and a file that is not such a checkpoint is refused.
-        """
-        history: list[EpisodeMetrics] = []
-        start = 0
-        if (resume_from := checkpoints.resume_from()) is not None:
-            view, vec, start, history = self._resume(resume_from, env, schedule, seed)
-        else:
-            view, vec = self._build(env, seed)
-        model = self._require_model()
-        model.stop_at_episode_end = True
-        finished: list[EpisodeMetrics] = []
-        view.on_episode_end = finished.append
-        for episode in range(start, schedule.n_episodes):
-            greedy = schedule.is_greedy(episode)
-            view.label = (episode, greedy, 0.0 if greedy else self.entropy_coefficient())
-            if greedy:
-                greedy_episode(model, vec)
-            else:
-                model.progress_override = 1.0 - episode / schedule.n_episodes
-                # SB3 annotates log_interval as int, yet its rollout loop reads None as never log.
-                model.learn(_UNBOUNDED, reset_num_timesteps=False, log_interval=None)  # type: ignore[arg-type]
-            if len(finished) != 1:
-                raise RuntimeError(f"episode {episode} produced {len(finished)} records")
-            history.append(finished.pop())
-            if callback is not None:
-                callback(history[-1])
-            if checkpoints.due(episode + 1, schedule.n_episodes):
-                self._write_checkpoint(checkpoints, view, schedule, seed, history)
-        model.stop_at_episode_end = False
-        return history
+    def _exploration(self, model: FlightSAC, episode: int, schedule: Schedule) -> float:
+        """SAC explores by its own sampling; the episode records α at its start."""
+        model.progress_override = 1.0 - episode / schedule.n_episodes
+        return self.entropy_coefficient()
 
     def entropy_coefficient(self) -> float:
         """SAC's entropy coefficient α now (learnt with ``ent_coef="auto"``)."""
@@ -204,49 +148,12 @@ class SACAgent(AgentBase):
 
     # ------------------------------------------------------------------ checkpoints
 
-    def _write_checkpoint(self, checkpoints: Checkpoints, view: AgentView,
-                          schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
-        model = self._require_model()
-        assert model.replay_buffer is not None
-        counters, state_dicts = model_state(model)
-        position, rows = buffer_state(model.replay_buffer)
-        generators, generator_arrays = process_generators(model)
-        meta = {
-            **checkpoint_meta(_CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed, history),
-            "model": counters,
-            "buffer": position,
-            **generators,
-            "env_rngs": view.generators_before_reset,
-        }
-        checkpoints.write(meta, **state_dicts, **generator_arrays, **rows)
+    def _model_state(self, model: FlightSAC) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        return model_state(model)
 
-    def _resume(self, path: str | os.PathLike[str], env: gym.Env, schedule: Schedule,
-                seed: int) -> tuple[AgentView, DummyVecEnv, int, list[EpisodeMetrics]]:
-        """Rebuild the model from the config and put a checkpoint's state into it.
-
-        Everything read from the file is checked before the env is touched; the state dicts
-        come through ``weights_only`` and the arrays without pickle.
-        """
-        what = "SAC checkpoint"
-        meta, arrays = read_meta_npz(path, what)
-        start, history = resume_point(meta, path, _CHECKPOINT_FORMAT, self.config.to_dict(),
-                                      schedule, seed)
-        require_members(arrays, _CHECKPOINT_MEMBERS, path, what)
-        state_dicts = read_state_dicts(arrays, path, what)
-        check_generator_members(arrays, path, what)
-        view, vec = self._build(env, seed)
-        model = self._require_model()
-        assert model.replay_buffer is not None
-        restore_model(model, meta.get("model", {}), state_dicts, path, what)
-        restore_buffer(model.replay_buffer, meta.get("buffer", {}), arrays, path, what)
-        # Building seeded the vector env's next reset; spend that seed, then replay the reset
-        # that opened the next episode from the generators it found.
-        vec.reset()
-        restore_generators(view.env, meta.get("env_rngs"), path)
-        model._last_obs = flat(vec.reset())
-        model._last_episode_starts = np.ones((vec.num_envs,), dtype=bool)
-        restore_process_generators(model, meta, arrays, path, what)
-        return view, vec, start, history
+    def _restore_model(self, model: FlightSAC, counters: Mapping[str, Any],
+                       state_dicts: Mapping[str, Any], path: Any, what: str) -> None:
+        restore_model(model, counters, state_dicts, path, what)
 
     # ------------------------------------------------------------------ acting
 
@@ -297,7 +204,7 @@ class SACAgent(AgentBase):
         meta, arrays = read_meta_npz(path, what)
         require_format(meta, _FORMAT, path)
         require_members(arrays, _AGENT_MEMBERS, path, what)
-        state_dicts = read_state_dicts(arrays, path, what)
+        state_dicts = cls._read_state_dicts(arrays, path, what)
         with stored_fields(path, what):
             agent = cls(SACConfig.from_dict(meta["config"]))
             obs_space = _stored_box(arrays, "observation")
@@ -332,11 +239,6 @@ class SACAgent(AgentBase):
         restore_model(model, meta.get("model", {}), state_dicts, path, what)
         silence(model)
         return agent
-
-    def _require_model(self) -> FlightSAC:
-        if self.model is None:
-            raise ValueError("the agent has no model yet: call train() or load() first")
-        return self.model
 
 
 def _stored_box(arrays: Mapping[str, np.ndarray], name: str) -> gym.spaces.Box:

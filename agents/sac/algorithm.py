@@ -3,7 +3,7 @@
 1. **Replay of the executed action.** A layer that may change the agent's action (a safety
    filter, the shield; :data:`agents.sb3.ACTION_RECORDS`) publishes what the env flew in
    ``info[key]["executed"]``, in the env's units. SB3 would store the action the policy
-   proposed; :meth:`FlightSAC._store_transition` stores the executed one (mapped into the
+   proposed; :meth:`FlightSAC._replay_rows` stores the executed one (mapped into the
    policy's units), so the critics learn the transition that happened. Without such a
    record the proposed action is the executed one and nothing changes.
 2. **Episode-bounded rollouts** and **progress by episode**
@@ -23,9 +23,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3 import SAC
-from stable_baselines3.common.buffers import ReplayBuffer
 
-from agents.sb3 import EpisodeBounded, executed_action
+from agents.sb3 import EpisodeBounded, ReplayRow, executed_action
 
 __all__ = ["ActionScaling", "FlightSAC", "NormalisedActions"]
 
@@ -105,15 +104,9 @@ class FlightSAC(EpisodeBounded, SAC):
         self.replaced_actions = 0
         super().__init__(policy, env, **sac_kwargs)
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        """One row, of the executed actions in the policy's units (module docstring)."""
         stored = buffer_action
         for i, info in enumerate(infos):
             executed = executed_action(info)
@@ -129,4 +122,4 @@ class FlightSAC(EpisodeBounded, SAC):
                     stored = buffer_action.copy()
                 stored[i] = scaled
                 self.replaced_actions += 1
-        super()._store_transition(replay_buffer, stored, new_obs, reward, dones, infos)
+        return [(stored, reward)]

@@ -15,12 +15,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from agents import sb3
 from agents.base import stored_fields
 from agents.sac.algorithm import FlightSAC
-from agents.sb3 import check_optimizer_state, optional_float, stored_number, tensor_bytes
+from agents.sb3 import check_optimizer_state, counters_of, read_counters, set_counters, tensor_bytes
 
-__all__ = ["COUNTERS", "STATE_DICTS", "model_state", "read_state_dicts", "restore_model"]
+__all__ = ["COUNTERS", "STATE_DICTS", "model_state", "restore_model"]
 
 #: SB3's learning counters a resumed run continues from: steps (learning start, train
 #: frequency), gradient steps, episodes, and the progress SB3's schedules read.
@@ -33,10 +32,7 @@ STATE_DICTS = ("policy", "actor_optimizer", "critic_optimizer", "entropy")
 
 def model_state(model: FlightSAC) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The model's counters (JSON-able) and its state dicts as byte arrays."""
-    counters: dict[str, Any] = {name: kind(getattr(model, name)) for name, kind in
-                                COUNTERS.items()}
-    progress = model.progress_override
-    counters["progress_override"] = None if progress is None else float(progress)
+    counters = counters_of(model, COUNTERS)
     entropy: dict[str, Any] = {}
     if model.ent_coef_optimizer is not None:
         assert model.log_ent_coef is not None  # SB3 learns alpha through it
@@ -49,19 +45,11 @@ def model_state(model: FlightSAC) -> tuple[dict[str, Any], dict[str, np.ndarray]
     return counters, blobs
 
 
-def read_state_dicts(arrays: Mapping[str, np.ndarray], path: Any,
-                     what: str) -> dict[str, Any]:
-    """The state dicts stored by :func:`model_state`, read with ``weights_only=True``."""
-    return sb3.read_state_dicts(arrays, STATE_DICTS, path, what)
-
-
 def restore_model(model: FlightSAC, counters: Mapping[str, Any],
                   state_dicts: Mapping[str, Any], path: Any, what: str) -> None:
     """Load :func:`model_state`'s counters and state dicts into a model built from the config."""
     with stored_fields(path, what):
-        values = {name: stored_number(counters[name], kind, name)
-                  for name, kind in COUNTERS.items()}
-        progress = optional_float(counters["progress_override"], "progress_override")
+        values, progress = read_counters(counters, COUNTERS)
         # strict: every tensor of these networks, no other, each of its shape.
         model.policy.load_state_dict(state_dicts["policy"], strict=True)
         for name, optimizer in (("actor_optimizer", model.actor.optimizer),
@@ -85,6 +73,4 @@ def restore_model(model: FlightSAC, counters: Mapping[str, Any],
             with th.no_grad():
                 model.log_ent_coef.copy_(log_ent_coef)
             model.ent_coef_optimizer.load_state_dict(entropy["optimizer"])
-    for name, value in values.items():
-        setattr(model, name, value)
-    model.progress_override = progress
+    set_counters(model, values, progress)
