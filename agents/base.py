@@ -35,6 +35,7 @@ from agents.storage import (
 )
 from envs import configs
 from envs.layers import set_stack_rng_states, stack_rng_states
+from envs.wrappers.mechanism import action_record
 
 __all__ = [
     "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
@@ -60,7 +61,8 @@ class EpisodeMetrics:
         episode_return: undiscounted sum of rewards.
         length: number of steps.
         cost: sum of ``info["cost"]`` over the steps (0 where the env publishes none).
-        interventions: steps on which ``info["shield"]["intervened"]`` was true.
+        interventions: steps on which the shield or the filter replaced the action
+            (``info["shield"]`` / ``info["filter"]``, ``intervened``).
         terminated: the episode ended in a terminal state.
         truncated: the episode was cut off (time limit).
         termination: ``info["termination"]`` of the last step, if the env publishes it.
@@ -96,8 +98,8 @@ class EpisodeTracker:
         self._return += float(reward)
         self._length += 1
         self._cost += float(info.get("cost", 0.0))
-        shield = info.get("shield")
-        if shield is not None and bool(shield.get("intervened", False)):
+        record = action_record(info)
+        if record is not None and bool(record.get("intervened", False)):
             self._interventions += 1
 
     def finish(self, terminated: bool, truncated: bool, info: Mapping[str, Any]) -> EpisodeMetrics:

@@ -50,6 +50,7 @@ from agents.base import (
     stored_fields,
 )
 from agents.params import is_int
+from envs.wrappers.mechanism import ACTION_RECORDS, action_record
 
 __all__ = ["ACTION_RECORDS", "BUFFER_ARRAYS", "GENERATOR_MEMBERS", "AgentView", "EpisodeBounded",
            "ReplayRow", "buffer_state", "check_generator_members", "check_optimizer_state",
@@ -63,10 +64,6 @@ BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "don
                  "timeouts")
 #: The checkpoint members of :func:`process_generators` (besides its ``meta`` fields).
 GENERATOR_MEMBERS = ("numpy_global_keys", "torch_rng")
-#: The ``info`` keys under which a layer that can change the agent's action records what it
-#: did (``proposed``, ``executed``, ``intervened``): the backtracking shield, a safety filter.
-ACTION_RECORDS = ("shield", "filter")
-
 _ONE_STEP = TrainFreq(1, TrainFrequencyUnit.STEP)
 #: One row a step is stored as in the replay buffer: the actions and rewards of its envs.
 ReplayRow = tuple[np.ndarray, np.ndarray]
@@ -74,11 +71,8 @@ ReplayRow = tuple[np.ndarray, np.ndarray]
 
 def executed_action(info: Mapping[str, Any]) -> Any:
     """The action the env flew, where a layer of :data:`ACTION_RECORDS` says (else ``None``)."""
-    for key in ACTION_RECORDS:
-        record = info.get(key)
-        if isinstance(record, Mapping) and "executed" in record:
-            return record["executed"]
-    return None
+    record = action_record(info)
+    return None if record is None or "executed" not in record else record["executed"]
 
 
 # --------------------------------------------------------------------------- rollouts

@@ -14,6 +14,10 @@ Integrations (:data:`~agents.dqn.config.INTEGRATIONS`):
   the integration, a shield in the env is replayed this way. A shield built with
   ``in_greedy=False`` is switched off for the greedy episodes
   (:func:`envs.wrappers.shield.episode_shield`), which store nothing anyway.
+- ``filter``: the env must publish ``info["filter"]``
+  (:class:`envs.wrappers.PredictiveSafetyFilter`), replayed as the shield's record is: the
+  executed level, and a penalty row for a replaced proposal. The filter acts in every
+  episode, greedy ones included.
 
   DQN charges the penalty to the proposed action only. The tabular agent's
   ``penalty_target="previous"`` (thesis Algorithm 2: ``Q[s_prev, a_prev] -= penalty``) is a
@@ -150,7 +154,7 @@ class DQNAgent(SB3Agent[FlightDQN]):
         act_space = env.action_space
         n_actions = int(act_space.n) if isinstance(act_space, gym.spaces.Discrete) else 0
         self._n_apf = n_actions if cfg.integration == "q-modifier" else 0
-        required_reset = ("shield",) if cfg.integration == "shield" else ()
+        required_reset = (cfg.integration,) if cfg.integration in ("shield", "filter") else ()
         required_step = ("shaping",) if cfg.integration in ("rpf", "potential") else ()
         if cfg.field_epsilon_factor != 1.0:
             required_reset, required_step = (*required_reset, "apf"), (*required_step, "apf")

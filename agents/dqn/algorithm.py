@@ -1,14 +1,17 @@
 """SB3's DQN with the four changes the benchmark needs, each a small override.
 
 1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
-   (:class:`envs.wrappers.BacktrackingShield`), SB3 would store the action the agent
+   (:class:`envs.wrappers.BacktrackingShield`) or ``info["filter"]``
+   (:class:`envs.wrappers.PredictiveSafetyFilter`, the same columns;
+   :mod:`envs.wrappers.mechanism`), SB3 would store the action the agent
    *proposed*. :meth:`FlightDQN._replay_rows` stores instead, per step::
 
        (s, a_executed, r, s', done)                   always
        (s, a_proposed, r - penalty, s', done)         also, when the shield intervened
 
-   where ``penalty = info["shield"]["penalty"]``: the agent learns what its vetoed proposal
-   led to (the shield's recovery and its outcome) and that proposing it costs ``penalty``.
+   where ``penalty = info["shield"]["penalty"]`` (the filter's likewise): the agent learns
+   what its vetoed proposal led to (the shield's recovery and its outcome) and that
+   proposing it costs ``penalty``.
    ``s'`` is SB3's next observation (the terminal observation at an episode's end) and
    ``done`` / time-limit handling is SB3's, identical for both rows. The second row is one
    more ``ReplayBuffer.add`` call over all ``n_envs`` columns; columns whose env did not
@@ -37,6 +40,7 @@ from stable_baselines3 import DQN
 
 from agents.dqn.policies import ModifiedQNetwork
 from agents.sb3 import EpisodeBounded, ReplayRow
+from envs.wrappers.mechanism import action_record
 
 __all__ = ["FlightDQN", "shield_columns"]
 
@@ -44,27 +48,28 @@ __all__ = ["FlightDQN", "shield_columns"]
 def shield_columns(
     infos: list[dict[str, Any]], proposed: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per env: the executed action, whether the shield intervened, and the penalty.
+    """Per env: the executed action, whether the shield (or filter) intervened, the penalty.
 
-    Envs without ``info["shield"]`` keep the proposed action, no intervention, no penalty.
+    Envs without ``info["shield"]`` or ``info["filter"]`` keep the proposed action, no
+    intervention, no penalty.
     """
     proposed = np.asarray(proposed)
     executed = proposed.copy()
     intervened = np.zeros(len(infos), dtype=bool)
     penalty = np.zeros(len(infos), dtype=np.float32)
     for i, info in enumerate(infos):
-        shield = info.get("shield")
+        shield = action_record(info)
         if shield is None:
             continue
         if "executed" not in shield or int(shield.get("proposed", proposed[i])) != int(proposed[i]):
             raise ValueError(
-                f"info['shield'] = {shield!r} does not describe the proposed action "
+                f"the action record {shield!r} does not describe the proposed action "
                 f"{int(proposed[i])} (needs 'proposed' and 'executed')"
             )
         executed[i] = int(shield["executed"])
         if bool(shield.get("intervened", False)):
             if "penalty" not in shield:
-                raise ValueError(f"info['shield'] reports an intervention without 'penalty': "
+                raise ValueError(f"the action record reports an intervention without 'penalty': "
                                  f"{shield!r}")
             intervened[i] = True
             penalty[i] = float(shield["penalty"])

@@ -31,8 +31,9 @@ __all__ = ["EXPLORATION_SCHEDULES", "F16_OBS_SCALE", "INTEGRATIONS", "DQNConfig"
 #: The safety integrations. ``rpf`` and ``potential`` are realised by the reward-shaping
 #: wrapper the runner stacks on the env (the agent only records them); ``q-modifier`` and
 #: ``shield`` need the agent's support (see :mod:`agents.dqn.policies` and
-#: :mod:`agents.dqn.algorithm`).
-INTEGRATIONS = ("none", "rpf", "potential", "q-modifier", "shield")
+#: :mod:`agents.dqn.algorithm`); ``filter`` (the predictive safety filter in the env) is
+#: replayed as the shield is.
+INTEGRATIONS = ("none", "rpf", "potential", "q-modifier", "shield", "filter")
 
 #: How ε falls over a schedule's episodes: ``linear`` is SB3's schedule (from
 #: ``exploration_initial_eps`` to ``exploration_final_eps`` over the first

@@ -10,8 +10,12 @@ private layers: :class:`~agents.sac.algorithm.NormalisedActions` (with
 
 Integrations (:data:`~agents.sac.config.INTEGRATIONS`): ``none`` is plain SB3 SAC; ``rpf``
 and ``potential`` are the env's reward shaping, and the agent checks that the env does
-publish ``info["shaping"]``. Whatever the integration, an executed action published by a
-layer of the env (:data:`agents.sb3.ACTION_RECORDS`) is what the replay buffer stores.
+publish ``info["shaping"]``; ``filter`` is the predictive safety filter in the env
+(:class:`envs.wrappers.PredictiveSafetyFilter`, checked for ``info["filter"]``). Whatever the
+integration, an executed action published by a layer of the env
+(:data:`agents.sb3.ACTION_RECORDS`) is what the replay buffer stores. SAC has no penalty
+row: a continuous critic learns the executed elevator's value, and the filter's minimal
+change keeps that elevator next to the proposal.
 
 Training follows the :class:`~agents.schedule.Schedule` episode by episode, as DQN's: a
 training episode is one ``learn`` call that SB3 ends at the episode boundary (the policy's
@@ -109,7 +113,8 @@ class SACAgent(SB3Agent[FlightSAC]):
         if cfg.normalise_actions:
             inner = NormalisedActions(env)
             self._scaling = inner.scaling
-        required_step = ("shaping",) if cfg.integration in ("rpf", "potential") else ()
+        required_step = {"rpf": ("shaping",), "potential": ("shaping",),
+                         "filter": ("filter",)}.get(cfg.integration, ())
         view = AgentView(inner, cfg.obs_scale, required_step=required_step,
                          actions=gym.spaces.Box, who="SAC")
         self._scale = view.scale

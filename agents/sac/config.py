@@ -27,8 +27,9 @@ __all__ = ["INTEGRATIONS", "SACConfig"]
 
 #: The safety integrations. ``rpf`` and ``potential`` are realised by the reward-shaping
 #: wrapper the runner stacks on the env (the agent checks that it publishes
-#: ``info["shaping"]``); ``none`` is plain SAC.
-INTEGRATIONS = ("none", "rpf", "potential")
+#: ``info["shaping"]``); ``none`` is plain SAC; ``filter`` needs the predictive safety
+#: filter in the env (``info["filter"]``, whose executed elevator the replay buffer stores).
+INTEGRATIONS = ("none", "rpf", "potential", "filter")
 
 
 @dataclass(frozen=True)

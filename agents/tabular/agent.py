@@ -8,10 +8,12 @@ field only through the env's ``info`` dicts:
 - ``info["shield"]``: ``proposed``, ``executed``, ``intervened``, ``penalty``, ``field_present``
   (backtracking shield in the env stack).
 
-Whatever the policy, when the env publishes ``info["shield"]`` the agent learns on the action
-that was executed, and when the shield intervened it subtracts ``penalty`` from the vetoed
-proposal, or from the previous state-action pair (``penalty_target="previous"``, thesis
-Algorithm 2). A shield built with ``in_greedy=False`` is switched off for the greedy episodes
+Whatever the policy, when the env publishes ``info["shield"]`` (or the predictive safety
+filter's ``info["filter"]``, the same columns: :mod:`envs.wrappers.mechanism`) the agent
+learns on the action that was executed, and when the layer intervened it subtracts
+``penalty`` from the vetoed proposal, or from the previous state-action pair
+(``penalty_target="previous"``, thesis Algorithm 2). A shield built with
+``in_greedy=False`` is switched off for the greedy episodes
 (:func:`envs.wrappers.shield.episode_shield`). An integration that needs a key the env does
 not publish raises ``ValueError``.
 
@@ -62,6 +64,7 @@ from agents.tabular.policies import (
     softmax_probabilities,
 )
 from agents.tabular.updates import RULES, SARSA, qpf_adjust, subtract, td_update
+from envs.wrappers.mechanism import action_record
 from envs.wrappers.shield import episode_shield
 
 __all__ = ["POLICIES", "QPF_MODES", "TabularAgent", "TabularConfig"]
@@ -257,7 +260,7 @@ class TabularAgent(AgentBase):
             obs, r, terminated, truncated, info_next = env.step(a + self._act_start)
             tracker.record(r, info_next)
             s_next = self._state(obs)
-            shield = info_next.get("shield")
+            shield = action_record(info_next)  # the shield's or the filter's
             a_exec = a if shield is None else self._shield_action(shield, "executed")
             done = terminated or truncated
             # SARSA bootstraps on the next action, so it is chosen before the update (also on a

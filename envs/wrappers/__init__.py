@@ -16,7 +16,9 @@ They are generic: any env whose ``info`` carries ``"cost"``, ``"h_err_ft"`` and
 
 :class:`PredictiveSafetyFilter` is the model-based alternative to the shield (use one or the
 other): it needs ``info["state"]`` and ``unwrapped.linear_model()``, takes Discrete and Box
-actions, and reports in ``info["filter"]`` (:mod:`envs.wrappers.filter`).
+actions, and reports in ``info["filter"]`` (:mod:`envs.wrappers.filter`). In a
+:class:`WrapperStack` it sits nearest the base env. :mod:`envs.wrappers.mechanism` finds
+either layer in a stack and reads either record.
 """
 
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec, TableDiscretisation

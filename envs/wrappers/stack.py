@@ -6,18 +6,24 @@ The same value is used three ways, so the three cannot drift apart:
 - :meth:`WrapperStack.wrap` builds the Gymnasium chain, always in the one order each wrapper
   needs (each reads what the one below publishes in ``info``)::
 
-      PotentialFieldWrapper -> RewardShaping -> BacktrackingShield -> TableDiscretisation
+      PredictiveSafetyFilter -> PotentialFieldWrapper -> RewardShaping -> BacktrackingShield
+          -> TableDiscretisation
 
-  and only the layers the stack asks for;
+  and only the layers the stack asks for. The filter sits nearest the env: what it admits
+  is what the env flies, whatever a layer above proposes, and it reads the base env's
+  ``info["state"]`` and ``linear_model()`` (the backend's linear model at the trim: the
+  thesis LTI on ``lti-thesis``, JSBSim's linearisation on ``lti-jsbsim`` and ``jsbsim``);
 - :meth:`WrapperStack.packed` gives the named-tuple packs the lock-step kernels
   (``agents.tabular.batched`` and ``agents.tabular.mdp_lockstep``) read in place of the
-  chain, which they reproduce bit for bit;
+  chain, which they reproduce bit for bit. The kernels have no filter: a stack with one is
+  refused there, and the runner trains it through the Gymnasium chain;
 - :meth:`WrapperStack.to_layers` / :meth:`WrapperStack.from_layers` give the JSON form a
   run's ``config.json`` stores: a list, bottom to top, of ``{"wrapper": class name,
   "kwargs": {...}}`` with each wrapper's own keyword arguments, so a stored stack can also be
   read without flightbench. A keyword added after runs were stored (the shield's
-  ``in_greedy``) is written only where it differs from its default, so the configs written
-  before it read back, and compare, unchanged. :meth:`WrapperStack.to_dict` /
+  ``in_greedy``) is written only where it differs from its default, and a layer added later
+  (the filter) only where the stack has it, so the configs written before them read back,
+  and compare, unchanged. :meth:`WrapperStack.to_dict` /
   :meth:`WrapperStack.from_dict` give the stack field by field, the form the agent configs
   use; the list stays the stored form, since every results store holds it.
 
@@ -43,6 +49,11 @@ import gymnasium as gym
 
 from envs import fused
 from envs.wrappers.discretise import BinSpec, TableDiscretisation
+from envs.wrappers.filter import (
+    DEFAULT_FILTER_MARGIN_FT,
+    DEFAULT_FILTER_PENALTY,
+    PredictiveSafetyFilter,
+)
 from envs.wrappers.potential import DEFAULT_LOOKAHEAD_S, PotentialField, PotentialFieldWrapper
 from envs.wrappers.shaping import RewardShaping
 from envs.wrappers.shield import DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES, BacktrackingShield
@@ -60,11 +71,13 @@ assert OVERRIDES.index("nearest") == fused.OVERRIDE_NEAREST
 #: The wrapper classes by the name a stored layer gives, in the stack's order.
 _CLASSES: dict[str, type[gym.Wrapper]] = {
     cls.__name__: cls
-    for cls in (PotentialFieldWrapper, RewardShaping, BacktrackingShield, TableDiscretisation)
+    for cls in (PredictiveSafetyFilter, PotentialFieldWrapper, RewardShaping, BacktrackingShield,
+                TableDiscretisation)
 }
 
 #: Each stored wrapper's keyword arguments, and the stack attribute each sets.
 _STORED_KWARGS: dict[str, dict[str, str]] = {
+    "PredictiveSafetyFilter": {"margin_ft": "filter_margin_ft", "penalty": "filter_penalty"},
     "PotentialFieldWrapper": {"field": "field", "lookahead_s": "lookahead_s"},
     "RewardShaping": {"mode": "shaping", "k": "k_shaping", "gamma": "shaping_gamma"},
     "BacktrackingShield": {"u_high": "u_high", "penalty": "penalty", "override": "override"},
@@ -75,6 +88,9 @@ _STORED_KWARGS: dict[str, dict[str, str]] = {
 _OPTIONAL_KWARGS: dict[str, dict[str, tuple[str, Any]]] = {
     "BacktrackingShield": {"in_greedy": ("shield_in_greedy", True)},
 }
+
+#: The layers whose presence is a bool of the stack (the others: a value that is not None).
+_PRESENCE = {"BacktrackingShield": "shield", "PredictiveSafetyFilter": "filter"}
 
 
 class StackParams(NamedTuple):
@@ -139,6 +155,11 @@ class WrapperStack:
             shield carries it as ``in_greedy`` and the trainers switch it off for those
             episodes (:func:`envs.wrappers.shield.episode_shield`); the lock-step kernels
             read it from :meth:`packed`.
+        filter: put the :class:`PredictiveSafetyFilter` in the stack (nearest the env).
+        filter_margin_ft: how far inside the band edge the filter holds the band, ft, >= 0
+            (the filter refuses one not below the task's band).
+        filter_penalty: what the filter reports (``info["filter"]["penalty"]``) for an
+            overridden action, reward units, >= 0.
         bins: the Q-table discretisation of :class:`TableDiscretisation`; ``None``: the
             observation is passed on as it is.
     """
@@ -153,6 +174,9 @@ class WrapperStack:
     penalty: float = DEFAULT_PENALTY
     override: str = "random"
     shield_in_greedy: bool = True
+    filter: bool = False
+    filter_margin_ft: float = DEFAULT_FILTER_MARGIN_FT
+    filter_penalty: float = DEFAULT_FILTER_PENALTY
     bins: BinSpec | None = None
 
     def __post_init__(self) -> None:
@@ -168,10 +192,12 @@ class WrapperStack:
         _number("u_high", self.u_high, 0.0, low_inclusive=False)
         _number("k_shaping", self.k_shaping, 0.0, low_inclusive=True)
         _number("penalty", self.penalty, 0.0, low_inclusive=True)
+        _number("filter_margin_ft", self.filter_margin_ft, 0.0, low_inclusive=True)
+        _number("filter_penalty", self.filter_penalty, 0.0, low_inclusive=True)
         _number("shaping_gamma", self.shaping_gamma, 0.0, low_inclusive=True)
         if self.shaping_gamma > 1:
             raise ValueError(f"shaping_gamma={self.shaping_gamma!r}: expected a value in [0, 1]")
-        for name in ("shield", "shield_in_greedy"):
+        for name in ("shield", "shield_in_greedy", "filter"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r}: expected a bool")
 
@@ -183,7 +209,8 @@ class WrapperStack:
         The wrappers take the field and the bins as these plain dicts too, so the chain's
         ``env.spec`` records the same arguments as a run's ``config.json``.
         """
-        present = {"PotentialFieldWrapper": self.field is not None,
+        present = {"PredictiveSafetyFilter": self.filter,
+                   "PotentialFieldWrapper": self.field is not None,
                    "RewardShaping": self.shaping != "off", "BacktrackingShield": self.shield,
                    "TableDiscretisation": self.bins is not None}
         out = []
@@ -211,7 +238,16 @@ class WrapperStack:
     # ------------------------------------------------------------------ the kernels' packs
 
     def packed(self) -> KernelStack:
-        """The stack as the lock-step kernels read it."""
+        """The stack as the lock-step kernels read it.
+
+        Raises:
+            ValueError: the stack has the filter, which no kernel runs (its admissible set
+                and per-step interval are not compiled into them); dropping it would train
+                an unprotected learner under the filter's name.
+        """
+        if self.filter:
+            raise ValueError("the lock-step kernels cannot run the PredictiveSafetyFilter: "
+                             "train this stack through its Gymnasium chain (wrap())")
         params = StackParams(
             SHAPINGS.index(self.shaping), float(self.k_shaping), float(self.shaping_gamma),
             bool(self.shield), float(self.u_high), float(self.penalty),
@@ -283,8 +319,8 @@ class WrapperStack:
             for key, (attr, _) in optional.items():
                 if key in kwargs:
                     values[attr] = kwargs[key]
-            if name == "BacktrackingShield":
-                values["shield"] = True
+            if name in _PRESENCE:
+                values[_PRESENCE[name]] = True
         if "field" in values:
             values["field"] = PotentialField.coerce(values["field"])
         if "bins" in values:

@@ -13,6 +13,8 @@ tabular ``qpf``               PotentialFieldWrapper; agent ``qpf`` = current (un
 tabular ``qpf-backtracking``  PotentialFieldWrapper, BacktrackingShield; agent policy
                               ``backtracking`` and QPF
 tabular ``qpf-softmax``       PotentialFieldWrapper; agent policy ``softmax2`` and QPF
+tabular ``filter``            PredictiveSafetyFilter(safety.filter); the pure learner
+                              (no QPF, ε-greedy), trained through the Gymnasium chain
 dqn ``none``                  (none); DQNConfig.integration = none
 dqn ``shaping``               PotentialFieldWrapper, RewardShaping(safety.dqn_shaping);
                               integration = rpf | potential
@@ -20,17 +22,23 @@ dqn ``q-modifier``            PotentialFieldWrapper; integration = q-modifier
 dqn ``shield``                PotentialFieldWrapper, BacktrackingShield; integration = shield
 dqn ``backtracking``          as ``shield``, and ``field_epsilon_factor`` = 0.5 (unless
                               set): the tabular backtracking policy's halved ε in the field
+dqn ``filter``                PredictiveSafetyFilter(safety.filter); integration = filter
 sac ``none``                  (none); SACConfig.integration = none; continuous actions
 sac ``shaping``               PotentialFieldWrapper, RewardShaping(potential,
                               k=safety.potential_k); integration = potential
+sac ``filter``                PredictiveSafetyFilter(safety.filter); integration = filter;
+                              SAC has no backtracking: the shield refuses Box actions
 lqr ``classical``             (none): the controller's own command saturation
 reference ``none``            (none); mpc and oracle hold the band as a constraint of
                               their own, and fly the env's continuous actions
 ============================  =====================================================  ======
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
-default). The runner adds its episode tally (and the telemetry recorder when telemetry is
-logged) on top; neither changes what passes through.
+default). The filter's model is the backend's linear model at the trim (the base env's
+``linear_model()``: the thesis LTI on ``lti-thesis``, JSBSim's linearisation on
+``lti-jsbsim`` and ``jsbsim``); its margin and penalty are ``safety.filter``. The runner adds
+its episode tally (and the telemetry recorder when telemetry is logged) on top; neither
+changes what passes through.
 """
 
 from __future__ import annotations
@@ -48,14 +56,16 @@ __all__ = ["DQN_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "SAC_SAFETY", "TABULA
            "integration"]
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
-#: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy.
-TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax")
+#: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy, and the
+#: predictive safety filter.
+TABULAR_SAFETY = ("pure", "rpf", "qpf", "qpf-backtracking", "qpf-softmax", "filter")
 #: Safety integrations of the DQN agent: none, reward shaping, Q-modifier, shield, and the
-#: shield with backtracking's halved ε in the field.
-DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking")
-#: Safety integrations of the SAC agent: none, and potential-based reward shaping (Ng et al.
-#: 1999: the optimal policy is kept, so it is the form a continuous learner is compared in).
-SAC_SAFETY = ("none", "shaping")
+#: shield with backtracking's halved ε in the field, and the predictive safety filter.
+DQN_SAFETY = ("none", "shaping", "q-modifier", "shield", "backtracking", "filter")
+#: Safety integrations of the SAC agent: none, potential-based reward shaping (Ng et al.
+#: 1999: the optimal policy is kept, so it is the form a continuous learner is compared in),
+#: and the predictive safety filter (its minimal change on the Box action).
+SAC_SAFETY = ("none", "shaping", "filter")
 #: The LQR reference row's one integration: the controller's own saturation, no wrapper.
 LQR_SAFETY = ("classical",)
 #: The reference rows' one integration (agents.reference): no wrapper; the band is a hard
@@ -70,6 +80,12 @@ def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any
     field = {"field": PotentialField.coerce(field_section.model_dump()),
              "lookahead_s": s.lookahead_s}
     return field, {**field, "shield": True, **s.shield.model_dump()}
+
+
+def _filter(scenario: Scenario) -> dict[str, Any]:
+    """The :class:`WrapperStack` fields of the scenario's predictive safety filter."""
+    f = scenario.safety.filter
+    return {"filter": True, "filter_margin_ft": f.margin_ft, "filter_penalty": f.penalty}
 
 
 def _shaping(scenario: Scenario, form: str, gamma: float) -> dict[str, Any]:
@@ -93,6 +109,7 @@ def _tabular(
         "qpf": field,
         "qpf-backtracking": shield,
         "qpf-softmax": field,
+        "filter": _filter(scenario),
     }
     # The integration decides where the field enters: only the QPF variants touch the table,
     # and only backtracking and softmax change the policy.
@@ -110,7 +127,7 @@ def _dqn(
     s = scenario.safety
     field, shield = _field_and_shield(scenario)
     integration = {"none": "none", "shaping": s.dqn_shaping, "q-modifier": "q-modifier",
-                   "shield": "shield", "backtracking": "shield"}[safety]
+                   "shield": "shield", "backtracking": "shield", "filter": "filter"}[safety]
     if safety == "backtracking":  # the tabular policy's halved ε in the field, unless set
         params = {"field_epsilon_factor": 0.5, **params}
     config = DQNConfig.from_dict({**params, "integration": integration})
@@ -120,6 +137,7 @@ def _dqn(
         "q-modifier": field,
         "shield": shield,
         "backtracking": shield,
+        "filter": _filter(scenario),
     }
     return config.to_dict(), WrapperStack(**stacks[safety])
 
@@ -129,10 +147,14 @@ def _sac(
 ) -> tuple[dict[str, Any], WrapperStack]:
     from agents.sac import SACConfig  # the config only: no torch import
 
-    integration = {"none": "none", "shaping": "potential"}[safety]
+    integration = {"none": "none", "shaping": "potential", "filter": "filter"}[safety]
     config = SACConfig.from_dict({**params, "integration": integration})
-    stack = {} if safety == "none" else _shaping(scenario, "potential", config.gamma)
-    return config.to_dict(), WrapperStack(**stack)
+    stacks: dict[str, dict[str, Any]] = {
+        "none": {},
+        "shaping": _shaping(scenario, "potential", config.gamma),
+        "filter": _filter(scenario),
+    }
+    return config.to_dict(), WrapperStack(**stacks[safety])
 
 
 def integration(

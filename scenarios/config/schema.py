@@ -383,6 +383,7 @@ def validate(
             loc = ("agents", i, "params")
             lines += _check_sb3_params(agent.kind, agent.params, raw, source, overrides, loc)
     lines += _check_integration_steps(scenario, raw, source, overrides)
+    lines += _check_filter_margin(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
@@ -403,6 +404,18 @@ def _check_integration_steps(
         ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
         f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
         {"task": {"dt": dt}}, source, overrides)]
+
+
+def _check_filter_margin(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """The filter holds the band ``margin_ft`` inside its edge: the margin must be below it."""
+    margin, band = scenario.safety.filter.margin_ft, scenario.task_config().safe_band_ft
+    if margin < band:
+        return []
+    return [problem_line(("safety", "filter", "margin_ft"),
+                         f"expected a value below task.safe_band_ft={band:g}",
+                         {"safety": {"filter": {"margin_ft": margin}}}, source, overrides)]
 
 
 #: The SB3 agents' config classes by kind: (module, class name, model name, description).

@@ -37,6 +37,7 @@ from agents.tabular import TabularConfig
 from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
+from envs.wrappers.filter import DEFAULT_FILTER_MARGIN_FT, DEFAULT_FILTER_PENALTY
 from envs.wrappers.potential import PotentialField
 from scenarios.config.integrations import (
     DQN_SAFETY,
@@ -255,8 +256,23 @@ class ShieldSection(BaseModel):
     )
 
 
+class FilterSection(BaseModel):
+    """Parameters of the predictive safety filter (envs.wrappers.PredictiveSafetyFilter)."""
+
+    model_config = STRICT
+    margin_ft: float = Field(
+        default=DEFAULT_FILTER_MARGIN_FT, ge=0, allow_inf_nan=False,
+        description="How far inside the band edge the filter holds the band, ft (below "
+        "task.safe_band_ft; raise it for jsbsim, where the model is a linearisation)."
+    )
+    penalty: float = Field(
+        default=DEFAULT_FILTER_PENALTY, ge=0, allow_inf_nan=False,
+        description="Penalty the tabular and DQN agents charge to an overridden action."
+    )
+
+
 class SafetySection(BaseModel):
-    """Everything the safety integrations share: the field, shaping gains, the shield."""
+    """Everything the safety integrations share: the field, shaping gains, shield, filter."""
 
     model_config = STRICT
     field: FieldSection = Field(  # type: ignore[valid-type]
@@ -279,6 +295,11 @@ class SafetySection(BaseModel):
     )
     shield: ShieldSection = Field(
         default_factory=lambda: ShieldSection(), description="The backtracking shield."
+    )
+    # Left out of a run's stored config at its defaults, so configs written before it resume.
+    filter: FilterSection = Field(
+        default_factory=lambda: FilterSection(), exclude_if=lambda value: value == FilterSection(),
+        description="The predictive safety filter (the 'filter' integration)."
     )
 
 

@@ -178,5 +178,6 @@ def _with_thesis_ceiling(value: Any) -> Any:
 def episodes_of(config: Mapping[str, Any]) -> int:
     """How many episodes a run plays, training and evaluation (its progress-bar weight)."""
     seeds = len(config["eval_seeds"])
-    shielded = WrapperStack.from_layers(config["wrappers"]).shield
+    stack = WrapperStack.from_layers(config["wrappers"])
+    shielded = stack.shield or stack.filter  # evaluated with the mechanism on and off
     return int(config["schedule"]["n_episodes"]) + seeds * (2 if shielded else 1)

@@ -9,8 +9,8 @@ keys in the same order:
 ``phase``              ``"train"`` or ``"eval"``
 ``episode``            0-based index (training: in the schedule; eval: in the file)
 ``seed``               the reset seed of an evaluation episode; ``None`` in training
-``shield``             ``"on"``/``"off"``: the stack's shield, enabled or not;
-                       ``"none"``: the stack has no shield
+``shield``             ``"on"``/``"off"``: the stack's shield or safety filter, enabled
+                       or not; ``"none"``: the stack has neither
 ``greedy``             the episode ran without exploration
 ``epsilon``            the exploration rate used (0 in greedy episodes)
 ``return``             undiscounted sum of the rewards the agent saw (shaped, if shaped)
@@ -20,7 +20,7 @@ keys in the same order:
 ``h_rmse_ft``          RMS altitude deviation, ft
 ``max_abs_h_err_ft``   largest absolute altitude deviation, ft
 ``cost``               sum of ``info["cost"]`` over the steps (steps outside the safe band)
-``interventions``      steps on which the shield replaced the agent's action
+``interventions``      steps on which the shield or filter replaced the agent's action
 ``terminated``         the episode ended in a terminal state (envelope left)
 ``truncated``          the episode was cut off at the task duration
 ``termination``        why it ended: ``"time"``, ``"divergence"``, ``"envelope"`` or ``None``
@@ -38,8 +38,8 @@ from typing import Any, TypedDict
 import gymnasium as gym
 import numpy as np
 
-from envs.layers import find_wrapper
-from envs.wrappers import BacktrackingShield
+from envs.wrappers import BacktrackingShield, PredictiveSafetyFilter
+from envs.wrappers.mechanism import action_record, safety_layer
 
 __all__ = [
     "EPISODE_TOTALS",
@@ -115,8 +115,8 @@ class EpisodeStats(gym.Wrapper):
         self._q2 += q * q
         self._h2 += h * h
         self._hmax = max(self._hmax, abs(h))
-        shield = info.get("shield")
-        self._interventions += bool(shield is not None and shield.get("intervened", False))
+        record = action_record(info)
+        self._interventions += bool(record is not None and record.get("intervened", False))
         if terminated or truncated:
             self.last = {
                 "return": self._ret,
@@ -134,9 +134,9 @@ class EpisodeStats(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def shield_layer(env: gym.Env) -> BacktrackingShield | None:
-    """The stack's shield, or ``None`` if it has none."""
-    return find_wrapper(env, BacktrackingShield)
+def shield_layer(env: gym.Env) -> BacktrackingShield | PredictiveSafetyFilter | None:
+    """The stack's mechanism: its shield or its safety filter, or ``None`` if it has neither."""
+    return safety_layer(env)
 
 
 #: A greedy policy as :func:`evaluate` calls it: ``policy(obs, info) -> action``.
@@ -149,9 +149,10 @@ def evaluate(
 ) -> list[EpisodeRow]:
     """Greedy evaluation rows: one episode per seed and shield mode, in that order.
 
-    ``shield_modes`` defaults to ``("on", "off")`` when the stack has a shield and
-    ``("none",)`` when not; the shield is left enabled afterwards. ``report`` is called
-    with 1 after each episode (progress display).
+    The mode switches the stack's mechanism: its shield, or its predictive safety filter
+    (:func:`shield_layer`). ``shield_modes`` defaults to ``("on", "off")`` when the stack
+    has one and ``("none",)`` when not; the mechanism is left enabled afterwards.
+    ``report`` is called with 1 after each episode (progress display).
     """
     shield = shield_layer(env)
     if shield_modes is None:

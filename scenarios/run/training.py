@@ -166,9 +166,15 @@ def uses_lockstep(config: Mapping[str, Any]) -> bool:
     for bit (tested in ``tests/agents/test_batched.py``) at a few hundred times its speed, so
     a full 3000-episode thesis run takes about a second. Such a run is not checkpointed; an
     interruption repeats it.
+
+    A stack with the predictive safety filter does not: the kernels compile the field,
+    shaping and shield but not the filter (its admissible set and per-step interval), so
+    the run takes the Gymnasium chain, where the filter is a wrapper like the others,
+    rather than train an unprotected learner under the filter's name.
     """
     return (config.get("trainer", "auto") == "auto" and config["agent"]["kind"] == "tabular"
-            and config["grid"]["backend"] in LOCKSTEP_BACKENDS)
+            and config["grid"]["backend"] in LOCKSTEP_BACKENDS
+            and not WrapperStack.from_layers(config["wrappers"]).filter)
 
 
 def lockstep_env(

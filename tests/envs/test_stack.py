@@ -1,9 +1,12 @@
 """WrapperStack: one description, the Gymnasium chain, the kernels' packs, the stored form."""
 
 import json
+import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from envs import F16PitchTrackEnv, fused
 from envs.wrappers import (
@@ -12,6 +15,7 @@ from envs.wrappers import (
     BinSpec,
     PotentialField,
     PotentialFieldWrapper,
+    PredictiveSafetyFilter,
     RewardShaping,
     TableDiscretisation,
     WrapperStack,
@@ -31,6 +35,9 @@ STACKS = {
                         bins=THESIS_TABLE1),
     "thesis-shield": WrapperStack(field=PotentialField(), shield=True, shield_in_greedy=False,
                                   bins=THESIS_TABLE1),
+    "filter": WrapperStack(filter=True, filter_margin_ft=3.0, filter_penalty=1.5,
+                           bins=THESIS_TABLE1),
+    "filter-field": WrapperStack(filter=True, field=FIELD, shaping="rpf", k_shaping=0.1),
 }
 
 
@@ -103,6 +110,12 @@ def test_stored_form_is_each_wrapper_and_its_own_keyword_arguments():
       {"wrapper": "BacktrackingShield",
        "kwargs": {"u_high": 1.0, "penalty": 0.0, "override": "random"}}], "order"),
     ([{"wrapper": "RewardShaping", "kwargs": {"mode": "rpf", "k": 1.0}}], "gamma"),
+    ([{"wrapper": "PotentialFieldWrapper", "kwargs": {"field": {}, "lookahead_s": 1.0}},
+      {"wrapper": "PredictiveSafetyFilter", "kwargs": {"margin_ft": 1.0, "penalty": 0.0}}],
+     "order"),
+    ([{"wrapper": "PredictiveSafetyFilter", "kwargs": {"margin_ft": 1.0}}], "penalty"),
+    ([{"wrapper": "PredictiveSafetyFilter", "kwargs": {"margin_ft": -1.0, "penalty": 0.0}}],
+     "filter_margin_ft"),
     ([{"wrapper": "BacktrackingShield",
        "kwargs": {"u_high": -1.0, "penalty": 0.0, "override": "random"}}], "u_high"),
 ])
@@ -182,3 +195,46 @@ def test_packed_is_what_the_kernels_read():
     bare = WrapperStack().packed()
     assert bare.bins is None and bare.field == PotentialField().params
     assert STACKS["all"].packed().params.shaping == fused.SHAPING_POTENTIAL
+
+
+def test_the_filter_sits_nearest_the_env_and_stores_its_own_keyword_arguments():
+    layers = STACKS["filter-field"].to_layers()
+    assert [layer["wrapper"] for layer in layers] == [
+        "PredictiveSafetyFilter", "PotentialFieldWrapper", "RewardShaping"]
+    assert layers[0]["kwargs"] == {"margin_ft": 1.0, "penalty": 10.0}
+    env = STACKS["filter"].wrap(F16PitchTrackEnv("lti-thesis"))
+    assert chain(env) == [TableDiscretisation, PredictiveSafetyFilter]
+    assert env.env.margin_ft == 3.0 and env.env.penalty == 1.5
+
+
+def test_configs_stored_before_the_filter_read_back_unchanged():
+    # The form every stack without a filter has always been stored in (no filter key).
+    stored = [{"wrapper": "PotentialFieldWrapper",
+               "kwargs": {"field": {"form": "thesis", "k": 1.0}, "lookahead_s": 1.0}},
+              {"wrapper": "BacktrackingShield",
+               "kwargs": {"u_high": 2.0, "penalty": 10.0, "override": "random"}}]
+    stack = WrapperStack.from_layers(stored)
+    assert stack.filter is False
+    back = stack.to_layers()
+    assert [layer["wrapper"] for layer in back] == ["PotentialFieldWrapper", "BacktrackingShield"]
+    assert back[1] == stored[1]
+    for name in ("bare", "all", "thesis-shield"):
+        assert "PredictiveSafetyFilter" not in json.dumps(STACKS[name].to_layers())
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_the_env_checker_passes_on_the_filtered_stack(continuous):
+    stack = STACKS["filter"] if not continuous else WrapperStack(filter=True)
+    env = stack.wrap(gym.make("flightbench/F16PitchTrack-v0", backend="lti-thesis",
+                              continuous=continuous, task={"duration_s": 2.0}))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
+    # check_env always notes that it was handed a wrapped env; any other warning fails
+    messages = [str(w.message) for w in caught]
+    assert [m for m in messages if "has a wrapper applied to it" not in m] == []
+
+
+def test_the_kernels_refuse_a_stack_with_the_filter():
+    with pytest.raises(ValueError, match="lock-step kernels cannot run"):
+        STACKS["filter"].packed()

@@ -36,10 +36,12 @@ def written_by_the_runner(scenario, agent, safety):
     field = {"wrapper": "PotentialFieldWrapper",
              "kwargs": {"field": s.field.model_dump(), "lookahead_s": s.lookahead_s}}
     shield = {"wrapper": "BacktrackingShield", "kwargs": s.shield.model_dump()}
+    safety_filter = {"wrapper": "PredictiveSafetyFilter", "kwargs": {
+        "margin_ft": s.filter.margin_ft, "penalty": s.filter.penalty}}
     if agent.kind == "tabular":
         gamma = agent.params.gamma
         layers = {"pure": [], "qpf": [field], "qpf-softmax": [field],
-                  "qpf-backtracking": [field, shield],
+                  "qpf-backtracking": [field, shield], "filter": [safety_filter],
                   "rpf": [field, {"wrapper": "RewardShaping",
                                   "kwargs": {"mode": "rpf", "k": s.rpf_k, "gamma": gamma}}]}
         return [*layers[safety], {"wrapper": "TableDiscretisation",
@@ -48,7 +50,8 @@ def written_by_the_runner(scenario, agent, safety):
         "mode": s.dqn_shaping, "k": s.potential_k,
         "gamma": DQNConfig.from_dict(dict(agent.params)).gamma}}
     return {"none": [], "shaping": [field, shaping], "q-modifier": [field],
-            "shield": [field, shield], "backtracking": [field, shield]}[safety]
+            "shield": [field, shield], "backtracking": [field, shield],
+            "filter": [safety_filter]}[safety]
 
 
 @pytest.mark.parametrize("kind", ["tabular", "dqn"])
@@ -73,7 +76,7 @@ def test_a_stored_config_still_matches_its_resolved_one(tmp_path):
         back = WrapperStack.from_layers(stored["wrappers"]).to_layers()
         assert json.dumps(back) == json.dumps(stored["wrappers"])
         assert holds_config(run_dir, config)
-        shielded = spec.safety in ("qpf-backtracking", "shield", "backtracking")
+        shielded = spec.safety in ("qpf-backtracking", "shield", "backtracking", "filter")
         assert episodes_of(config) == 2 + (2 if shielded else 1)
 
 

@@ -104,6 +104,17 @@ CASES: dict[str, Case] = {
     "shield_in_greedy not a bool": Case(
         variant(RUN, safety={"shield": {"shield_in_greedy": "sometimes"}}),
         ("safety.shield.shield_in_greedy", "sometimes", "bool")),
+    "filter margin negative": Case(variant(RUN, safety={"filter": {"margin_ft": -1.0}}),
+                                   ("safety.filter.margin_ft", "-1", "greater than or equal")),
+    "filter margin inf": Case(variant(RUN, safety={"filter": {"margin_ft": math.inf}}),
+                              ("safety.filter.margin_ft", "inf", "finite number")),
+    "filter margin at the band": Case(
+        variant(RUN, task={"safe_band_ft": 100.0}, safety={"filter": {"margin_ft": 100.0}}),
+        ("safety.filter.margin_ft", "100", "below task.safe_band_ft")),
+    "filter penalty nan": Case(variant(RUN, safety={"filter": {"penalty": math.nan}}),
+                               ("safety.filter.penalty", "nan", "finite number")),
+    "filter unknown key": Case(variant(RUN, safety={"filter": {"margin": 5.0}}),
+                               ("safety.filter.margin", "margin_ft")),
     "field parameter inf": Case(variant(RUN, safety={"field": {"k": math.inf}}),
                                 ("safety.field.k", "finite number")),
     "task w_q inf": Case(variant(RUN, task={"w_q": math.inf}),
