@@ -166,7 +166,12 @@ EXPECTED_RUNS = {
     "thesis-nominal-dqn.yaml": 3 * 5 * 5,
     "thesis-validation-dqn.yaml": 3 * 5 * 5,
     "sac-nominal.yaml": (2 + 2) * 5,
+    "safety-filter-900.yaml": 2 * (3 + 3 + 2) * 5,
+    "safety-filter-500.yaml": 2 * (3 + 3 + 2) * 5,
 }
+#: The safety-filter comparisons: each agent's none, backtracking (where it has one), filter.
+FILTER_COMPARISON = {"tabular": ["pure", "qpf-backtracking", "filter"],
+                     "dqn": ["none", "backtracking", "filter"], "sac": ["none", "filter"]}
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
@@ -180,6 +185,12 @@ def test_shipped_scenarios_validate(path):
         assert [(c.vt_fps, c.h_ft) for c in s.conditions] == [(900.0, 20000.0)]
     if path.name.startswith("thesis-validation"):
         assert [(c.vt_fps, c.h_ft) for c in s.conditions] == [(500.0, 10000.0)]
+    if path.name.startswith("safety-filter-"):
+        condition = {"safety-filter-900.yaml": (900.0, 20000.0),
+                     "safety-filter-500.yaml": (500.0, 10000.0)}[path.name]
+        assert [(c.vt_fps, c.h_ft) for c in s.conditions] == [condition]
+        assert s.backends == ["lti-thesis", "jsbsim"]
+        assert {a.kind: a.safety for a in s.agents} == FILTER_COMPARISON
     if path.name.startswith("thesis"):
         assert s.backends == ["lti-thesis", "lti-jsbsim", "jsbsim"]
         if "tabular" in path.name:
