@@ -38,11 +38,12 @@ from envs.layers import set_stack_rng_states, stack_rng_states
 from envs.wrappers.mechanism import action_record
 
 __all__ = [
-    "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
+    "AGENT_METHODS", "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
     "StoredFileError", "atomic_write", "checkpoint_due", "checkpoint_meta",
     "check_checkpoint_every", "config_from_dict", "generator_states", "json_member",
     "read_meta_npz", "read_npz", "require_format", "require_members", "restore_env_generators",
-    "restore_generators", "resume_point", "stored_fields", "write_meta_npz",
+    "missing_methods", "restore_generators", "resume_point", "stored_fields",
+    "write_meta_npz",
 ]
 
 
@@ -203,6 +204,19 @@ class Agent(Protocol):
         A file that is not such an agent raises :class:`StoredFileError` naming it.
         """
         ...
+
+
+#: The methods of :class:`Agent`, which the runner calls on every agent it is given.
+AGENT_METHODS = ("train", "act", "save", "load")
+
+
+def missing_methods(agent: object) -> list[str]:
+    """The :data:`AGENT_METHODS` that ``agent`` lacks or holds as something not callable.
+
+    ``isinstance(agent, Agent)`` answers only yes or no; an agent from a user's package is
+    told which methods to add.
+    """
+    return [name for name in AGENT_METHODS if not callable(getattr(agent, name, None))]
 
 
 class AgentBase(Agent, ABC):

@@ -32,7 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import ActionNoise
@@ -284,15 +284,17 @@ def read_state_dicts(arrays: Mapping[str, np.ndarray], names: Sequence[str], pat
     return out
 
 
-def buffer_state(buffer: ReplayBuffer) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """The buffer's position (JSON-able) and its filled rows."""
+def buffer_state(buffer: BaseBuffer, names: Sequence[str] = BUFFER_ARRAYS
+                 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The buffer's position (JSON-able) and its filled rows of the arrays ``names``."""
     filled = buffer.buffer_size if buffer.full else buffer.pos
-    arrays = {f"buffer_{name}": getattr(buffer, name)[:filled] for name in BUFFER_ARRAYS}
+    arrays = {f"buffer_{name}": getattr(buffer, name)[:filled] for name in names}
     return {"pos": int(buffer.pos), "full": bool(buffer.full)}, arrays
 
 
-def restore_buffer(buffer: ReplayBuffer, position: Mapping[str, Any],
-                   arrays: Mapping[str, np.ndarray], path: Any, what: str) -> None:
+def restore_buffer(buffer: BaseBuffer, position: Mapping[str, Any],
+                   arrays: Mapping[str, np.ndarray], path: Any, what: str,
+                   names: Sequence[str] = BUFFER_ARRAYS) -> None:
     """Fill a fresh buffer with :func:`buffer_state`'s rows, after checking they fit it."""
     with stored_fields(path, what):
         pos, full = position["pos"], position["full"]
@@ -301,7 +303,7 @@ def restore_buffer(buffer: ReplayBuffer, position: Mapping[str, Any],
                              f"of {buffer.buffer_size} rows")
     filled = buffer.buffer_size if full else pos
     rows = {}
-    for name in BUFFER_ARRAYS:
+    for name in names:
         key, target = f"buffer_{name}", getattr(buffer, name)
         saved = arrays.get(key)
         expected = (filled, *target.shape[1:])

@@ -146,7 +146,25 @@ class SB3Agent(AgentBase, Generic[M]):
 
     def _checkpoint_members(self) -> tuple[str, ...]:
         return ("meta", *self.STATE_DICTS, *GENERATOR_MEMBERS,
-                *(f"buffer_{name}" for name in BUFFER_ARRAYS))
+                *(f"buffer_{name}" for name in self._buffer_arrays()))
+
+    # The model's buffer in a checkpoint: SB3's replay buffer unless a subclass says otherwise
+    # (an on-policy algorithm's rollout buffer).
+
+    def _buffer_arrays(self) -> tuple[str, ...]:
+        """The buffer's arrays a checkpoint stores (as ``buffer_<name>``)."""
+        return BUFFER_ARRAYS
+
+    def _buffer_state(self, model: M) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The buffer's position (JSON-able) and its filled rows."""
+        assert model.replay_buffer is not None
+        return buffer_state(model.replay_buffer)
+
+    def _restore_buffer(self, model: M, position: Mapping[str, Any],
+                        arrays: Mapping[str, np.ndarray], path: Any, what: str) -> None:
+        """Fill the fresh model's buffer with :meth:`_buffer_state`'s rows."""
+        assert model.replay_buffer is not None
+        restore_buffer(model.replay_buffer, position, arrays, path, what)
 
     @classmethod
     def _read_state_dicts(cls, arrays: Mapping[str, np.ndarray], path: Any,
@@ -157,9 +175,8 @@ class SB3Agent(AgentBase, Generic[M]):
     def _write_checkpoint(self, checkpoints: Checkpoints, view: AgentView,
                           schedule: Schedule, seed: int, history: list[EpisodeMetrics]) -> None:
         model = self._require_model()
-        assert model.replay_buffer is not None
         counters, state_dicts = self._model_state(model)
-        position, rows = buffer_state(model.replay_buffer)
+        position, rows = self._buffer_state(model)
         generators, generator_arrays = process_generators(model)
         meta = {
             **checkpoint_meta(self.CHECKPOINT_FORMAT, self.config.to_dict(), schedule, seed,
@@ -187,9 +204,8 @@ class SB3Agent(AgentBase, Generic[M]):
         check_generator_members(arrays, path, what)
         view, vec = self._build(env, seed)
         model = self._require_model()
-        assert model.replay_buffer is not None
         self._restore_model(model, meta.get("model", {}), state_dicts, path, what)
-        restore_buffer(model.replay_buffer, meta.get("buffer", {}), arrays, path, what)
+        self._restore_buffer(model, meta.get("buffer", {}), arrays, path, what)
         # Building seeded the vector env's next reset; spend that seed, then replay the reset
         # that opened the next episode from the generators it found.
         vec.reset()

@@ -1,0 +1,204 @@
+"""Any stable-baselines3 (or sb3-contrib) algorithm, by name, behind the common agent surface.
+
+A scenario's ``kind: sb3`` agent names an algorithm (``algo: PPO``) and its constructor
+arguments (``params``). :class:`SB3AlgorithmAgent` trains it with the loop every SB3 agent
+shares (:class:`agents.sb3_agent.SB3Agent`): the schedule episode by episode, greedy
+episodes in between, checkpoints of plain data resumed from. What this module adds:
+
+- **Which algorithms** (:func:`algorithms`): the classes ``stable_baselines3`` exports, and
+  those of ``sb3_contrib`` when it is installed (the ``contrib`` extra), imported on first
+  use.
+- **Which arguments** (:func:`unknown_arguments`): the keys of ``params`` are checked against
+  the signature of the class's ``__init__`` before anything runs.
+- **Which actions** (:func:`action_kinds`): SB3 checks the env's action space against the
+  spaces each algorithm declares (``supported_action_spaces``, passed to ``BaseAlgorithm``
+  and not kept as an attribute), so the declaration is read by building the class, without
+  its networks, on a tiny env of each kind. The runner flies ``Discrete`` levels
+  (``F16PitchTrack-v0``) when the algorithm takes them, else the continuous elevator
+  (``F16PitchTrackContinuous-v0``), unless the scenario says which.
+- **On-policy algorithms, episode by episode** (:class:`EpisodeBoundedOnPolicy`): PPO and
+  A2C collect a rollout of ``n_steps`` before each update; here the rollout buffer keeps its
+  rows across the episode-bounded ``learn`` calls (:class:`HeldRolloutBuffer`), so the
+  update cadence is SB3's own whatever the episode length. (With gSDE the noise matrix is
+  drawn again at each step.)
+
+The model's torch state is what SB3 itself saves as tensors (``_get_torch_save_params``:
+the policy, its optimisers, learnt scalars such as SAC's ``log_ent_coef``), stored as
+``torch.save`` bytes read back with ``weights_only=True``; the rest is JSON and plain arrays.
+Nothing is ever unpickled: SB3's own zip is not used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import inspect
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["ALGORITHM_PACKAGES", "RESERVED_ARGUMENTS", "UNSUPPORTED", "SB3AlgorithmConfig",
+           "SpacesEnv", "action_kinds", "algorithm_class", "algorithms",
+           "constructor_arguments", "unknown_arguments"]
+
+#: The packages whose algorithms ``kind: sb3`` may name (the second is optional).
+ALGORITHM_PACKAGES = ("stable_baselines3", "sb3_contrib")
+#: Constructor arguments the agent sets itself: the env, the seed (the run's), whether the
+#: networks are built, the rollout buffer it keeps between episodes, and its silence.
+RESERVED_ARGUMENTS = ("env", "seed", "_init_setup_model", "rollout_buffer_class", "verbose",
+                      "tensorboard_log")
+#: Keys of ``params`` that are the agent's, not the algorithm's: the observation divisors.
+AGENT_ARGUMENTS = ("obs_scale",)
+
+
+#: Installed algorithms the episode-by-episode loop cannot drive, and why.
+UNSUPPORTED = {
+    "ARS": "it is neither an on- nor an off-policy algorithm (no rollout or replay to bound "
+           "by episode)",
+    "MaskablePPO": "it needs action masks, which the env does not publish",
+    "RecurrentPPO": "it keeps its LSTM states in a rollout buffer of its own",
+}
+
+
+@cache
+def algorithms() -> dict[str, type]:
+    """Algorithm name -> class, of the installed packages of :data:`ALGORITHM_PACKAGES`.
+
+    The on- and off-policy algorithms, less :data:`UNSUPPORTED`.
+    """
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    found: dict[str, type] = {}
+    for package in ALGORITHM_PACKAGES:
+        try:
+            module = importlib.import_module(package)
+        except ImportError:
+            continue
+        for name in getattr(module, "__all__", dir(module)):
+            value = getattr(module, name, None)
+            if (isinstance(value, type) and name not in UNSUPPORTED
+                    and issubclass(value, (OnPolicyAlgorithm, OffPolicyAlgorithm))):
+                found.setdefault(name, value)
+    return found
+
+
+def algorithm_class(name: str) -> type:
+    """The class of algorithm ``name``; ``ValueError`` lists the known ones."""
+    known = algorithms()
+    if name not in known:
+        contrib = "" if "sb3_contrib" in _installed() else (
+            " (sb3-contrib's are not installed: pip install 'flightbench[contrib]')")
+        why = f" ({name} is not supported: {UNSUPPORTED[name]})" if name in UNSUPPORTED else ""
+        raise ValueError(f"algo {name!r}: expected one of {', '.join(sorted(known))}{contrib}"
+                         f"{why}")
+    return known[name]
+
+
+def _installed() -> set[str]:
+    return {cls.__module__.partition(".")[0] for cls in algorithms().values()}
+
+
+def constructor_arguments(cls: type) -> tuple[set[str], bool]:
+    """The keyword arguments ``cls.__init__`` takes (less the reserved), and whether ``**kw``."""
+    parameters = inspect.signature(cls.__init__).parameters  # type: ignore[misc]
+    names = {n for n, p in parameters.items()
+             if n != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    variadic = any(p.kind is p.VAR_KEYWORD for p in parameters.values())
+    return names - set(RESERVED_ARGUMENTS), variadic
+
+
+def unknown_arguments(cls: type, params: Mapping[str, Any]) -> list[str]:
+    """The keys of ``params`` that are neither arguments of ``cls`` nor the agent's own."""
+    names, variadic = constructor_arguments(cls)
+    reserved = [k for k in params if k in RESERVED_ARGUMENTS]
+    if variadic:
+        return reserved
+    return [k for k in params if k not in names and k not in AGENT_ARGUMENTS]
+
+
+class SpacesEnv(gym.Env[np.ndarray, Any]):
+    """A one-step env of the given spaces: what a model is built on without the task's env.
+
+    It answers which action spaces an algorithm takes (:func:`action_kinds`), and gives a
+    stored agent's model its spaces when it is loaded.
+    """
+
+    def __init__(self, action_space: gym.spaces.Space[Any],
+                 observation_space: gym.spaces.Box | None = None) -> None:
+        self.observation_space = observation_space or gym.spaces.Box(-1.0, 1.0, shape=(6,),
+                                                                     dtype=np.float32)
+        self.action_space = action_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        return np.zeros(self.observation_space.shape, dtype=np.float32), {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, True, False, {}
+
+
+@cache
+def action_kinds(cls: type) -> tuple[str, ...]:
+    """Which of ``"discrete"`` and ``"continuous"`` actions the algorithm declares it takes.
+
+    Built without networks (``_init_setup_model=False``) on a :class:`SpacesEnv` of each kind:
+    SB3 refuses an undeclared action space with an ``AssertionError`` in ``BaseAlgorithm``.
+    """
+    spaces = {"discrete": gym.spaces.Discrete(3),
+              "continuous": gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)}
+    kinds = []
+    for kind, space in spaces.items():
+        try:
+            cls("MlpPolicy", SpacesEnv(space), _init_setup_model=False, verbose=0)
+        except AssertionError:
+            continue
+        except Exception:  # another check of the class: the space itself was accepted
+            pass
+        kinds.append(kind)
+    return tuple(kinds)
+
+
+@dataclass(frozen=True)
+class SB3AlgorithmConfig:
+    """A ``kind: sb3`` agent: the algorithm and its constructor arguments.
+
+    Attributes:
+        algo: the algorithm's class name in stable_baselines3 or sb3_contrib (``PPO``).
+        params: its constructor arguments (``policy`` defaults to ``MlpPolicy``), and
+            ``obs_scale``: per-entry divisors of the observation (default: DQN's and SAC's).
+    """
+
+    algo: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> SB3AlgorithmConfig:
+        """From a run config's agent params; an unknown algorithm or argument is an error."""
+        config = cls(str(values["algo"]), dict(values.get("params") or {}))
+        bad = unknown_arguments(algorithm_class(config.algo), config.params)
+        if bad:
+            raise ValueError(f"params {bad!r}: not arguments of {config.algo}")
+        return config
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form (a run's ``agent.params``)."""
+        return dataclasses.asdict(self)
+
+    def obs_scale(self) -> list[float] | None:
+        """The observation divisors (``None``: none)."""
+        from agents.dqn.config import F16_OBS_SCALE
+
+        scale = self.params.get("obs_scale", F16_OBS_SCALE)
+        return None if scale is None else [float(v) for v in scale]
+
+    def arguments(self) -> dict[str, Any]:
+        """The constructor arguments, ``policy`` first."""
+        args = {k: v for k, v in self.params.items() if k not in AGENT_ARGUMENTS}
+        return {"policy": args.pop("policy", "MlpPolicy"), **args}
+
