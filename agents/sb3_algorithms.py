@@ -30,10 +30,12 @@ Nothing is ever unpickled: SB3's own zip is not used.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import importlib
 import inspect
 import os
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
@@ -42,9 +44,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["ALGORITHM_PACKAGES", "RESERVED_ARGUMENTS", "UNSUPPORTED", "SB3AlgorithmConfig",
-           "SpacesEnv", "action_kinds", "algorithm_class", "algorithms",
-           "constructor_arguments", "unknown_arguments"]
+__all__ = ["ALGORITHM_PACKAGES", "INTERNAL_MECHANISMS", "RESERVED_ARGUMENTS", "UNSUPPORTED",
+           "SB3AlgorithmConfig", "SpacesEnv", "action_kinds", "algorithm_class", "algorithms",
+           "argument_default", "literal_policy_kwargs", "read_zoo_params",
+           "constructor_arguments", "unknown_arguments", "unsupported_mechanism"]
 
 #: The packages whose algorithms ``kind: sb3`` may name (the second is optional).
 ALGORITHM_PACKAGES = ("stable_baselines3", "sb3_contrib")
@@ -113,6 +116,14 @@ def constructor_arguments(cls: type) -> tuple[set[str], bool]:
     return names - set(RESERVED_ARGUMENTS), variadic
 
 
+def argument_default(cls: type, name: str, fallback: Any) -> Any:
+    """The default of ``cls.__init__``'s argument ``name`` (``fallback`` where it has none)."""
+    parameter = inspect.signature(cls.__init__).parameters.get(name)  # type: ignore[misc]
+    if parameter is None or parameter.default is inspect.Parameter.empty:
+        return fallback
+    return parameter.default
+
+
 def unknown_arguments(cls: type, params: Mapping[str, Any]) -> list[str]:
     """The keys of ``params`` that are neither arguments of ``cls`` nor the agent's own."""
     names, variadic = constructor_arguments(cls)
@@ -172,15 +183,20 @@ class SB3AlgorithmConfig:
         algo: the algorithm's class name in stable_baselines3 or sb3_contrib (``PPO``).
         params: its constructor arguments (``policy`` defaults to ``MlpPolicy``), and
             ``obs_scale``: per-entry divisors of the observation (default: DQN's and SAC's).
+        replay_executed: an off-policy algorithm of discrete actions replays what the shield
+            executed, and the vetoed proposal at the shield's penalty (the ``shield``
+            integration, :data:`INTERNAL_MECHANISMS`).
     """
 
     algo: str
     params: dict[str, Any] = field(default_factory=dict)
+    replay_executed: bool = False
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> SB3AlgorithmConfig:
         """From a run config's agent params; an unknown algorithm or argument is an error."""
-        config = cls(str(values["algo"]), dict(values.get("params") or {}))
+        config = cls(str(values["algo"]), dict(values.get("params") or {}),
+                     bool(values.get("replay_executed", False)))
         bad = unknown_arguments(algorithm_class(config.algo), config.params)
         if bad:
             raise ValueError(f"params {bad!r}: not arguments of {config.algo}")
@@ -202,3 +218,113 @@ class SB3AlgorithmConfig:
         args = {k: v for k, v in self.params.items() if k not in AGENT_ARGUMENTS}
         return {"policy": args.pop("policy", "MlpPolicy"), **args}
 
+
+
+#: The safety integrations of ``kind: sb3`` that reach into the algorithm (the others are
+#: wrappers of the env, which any algorithm flies), and which algorithms have what they need.
+INTERNAL_MECHANISMS = {
+    "shield": "the off-policy algorithms of discrete actions (DQN, QRDQN): the replay buffer "
+              "stores what the shield executed and the vetoed proposal at its penalty",
+    "q-modifier": "no algorithm of kind sb3: the Q-value modifier is built into the DQN agent's "
+                  "network (kind: dqn, safety q-modifier)",
+}
+
+
+def unsupported_mechanism(safety: str, cls: type) -> str | None:
+    """Why algorithm ``cls`` cannot take integration ``safety`` (``None``: it can)."""
+    if safety not in INTERNAL_MECHANISMS:
+        return None
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    if safety == "shield" and issubclass(cls, OffPolicyAlgorithm) and (
+            "discrete" in action_kinds(cls)):
+        return None
+    return (f"safety {safety!r} needs the algorithm's internals; it is supported by "
+            f"{INTERNAL_MECHANISMS[safety]}, not by {cls.__name__}")
+
+
+# --------------------------------------------------------------------------- rl-zoo files
+
+#: Zoo keys that are no constructor arguments but are dropped at these values: the length
+#: of training is the scenario's protocol, and one un-normalised env is what the runner has.
+_ZOO_NO_OPS: dict[str, Any] = {"n_envs": 1, "normalize": False}
+#: Zoo keys dropped whatever their value (the scenario's protocol decides).
+_ZOO_DROPPED = ("n_timesteps",)
+
+
+def read_zoo_params(path: str | os.PathLike[str], entry: str | None) -> dict[str, Any]:
+    """The constructor arguments of entry ``entry`` of an rl-zoo style hyperparameter file.
+
+    Read with ``yaml.safe_load``: data only, nothing executed. ``n_timesteps`` is dropped
+    (the protocol sets the length), ``n_envs: 1`` and ``normalize: false`` too; other zoo
+    keys are left for the signature check to refuse. A ``policy_kwargs`` string (the zoo
+    writes ``"dict(net_arch=[64, 64])"``) is parsed by :func:`literal_policy_kwargs`. Zoo
+    schedule strings (``lin_3e-4``) are refused. Raises ``ValueError`` saying what is wrong.
+    """
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except OSError as exc:
+        raise ValueError(f"cannot be read ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"is not YAML ({' '.join(str(exc).split())})") from None
+    if not isinstance(data, dict) or not data:
+        raise ValueError("expected a mapping of entries (env ids) to hyperparameters")
+    if entry is None:
+        if len(data) != 1:
+            raise ValueError(f"holds {len(data)} entries {sorted(map(str, data))}: expected "
+                             "one, or params_entry naming one")
+        entry = next(iter(data))
+    if entry not in data:
+        raise ValueError(f"has no entry {entry!r}: expected one of {sorted(map(str, data))}")
+    values = data[entry]
+    if not isinstance(values, dict):
+        raise ValueError(f"entry {entry!r} is a {type(values).__name__}, expected a mapping")
+    params: dict[str, Any] = {}
+    for key, value in values.items():
+        if key in _ZOO_DROPPED or (key in _ZOO_NO_OPS and value == _ZOO_NO_OPS[key]):
+            continue
+        if key == "policy_kwargs" and isinstance(value, str):
+            value = literal_policy_kwargs(value)
+        elif isinstance(value, str) and re.match(r"^(lin|exp)_", value):
+            raise ValueError(f"{key}: {value!r} is a zoo schedule string, which is not read; "
+                             "expected a number")
+        params[str(key)] = value
+    return params
+
+
+def literal_policy_kwargs(text: str) -> dict[str, Any]:
+    """A zoo ``policy_kwargs`` string as a dict, when it is made of literals only.
+
+    ``"{'net_arch': [64, 64]}"`` and ``"dict(net_arch=[64, 64], ortho_init=False)"`` are
+    read, each value through ``ast.literal_eval``; anything naming code
+    (``activation_fn=nn.ReLU``) is refused, since reading it would mean running it.
+    """
+    try:
+        tree = ast.parse(text.strip(), mode="eval").body
+    except SyntaxError:
+        raise ValueError(f"policy_kwargs {text!r}: not a Python expression") from None
+    if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and (
+            tree.func.id == "dict") and not tree.args:
+        out = {}
+        for keyword in tree.keywords:
+            if keyword.arg is None:
+                raise ValueError(f"policy_kwargs {text!r}: ** is not read")
+            try:
+                out[keyword.arg] = ast.literal_eval(keyword.value)
+            except ValueError:
+                raise ValueError(f"policy_kwargs {text!r}: {keyword.arg} is not a literal "
+                                 "(code such as nn.ReLU is not read); write policy_kwargs "
+                                 "as a mapping of literals in params") from None
+        return out
+    try:
+        value = ast.literal_eval(tree)
+    except ValueError:
+        raise ValueError(f"policy_kwargs {text!r}: expected a dict literal or dict(...) of "
+                         "literals") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"policy_kwargs {text!r}: expected a dict, got a "
+                         f"{type(value).__name__}")
+    return value

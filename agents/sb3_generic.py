@@ -40,10 +40,12 @@ from agents.base import (
     stored_fields,
     write_meta_npz,
 )
+from agents.dqn.algorithm import shield_replay_rows
 from agents.sac.algorithm import ActionScaling, NormalisedActions
 from agents.sb3 import (
     AgentView,
     EpisodeBounded,
+    ReplayRow,
     buffer_state,
     check_optimizer_state,
     counters_of,
@@ -140,21 +142,42 @@ class EpisodeBoundedOnPolicy(OnPolicyAlgorithm):
             self._current_progress_remaining = self.progress_override
 
 
-_BOUNDED: dict[type, type] = {}
+class ShieldReplay(EpisodeBounded):
+    """Replay what the shield executed, and the vetoed proposal at a penalty (DQN's rows).
+
+    For the off-policy algorithms of discrete actions (:func:`shield_replay_rows`), mixed in
+    where the integration is ``shield``.
+    """
+
+    penalty_rows = 0
+
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        rows, penalised = shield_replay_rows(buffer_action, reward, infos)
+        self.penalty_rows += penalised
+        return rows
 
 
-def episode_bounded(cls: type) -> type:
-    """``cls`` with the episode-bounded mixin of its family (on- or off-policy), cached."""
-    if cls not in _BOUNDED:
+_BOUNDED: dict[tuple[type, bool], type] = {}
+
+
+def episode_bounded(cls: type, replay_executed: bool = False) -> type:
+    """``cls`` with the episode-bounded mixin of its family (on- or off-policy), cached.
+
+    ``replay_executed``: an off-policy algorithm replays the shield's rows (:class:`ShieldReplay`).
+    """
+    if (cls, replay_executed) not in _BOUNDED:
         if issubclass(cls, OffPolicyAlgorithm):
-            mixin: type = EpisodeBounded
-        elif issubclass(cls, OnPolicyAlgorithm):
+            mixin: type = ShieldReplay if replay_executed else EpisodeBounded
+        elif issubclass(cls, OnPolicyAlgorithm) and not replay_executed:
             mixin = EpisodeBoundedOnPolicy
         else:
-            raise ValueError(f"algo {cls.__name__}: expected an on- or off-policy SB3 "
+            raise ValueError(f"algo {cls.__name__}: expected an off-policy SB3 algorithm "
+                             "(replay of executed actions)" if replay_executed else
+                             f"algo {cls.__name__}: expected an on- or off-policy SB3 "
                              "algorithm (OnPolicyAlgorithm or OffPolicyAlgorithm)")
-        _BOUNDED[cls] = type(f"EpisodeBounded{cls.__name__}", (mixin, cls), {})
-    return _BOUNDED[cls]
+        _BOUNDED[(cls, replay_executed)] = type(f"EpisodeBounded{cls.__name__}", (mixin, cls), {})
+    return _BOUNDED[(cls, replay_executed)]
 
 
 def _torch_state(model: BaseAlgorithm) -> dict[str, Any]:
@@ -222,7 +245,8 @@ class SB3AlgorithmAgent(SB3Agent[Any]):
         view = AgentView(inner, self.config.obs_scale(), actions=actions, who=self.config.algo)
         self._scale = view.scale
         vec = DummyVecEnv([lambda: view])
-        cls = episode_bounded(algorithm_class(self.config.algo))
+        cls = episode_bounded(algorithm_class(self.config.algo),
+                              self.config.replay_executed)
         self.model = cls(env=vec, seed=int(seed), verbose=0, **self._arguments())
         silence(self.model)
         return view, vec
@@ -328,7 +352,8 @@ class SB3AlgorithmAgent(SB3Agent[Any]):
         th.set_num_threads(1)
         spaces = DummyVecEnv([lambda: SpacesEnv(act_space, obs_space)])
         with th.random.fork_rng(devices=[]):  # the fresh networks' initialisation draws
-            model = episode_bounded(algorithm_class(agent.config.algo))(
+            model = episode_bounded(algorithm_class(agent.config.algo),
+                                    agent.config.replay_executed)(
                 env=spaces, verbose=0, **agent._arguments())
         model.seed = seed
         agent.model = model

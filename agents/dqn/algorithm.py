@@ -42,7 +42,7 @@ from agents.dqn.policies import ModifiedQNetwork
 from agents.sb3 import EpisodeBounded, ReplayRow
 from envs.wrappers.mechanism import action_record
 
-__all__ = ["FlightDQN", "shield_columns"]
+__all__ = ["FlightDQN", "shield_columns", "shield_replay_rows"]
 
 
 def shield_columns(
@@ -74,6 +74,21 @@ def shield_columns(
             intervened[i] = True
             penalty[i] = float(shield["penalty"])
     return executed, intervened, penalty
+
+
+def shield_replay_rows(buffer_action: np.ndarray, reward: np.ndarray,
+                       infos: list[dict[str, Any]]) -> tuple[list[ReplayRow], int]:
+    """The replay rows of one step of discrete actions under a shield or filter, and how many
+    penalty rows they hold: the executed row, and the proposal's penalised row where the
+    mechanism intervened (module docstring, 1).
+    """
+    executed, intervened, penalty = shield_columns(infos, buffer_action)
+    if not intervened.any():
+        return [(executed, reward)], 0
+    penalised = np.where(intervened, buffer_action, executed)
+    return [(executed, reward),
+            (penalised, np.where(intervened, reward - penalty, reward).astype(np.float32))], int(
+        intervened.sum())
 
 
 class FlightDQN(EpisodeBounded, DQN):
@@ -127,13 +142,9 @@ class FlightDQN(EpisodeBounded, DQN):
     def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
                      infos: list[dict[str, Any]]) -> list[ReplayRow]:
         """The executed row, and the penalty row where the shield intervened (module docstring)."""
-        executed, intervened, penalty = shield_columns(infos, buffer_action)
-        if not intervened.any():
-            return [(executed, reward)]
-        penalised = np.where(intervened, buffer_action, executed)
-        self.penalty_rows += int(intervened.sum())
-        return [(executed, reward),
-                (penalised, np.where(intervened, reward - penalty, reward).astype(np.float32))]
+        rows, penalised = shield_replay_rows(buffer_action, reward, infos)
+        self.penalty_rows += penalised
+        return rows
 
     # --------------------------------------------------------------- the Q-value modifier
 

@@ -31,6 +31,17 @@ sac ``filter``                PredictiveSafetyFilter(safety.filter); integration
 lqr ``classical``             (none): the controller's own command saturation
 reference ``none``            (none); mpc and oracle hold the band as a constraint of
                               their own, and fly the env's continuous actions
+external, sb3 ``none``        (none)
+external, sb3 ``shaping``     PotentialFieldWrapper, RewardShaping(potential,
+                              k=safety.potential_k) for the agent's ``params.gamma``
+                              (default: the algorithm's; external: 0.99)
+external, sb3                 PotentialFieldWrapper, BacktrackingShield: the shield as
+``backtracking``              a wrapper; the agent learns from what it proposed
+external, sb3 ``filter``      PredictiveSafetyFilter(safety.filter), a wrapper
+sb3 ``shield``                as ``backtracking``, and the replay buffer stores what the
+                              shield executed and the proposal at its penalty (DQN's
+                              rows): off-policy algorithms of discrete actions only
+sb3 ``q-modifier``            refused: DQN's network modifier is ``kind: dqn``'s
 ============================  =====================================================  ======
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
@@ -52,8 +63,8 @@ from envs.wrappers import PotentialField, WrapperStack
 if TYPE_CHECKING:
     from scenarios.config.schema import Scenario
 
-__all__ = ["DQN_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "SAC_SAFETY", "TABULAR_SAFETY",
-           "integration"]
+__all__ = ["DQN_SAFETY", "EXTERNAL_SAFETY", "LQR_SAFETY", "REFERENCE_SAFETY", "SAC_SAFETY",
+           "SB3_SAFETY", "TABULAR_SAFETY", "integration"]
 
 #: Safety integrations of the tabular agent (SPEC §5): none, reward shaping (RPF), Q-value
 #: shaping (QPF), QPF with the backtracking shield, QPF with the softmax2 policy, and the
@@ -71,6 +82,13 @@ LQR_SAFETY = ("classical",)
 #: The reference rows' one integration (agents.reference): no wrapper; the band is a hard
 #: constraint of the mpc and oracle plans, and hold-trim and random have no safety at all.
 REFERENCE_SAFETY = ("none",)
+#: Safety integrations of an external agent (kind ``external``): the env's own layers, which
+#: wrap any agent: none, potential-based shaping, the backtracking shield, the safety filter.
+EXTERNAL_SAFETY = ("none", "shaping", "backtracking", "filter")
+#: Safety integrations of an SB3 algorithm by name (kind ``sb3``): the wrappers, and the two
+#: that need the algorithm's internals (agents.sb3_algorithms.INTERNAL_MECHANISMS says which
+#: algorithms have them; the scenario check refuses the rest).
+SB3_SAFETY = (*EXTERNAL_SAFETY, "shield", "q-modifier")
 
 
 def _field_and_shield(scenario: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -157,10 +175,43 @@ def _sac(
     return config.to_dict(), WrapperStack(**stacks[safety])
 
 
+def _wrappers_only(safety: str, scenario: Scenario, gamma: float) -> WrapperStack:
+    """The stack of an integration that is the env's layers alone (external and sb3 agents)."""
+    _, shield = _field_and_shield(scenario)
+    stacks: dict[str, dict[str, Any]] = {
+        "none": {},
+        "shaping": _shaping(scenario, "potential", gamma),
+        "backtracking": shield,
+        "shield": shield,
+        "filter": _filter(scenario),
+    }
+    return WrapperStack(**stacks[safety])
+
+
+def _external(safety: str, scenario: Scenario, agent: Any
+              ) -> tuple[dict[str, Any], WrapperStack]:
+    params = dict(agent.params)
+    config = {"entry_point": agent.entry_point, "params": params}
+    return config, _wrappers_only(safety, scenario, float(params.get("gamma", 0.99)))
+
+
+def _sb3(safety: str, scenario: Scenario, agent: Any) -> tuple[dict[str, Any], WrapperStack]:
+    from agents.sb3_algorithms import algorithm_class, argument_default
+
+    params = dict(agent.params)
+    gamma = params.get("gamma", argument_default(algorithm_class(agent.algo), "gamma", 0.99))
+    config = {"algo": agent.algo, "params": params, "replay_executed": safety == "shield"}
+    return config, _wrappers_only(safety, scenario, float(gamma))
+
+
 def integration(
     safety: str, scenario: Scenario, agent: Any
 ) -> tuple[dict[str, Any], WrapperStack]:
     """The agent parameters and the wrapper stack of ``agent`` under integration ``safety``."""
+    if agent.kind == "external":
+        return _external(safety, scenario, agent)
+    if agent.kind == "sb3":
+        return _sb3(safety, scenario, agent)
     if agent.kind == "tabular":
         return _tabular(safety, agent.params.model_dump(), scenario, agent)
     if agent.kind in ("lqr", "reference"):

@@ -23,7 +23,7 @@ __all__ = [
 ]
 
 #: Agent families of a scenario's ``agents[].kind`` (the reference rows are ``reference``).
-AGENT_KINDS = ("tabular", "dqn", "sac", "lqr", "reference")
+AGENT_KINDS = ("tabular", "dqn", "sac", "lqr", "reference", "external", "sb3")
 #: Executors of :mod:`scenarios.run.executors`: the local process pool and Ray.
 EXECUTORS = ("local", "ray")
 #: Backends that need a JSBSim trim before a run (the nonlinear model and its linearisation).

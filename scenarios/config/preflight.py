@@ -12,7 +12,10 @@ before the first directory of the store is made:
   that execute at once, against the machine's physical memory;
 * **names**: the longest run (or sweep task) id must fit a directory name of the results
   file system (``NAME_MAX``), and the longest file path its ``PATH_MAX``;
-* **results**: ``--results`` must be a directory or a path that does not exist yet.
+* **results**: ``--results`` must be a directory or a path that does not exist yet;
+* **external agents**: each ``kind: external`` agent's entry point must name a callable
+  factory of an importable module, and the agent it returns (for the first training seed)
+  must have the :class:`agents.base.Agent` methods (:func:`check_external_agents`).
 
 Every problem is a :class:`~scenarios.config.schema.ScenarioError`: one line naming the file, the
 key, the value and what was expected (exit status 2).
@@ -36,6 +39,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "JSBSIM_BACKENDS",
+    "check_external_agents",
     "check_names",
     "check_results_root",
     "check_runs",
@@ -203,7 +207,15 @@ def job_memory(
         needs.append(MemoryNeed(key, f"Q-tables ({states:.3g} states x {levels} levels)",
                                 states * levels * 8 * learners * _TABLE_COPIES))
         return needs
-    if agent.kind in ("lqr", "reference"):  # designed, not learned: only its records count
+    if agent.kind in ("lqr", "reference", "external"):  # only the records are known
+        return needs
+    if agent.kind == "sb3":
+        from agents.sb3_algorithms import algorithm_class, argument_default
+
+        cls = algorithm_class(agent.algo)
+        buffer_size = agent.params.get("buffer_size", argument_default(cls, "buffer_size", 0))
+        needs.append(MemoryNeed(f"agents[{i}].params.buffer_size", "replay buffer",
+                                int(buffer_size) * _TRANSITION_BYTES * learners))
         return needs
     from agents.dqn import DQNConfig  # no torch import
     from agents.sac import SACConfig
@@ -267,11 +279,36 @@ def _lockstep(scenario: Scenario, spec: RunSpec) -> bool:
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
 
 
+def check_external_agents(source: str, scenario: Scenario) -> None:
+    """Every external agent's factory resolves and returns an agent with the protocol's methods.
+
+    The factory is called once, with the agent's params and the first training seed, as the
+    runner will call it; what it raises is reported as the agent's problem.
+    """
+    from agents.external import EntryPointError, make_external
+
+    seed = scenario.protocol.train_seeds[0]
+    for i, agent in enumerate(scenario.agents):
+        if agent.kind != "external":
+            continue
+        try:
+            make_external(agent.entry_point, agent.params, seed, agent.name)
+        except EntryPointError as exc:
+            raise ScenarioError(f"{source}: agents[{i}].entry_point: {exc}") from None
+        except Exception as exc:  # the user's factory failed: say so, without its traceback
+            raise ScenarioError(
+                f"{source}: agents[{i}].entry_point: agent {agent.name!r}: the factory "
+                f"{agent.entry_point!r} raised {type(exc).__name__}: {exc}") from None
+
+
 def check_runs(
     scenarios: Sequence[tuple[str, Scenario]], root: Path, concurrent: int,
 ) -> None:
-    """Everything ``flightbench run`` checks before it writes: results, names, memory, trim."""
+    """Everything ``flightbench run`` checks before it writes: results, agents, names, memory,
+    trim."""
     check_results_root(root)
+    for source, scenario in scenarios:
+        check_external_agents(source, scenario)
     for source, scenario in scenarios:
         jobs: list[list[MemoryNeed]] = []
         specs = expand(scenario)
@@ -293,6 +330,8 @@ def check_sweeps(
 ) -> None:
     """Everything ``flightbench sweep`` checks before it writes: the same, per sweep task."""
     check_results_root(root)
+    for source, scenario, _ in planned:
+        check_external_agents(source, scenario)
     for source, scenario, tasks in planned:
         check_names(source, [scenario.name, *(t.path.name for t in tasks)], root,
                     "sweep task id")

@@ -13,8 +13,8 @@ the thesis flight study on one seed grid):
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
 ``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
 ``safety``      the potential field, the shaping gains and the shield's parameters
-``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr``), ``params``,
-                ``safety``
+``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr`` |
+                ``reference`` | ``external`` | ``sb3``), ``params``, ``safety``
 ``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
 ``log``         what to record besides the metrics (telemetry)
 ``sweep``       a parameter sweep (:class:`SweepSection`; run by ``flightbench sweep``)
@@ -382,6 +382,7 @@ def validate(
         if agent.kind in _SB3_CONFIGS:
             loc = ("agents", i, "params")
             lines += _check_sb3_params(agent.kind, agent.params, raw, source, overrides, loc)
+    lines += _check_sb3_algorithms(scenario, raw, source, overrides)
     lines += _check_integration_steps(scenario, raw, source, overrides)
     lines += _check_filter_margin(scenario, raw, source, overrides)
     if lines:
@@ -416,6 +417,75 @@ def _check_filter_margin(
     return [problem_line(("safety", "filter", "margin_ft"),
                          f"expected a value below task.safe_band_ft={band:g}",
                          {"safety": {"filter": {"margin_ft": margin}}}, source, overrides)]
+
+
+def _check_sb3_algorithms(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """Each ``kind: sb3`` agent: a known algorithm, its arguments, actions and integrations.
+
+    Reads the agent's ``params_file`` (relative to the scenario file) and merges it under the
+    agent's ``params``, so the runs and their configs hold the arguments actually used.
+    Imports stable-baselines3 only when the scenario has such an agent.
+    """
+    lines: list[str] = []
+    for i, agent in enumerate(scenario.agents):
+        if agent.kind != "sb3":
+            continue
+        try:
+            from agents import sb3_algorithms as algos
+            cls = algos.algorithm_class(agent.algo)
+        except ImportError as exc:
+            lines.append(problem_line(("agents", i, "kind"), f"expected an agent kind whose "
+                                      f"package is installed (stable-baselines3: {exc})", raw,
+                                      source, overrides))
+            continue
+        except ValueError as exc:
+            lines.append(problem_line(("agents", i, "algo"), str(exc).partition(": ")[2], raw,
+                                      source, overrides))
+            continue
+        if agent.params_file is not None:
+            file = Path(agent.params_file)
+            if not file.is_absolute() and Path(source).is_file():
+                file = Path(source).parent / file
+            try:
+                agent.params = {**algos.read_zoo_params(file, agent.params_entry),
+                                **agent.params}
+            except ValueError as exc:
+                lines.append(problem_line(("agents", i, "params_file"), f"{file} {exc}", raw,
+                                          source, overrides))
+                continue
+        names, _ = algos.constructor_arguments(cls)
+        for key in algos.unknown_arguments(cls, agent.params):
+            why = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
+                   else f"is no argument of {agent.algo}")
+            lines.append(problem_line(
+                ("agents", i, "params", key), f"{key} {why}; expected one of "
+                f"{', '.join(sorted(names))} (or obs_scale)", raw, source, overrides))
+        kinds = algos.action_kinds(cls)
+        if agent.actions != "auto" and agent.actions not in kinds:
+            lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
+                                      f"{' and '.join(kinds)} actions only", raw, source,
+                                      overrides))
+        continuous = sb3_continuous(agent)
+        for j, safety in enumerate(agent.safety):
+            why = algos.unsupported_mechanism(safety, cls)
+            if why is None and continuous and safety in ("backtracking", "shield"):
+                why = (f"{agent.algo} flies continuous actions here, and the backtracking "
+                       "shield picks among discrete levels")
+            if why is not None:
+                lines.append(problem_line(("agents", i, "safety", j), f"{why}; expected "
+                                          "another integration", raw, source, overrides))
+    return lines
+
+
+def sb3_continuous(agent: Any) -> bool:
+    """Whether a ``kind: sb3`` agent flies the continuous env (its algorithm decides on auto)."""
+    if agent.actions != "auto":
+        return bool(agent.actions == "continuous")
+    from agents.sb3_algorithms import action_kinds, algorithm_class
+
+    return "discrete" not in action_kinds(algorithm_class(agent.algo))
 
 
 #: The SB3 agents' config classes by kind: (module, class name, model name, description).

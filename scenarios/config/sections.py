@@ -31,6 +31,7 @@ from pydantic import (
 )
 
 from agents.classical import LQRConfig
+from agents.external import ENTRY_POINT
 from agents.reference import ReferenceConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
@@ -41,9 +42,11 @@ from envs.wrappers.filter import DEFAULT_FILTER_MARGIN_FT, DEFAULT_FILTER_PENALT
 from envs.wrappers.potential import PotentialField
 from scenarios.config.integrations import (
     DQN_SAFETY,
+    EXTERNAL_SAFETY,
     LQR_SAFETY,
     REFERENCE_SAFETY,
     SAC_SAFETY,
+    SB3_SAFETY,
     TABULAR_SAFETY,
 )
 from scenarios.config.limits import (
@@ -636,11 +639,85 @@ class ReferenceAgentSpec(_AgentBase):
     )
 
 
+#: The integrations whose shield refuses the continuous env's Box actions.
+_SHIELDED = ("backtracking", "shield")
+
+
+def _check_shield_actions(name: str, continuous: bool, safety: list[str]) -> None:
+    shielded = [s for s in safety if s in _SHIELDED]
+    if continuous and shielded:
+        raise ValueError(f"agent {name!r}: safety {shielded[0]!r} with continuous actions: the "
+                         "backtracking shield picks among discrete levels; expected discrete "
+                         "actions or another integration")
+
+
+class ExternalAgentSpec(_AgentBase):
+    """An agent from the user's own package, made by the factory ``entry_point`` names.
+
+    The factory is called ``factory(params, seed)`` and must return an object with the
+    :class:`agents.base.Agent` methods; flightbench imports the module the scenario names
+    (the user's choice of code to run) and nothing from the results store.
+    """
+
+    kind: Literal["external"] = Field(description="Agent family.")
+    entry_point: str = Field(
+        pattern=ENTRY_POINT,
+        description="'package.module:factory', the factory make_agent(params, seed) -> Agent.",
+    )
+    params: dict[str, Any] = Field(
+        default_factory=dict, description="Passed to the factory as they are (params.gamma, "
+        "if given, is also the discount of the shaping integration)."
+    )
+    actions: Literal["discrete", "continuous"] = Field(
+        "discrete", description="The env it flies: discrete elevator levels "
+        "(F16PitchTrack-v0) or the continuous elevator (F16PitchTrackContinuous-v0)."
+    )
+    safety: list[Literal[EXTERNAL_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {EXTERNAL_SAFETY}.",
+    )
+
+    @model_validator(mode="after")
+    def _shield_needs_levels(self) -> ExternalAgentSpec:
+        _check_shield_actions(self.name, self.actions == "continuous", self.safety)
+        return self
+
+
+class SB3AgentSpec(_AgentBase):
+    """Any stable-baselines3 (or sb3-contrib) algorithm by name (agents.sb3_algorithms)."""
+
+    kind: Literal["sb3"] = Field(description="Agent family.")
+    algo: str = Field(description="The algorithm's class name, e.g. PPO, A2C, DQN, SAC, TD3.")
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Constructor arguments of the algorithm (checked against its signature), "
+        "and obs_scale; they win over params_file's.",
+    )
+    params_file: str | None = Field(
+        None, description="An rl-zoo style hyperparameter YAML (relative to the scenario "
+        "file), read as data; its entry params_entry (default: its only one) is used.",
+    )
+    params_entry: str | None = Field(
+        None, description="The top-level key of params_file to read (an env id in zoo files)."
+    )
+    actions: Literal["auto", "discrete", "continuous"] = Field(
+        "auto", description="auto: discrete levels when the algorithm takes them, else the "
+        "continuous elevator."
+    )
+    safety: list[Literal[SB3_SAFETY]] = Field(  # type: ignore[valid-type]
+        default=["none"], min_length=1,
+        description=f"Safety integrations, any of {SB3_SAFETY} (shield and q-modifier need "
+        "the algorithm's internals).",
+    )
+
+
 AgentSpec = Annotated[TabularAgentSpec | DQNAgentSpec | SACAgentSpec | LQRAgentSpec
-                      | ReferenceAgentSpec, Field(discriminator="kind")]
+                      | ReferenceAgentSpec | ExternalAgentSpec | SB3AgentSpec,
+                      Field(discriminator="kind")]
 #: The safety integrations each agent kind accepts.
 SAFETY_BY_KIND = {"tabular": TABULAR_SAFETY, "dqn": DQN_SAFETY, "sac": SAC_SAFETY,
-                  "lqr": LQR_SAFETY, "reference": REFERENCE_SAFETY}
+                  "lqr": LQR_SAFETY, "reference": REFERENCE_SAFETY,
+                  "external": EXTERNAL_SAFETY, "sb3": SB3_SAFETY}
 
 
 def _default_agents() -> list[Any]:

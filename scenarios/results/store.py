@@ -137,7 +137,8 @@ TELEMETRY_TRAIN = "telemetry-train.mcap"
 LOCK = ".lock"
 #: The trained agent's file by agent kind.
 AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "sac": "agent.npz",
-               "lqr": "agent.npz", "reference": "agent.npz"}
+               "lqr": "agent.npz", "reference": "agent.npz", "sb3": "agent.npz",
+               "external": "agent.external"}
 #: Every file a run writes (the lock file aside): what :func:`clear_run` may remove.
 RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_TRAIN,
              *AGENT_FILES.values())

@@ -10,6 +10,7 @@ schedule and the evaluation seeds. That config is all a worker needs, it is save
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import asdict
 from pathlib import Path
@@ -21,11 +22,11 @@ from envs.wrappers import WrapperStack
 from envs.wrappers.potential import KHATIB_U_MAX
 from scenarios.config.integrations import integration
 from scenarios.config.names import AGENT_KINDS
-from scenarios.config.schema import RunSpec, Scenario
+from scenarios.config.schema import RunSpec, Scenario, sb3_continuous
 from scenarios.results import store
 from scenarios.run.episodes import EpisodeStats
 
-__all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "resolve"]
+__all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "load_agent", "resolve"]
 
 
 def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
@@ -39,6 +40,10 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
         if acts_continuously(params):  # only then: every other config stays as it was
             env["continuous"] = True
     if agent.kind == "sac":  # SAC flies the elevator continuously
+        env["continuous"] = True
+    if agent.kind == "external" and agent.actions == "continuous":
+        env["continuous"] = True
+    if agent.kind == "sb3" and sb3_continuous(agent):
         env["continuous"] = True
     schedule = scenario.schedule_kwargs()
     schedule["decay_at"] = list(schedule["decay_at"])
@@ -108,8 +113,20 @@ def _config_class(kind: str) -> Any:
 
 
 def build_agent(config: Mapping[str, Any]) -> Any:
-    """A fresh agent for a resolved config (DQN and SAC imported only when needed)."""
+    """A fresh agent for a resolved config (DQN and SAC imported only when needed).
+
+    An external agent comes from its factory, called with its params and the run's seed.
+    """
     agent = config["agent"]
+    if agent["kind"] == "external":
+        from agents.external import make_external
+
+        return make_external(agent["params"]["entry_point"], agent["params"]["params"],
+                             int(config["grid"]["seed"]), agent["name"])
+    if agent["kind"] == "sb3":
+        from agents.sb3_generic import SB3AlgorithmAgent, SB3AlgorithmConfig
+
+        return SB3AlgorithmAgent(SB3AlgorithmConfig.from_dict(agent["params"]))
     if agent["kind"] == "tabular":
         from agents.tabular import TabularAgent
 
@@ -131,6 +148,21 @@ def build_agent(config: Mapping[str, Any]) -> Any:
     return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
 
 
+def load_agent(config: Mapping[str, Any], path: str | os.PathLike[str]) -> Any:
+    """The agent of a resolved config, read back from ``path`` by its own ``load``.
+
+    A built-in agent's class reads its file without unpickling anything; an external agent
+    is made by its factory and loads what its ``save`` wrote.
+    """
+    agent = config["agent"]
+    if agent["kind"] == "external":
+        from agents.external import load_external
+
+        return load_external(agent["params"]["entry_point"], agent["params"]["params"],
+                             int(config["grid"]["seed"]), path, agent["name"])
+    return type(build_agent(config)).load(path)
+
+
 def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
     """Whether ``run_dir``'s stored config is ``config``.
 
@@ -150,8 +182,8 @@ def holds_config(run_dir: Path, config: Mapping[str, Any]) -> bool:
     agent = stored.get("agent") if isinstance(stored, dict) else None
     if not isinstance(agent, dict) or not isinstance(agent.get("params"), dict):
         return False
-    if agent.get("kind") not in AGENT_KINDS:
-        return False
+    if agent.get("kind") not in AGENT_KINDS or agent.get("kind") in ("external", "sb3"):
+        return False  # no config class whose later fields could count at their defaults
     try:
         params = _config_class(agent["kind"]).from_dict(agent["params"]).to_dict()
     except (TypeError, ValueError):
