@@ -29,6 +29,7 @@ __all__ = ["main"]
 #: ``handler(args, console) -> int`` as a default.
 COMMAND_MODULES = (
     "scenarios.run.runner",
+    "scenarios.run.evaluation",
     "scenarios.report.replay",
     "scenarios.report.leaderboard",
     "scenarios.report.plots",

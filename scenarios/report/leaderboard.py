@@ -140,8 +140,10 @@ def _scan(root: str | Path) -> list[store.RunState]:
 
 
 def training_episodes(record: Mapping[str, Any]) -> int:
-    """Training episodes of a summary or a config (0 for a non-learning row)."""
+    """Training episodes of a summary or a config (0 for a non-learning or evaluated-only row)."""
     config = record.get("config", record)
+    if config.get("evaluated_only"):  # flightbench evaluate: scored, not trained here
+        return 0
     return int((config.get("schedule") or {}).get("n_episodes", 0))
 
 
@@ -283,8 +285,9 @@ def build_leaderboard(
             ratio = _ratio(group, oracle, cells_by_group, backend in LTI_BACKENDS)
             shown = {**{name: cells[name].format() for name in COLUMNS},
                      RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}"}
+            evaluated = " (evaluated only)" if group.summaries[0].get("evaluated_only") else ""
             lines.append("| " + " | ".join([
-                str(rank), group.agent, group.safety, str(group.episodes or "—"),
+                str(rank), group.agent + evaluated, group.safety, str(group.episodes or "—"),
                 str(len(group.summaries)),
                 *(shown[name] for name in columns), _gap(group, cells_by_group),
             ]) + " |")

@@ -65,7 +65,8 @@ from scenarios.run.training import (
     uses_lockstep,
 )
 
-__all__ = ["add_scenario_arguments", "execute_run", "plan_runs", "register", "run_scenarios"]
+__all__ = ["add_scenario_arguments", "evaluate_run", "execute_run", "plan_runs", "register",
+           "run_scenarios"]
 
 
 # --------------------------------------------------------------------------- one run
@@ -201,9 +202,13 @@ def _evaluate(config: Mapping[str, Any], agent: Any, out: Path, tele: Any,
 
 
 def _summary(config: Mapping[str, Any], out: Path, schedule: Any, trained: Trained,
-             eval_rows: Sequence[EpisodeRow], agent_file: str,
+             eval_rows: Sequence[EpisodeRow], agent_file: str | None,
              provenance: Mapping[str, Any], began: float) -> dict[str, Any]:
-    """The run's ``summary.json``: aggregates, files and their checksums, provenance."""
+    """The run's ``summary.json``: aggregates, files and their checksums, provenance.
+
+    ``agent_file`` ``None``: the run stores no agent (an evaluated-only run, which has no
+    training episodes either).
+    """
     band = float(config["task"]["safe_band_ft"])
     train_rows = trained.rows
     by_mode: dict[str, list[EpisodeRow]] = {}
@@ -213,7 +218,9 @@ def _summary(config: Mapping[str, Any], out: Path, schedule: Any, trained: Train
     train_summary["final_greedy"] = store.aggregate(
         train_rows[len(train_rows) - schedule.greedy_last:] if schedule.greedy_last else [], band
     )
-    files = {"config": store.CONFIG, "episodes": store.EPISODES, "eval": store.EVAL,
+    files = {"config": store.CONFIG,
+             "episodes": store.EPISODES if (out / store.EPISODES).exists() else None,
+             "eval": store.EVAL,
              "agent": agent_file,
              "telemetry": store.TELEMETRY if (out / store.TELEMETRY).exists() else None,
              "telemetry_train": store.TELEMETRY_TRAIN
@@ -263,6 +270,40 @@ def _execute_locked(
         summary["agent_notes"] = agent_notes  # e.g. the oracle's bound on its model
     store.write_json(out / store.SUMMARY, summary)
     (out / store.CHECKPOINT).unlink(missing_ok=True)
+    return summary
+
+
+def evaluate_run(config: Mapping[str, Any], agent: Any, out: Path,
+                 provenance: Mapping[str, Any], agent_source: str) -> dict[str, Any]:
+    """Score a trained ``agent`` as the runner scores its runs, stored as evaluated-only.
+
+    The same evaluation as after training (:func:`_evaluate`: the config's eval seeds, the
+    mechanism on and off, telemetry as the config logs it) into a run directory of its own:
+    ``config.json`` (``config`` with ``evaluated_only: true``), ``eval.jsonl`` and a summary
+    whose training aggregates are over no episodes, so the leaderboard's cost columns are
+    empty rather than zero. ``agent_source`` (the file the agent was loaded from) is recorded.
+    A directory evaluated before is evaluated again.
+    """
+    from agents.schedule import Schedule
+
+    began = time.perf_counter()
+    config = {**config, "evaluated_only": True, "agent_source": agent_source}
+    out.mkdir(parents=True, exist_ok=True)
+    with store.run_lock(out):
+        store.remove_temporaries(out)
+        store.clear_run(out)
+        store.write_json(out / store.CONFIG, config)
+        meta = {"run_id": config["run_id"], "scenario": config["scenario"],
+                "seed": str(config["grid"]["seed"])}
+        eval_rows = _evaluate(config, agent, out, _telemetry(config), meta, lambda n: None)
+        store.write_jsonl(out / store.EVAL, eval_rows)
+        schedule_cfg = config["schedule"]
+        schedule = Schedule(**{**schedule_cfg, "decay_at": tuple(schedule_cfg["decay_at"])})
+        summary = _summary(config, out, schedule, Trained([], agent), eval_rows, None,
+                           provenance, began)
+        summary.update({"evaluated_only": True, "agent_source": agent_source,
+                        "train_wall_time_s": None})
+        store.write_json(out / store.SUMMARY, summary)
     return summary
 
 
