@@ -38,7 +38,8 @@ from envs.layers import set_stack_rng_states, stack_rng_states
 from envs.wrappers.mechanism import action_record
 
 __all__ = [
-    "AGENT_METHODS", "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
+    "AGENT_METHODS", "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics",
+    "EpisodeTracker",
     "StoredFileError", "atomic_write", "checkpoint_due", "checkpoint_meta",
     "check_checkpoint_every", "config_from_dict", "generator_states", "json_member",
     "read_meta_npz", "read_npz", "require_format", "require_members", "restore_env_generators",

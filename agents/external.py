@@ -52,7 +52,7 @@ def resolve(entry_point: str) -> Callable[..., Any]:
         raise EntryPointError(f"entry_point {entry_point!r}: {attribute} is a "
                               f"{type(target).__name__}, not callable; expected a factory "
                               "make_agent(params, seed) -> Agent")
-    return target  # type: ignore[no-any-return]
+    return target
 
 
 def make_external(entry_point: str, params: Mapping[str, Any], seed: int,

@@ -145,13 +145,16 @@ class SpacesEnv(gym.Env[np.ndarray, Any]):
         self.observation_space = observation_space or gym.spaces.Box(-1.0, 1.0, shape=(6,),
                                                                      dtype=np.float32)
         self.action_space = action_space
+        self._zero = np.zeros(self.observation_space.shape or (), dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
-        return np.zeros(self.observation_space.shape, dtype=np.float32), {}
+        """The zero observation."""
+        return self._zero.copy(), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, True, False, {}
+        """One step that ends the episode."""
+        return self._zero.copy(), 0.0, True, False, {}
 
 
 @cache

@@ -106,7 +106,7 @@ class EpisodeBoundedOnPolicy(OnPolicyAlgorithm):
         self.stop_at_episode_end = False
         self.progress_override: float | None = None
         self._episode_ended = False
-        super().__init__(*args, rollout_buffer_class=HeldRolloutBuffer, **kwargs)
+        super().__init__(*args, **{**kwargs, "rollout_buffer_class": HeldRolloutBuffer})
 
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback,
                          rollout_buffer: RolloutBuffer, n_rollout_steps: int) -> bool:

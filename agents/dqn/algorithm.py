@@ -78,8 +78,9 @@ def shield_columns(
 
 def shield_replay_rows(buffer_action: np.ndarray, reward: np.ndarray,
                        infos: list[dict[str, Any]]) -> tuple[list[ReplayRow], int]:
-    """The replay rows of one step of discrete actions under a shield or filter, and how many
-    penalty rows they hold: the executed row, and the proposal's penalised row where the
+    """The replay rows of one step of discrete actions, and how many of them are penalty rows.
+
+    Under a shield or filter: the executed row, and the proposal's penalised row where the
     mechanism intervened (module docstring, 1).
     """
     executed, intervened, penalty = shield_columns(infos, buffer_action)

@@ -304,8 +304,7 @@ def check_external_agents(source: str, scenario: Scenario) -> None:
 def check_runs(
     scenarios: Sequence[tuple[str, Scenario]], root: Path, concurrent: int,
 ) -> None:
-    """Everything ``flightbench run`` checks before it writes: results, agents, names, memory,
-    trim."""
+    """What ``flightbench run`` checks before it writes: results, agents, names, memory, trim."""
     check_results_root(root)
     for source, scenario in scenarios:
         check_external_agents(source, scenario)

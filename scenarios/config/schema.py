@@ -457,10 +457,10 @@ def _check_sb3_algorithms(
                 continue
         names, _ = algos.constructor_arguments(cls)
         for key in algos.unknown_arguments(cls, agent.params):
-            why = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
-                   else f"is no argument of {agent.algo}")
+            reason = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
+                      else f"is no argument of {agent.algo}")
             lines.append(problem_line(
-                ("agents", i, "params", key), f"{key} {why}; expected one of "
+                ("agents", i, "params", key), f"{key} {reason}; expected one of "
                 f"{', '.join(sorted(names))} (or obs_scale)", raw, source, overrides))
         kinds = algos.action_kinds(cls)
         if agent.actions != "auto" and agent.actions not in kinds:
