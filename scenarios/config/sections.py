@@ -27,6 +27,7 @@ from pydantic import (
     ValidationError,
     WrapValidator,
     create_model,
+    field_validator,
     model_validator,
 )
 
@@ -661,7 +662,6 @@ class ExternalAgentSpec(_AgentBase):
 
     kind: Literal["external"] = Field(description="Agent family.")
     entry_point: str = Field(
-        pattern=ENTRY_POINT,
         description="'package.module:factory', the factory make_agent(params, seed) -> Agent.",
     )
     params: dict[str, Any] = Field(
@@ -676,6 +676,14 @@ class ExternalAgentSpec(_AgentBase):
         default=["none"], min_length=1,
         description=f"Safety integrations, any of {EXTERNAL_SAFETY}.",
     )
+
+    @field_validator("entry_point")
+    @classmethod
+    def _entry_point_form(cls, value: str) -> str:
+        if not re.match(ENTRY_POINT, value):
+            raise ValueError("expected 'package.module:factory' (a module path, a colon, the "
+                             "factory's name)")
+        return value
 
     @model_validator(mode="after")
     def _shield_needs_levels(self) -> ExternalAgentSpec:

@@ -1,0 +1,229 @@
+"""Any agent on the leaderboard: ``kind: external``, ``kind: sb3`` and ``flightbench evaluate``.
+
+The external agent is tests/external_agent_example.py (the README's example); the SB3
+algorithm is A2C, a few one-second episodes on lti-thesis.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agents.base import missing_methods
+from scenarios.cli import main
+from scenarios.config.schema import ScenarioError, validate
+from scenarios.report.leaderboard import build_leaderboard
+from tests.external_agent_example import NoSave, ProportionalAgent
+
+pytest.importorskip("stable_baselines3")
+
+EXAMPLE = "tests.external_agent_example:make_agent"
+PROTOCOL = {"episodes": 4, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+            "train_seeds": [0], "eval_seeds": [10, 11], "checkpoint_every": 2}
+
+
+def scenario(agents, name="any"):
+    """A tiny scenario mapping: lti-thesis, one-second episodes, one seed."""
+    return {"name": name, "backends": ["lti-thesis"], "task": {"duration_s": 1.0},
+            "agents": agents, "protocol": PROTOCOL, "log": {"telemetry": "none"}}
+
+
+def write(tmp_path, agents, name="any"):
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(scenario(agents, name)))
+    return path
+
+
+def table_rows(markdown):
+    """The leaderboard's rows by (agent, safety): the cells of each."""
+    rows = {}
+    for line in markdown.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| ") and cells[0].isdigit():
+            rows[(cells[1], cells[2])] = cells
+    return rows
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """One store holding a tabular, the external and an A2C agent, run through the CLI."""
+    tmp = tmp_path_factory.mktemp("any")
+    agents = [{"name": "q", "kind": "tabular"},
+              {"name": "prop", "kind": "external", "entry_point": EXAMPLE,
+               "params": {"gain": 0.5}, "safety": ["none", "backtracking"]},
+              {"name": "a2c", "kind": "sb3", "algo": "A2C", "params": {"n_steps": 8},
+               "safety": ["none", "shaping", "filter"]}]
+    path = write(tmp, agents)
+    root = tmp / "res"
+    assert main(["run", str(path), "--results", str(root), "--workers", "1"]) == 0
+    return path, root
+
+
+def test_external_and_sb3_agents_are_rows_like_the_built_in_ones(store):
+    _, root = store
+    rows = table_rows(build_leaderboard(root, out_dir=None))
+    assert set(rows) == {("q", "pure"), ("prop", "none"), ("prop", "backtracking"),
+                         ("a2c", "none"), ("a2c", "shaping"), ("a2c", "filter")}
+    width = len(rows[("q", "pure")])
+    for key, cells in rows.items():
+        assert len(cells) == width, key
+        assert cells[3] == "4"  # the training episodes
+        assert cells[5] != "—" and cells[8] != "—", key  # training cost, greedy q RMSE
+    # With the shield the agent is scored with the mechanism on and off.
+    assert rows[("prop", "backtracking")][10] != "—"
+    assert rows[("prop", "none")][10] == "—"
+
+
+def test_sb3_runs_train_the_algorithm_and_store_it_without_pickle(store):
+    _, root = store
+    run = root / "any__lti-thesis__vt900-h20000__a2c__none__seed0"
+    config = json.loads((run / "config.json").read_text())
+    assert config["agent"]["params"] == {"algo": "A2C", "params": {"n_steps": 8},
+                                         "replay_executed": False}
+    assert "continuous" not in config["env"]  # A2C takes the discrete levels
+    from agents.sb3_generic import SB3AlgorithmAgent
+
+    agent = SB3AlgorithmAgent.load(run / "agent.npz")
+    rows = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
+    trained = sum(r["length"] for r in rows if not r["greedy"])
+    assert agent.model.num_timesteps == trained  # the greedy episode is not learnt from
+    assert agent.model._n_updates == trained // 8  # one update per full rollout of n_steps
+
+
+def test_evaluate_writes_an_evaluated_only_row_without_training_cost(store):
+    path, root = store
+    run = root / "any__lti-thesis__vt900-h20000__prop__backtracking__seed0"
+    assert main(["evaluate", "--run", str(run)]) == 0
+    evaluated = root / (run.name + "__evaluated")
+    summary = json.loads((evaluated / "summary.json").read_text())
+    assert summary["evaluated_only"] is True
+    assert summary["train"]["mean_cost"] is None and summary["train_wall_time_s"] is None
+    trained = json.loads((run / "summary.json").read_text())
+    assert summary["eval"] == trained["eval"]  # the runner's own evaluation, same seeds
+    rows = table_rows(build_leaderboard(root, out_dir=None))
+    row = rows[("prop (evaluated only)", "backtracking")]
+    assert row[3] == "—" and row[5] == "—"  # no training episodes, no training cost
+    assert row[8] == rows[("prop", "backtracking")][8]
+
+    # The scenario form: the external agent loaded by its own load from what it saved.
+    other = root.parent / "res-eval"
+    assert main(["evaluate", str(path), "--agent", "prop", "--checkpoint",
+                 str(run / "agent.external"), "--results", str(other)]) == 0
+    names = sorted(p.name for p in other.iterdir())
+    assert names == ["any__lti-thesis__vt900-h20000__prop__backtracking__seed0__evaluated",
+                     "any__lti-thesis__vt900-h20000__prop__none__seed0__evaluated"]
+
+
+@pytest.mark.parametrize(("entry_point", "says"), [
+    ("tests.no_such_module:make_agent", "module 'tests.no_such_module' cannot be imported"),
+    ("tests.external_agent_example:no_such_factory", "has no attribute 'no_such_factory'"),
+    ("tests.external_agent_example:Q_ERR", "is a int, not callable"),
+    ("tests.external_agent_example:make_incomplete_agent", "without method(s) save"),
+    ("not an entry point", "expected 'package.module:factory'"),
+])
+def test_a_bad_entry_point_is_refused_before_anything_is_written(tmp_path, capsys,
+                                                                  entry_point, says):
+    path = write(tmp_path, [{"name": "mine", "kind": "external", "entry_point": entry_point}])
+    assert main(["run", str(path), "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and says in err
+    assert "agents[0].entry_point" in err and str(path) in err
+    if "save" in says:
+        assert "'mine'" in err and entry_point in err
+    assert not (tmp_path / "res").exists()
+
+
+def test_a_bad_sb3_argument_or_algorithm_is_refused_before_training(tmp_path, capsys):
+    path = write(tmp_path, [{"name": "ppo", "kind": "sb3", "algo": "PPO",
+                             "params": {"n_stpes": 64}}])
+    assert main(["run", str(path), "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "agents[0].params.n_stpes" in err and "n_steps" in err
+    assert not (tmp_path / "res").exists()
+    path = write(tmp_path, [{"name": "x", "kind": "sb3", "algo": "PPOO"}])
+    assert main(["run", str(path), "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err
+    assert "agents[0].algo" in err and "PPO" in err and "A2C" in err and "SAC" in err
+    assert not (tmp_path / "res").exists()
+
+
+def test_mechanisms_that_need_internals_are_refused_where_the_algorithm_lacks_them():
+    def check(algo, safety):
+        validate(scenario([{"name": "a", "kind": "sb3", "algo": algo, "safety": [safety]}]))
+
+    check("DQN", "shield")  # DQN replays the shield's rows
+    check("PPO", "backtracking")  # the shield as a wrapper: any discrete algorithm
+    check("SAC", "filter")
+    with pytest.raises(ScenarioError, match=r"agents\[0\]\.safety\[0\].*internals.*PPO"):
+        check("PPO", "shield")
+    with pytest.raises(ScenarioError, match="kind: dqn"):
+        check("DQN", "q-modifier")
+    with pytest.raises(ScenarioError, match="discrete levels"):
+        check("SAC", "backtracking")  # SAC flies continuous actions
+    with pytest.raises(ScenarioError, match="continuous actions"):
+        validate(scenario([{"name": "e", "kind": "external", "entry_point": EXAMPLE,
+                            "actions": "continuous", "safety": ["backtracking"]}]))
+
+
+def test_continuous_algorithms_fly_the_continuous_env():
+    from scenarios.config.schema import expand
+    from scenarios.run.configs import resolve
+
+    s = validate(scenario([{"name": "td3", "kind": "sb3", "algo": "TD3"},
+                           {"name": "ppo", "kind": "sb3", "algo": "PPO",
+                            "actions": "continuous"},
+                           {"name": "a2c", "kind": "sb3", "algo": "A2C"}]))
+    continuous = {spec.agent: resolve(s, spec)["env"].get("continuous", False)
+                  for spec in expand(s)}
+    assert continuous == {"td3": True, "ppo": True, "a2c": False}
+
+
+def test_a_zoo_params_file_is_read_as_data(tmp_path):
+    zoo = tmp_path / "a2c.yml"
+    zoo.write_text("F16PitchTrack-v0:\n  n_timesteps: 1e6\n  n_envs: 1\n  normalize: false\n"
+                   "  n_steps: 16\n  policy_kwargs: \"dict(net_arch=[8, 8], ortho_init=False)\"\n")
+    path = tmp_path / "s.yaml"
+    agent = {"name": "a2c", "kind": "sb3", "algo": "A2C", "params_file": "a2c.yml",
+             "params": {"n_steps": 8}}
+    path.write_text(yaml.safe_dump(scenario([agent])))
+    from scenarios.config.schema import load_scenario
+
+    params = load_scenario(path).agents[0].params
+    assert params == {"n_steps": 8, "policy_kwargs": {"net_arch": [8, 8], "ortho_init": False}}
+    zoo.write_text("F16PitchTrack-v0:\n  policy_kwargs: \"dict(activation_fn=nn.ReLU)\"\n")
+    with pytest.raises(ScenarioError, match=r"params_file.*activation_fn is not a literal"):
+        load_scenario(path)
+
+
+def test_the_protocol_check_names_what_is_missing():
+    assert missing_methods(ProportionalAgent()) == []
+    assert missing_methods(NoSave()) == ["save"]
+    assert missing_methods(object()) == ["train", "act", "save", "load"]
+
+
+def test_an_interrupted_on_policy_run_resumes_to_the_same_history(tmp_path):
+    from agents.schedule import Schedule
+    from agents.sb3_generic import SB3AlgorithmAgent, SB3AlgorithmConfig
+    from envs import F16PitchTrackEnv
+
+    schedule = Schedule(n_episodes=5, greedy_every=2, greedy_last=1, decay_at=())
+    config = SB3AlgorithmConfig("PPO", {"n_steps": 16, "batch_size": 8, "n_epochs": 2})
+
+    def train(checkpoint: Path, stop_at: int | None = None):
+        env = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 1.0})
+
+        def interrupt(m):
+            if m.episode == stop_at:
+                raise KeyboardInterrupt
+
+        return SB3AlgorithmAgent(config).train(env, schedule, 3, interrupt,
+                                               checkpoint_path=checkpoint, checkpoint_every=1)
+
+    whole = train(tmp_path / "whole.npz")
+    with pytest.raises(KeyboardInterrupt):
+        train(tmp_path / "cut.npz", stop_at=3)  # after the checkpoint of episodes 0-2
+    assert train(tmp_path / "cut.npz") == whole
