@@ -227,3 +227,22 @@ def test_an_interrupted_on_policy_run_resumes_to_the_same_history(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         train(tmp_path / "cut.npz", stop_at=3)  # after the checkpoint of episodes 0-2
     assert train(tmp_path / "cut.npz") == whole
+
+
+def test_the_shield_integration_replays_the_shield_rows_in_an_off_policy_algorithm():
+    from scenarios.config.schema import expand
+    from scenarios.run.configs import build_agent, build_env, resolve
+
+    s = validate(scenario([{"name": "dqn", "kind": "sb3", "algo": "DQN",
+                            "params": {"learning_starts": 3, "buffer_size": 200},
+                            "safety": ["shield"]}]))
+    config = resolve(s, expand(s)[0])
+    assert config["agent"]["params"]["replay_executed"] is True
+    agent = build_agent(config)
+    from agents.schedule import Schedule
+
+    history = agent.train(build_env(config), Schedule(6, 0, 1, ()), 0)
+    learnt = sum(m.interventions for m in history if not m.greedy)
+    assert learnt > 0  # the test must see the shield act
+    # One penalty row per intervention of the learning episodes (DQN's shield-aware rows).
+    assert agent.model.penalty_rows == learnt
