@@ -206,8 +206,8 @@ def test_the_protocol_check_names_what_is_missing():
 
 
 def test_an_interrupted_on_policy_run_resumes_to_the_same_history(tmp_path):
-    from agents.schedule import Schedule
     from agents.sb3_generic import SB3AlgorithmAgent, SB3AlgorithmConfig
+    from agents.schedule import Schedule
     from envs import F16PitchTrackEnv
 
     schedule = Schedule(n_episodes=5, greedy_every=2, greedy_last=1, decay_at=())
