@@ -31,6 +31,7 @@ Nothing is ever unpickled: SB3's own zip is not used.
 from __future__ import annotations
 
 import ast
+import copy
 import dataclasses
 import importlib
 import inspect
@@ -46,7 +47,8 @@ import numpy as np
 
 __all__ = ["ALGORITHM_PACKAGES", "INTERNAL_MECHANISMS", "RESERVED_ARGUMENTS", "UNSUPPORTED",
            "SB3AlgorithmConfig", "SpacesEnv", "action_kinds", "algorithm_class", "algorithms",
-           "argument_default", "literal_policy_kwargs", "read_zoo_params",
+           "argument_default", "construction_problem", "literal_policy_kwargs",
+           "read_zoo_params",
            "constructor_arguments", "unknown_arguments", "unsupported_mechanism"]
 
 #: The packages whose algorithms ``kind: sb3`` may name (the second is optional).
@@ -217,8 +219,12 @@ class SB3AlgorithmConfig:
         return None if scale is None else [float(v) for v in scale]
 
     def arguments(self) -> dict[str, Any]:
-        """The constructor arguments, ``policy`` first."""
-        args = {k: v for k, v in self.params.items() if k not in AGENT_ARGUMENTS}
+        """The constructor arguments, ``policy`` first, as a deep copy.
+
+        SB3 writes into some (A2C adds its optimiser to ``policy_kwargs``), and the config
+        must stay as written.
+        """
+        args = {k: copy.deepcopy(v) for k, v in self.params.items() if k not in AGENT_ARGUMENTS}
         return {"policy": args.pop("policy", "MlpPolicy"), **args}
 
 
@@ -331,3 +337,27 @@ def literal_policy_kwargs(text: str) -> dict[str, Any]:
         raise ValueError(f"policy_kwargs {text!r}: expected a dict, got a "
                          f"{type(value).__name__}")
     return value
+
+
+def construction_problem(cls: type, config: SB3AlgorithmConfig, continuous: bool) -> str | None:
+    """Why ``cls`` refuses the config's arguments (a bad value, not a bad key), or ``None``.
+
+    The model is built once, networks and buffers included, on a :class:`SpacesEnv` of the
+    task's observation and the chosen actions, so a value SB3 rejects is reported before any
+    run starts rather than by each run. The process's generators are left as they were.
+    """
+    import torch as th
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    space: gym.spaces.Space[Any] = (gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+                                    if continuous else gym.spaces.Discrete(3))
+    state = np.random.get_state()
+    try:
+        with th.random.fork_rng(devices=[]):
+            cls(env=DummyVecEnv([lambda: SpacesEnv(space)]), verbose=0,
+                **{"device": "cpu", **config.arguments()})
+    except Exception as exc:  # whatever SB3 or torch raise for a value they refuse
+        return f"{cls.__name__} refused them ({type(exc).__name__}: {' '.join(str(exc).split())})"
+    finally:
+        np.random.set_state(state)
+    return None

@@ -468,6 +468,14 @@ def _check_sb3_algorithms(
                                       f"{' and '.join(kinds)} actions only", raw, source,
                                       overrides))
         continuous = sb3_continuous(agent)
+        bad_keys = bool(algos.unknown_arguments(cls, agent.params))
+        if not bad_keys and agent.actions in (*kinds, "auto"):
+            problem = algos.construction_problem(
+                cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            if problem is not None:
+                lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
+                                          f"values {agent.algo} accepts", raw, source,
+                                          overrides))
         for j, safety in enumerate(agent.safety):
             why = algos.unsupported_mechanism(safety, cls)
             if why is None and continuous and safety in ("backtracking", "shield"):

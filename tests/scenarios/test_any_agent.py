@@ -54,7 +54,8 @@ def store(tmp_path_factory):
     agents = [{"name": "q", "kind": "tabular"},
               {"name": "prop", "kind": "external", "entry_point": EXAMPLE,
                "params": {"gain": 0.5}, "safety": ["none", "backtracking"]},
-              {"name": "a2c", "kind": "sb3", "algo": "A2C", "params": {"n_steps": 8},
+              {"name": "a2c", "kind": "sb3", "algo": "A2C",
+               "params": {"n_steps": 8, "policy_kwargs": {"net_arch": [8]}},
                "safety": ["none", "shaping", "filter"]}]
     path = write(tmp, agents)
     root = tmp / "res"
@@ -81,8 +82,9 @@ def test_sb3_runs_train_the_algorithm_and_store_it_without_pickle(store):
     _, root = store
     run = root / "any__lti-thesis__vt900-h20000__a2c__none__seed0"
     config = json.loads((run / "config.json").read_text())
-    assert config["agent"]["params"] == {"algo": "A2C", "params": {"n_steps": 8},
-                                         "replay_executed": False}
+    assert config["agent"]["params"] == {  # as written: SB3 adds to its own copy
+        "algo": "A2C", "params": {"n_steps": 8, "policy_kwargs": {"net_arch": [8]}},
+        "replay_executed": False}
     assert "continuous" not in config["env"]  # A2C takes the discrete levels
     from agents.sb3_generic import SB3AlgorithmAgent
 
@@ -246,3 +248,12 @@ def test_the_shield_integration_replays_the_shield_rows_in_an_off_policy_algorit
     assert learnt > 0  # the test must see the shield act
     # One penalty row per intervention of the learning episodes (DQN's shield-aware rows).
     assert agent.model.penalty_rows == learnt
+
+
+def test_a_value_the_algorithm_refuses_is_reported_before_training(tmp_path, capsys):
+    path = write(tmp_path, [{"name": "ppo", "kind": "sb3", "algo": "PPO",
+                             "params": {"n_steps": 8, "batch_size": 1}}])
+    assert main(["run", str(path), "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "agents[0].params" in err and "PPO refused" in err
+    assert not (tmp_path / "res").exists()
