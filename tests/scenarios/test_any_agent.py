@@ -257,3 +257,18 @@ def test_a_value_the_algorithm_refuses_is_reported_before_training(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "agents[0].params" in err and "PPO refused" in err
     assert not (tmp_path / "res").exists()
+
+
+@pytest.mark.parametrize("method", ["train", "act", "save", "load"])
+def test_the_sb3_agent_and_the_example_take_the_protocols_parameters(method):
+    import inspect
+
+    from agents.base import Agent
+    from agents.sb3_generic import SB3AlgorithmAgent
+
+    def parameters(function):
+        return [(p.name, p.kind, p.default) for p in
+                inspect.signature(function).parameters.values() if p.name not in ("self", "cls")]
+
+    for cls in (SB3AlgorithmAgent, ProportionalAgent):
+        assert parameters(getattr(cls, method)) == parameters(getattr(Agent, method)), cls
