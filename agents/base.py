@@ -35,13 +35,16 @@ from agents.storage import (
 )
 from envs import configs
 from envs.layers import set_stack_rng_states, stack_rng_states
+from envs.wrappers.mechanism import action_record
 
 __all__ = [
-    "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics", "EpisodeTracker",
+    "AGENT_METHODS", "Agent", "AgentBase", "Callback", "Checkpoints", "EpisodeMetrics",
+    "EpisodeTracker",
     "StoredFileError", "atomic_write", "checkpoint_due", "checkpoint_meta",
     "check_checkpoint_every", "config_from_dict", "generator_states", "json_member",
     "read_meta_npz", "read_npz", "require_format", "require_members", "restore_env_generators",
-    "restore_generators", "resume_point", "stored_fields", "write_meta_npz",
+    "missing_methods", "restore_generators", "resume_point", "stored_fields",
+    "write_meta_npz",
 ]
 
 
@@ -60,7 +63,8 @@ class EpisodeMetrics:
         episode_return: undiscounted sum of rewards.
         length: number of steps.
         cost: sum of ``info["cost"]`` over the steps (0 where the env publishes none).
-        interventions: steps on which ``info["shield"]["intervened"]`` was true.
+        interventions: steps on which the shield or the filter replaced the action
+            (``info["shield"]`` / ``info["filter"]``, ``intervened``).
         terminated: the episode ended in a terminal state.
         truncated: the episode was cut off (time limit).
         termination: ``info["termination"]`` of the last step, if the env publishes it.
@@ -96,8 +100,8 @@ class EpisodeTracker:
         self._return += float(reward)
         self._length += 1
         self._cost += float(info.get("cost", 0.0))
-        shield = info.get("shield")
-        if shield is not None and bool(shield.get("intervened", False)):
+        record = action_record(info)
+        if record is not None and bool(record.get("intervened", False)):
             self._interventions += 1
 
     def finish(self, terminated: bool, truncated: bool, info: Mapping[str, Any]) -> EpisodeMetrics:
@@ -201,6 +205,19 @@ class Agent(Protocol):
         A file that is not such an agent raises :class:`StoredFileError` naming it.
         """
         ...
+
+
+#: The methods of :class:`Agent`, which the runner calls on every agent it is given.
+AGENT_METHODS = ("train", "act", "save", "load")
+
+
+def missing_methods(agent: object) -> list[str]:
+    """The :data:`AGENT_METHODS` that ``agent`` lacks or holds as something not callable.
+
+    ``isinstance(agent, Agent)`` answers only yes or no; an agent from a user's package is
+    told which methods to add.
+    """
+    return [name for name in AGENT_METHODS if not callable(getattr(agent, name, None))]
 
 
 class AgentBase(Agent, ABC):

@@ -1,14 +1,17 @@
 """SB3's DQN with the four changes the benchmark needs, each a small override.
 
 1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
-   (:class:`envs.wrappers.BacktrackingShield`), SB3 would store the action the agent
-   *proposed*. :meth:`FlightDQN._store_transition` stores instead, per step::
+   (:class:`envs.wrappers.BacktrackingShield`) or ``info["filter"]``
+   (:class:`envs.wrappers.PredictiveSafetyFilter`, the same columns;
+   :mod:`envs.wrappers.mechanism`), SB3 would store the action the agent
+   *proposed*. :meth:`FlightDQN._replay_rows` stores instead, per step::
 
        (s, a_executed, r, s', done)                   always
        (s, a_proposed, r - penalty, s', done)         also, when the shield intervened
 
-   where ``penalty = info["shield"]["penalty"]``: the agent learns what its vetoed proposal
-   led to (the shield's recovery and its outcome) and that proposing it costs ``penalty``.
+   where ``penalty = info["shield"]["penalty"]`` (the filter's likewise): the agent learns
+   what its vetoed proposal led to (the shield's recovery and its outcome) and that
+   proposing it costs ``penalty``.
    ``s'`` is SB3's next observation (the terminal observation at an episode's end) and
    ``done`` / time-limit handling is SB3's, identical for both rows. The second row is one
    more ``ReplayBuffer.add`` call over all ``n_envs`` columns; columns whose env did not
@@ -30,47 +33,63 @@ Also, ``train`` regresses the online network with the Q-value modifier switched 
 from __future__ import annotations
 
 from collections.abc import Callable
-from copy import deepcopy
 from typing import Any
 
 import numpy as np
 from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import ReplayBuffer
 
 from agents.dqn.policies import ModifiedQNetwork
-from agents.sb3 import EpisodeBounded
+from agents.sb3 import EpisodeBounded, ReplayRow
+from envs.wrappers.mechanism import action_record
 
-__all__ = ["FlightDQN", "shield_columns"]
+__all__ = ["FlightDQN", "shield_columns", "shield_replay_rows"]
 
 
 def shield_columns(
     infos: list[dict[str, Any]], proposed: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per env: the executed action, whether the shield intervened, and the penalty.
+    """Per env: the executed action, whether the shield (or filter) intervened, the penalty.
 
-    Envs without ``info["shield"]`` keep the proposed action, no intervention, no penalty.
+    Envs without ``info["shield"]`` or ``info["filter"]`` keep the proposed action, no
+    intervention, no penalty.
     """
     proposed = np.asarray(proposed)
     executed = proposed.copy()
     intervened = np.zeros(len(infos), dtype=bool)
     penalty = np.zeros(len(infos), dtype=np.float32)
     for i, info in enumerate(infos):
-        shield = info.get("shield")
+        shield = action_record(info)
         if shield is None:
             continue
         if "executed" not in shield or int(shield.get("proposed", proposed[i])) != int(proposed[i]):
             raise ValueError(
-                f"info['shield'] = {shield!r} does not describe the proposed action "
+                f"the action record {shield!r} does not describe the proposed action "
                 f"{int(proposed[i])} (needs 'proposed' and 'executed')"
             )
         executed[i] = int(shield["executed"])
         if bool(shield.get("intervened", False)):
             if "penalty" not in shield:
-                raise ValueError(f"info['shield'] reports an intervention without 'penalty': "
+                raise ValueError(f"the action record reports an intervention without 'penalty': "
                                  f"{shield!r}")
             intervened[i] = True
             penalty[i] = float(shield["penalty"])
     return executed, intervened, penalty
+
+
+def shield_replay_rows(buffer_action: np.ndarray, reward: np.ndarray,
+                       infos: list[dict[str, Any]]) -> tuple[list[ReplayRow], int]:
+    """The replay rows of one step of discrete actions, and how many of them are penalty rows.
+
+    Under a shield or filter: the executed row, and the proposal's penalised row where the
+    mechanism intervened (module docstring, 1).
+    """
+    executed, intervened, penalty = shield_columns(infos, buffer_action)
+    if not intervened.any():
+        return [(executed, reward)], 0
+    penalised = np.where(intervened, buffer_action, executed)
+    return [(executed, reward),
+            (penalised, np.where(intervened, reward - penalty, reward).astype(np.float32))], int(
+        intervened.sum())
 
 
 class FlightDQN(EpisodeBounded, DQN):
@@ -121,30 +140,12 @@ class FlightDQN(EpisodeBounded, DQN):
 
     # --------------------------------------------------------------- the replay buffer
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        executed, intervened, penalty = shield_columns(infos, buffer_action)
-        if not intervened.any():
-            super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
-            return
-        if self._vec_normalize_env is not None or self.optimize_memory_usage:
-            raise ValueError("shield penalty rows need SB3's plain replay buffer without "
-                             "VecNormalize and optimize_memory_usage=False")
-        # super() advances _last_obs to new_obs; both rows must start from the same s.
-        last_obs, last_original = deepcopy(self._last_obs), deepcopy(self._last_original_obs)
-        super()._store_transition(replay_buffer, executed, new_obs, reward, dones, infos)
-        self._last_obs, self._last_original_obs = last_obs, last_original
-        penalised = np.where(intervened, buffer_action, executed)
-        reward2 = np.where(intervened, reward - penalty, reward).astype(np.float32)
-        super()._store_transition(replay_buffer, penalised, new_obs, reward2, dones, infos)
-        self.penalty_rows += int(intervened.sum())
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        """The executed row, and the penalty row where the shield intervened (module docstring)."""
+        rows, penalised = shield_replay_rows(buffer_action, reward, infos)
+        self.penalty_rows += penalised
+        return rows
 
     # --------------------------------------------------------------- the Q-value modifier
 

@@ -13,8 +13,8 @@ the thesis flight study on one seed grid):
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
 ``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
 ``safety``      the potential field, the shaping gains and the shield's parameters
-``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr``), ``params``,
-                ``safety``
+``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr`` |
+                ``reference`` | ``external`` | ``sb3``), ``params``, ``safety``
 ``protocol``    episodes (or steps), greedy cadence, ε decay, seeds, checkpoint cadence
 ``log``         what to record besides the metrics (telemetry)
 ``sweep``       a parameter sweep (:class:`SweepSection`; run by ``flightbench sweep``)
@@ -382,7 +382,9 @@ def validate(
         if agent.kind in _SB3_CONFIGS:
             loc = ("agents", i, "params")
             lines += _check_sb3_params(agent.kind, agent.params, raw, source, overrides, loc)
+    lines += _check_sb3_algorithms(scenario, raw, source, overrides)
     lines += _check_integration_steps(scenario, raw, source, overrides)
+    lines += _check_filter_margin(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
@@ -403,6 +405,95 @@ def _check_integration_steps(
         ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
         f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
         {"task": {"dt": dt}}, source, overrides)]
+
+
+def _check_filter_margin(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """The filter holds the band ``margin_ft`` inside its edge: the margin must be below it."""
+    margin, band = scenario.safety.filter.margin_ft, scenario.task_config().safe_band_ft
+    if margin < band:
+        return []
+    return [problem_line(("safety", "filter", "margin_ft"),
+                         f"expected a value below task.safe_band_ft={band:g}",
+                         {"safety": {"filter": {"margin_ft": margin}}}, source, overrides)]
+
+
+def _check_sb3_algorithms(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """Each ``kind: sb3`` agent: a known algorithm, its arguments, actions and integrations.
+
+    Reads the agent's ``params_file`` (relative to the scenario file) and merges it under the
+    agent's ``params``, so the runs and their configs hold the arguments actually used.
+    Imports stable-baselines3 only when the scenario has such an agent.
+    """
+    lines: list[str] = []
+    for i, agent in enumerate(scenario.agents):
+        if agent.kind != "sb3":
+            continue
+        try:
+            from agents import sb3_algorithms as algos
+            cls = algos.algorithm_class(agent.algo)
+        except ImportError as exc:
+            lines.append(problem_line(("agents", i, "kind"), f"expected an agent kind whose "
+                                      f"package is installed (stable-baselines3: {exc})", raw,
+                                      source, overrides))
+            continue
+        except ValueError as exc:
+            lines.append(problem_line(("agents", i, "algo"), str(exc).partition(": ")[2], raw,
+                                      source, overrides))
+            continue
+        if agent.params_file is not None:
+            file = Path(agent.params_file)
+            if not file.is_absolute() and Path(source).is_file():
+                file = Path(source).parent / file
+            try:
+                agent.params = {**algos.read_zoo_params(file, agent.params_entry),
+                                **agent.params}
+            except ValueError as exc:
+                lines.append(problem_line(("agents", i, "params_file"), f"{file} {exc}", raw,
+                                          source, overrides))
+                continue
+        names, _ = algos.constructor_arguments(cls)
+        for key in algos.unknown_arguments(cls, agent.params):
+            reason = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
+                      else f"is no argument of {agent.algo}")
+            lines.append(problem_line(
+                ("agents", i, "params", key), f"{key} {reason}; expected one of "
+                f"{', '.join(sorted(names))} (or obs_scale)", raw, source, overrides))
+        kinds = algos.action_kinds(cls)
+        if agent.actions != "auto" and agent.actions not in kinds:
+            lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
+                                      f"{' and '.join(kinds)} actions only", raw, source,
+                                      overrides))
+        continuous = sb3_continuous(agent)
+        bad_keys = bool(algos.unknown_arguments(cls, agent.params))
+        if not bad_keys and agent.actions in (*kinds, "auto"):
+            problem = algos.construction_problem(
+                cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            if problem is not None:
+                lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
+                                          f"values {agent.algo} accepts", raw, source,
+                                          overrides))
+        for j, safety in enumerate(agent.safety):
+            why = algos.unsupported_mechanism(safety, cls)
+            if why is None and continuous and safety in ("backtracking", "shield"):
+                why = (f"{agent.algo} flies continuous actions here, and the backtracking "
+                       "shield picks among discrete levels")
+            if why is not None:
+                lines.append(problem_line(("agents", i, "safety", j), f"{why}; expected "
+                                          "another integration", raw, source, overrides))
+    return lines
+
+
+def sb3_continuous(agent: Any) -> bool:
+    """Whether a ``kind: sb3`` agent flies the continuous env (its algorithm decides on auto)."""
+    if agent.actions != "auto":
+        return bool(agent.actions == "continuous")
+    from agents.sb3_algorithms import action_kinds, algorithm_class
+
+    return "discrete" not in action_kinds(algorithm_class(agent.algo))
 
 
 #: The SB3 agents' config classes by kind: (module, class name, model name, description).

@@ -281,8 +281,10 @@ def _scan(root: str | Path) -> list[store.RunState]:
 
 
 def training_episodes(record: Mapping[str, Any]) -> int:
-    """Training episodes of a summary or a config (0 for a non-learning row)."""
+    """Training episodes of a summary or a config (0 for a non-learning or evaluated-only row)."""
     config = record.get("config", record)
+    if config.get("evaluated_only"):  # flightbench evaluate: scored, not trained here
+        return 0
     return int((config.get("schedule") or {}).get("n_episodes", 0))
 
 
@@ -475,7 +477,9 @@ def _row(rank: int, group: _Group, ratio: float | None, gap: tuple[Cell, str],
          extra: Mapping[str, Cell]) -> LeaderboardRow:
     cells = {**group.cells, RATIO_COLUMN: Cell(ratio, None, None, len(group.summaries)),
              GAP_COLUMN: gap[0], **extra}
-    text = {"rank": str(rank), "agent": group.agent, "safety": group.safety,
+    # a `flightbench evaluate` row: scored under the protocol, trained elsewhere
+    evaluated = " (evaluated only)" if group.summaries[0].get("evaluated_only") else ""
+    text = {"rank": str(rank), "agent": group.agent + evaluated, "safety": group.safety,
             "episodes": "—" if group.episodes is None else str(group.episodes),
             "seeds": str(len(group.summaries)),
             **{name: cell.format() for name, cell in group.cells.items()},

@@ -6,7 +6,8 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         config.json         the resolved config of the run (written first)
         episodes.jsonl      one JSON object per training episode, in episode order
         eval.jsonl          one JSON object per evaluation episode
-        agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save)
+        agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save); an
+        agent.external      external agent's own save writes agent.external
         telemetry.mcap      per-step telemetry (scenarios.report.telemetry), when logged
         summary.json        aggregates + provenance; written last: its presence with
                             "status": "complete" marks the run complete
@@ -137,7 +138,8 @@ TELEMETRY_TRAIN = "telemetry-train.mcap"
 LOCK = ".lock"
 #: The trained agent's file by agent kind.
 AGENT_FILES = {"tabular": "agent.npz", "dqn": "agent.zip", "sac": "agent.npz",
-               "lqr": "agent.npz", "reference": "agent.npz"}
+               "lqr": "agent.npz", "reference": "agent.npz", "sb3": "agent.npz",
+               "external": "agent.external"}
 #: Every file a run writes (the lock file aside): what :func:`clear_run` may remove.
 RUN_FILES = (CONFIG, EPISODES, EVAL, SUMMARY, CHECKPOINT, TELEMETRY, TELEMETRY_TRAIN,
              *AGENT_FILES.values())
