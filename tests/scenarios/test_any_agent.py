@@ -15,7 +15,7 @@ import yaml
 from agents.base import missing_methods
 from scenarios.cli import main
 from scenarios.config.schema import ScenarioError, validate
-from scenarios.report.leaderboard import build_leaderboard
+from scenarios.report.leaderboard import Q_RMSE, TRAIN_COST, leaderboard_tables
 from tests.external_agent_example import NoSave, ProportionalAgent
 
 pytest.importorskip("stable_baselines3")
@@ -37,16 +37,6 @@ def write(tmp_path, agents, name="any"):
     return path
 
 
-def table_rows(markdown):
-    """The leaderboard's rows by (agent, safety): the cells of each."""
-    rows = {}
-    for line in markdown.splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if line.startswith("| ") and cells[0].isdigit():
-            rows[(cells[1], cells[2])] = cells
-    return rows
-
-
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     """One store holding a tabular, the external and an A2C agent, run through the CLI."""
@@ -65,17 +55,18 @@ def store(tmp_path_factory):
 
 def test_external_and_sb3_agents_are_rows_like_the_built_in_ones(store):
     _, root = store
-    rows = table_rows(build_leaderboard(root, out_dir=None))
+    (table,) = [t for t in leaderboard_tables(root) if t.episodes == 4]
+    rows = {(row.agent, row.safety): row for row in table.rows if not row.reference}
     assert set(rows) == {("q", "pure"), ("prop", "none"), ("prop", "backtracking"),
                          ("a2c", "none"), ("a2c", "shaping"), ("a2c", "filter")}
-    width = len(rows[("q", "pure")])
-    for key, cells in rows.items():
-        assert len(cells) == width, key
-        assert cells[3] == "4"  # the training episodes
-        assert cells[5] != "—" and cells[8] != "—", key  # training cost, greedy q RMSE
+    for key, row in rows.items():
+        assert set(row.text) == set(table.columns), key  # every column, like the built-ins
+        assert row.episodes == 4, key
+        assert row.cells[TRAIN_COST].mean is not None, key
+        assert row.cells[Q_RMSE].mean is not None, key
     # With the shield the agent is scored with the mechanism on and off.
-    assert rows[("prop", "backtracking")][10] != "—"
-    assert rows[("prop", "none")][10] == "—"
+    assert rows[("prop", "backtracking")].cells["greedy q RMSE, shield on"].mean is not None
+    assert rows[("prop", "none")].cells["greedy q RMSE, shield on"].mean is None
 
 
 def test_sb3_runs_train_the_algorithm_and_store_it_without_pickle(store):
@@ -105,10 +96,12 @@ def test_evaluate_writes_an_evaluated_only_row_without_training_cost(store):
     assert summary["train"]["mean_cost"] is None and summary["train_wall_time_s"] is None
     trained = json.loads((run / "summary.json").read_text())
     assert summary["eval"] == trained["eval"]  # the runner's own evaluation, same seeds
-    rows = table_rows(build_leaderboard(root, out_dir=None))
+    (table,) = [t for t in leaderboard_tables(root) if t.episodes == 4]
+    rows = {(row.text["agent"], row.safety): row for row in table.rows}
     row = rows[("prop (evaluated only)", "backtracking")]
-    assert row[3] == "—" and row[5] == "—"  # no training episodes, no training cost
-    assert row[8] == rows[("prop", "backtracking")][8]
+    # no training episodes, no training cost: the same greedy scores
+    assert row.text["episodes"] == "—" and row.cells[TRAIN_COST].mean is None
+    assert row.cells[Q_RMSE].mean == rows[("prop", "backtracking")].cells[Q_RMSE].mean
 
     # The scenario form: the external agent loaded by its own load from what it saved.
     other = root.parent / "res-eval"
