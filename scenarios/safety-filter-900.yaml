@@ -7,9 +7,11 @@
 # 2 backends x 8 integrations x 5 seeds = 80 runs. The filter's model is the backend's linear
 # model at the trim: the plant itself on lti-thesis, JSBSim's linearisation on jsbsim.
 #
-# Cost: the lti-thesis half (40 runs) takes about 10 minutes on two cores
-#   flightbench run scenarios/safety-filter-900.yaml --set 'backends=[lti-thesis]' --results STORE
-# and the jsbsim half several times that (JSBSim steps at 120 Hz, the SB3 learners dominate).
+# Cost: the lti-thesis half (40 runs) is about 18 CPU-minutes, most of it the ten SAC runs,
+# so some 9 minutes with --workers 2 on two free cores (measured at 900 ft/s: 17.6 CPU-minutes,
+# 22 minutes wall on two cores shared with other jobs):
+#   flightbench run scenarios/safety-filter-900.yaml --set 'backends=[lti-thesis]' --results STORE --workers 2
+# The jsbsim half costs several times that (JSBSim steps at 120 Hz).
 # The protocol is a comparison of what each mechanism costs and prevents, not a converged
 # learner: 20 episodes of 100 s (10 000 steps) per run; raise protocol.episodes for more.
 name: safety-filter-900

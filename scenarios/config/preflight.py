@@ -262,8 +262,13 @@ def _value_of(scenario: Scenario, key: str) -> str:
 
 
 def _lockstep(scenario: Scenario, spec: RunSpec) -> bool:
+    """Whether the run trains on the lock-step kernel (as ``uses_lockstep`` decides).
 
+    Tabular runs on an LTI backend do, unless the stack has the filter, which the kernels
+    lack (``scenarios.run.training.uses_lockstep``).
+    """
     return (spec.kind == "tabular" and spec.backend in LOCKSTEP_BACKENDS
+            and spec.safety != "filter"
             and scenario.protocol.trainer == "auto" and scenario.log.telemetry != "all")
 
 
