@@ -370,7 +370,10 @@ def validate(
         raise ScenarioError(
             f"{source}: (top level): got {describe(raw)}; expected a mapping of scenario keys"
         )
-    raw = copy.deepcopy(raw)  # the preset's defaults go into a copy, not the caller's dict
+    # The preset's defaults go into a copy, not the caller's dict, and into each section of
+    # its own: a YAML anchor (or one dict given twice) would otherwise carry one agent's
+    # defaults into another's section.
+    raw = _unshared(raw)
     apply_preset(raw, source, overrides)
     try:
         scenario = Scenario.model_validate(raw)
@@ -404,6 +407,15 @@ def _check_integration_steps(
         ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
         f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
         {"task": {"dt": dt}}, source, overrides)]
+
+
+def _unshared(value: Any) -> Any:
+    """A deep copy in which no two places share a mapping or list (unlike ``copy.deepcopy``)."""
+    if isinstance(value, dict):
+        return {key: _unshared(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_unshared(item) for item in value]
+    return copy.deepcopy(value)
 
 
 def _check_filter_margin(

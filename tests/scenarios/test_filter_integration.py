@@ -22,7 +22,6 @@ from scenarios.run.configs import resolve
 from scenarios.run.runner import run_scenarios
 from scenarios.run.training import train_through_gymnasium, uses_lockstep
 
-#: Copied per agent: validating fills each agent's defaults into its params in place.
 SB3 = {"learning_starts": 10, "batch_size": 8, "buffer_size": 500, "net_arch": [8]}
 SCENARIO = {
     "name": "filtered", "backends": ["lti-thesis"],
@@ -30,8 +29,8 @@ SCENARIO = {
     "safety": {"filter": {"margin_ft": 2.0, "penalty": 5.0}},
     "agents": [
         {"name": "q", "kind": "tabular", "safety": ["filter"]},
-        {"name": "d", "kind": "dqn", "params": dict(SB3), "safety": ["filter"]},
-        {"name": "s", "kind": "sac", "params": dict(SB3), "safety": ["filter"]},
+        {"name": "d", "kind": "dqn", "params": SB3, "safety": ["filter"]},
+        {"name": "s", "kind": "sac", "params": SB3, "safety": ["filter"]},
     ],
     "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
                  "train_seeds": [0], "eval_seeds": [5]},

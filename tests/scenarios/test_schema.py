@@ -247,3 +247,18 @@ def test_a_hyperparameter_sweep_refuses_an_lqr_agent():
            "sweep": {"parameters": [{"name": "alpha", "values": [0.1, 0.2]}]}}
     with pytest.raises(ScenarioError, match="of kind 'lqr': expected tabular agents"):
         validate(raw, "f.yaml")
+
+
+def test_an_anchor_shared_by_two_agents_gets_each_agent_s_own_defaults():
+    """Regression: DQN's preset defaults (k_q) reached SAC through a shared params mapping."""
+    text = """
+name: anchors
+backends: [lti-thesis]
+agents:
+  - {name: d, kind: dqn, params: &sb3 {learning_starts: 10}, safety: [none]}
+  - {name: s, kind: sac, params: *sb3, safety: [none]}
+"""
+    scenario = validate(yaml.safe_load(text))
+    params = {a.kind: dict(a.params) for a in scenario.agents}
+    assert "k_q" in params["dqn"] and "k_q" not in params["sac"]
+    assert params["sac"]["learning_starts"] == 10
