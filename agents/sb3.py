@@ -32,6 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
@@ -52,12 +53,12 @@ from agents.base import (
 from agents.params import is_int
 from envs.wrappers.mechanism import ACTION_RECORDS, action_record
 
-__all__ = ["ACTION_RECORDS", "BUFFER_ARRAYS", "GENERATOR_MEMBERS", "AgentView", "EpisodeBounded",
-           "ReplayRow", "buffer_state", "check_generator_members", "check_optimizer_state",
-           "counters_of", "executed_action", "flat", "greedy_episode", "optional_float",
-           "process_generators", "read_counters", "read_state_dicts", "restore_buffer",
-           "restore_process_generators", "scaled_observation", "set_counters", "silence",
-           "stored_number", "tensor_bytes", "torch_reason"]
+__all__ = ["ACTION_RECORDS", "AgentView", "BUFFER_ARRAYS", "EpisodeBounded", "GENERATOR_MEMBERS",
+           "ReplayRow", "ScheduledLearn", "buffer_state", "check_generator_members",
+           "check_optimizer_state", "counters_of", "executed_action", "flat", "greedy_episode",
+           "optional_float", "process_generators", "read_counters", "read_state_dicts",
+           "restore_buffer", "restore_process_generators", "scaled_observation", "set_counters",
+           "silence", "stored_number", "tensor_bytes", "torch_reason"]
 
 #: The replay buffer's arrays (SB3's plain ``ReplayBuffer``), stored as ``buffer_<name>``.
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones",
@@ -78,7 +79,32 @@ def executed_action(info: Mapping[str, Any]) -> Any:
 # --------------------------------------------------------------------------- rollouts
 
 
-class EpisodeBounded(OffPolicyAlgorithm):
+class ScheduledLearn(BaseAlgorithm):
+    """What the episode-bounded SB3 algorithms share, off-policy and on-policy alike.
+
+    ``progress_override``, when set, is the ``progress_remaining`` SB3's schedules read (from
+    the agent's schedule instead of a step budget); ``_episode_ended`` says that the last
+    rollout stopped at an episode boundary. Mixed in first (``class EpisodeBounded(
+    ScheduledLearn, OffPolicyAlgorithm)``); the subclass's ``__init__`` sets both.
+    """
+
+    progress_override: float | None
+    _episode_ended: bool
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        # A learn() that ended on its step budget exactly at an episode boundary never came
+        # back for the closing call; the next learn() must not stop before its first step.
+        self._episode_ended = False
+        return super()._setup_learn(*args, **kwargs)
+
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        if self.progress_override is None:
+            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
+        else:
+            self._current_progress_remaining = self.progress_override
+
+
+class EpisodeBounded(ScheduledLearn, OffPolicyAlgorithm):
     """An SB3 off-policy algorithm whose ``learn`` can stop at an episode boundary.
 
     With ``stop_at_episode_end`` set, :meth:`collect_rollouts` ends a rollout early at an
@@ -134,18 +160,6 @@ class EpisodeBounded(OffPolicyAlgorithm):
                 self._episode_ended = True
                 break
         return RolloutReturn(steps * env.num_envs, episodes, continue_training=True)
-
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        # A learn() that ended on its step budget exactly at an episode boundary never came
-        # back for the closing call; the next learn() must not stop before its first step.
-        self._episode_ended = False
-        return super()._setup_learn(*args, **kwargs)
-
-    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
-        if self.progress_override is None:
-            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
-        else:
-            self._current_progress_remaining = self.progress_override
 
     # --------------------------------------------------------------- the replay buffer
 

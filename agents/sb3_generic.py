@@ -46,6 +46,7 @@ from agents.sb3 import (
     AgentView,
     EpisodeBounded,
     ReplayRow,
+    ScheduledLearn,
     buffer_state,
     check_optimizer_state,
     counters_of,
@@ -92,7 +93,7 @@ class HeldRolloutBuffer(RolloutBuffer):
             super().compute_returns_and_advantage(last_values, dones)
 
 
-class EpisodeBoundedOnPolicy(OnPolicyAlgorithm):
+class EpisodeBoundedOnPolicy(ScheduledLearn, OnPolicyAlgorithm):
     """An SB3 on-policy algorithm whose ``learn`` can stop at an episode boundary.
 
     The on-policy counterpart of :class:`agents.sb3.EpisodeBounded` (same two switches):
@@ -130,16 +131,6 @@ class EpisodeBoundedOnPolicy(OnPolicyAlgorithm):
                 return True  # learn() trains on the complete rollout
             if ended:
                 return False
-
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
-        self._episode_ended = False
-        return super()._setup_learn(*args, **kwargs)
-
-    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
-        if self.progress_override is None:
-            super()._update_current_progress_remaining(num_timesteps, total_timesteps)
-        else:
-            self._current_progress_remaining = self.progress_override
 
 
 class ShieldReplay(EpisodeBounded):
