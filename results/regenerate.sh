@@ -75,6 +75,26 @@ stage_jsbsim() {  # ~15 min: the short protocol on JSBSim and its like-for-like 
   done
 }
 
+stage_filter() {  # ~40 min (lti-thesis) + ~60 min (jsbsim): none, backtracking and the filter
+  flightbench run scenarios/safety-filter-900.yaml scenarios/safety-filter-500.yaml
+}
+
+stage_safety() {  # ~40 min: flightbench safety-check on JSBSim, every mechanism x policy x condition
+  # The filter over 100 episodes each, none and backtracking over 20; one file per case.
+  mkdir -p results/safety
+  for vt_h in "900 20000" "500 10000"; do
+    set -- $vt_h
+    for policy in random bang-bang adversary; do
+      for mechanism in filter backtracking none; do
+        episodes=100; [ "$mechanism" != filter ] && episodes=20
+        flightbench safety-check --backend jsbsim --vt "$1" --h "$2" --mechanism "$mechanism" \
+          --policy "$policy" --episodes "$episodes" --seed 0 \
+          > "results/safety/jsbsim-vt$1-$mechanism-$policy.txt"
+      done
+    done
+  done
+}
+
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
   flightbench transfer
   flightbench fidelity --transfer-results results/fidelity/transfer.json
@@ -92,7 +112,7 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
-  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 reports site)
+  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 filter safety reports site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"
