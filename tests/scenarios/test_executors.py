@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -168,12 +169,34 @@ def cli_run(scenario: Path, results: Path, executor_args: list[str]) -> subproce
     )
 
 
-def wait_for_a_checkpoint(proc: subprocess.Popen, results: Path, timeout_s: float = 120.0):
-    deadline = time.monotonic() + timeout_s
-    while not any(results.glob("*/checkpoint.npz")):
-        assert proc.poll() is None, proc.communicate()[0]
-        assert time.monotonic() < deadline, "no checkpoint was written"
-        time.sleep(0.02)
+def signal_mid_way(start: Callable[[Path], subprocess.Popen], base: Path, signum: int,
+                   started: Callable[[Path], bool], all_done: Callable[[Path], bool],
+                   attempts: int = 3) -> tuple[subprocess.Popen, Path]:
+    """Start a command and send it ``signum`` once ``started`` holds but work is left.
+
+    The moment is found by polling, so the command's process group is frozen (SIGSTOP) as
+    soon as ``started`` holds, and the signal goes in only if ``all_done`` does not yet hold;
+    SIGCONT then lets it act. On a loaded machine the poll can be starved past the end of
+    the work; then the command is started again in a fresh folder, ``attempts`` times at
+    most. Returns the signalled process and its results folder.
+    """
+    for attempt in range(attempts):
+        results = base / f"attempt{attempt}"
+        proc = start(results)
+        deadline = time.monotonic() + 120.0
+        while proc.poll() is None and not started(results):
+            assert time.monotonic() < deadline, "the command never started its work"
+            time.sleep(0.02)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGSTOP)
+            if not all_done(results):
+                os.killpg(proc.pid, signum)
+                os.killpg(proc.pid, signal.SIGCONT)
+                return proc, results
+            os.killpg(proc.pid, signal.SIGCONT)
+        output, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, output  # it finished first: try again
+    pytest.fail(f"the command finished its work before a signal, {attempts} times")
 
 
 IN_PROCESS, POOL, RAY = ["--workers", "1"], ["--workers", "2"], ["--executor", "ray",
@@ -200,10 +223,10 @@ def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
         pytest.importorskip("ray")
     scenario = tmp_path / "signalled.yaml"
     scenario.write_text(yaml.safe_dump(SIGNALLED))
-    results = tmp_path / "res"
-    proc = cli_run(scenario, results, executor_args)
-    wait_for_a_checkpoint(proc, results)
-    os.killpg(proc.pid, signum)
+    proc, results = signal_mid_way(
+        lambda results: cli_run(scenario, results, executor_args), tmp_path, signum,
+        started=lambda results: any(results.glob(f"*/{store.CHECKPOINT}")),
+        all_done=lambda results: len(list(results.glob(f"*/{store.SUMMARY}"))) == 2)
     output, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, output
     assert "Traceback" not in output and "failed" not in output
@@ -225,32 +248,29 @@ def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
 
 def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_path):
     """``flightbench sweep`` shares ``run_jobs``: the same stop, the same resume."""
-    # A lock-step task per integration, run one after the other. Each takes about 1.5 s
-    # (5000 episodes): at 20 episodes the second task, 0.1 s long, sometimes finished before
-    # the signal arrived, and the command had nothing left to stop.
+    # A lock-step task per integration, run one after the other, each about 0.4 s long.
     raw = {**SMALL_SWEEP, "task": {"duration_s": 20.0},
-           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 5000}}
+           "protocol": {**SMALL_SWEEP["protocol"], "episodes": 1000}}
     scenario = tmp_path / "small.yaml"
     scenario.write_text(yaml.safe_dump(raw))
     reference = tmp_path / "reference"
     status, _ = run_sweep(validate(raw), reference, LocalExecutor(1), quiet())
     assert status == 0
 
-    def cli_sweep() -> subprocess.Popen:
+    def cli_sweep(results: Path) -> subprocess.Popen:
         return subprocess.Popen(
             [sys.executable, "-m", "scenarios.cli", "sweep", str(scenario), "--workers", "1",
-             "--results", str(tmp_path / "res")],
+             "--results", str(results)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
             env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
         )
 
-    proc = cli_sweep()
-    deadline = time.monotonic() + 120.0
-    while not any((tmp_path / "res").glob("small/tasks/*/summary.json")):
-        assert proc.poll() is None, proc.communicate()[0]
-        assert time.monotonic() < deadline, "no task finished"
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGTERM)
+    def finished_tasks(results: Path) -> int:
+        return len(list(results.glob("small/tasks/*/summary.json")))
+
+    proc, results = signal_mid_way(cli_sweep, tmp_path, signal.SIGTERM,
+                                   started=lambda results: finished_tasks(results) > 0,
+                                   all_done=lambda results: finished_tasks(results) == 2)
     output, _ = proc.communicate(timeout=60)
     if proc.returncode == -signal.SIGSEGV:
         # Seen once, in a clean-clone run of the whole suite: the process, already
@@ -258,9 +278,9 @@ def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_pa
         pytest.xfail(f"known intermittent SIGSEGV after SIGTERM in-process; output: {output}")
     assert proc.returncode == 130, output
     assert "Traceback" not in output and "interrupted (SIGTERM)" in output
-    tasks = sorted((tmp_path / "res" / "small" / "tasks").iterdir())
+    tasks = sorted((results / "small" / "tasks").iterdir())
     assert not all((task / "summary.json").exists() for task in tasks)
-    again = cli_sweep()
+    again = cli_sweep(results)
     output, _ = again.communicate(timeout=300)
     assert again.returncode == 0, output
-    assert_same_results(task_results(tmp_path / "res"), task_results(reference))
+    assert_same_results(task_results(results), task_results(reference))
