@@ -117,7 +117,9 @@ def test_the_mpc_flies_the_env_from_its_state_and_time():
         done = terminated or truncated
     assert cost == 0
     flown = fly(PredictiveController(plant, REFERENCE.q_ref_deg_s, horizon=50), x0, 150)
-    np.testing.assert_allclose(env.deviation, flown.states[-1], rtol=1e-6, atol=1e-9)
+    # Not bit for bit: the env takes its action as float32, and OSQP answers a slightly
+    # different state only to its tolerance (eps 1e-5), so the two flights agree to that.
+    np.testing.assert_allclose(env.deviation, flown.states[-1], rtol=1e-4, atol=1e-9)
 
 
 @pytest.mark.parametrize("name", MODELS)
