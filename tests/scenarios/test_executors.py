@@ -158,6 +158,11 @@ def uninterrupted(tmp_path_factory):
     return run_results(root)
 
 
+#: The commands' environment: the project, the system's tools, and a fault handler that puts
+#: the Python stacks of a crash (a signal such as SIGSEGV) into the output a test shows.
+CHILD_ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "PYTHONFAULTHANDLER": "1"}
+
+
 def cli_run(scenario: Path, results: Path, executor_args: list[str]) -> subprocess.Popen:
     # Its own session: the signal goes to the whole process group, workers included, as a
     # terminal's Ctrl-C or a batch system's SIGTERM does.
@@ -165,7 +170,7 @@ def cli_run(scenario: Path, results: Path, executor_args: list[str]) -> subproce
         [sys.executable, "-m", "scenarios.cli", "run", str(scenario), *executor_args,
          "--results", str(results)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=scenario.parent,
-        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+        env=CHILD_ENV, start_new_session=True,
     )
 
 
@@ -232,8 +237,7 @@ def test_a_signal_stops_the_command_and_the_same_command_resumes_it(
     assert "Traceback" not in output and "failed" not in output
     assert f"interrupted ({signal.Signals(signum).name})" in output
     assert "run the same command again" in output
-    runs = sorted(results.iterdir())
-    assert not all((run / store.SUMMARY).exists() for run in runs)  # stopped mid-way
+    assert len(list(results.glob(f"*/{store.SUMMARY}"))) < 2  # stopped mid-way
 
     again = cli_run(scenario, results, POOL if executor_args is RAY else executor_args)
     output, _ = again.communicate(timeout=300)
@@ -262,7 +266,7 @@ def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_pa
             [sys.executable, "-m", "scenarios.cli", "sweep", str(scenario), "--workers", "1",
              "--results", str(results)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
-            env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, start_new_session=True,
+            env=CHILD_ENV, start_new_session=True,
         )
 
     def finished_tasks(results: Path) -> int:
@@ -278,8 +282,7 @@ def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_pa
         pytest.xfail(f"known intermittent SIGSEGV after SIGTERM in-process; output: {output}")
     assert proc.returncode == 130, output
     assert "Traceback" not in output and "interrupted (SIGTERM)" in output
-    tasks = sorted((results / "small" / "tasks").iterdir())
-    assert not all((task / "summary.json").exists() for task in tasks)
+    assert finished_tasks(results) < 2  # stopped mid-way
     again = cli_sweep(results)
     output, _ = again.communicate(timeout=300)
     assert again.returncode == 0, output
