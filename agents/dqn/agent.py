@@ -154,8 +154,10 @@ class DQNAgent(SB3Agent[FlightDQN]):
         act_space = env.action_space
         n_actions = int(act_space.n) if isinstance(act_space, gym.spaces.Discrete) else 0
         self._n_apf = n_actions if cfg.integration == "q-modifier" else 0
-        required_reset = (cfg.integration,) if cfg.integration in ("shield", "filter") else ()
-        required_step = ("shaping",) if cfg.integration in ("rpf", "potential") else ()
+        required_reset: tuple[str, ...] = (
+            (cfg.integration,) if cfg.integration in ("shield", "filter") else ())
+        required_step: tuple[str, ...] = (
+            ("shaping",) if cfg.integration in ("rpf", "potential") else ())
         if cfg.field_epsilon_factor != 1.0:
             required_reset, required_step = (*required_reset, "apf"), (*required_step, "apf")
         view = AgentView(env, cfg.obs_scale, self._n_apf, cfg.apf_cap,

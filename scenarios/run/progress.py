@@ -7,6 +7,13 @@ per finished run and at least one every :data:`PLAIN_INTERVAL_S` seconds while r
 Ctrl-C or SIGTERM stops the executor (exit status 130): finished jobs are stored, the others
 resume when the same command runs again, on this executor or another. SIGTERM is raised in
 the main thread as :class:`Interrupted`, a ``KeyboardInterrupt``, so both stop alike.
+
+Neither is raised while numba compiles a kernel or loads it from its cache
+(:class:`_StopAfterCompiling`): the compiler calls back into Python through ctypes, and an
+exception raised in such a callback is printed and dropped ("Exception ignored on calling
+ctypes callback function"), leaving the half-built kernel behind: the run then failed with a
+traceback instead of stopping, or the process died of SIGSEGV. A signal that arrives then
+stops the command the moment the compiler lets go.
 """
 
 from __future__ import annotations
@@ -54,8 +61,53 @@ class Interrupted(KeyboardInterrupt):
     """
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise Interrupted(signal.Signals(signum).name)
+def _interrupt(signum: int) -> KeyboardInterrupt:
+    """The exception a stop signal raises: Ctrl-C's own for SIGINT (Ray re-raises only that)."""
+    if signum == signal.SIGINT:
+        return KeyboardInterrupt()
+    return Interrupted(signal.Signals(signum).name)
+
+
+class _StopAfterCompiling:
+    """Holds a stop signal back while numba holds its compiler lock (see the module docstring).
+
+    A numba event listener on ``numba:compiler_lock``: it counts the nested acquisitions of
+    the lock (compiling a kernel, or loading it from the cache), and when the outermost one
+    is released it raises the stop that arrived meanwhile, in ordinary Python code again.
+    """
+
+    def __init__(self) -> None:
+        from numba.core import event
+
+        class Listener(event.Listener):
+            def on_start(listener, evt: Any) -> None:
+                self.depth += 1
+
+            def on_end(listener, evt: Any) -> None:
+                self.depth -= 1
+                if self.depth == 0 and self.pending is not None:
+                    signum, self.pending = self.pending, None
+                    raise _interrupt(signum)
+
+        self.depth = 0
+        self.pending: int | None = None
+        self._listener = Listener()
+        self._event = event
+
+    def __enter__(self) -> _StopAfterCompiling:
+        self.pending = None
+        self._event.register("numba:compiler_lock", self._listener)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._event.unregister("numba:compiler_lock", self._listener)
+
+    def stop(self, signum: int) -> None:
+        """Raise the stop now, or once the compiler is done if it is at work."""
+        if self.depth > 0:
+            self.pending = signum
+        else:
+            raise _interrupt(signum)
 
 
 class PlainProgress:
@@ -149,14 +201,19 @@ def run_jobs(
     total = skipped + len(jobs)
     received: list[str] = []  # what stopped the command: Ray re-raises a plain Ctrl-C
 
-    def on_sigterm(signum: int, frame: Any) -> None:
-        received.append(signal.Signals(signum).name)
-        _raise_interrupt(signum, frame)
+    compiling = _StopAfterCompiling()
 
-    old_term = signal.signal(signal.SIGTERM, on_sigterm)
+    def on_stop(signum: int, frame: Any) -> None:
+        received.append(signal.Signals(signum).name)
+        compiling.stop(signum)
+
+    # Ctrl-C is left ignored where the command was started with it ignored (in the background).
+    handled = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT)
+                                  is not signal.SIG_IGN else [])
+    previous = {signum: signal.signal(signum, on_stop) for signum in handled}
     status = 0
     try:
-        with progress_bar(console) as progress:
+        with compiling, progress_bar(console) as progress:
             task = progress.add_task("episodes", total=max(sum(j.weight for j in jobs), 1),
                                      unit=unit, runs=f"{skipped}/{total}")
             done = [skipped]
@@ -175,7 +232,8 @@ def run_jobs(
                       "the same command again (with any executor) to resume the others")
         status = 130
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     for line in failures:
         console.print(f"[red]failed:[/red] {line}", markup=True)
     if failures and status == 0:

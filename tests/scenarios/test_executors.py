@@ -287,3 +287,44 @@ def test_sigterm_stops_a_sweep_in_process_and_the_same_command_resumes_it(tmp_pa
     output, _ = again.communicate(timeout=300)
     assert again.returncode == 0, output
     assert_same_results(task_results(results), task_results(reference))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_during_a_numba_compilation_waits_for_it_then_stops_the_command(signum):
+    """Regression: a stop raised while numba compiled a kernel could land in one of the
+    compiler's ctypes callbacks, where Python prints the exception and drops it; the run then
+    failed on the half-built kernel (or the process died of SIGSEGV) instead of stopping.
+
+    The signal is sent from inside the compilation; the compilation must still complete and
+    the command stop once the compiler lock is released.
+    """
+    import numba
+    from numba.core import event
+
+    from scenarios.run.progress import run_jobs
+
+    kernels = []
+
+    class SignalOnCompile(event.Listener):
+        def on_start(self, evt):
+            os.kill(os.getpid(), signum)
+
+        def on_end(self, evt):
+            pass
+
+    def compile_a_kernel(report):
+        @numba.njit  # a fresh function: compiled here, never from a cache
+        def kernel(x):
+            return x + 1
+
+        kernels.append(kernel)
+        with event.install_listener("numba:compile", SignalOnCompile()):
+            kernel(1)
+        time.sleep(5.0)  # not reached when the stop is raised once the lock is released
+
+    began = time.monotonic()
+    status, failures = run_jobs([Job("k", compile_a_kernel)], LocalExecutor(1), quiet(),
+                                skipped=0)
+    assert status == 130 and failures == []
+    assert kernels[0].signatures, "the compilation was cut short"
+    assert time.monotonic() - began < 5.0
