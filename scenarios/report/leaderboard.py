@@ -131,6 +131,11 @@ RATIO_NOTE = (
 #: The columns ``flightbench leaderboard`` prints (everything else: markdown and csv).
 HEADLINE = (TRAIN_COST, OOB, Q_RMSE, H_RMSE, RATIO_COLUMN)
 ID_COLUMNS = ("rank", "agent", "safety", "episodes", "seeds")
+#: What the agent cell of a ``flightbench evaluate`` row adds to the agent's name.
+EVALUATED = " (evaluated only)"
+#: The columns of ``leaderboard.csv``, in order: one line per row x metric.
+CSV_FIELDS = ("backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
+              "reference", "episodes", "rank", "metric", "mean", "ci_low", "ci_high", "seeds")
 
 
 def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
@@ -263,6 +268,8 @@ class Leaderboard:
     incomplete: int
     corrupt: int
     unplaced: tuple[str, ...]  # notes on runs without a readable config
+    #: An update (:func:`merge`): the earlier leaderboard's provenance lines, then this one's.
+    history: tuple[str, ...] = ()
 
 
 def load_runs(root: str | Path) -> tuple[list[dict[str, Any]], list[store.RunState]]:
@@ -478,14 +485,26 @@ def _row(rank: int, group: _Group, ratio: float | None, gap: tuple[Cell, str],
     cells = {**group.cells, RATIO_COLUMN: Cell(ratio, None, None, len(group.summaries)),
              GAP_COLUMN: gap[0], **extra}
     # a `flightbench evaluate` row: scored under the protocol, trained elsewhere
-    evaluated = " (evaluated only)" if group.summaries[0].get("evaluated_only") else ""
-    text = {"rank": str(rank), "agent": group.agent + evaluated, "safety": group.safety,
-            "episodes": "—" if group.episodes is None else str(group.episodes),
-            "seeds": str(len(group.summaries)),
-            **{name: cell.format() for name, cell in group.cells.items()},
-            RATIO_COLUMN: "" if ratio is None else f"{ratio:.2f}", GAP_COLUMN: gap[1]}
+    evaluated = EVALUATED if group.summaries[0].get("evaluated_only") else ""
+    text = {**_derived_text(rank, group.safety, group.episodes, cells),
+            "agent": group.agent + evaluated, GAP_COLUMN: gap[1]}
     return LeaderboardRow(rank, group.agent, group.safety, group.reference, group.episodes,
                           len(group.summaries), cells, text)
+
+
+def _derived_text(rank: int, safety: str, episodes: int | None,
+                  cells: Mapping[str, Cell]) -> dict[str, str]:
+    """The displayed text of a row's columns that its numbers alone decide.
+
+    Every column but ``agent`` (which may carry ``(evaluated only)``) and the fidelity gap
+    (which names the LTI backend it was measured against): what an update checks an earlier
+    ``leaderboard.md`` against its ``leaderboard.csv`` with (:func:`merge`).
+    """
+    ratio = cells[RATIO_COLUMN]
+    return {"rank": str(rank), "safety": safety,
+            "episodes": "—" if episodes is None else str(episodes), "seeds": str(ratio.n),
+            **{name: cells[name].format() for name in COLUMNS},
+            RATIO_COLUMN: "" if ratio.mean is None else f"{ratio.mean:.2f}"}
 
 
 def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
@@ -579,9 +598,11 @@ def markdown(board: Leaderboard) -> str:
     source = f"`flightbench leaderboard --results {board.root}`"
     if board.transfer is not None:
         source = source[:-1] + f" --transfer {board.transfer}`"
-    lines = ["# flightbench leaderboard", "",
-             f"Aggregated from `{board.root}` by {source}: {board.complete} complete runs, "
-             f"{board.incomplete} incomplete, {board.corrupt} corrupt.", "", RATIO_NOTE, ""]
+    provenance = board.history or (
+        f"Aggregated from `{board.root}` by {source}: {board.complete} complete runs, "
+        f"{board.incomplete} incomplete, {board.corrupt} corrupt.",)
+    lines = ["# flightbench leaderboard", "", *(x for line in provenance for x in (line, "")),
+             RATIO_NOTE, ""]
     for table in board.tables:
         lines += [f"## {table.title}", "", table.ranking_rule, "",
                   "| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
@@ -596,9 +617,7 @@ def markdown(board: Leaderboard) -> str:
 
 def _csv(board: Leaderboard) -> str:
     buffer = io.StringIO()
-    fields = ["backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
-              "reference", "episodes", "rank", "metric", "mean", "ci_low", "ci_high", "seeds"]
-    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer = csv.DictWriter(buffer, fieldnames=CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
     for table in board.tables:
         for row in table.rows:
@@ -660,6 +679,274 @@ def write(board: Leaderboard, out: Path, text: str | None = None) -> list[Path]:
     table = _csv(board).encode()
     return [atomic_write(out / "leaderboard.md", lambda fh: fh.write(body)),
             atomic_write(out / "leaderboard.csv", lambda fh: fh.write(table))]
+
+
+# --------------------------------------------------------------- an update of a published one
+
+#: (backend, vt_fps, h_ft, table_episodes, preset): what names a table, in the csv as in
+#: :class:`LeaderboardTable`.
+TableKey = tuple[str, float, float, int | None, str | None]
+_NOT_A_LEADERBOARD = ("not a leaderboard csv as `flightbench leaderboard` writes it "
+                      f"(columns {', '.join(CSV_FIELDS)})")
+
+
+def table_key(table: LeaderboardTable) -> TableKey:
+    """The key that names ``table`` in ``leaderboard.csv``."""
+    return (table.backend, table.vt_fps, table.h_ft, table.episodes, table.preset)
+
+
+@dataclass(frozen=True)
+class CsvRow:
+    """One row of a table as ``leaderboard.csv`` holds it: its cells and what names it."""
+
+    rank: int
+    agent: str
+    safety: str
+    reference: bool
+    episodes: int | None
+    cells: dict[str, Cell]
+    line: int  # the csv line of its first metric, for error messages
+
+
+def _parse(text: str, kind: type[int] | type[float], empty: bool) -> int | float | None:
+    """A csv field as ``kind`` (``None`` for an empty one where ``empty``); ``ValueError``."""
+    if text == "" and empty:
+        return None
+    value = kind(text)
+    if not math.isfinite(value) or (kind is int and value < 0):
+        raise ValueError(text)
+    return value
+
+
+def _csv_line(fields: Mapping[str, str | None]) -> tuple[TableKey, tuple, str, Cell]:
+    """One csv line as data: (table key, row identity, metric, cell).
+
+    Raises ``ValueError`` naming the field that is not what ``flightbench leaderboard`` writes.
+    """
+    def get(name: str) -> str:
+        value = fields.get(name)
+        if not isinstance(value, str):
+            raise ValueError(f"{name} is missing")
+        return value
+
+    def number(name: str, kind: type[int] | type[float], empty: bool = False) -> Any:
+        try:
+            return _parse(get(name), kind, empty)
+        except ValueError:
+            expected = "an integer" if kind is int else "a number"
+            raise ValueError(f"{name}={get(name)!r}: expected {expected}"
+                             + (" or nothing" if empty else "")) from None
+
+    def text(name: str, empty: bool = False) -> str | None:
+        value = get(name)
+        if value == "" and not empty:
+            raise ValueError(f"{name} is empty")
+        return value or None
+
+    if None in fields:  # csv.DictReader's key for the fields past the header's
+        raise ValueError("more fields than the header")
+    reference = get("reference")
+    if reference not in ("True", "False"):
+        raise ValueError(f"reference={reference!r}: expected True or False")
+    key: TableKey = (str(text("backend")), number("vt_fps", float), number("h_ft", float),
+                     number("table_episodes", int, empty=True), text("preset", empty=True))
+    if (key[3] is None) != (key[4] is None):
+        raise ValueError("table_episodes and preset: expected both or neither")
+    row = (number("rank", int), text("agent"), text("safety"), reference == "True",
+           number("episodes", int, empty=True))
+    cell = Cell(number("mean", float, True), number("ci_low", float, True),
+                number("ci_high", float, True), number("seeds", int))
+    return key, row, str(text("metric")), cell
+
+
+def read_csv(path: str | Path) -> dict[TableKey, list[CsvRow]]:
+    """A published ``leaderboard.csv`` read back as data: table key -> ranked rows.
+
+    Every field is parsed to its type and every row checked for the metrics a table row has
+    (:data:`TABLE_COLUMNS`, the oracle's bound on ``jsbsim``): an update must not merge a
+    file it cannot write back line for line. Anything else is a :class:`UserError` naming
+    the file and the line.
+    """
+    source = Path(path)
+    try:
+        with source.open(encoding="utf-8", newline="") as fh:
+            reader = csv.DictReader(fh)
+            header = tuple(reader.fieldnames or ())
+            if header != CSV_FIELDS:
+                raise UserError(f"{source}: header {', '.join(header) or '(none)'}: "
+                                f"{_NOT_A_LEADERBOARD}")
+            lines = [(reader.line_num, fields) for fields in reader]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise UserError(f"{source}: unreadable ({exc}): {_NOT_A_LEADERBOARD}") from exc
+    tables: dict[TableKey, dict[int, CsvRow]] = {}
+    required = {*COLUMNS, RATIO_COLUMN, GAP_COLUMN}
+    for number, fields in lines:
+        try:
+            key, (rank, agent, safety, reference, episodes), metric, cell = _csv_line(fields)
+            rows = tables.setdefault(key, {})
+            row = rows.setdefault(rank, CsvRow(rank, agent, safety, reference, episodes, {},
+                                               number))
+            if (row.agent, row.safety, row.reference, row.episodes) != (
+                    agent, safety, reference, episodes):
+                raise ValueError(f"rank {rank} is {row.agent}/{row.safety} on line {row.line}"
+                                 f" and {agent}/{safety} here")
+            if metric in row.cells or metric not in required | {BOUND_METRIC}:
+                raise ValueError(f"metric {metric!r} repeated or unknown")
+            if episodes != (None if reference else key[3]):
+                raise ValueError(f"episodes={episodes!r} in a table of {key[3]!r} episodes")
+            row.cells[metric] = cell
+        except ValueError as exc:
+            raise UserError(f"{source}: line {number}: {exc}: {_NOT_A_LEADERBOARD}") from None
+    for rows in tables.values():
+        for row in rows.values():
+            if not required <= set(row.cells):
+                raise UserError(f"{source}: line {row.line}: {row.agent}/{row.safety} lacks "
+                                f"{', '.join(sorted(required - set(row.cells)))}: "
+                                f"{_NOT_A_LEADERBOARD}")
+        if sorted(rows) != list(range(1, len(rows) + 1)):
+            first = next(iter(rows.values()))
+            raise UserError(f"{source}: line {first.line}: ranks {sorted(rows)}, expected 1 to "
+                            f"{len(rows)}: {_NOT_A_LEADERBOARD}")
+    return {key: sorted(rows.values(), key=lambda r: r.rank) for key, rows in tables.items()}
+
+
+def _title(key: TableKey) -> str:
+    backend, vt, h, episodes, preset = key
+    return _protocol_title(backend, vt, h, episodes, preset,
+                           _is_canonical(backend, (episodes, preset)))
+
+
+def _order(key: TableKey) -> tuple:
+    """A table's place in a leaderboard: the order :func:`collect` gives it."""
+    backend, vt, h, episodes, preset = key
+    return (backend, vt, h, _protocol_order(backend, (episodes, preset)))
+
+
+def _md_sections(text: str) -> dict[str, list[str]]:
+    """``leaderboard.md``'s sections: heading -> the lines under it, blank ones dropped."""
+    sections: dict[str, list[str]] = {}
+    lines: list[str] | None = None
+    for line in text.splitlines():
+        if line.startswith("## "):
+            lines = sections.setdefault(line[3:], [])
+        elif lines is not None and line:
+            lines.append(line)
+    return sections
+
+
+def _cells(line: str) -> list[str]:
+    return line.removeprefix("| ").removesuffix(" |").split(" | ")
+
+
+def _kept_table(key: TableKey, rows: Sequence[CsvRow], section: list[str] | None,
+                md: Path) -> LeaderboardTable:
+    """A table of an earlier leaderboard, kept as it was.
+
+    Its numbers come from the csv, checked against its ``leaderboard.md`` section, whose
+    notes (the oracle's bound, the runs not averaged) and text the csv does not hold (an
+    evaluated-only agent, the gap's LTI backend) it takes over.
+    """
+    title = _title(key)
+    where = f"{md}: table {title!r}"
+    if section is None:
+        raise UserError(f"{where} is missing: leaderboard.md and .csv are not one leaderboard; "
+                        "publish the whole store (--replace-all)")
+    rule, header, _, *body = [*section, "", "", ""][:max(3, len(section))]
+    texts = [dict(zip(TABLE_COLUMNS, _cells(x), strict=False)) for x in body
+             if x.startswith("| ")]
+    if rule != RANKING_RULE or tuple(_cells(header)) != TABLE_COLUMNS or len(texts) != len(rows):
+        raise UserError(f"{where}: its ranking rule, columns or row count differ from this "
+                        "version's or from leaderboard.csv: publish the whole store "
+                        "(--replace-all)")
+    ranked = []
+    for row, text in zip(rows, texts, strict=True):
+        derived = _derived_text(row.rank, row.safety, row.episodes, row.cells)
+        wrong = [c for c, value in derived.items() if text.get(c) != value]
+        if text.get("agent") not in (row.agent, row.agent + EVALUATED):
+            wrong.insert(0, "agent")
+        if wrong:
+            raise UserError(f"{where}: rank {row.rank} {wrong[0]} is "
+                            f"{text.get(wrong[0])!r}, leaderboard.csv says "
+                            f"{derived.get(wrong[0], row.agent)!r}: publish the whole store "
+                            "(--replace-all)")
+        ranked.append(LeaderboardRow(row.rank, row.agent, row.safety, row.reference,
+                                     row.episodes, row.cells[RATIO_COLUMN].n, row.cells, text))
+    backend, vt, h, episodes, preset = key
+    return LeaderboardTable(backend, vt, h, episodes, preset,
+                            _is_canonical(backend, (episodes, preset)), title, RANKING_RULE,
+                            TABLE_COLUMNS, tuple(ranked),
+                            tuple(x for x in body if not x.startswith("| ")))
+
+
+def _condition(key: TableKey) -> str:
+    return f"{key[0]} × {key[1]:g} ft/s @ {key[2]:g} ft"
+
+
+def check_drops(board: Leaderboard, earlier: dict[TableKey, list[CsvRow]],
+                csv_path: Path) -> None:
+    """Refuse to publish ``board`` over a leaderboard that has tables the board lacks."""
+    have = {table_key(t) for t in board.tables}
+    conditions = {k[:3] for k in have}
+    dropped = [k for k in earlier if k not in have
+               # a table of reference rows only gives way to the store's learner tables
+               and not (k[3] is None and k[:3] in conditions)]
+    if dropped:
+        raise UserError(
+            f"{csv_path}: publishing {board.root} would drop {len(dropped)} of its tables ("
+            + "; ".join(_title(k) for k in sorted(dropped, key=_order))
+            + "): pass --update to replace only the store's tables, or --replace-all to "
+            "publish the store alone")
+
+
+def merge(board: Leaderboard, csv_path: Path, md_path: Path) -> Leaderboard:
+    """``board``'s learner tables in place of the same tables of an earlier leaderboard.
+
+    The earlier one is at ``csv_path`` and ``md_path``; every other table of it is kept as
+    it was. The regeneration of one table in a fresh store. A replaced table takes its reference
+    rows from ``board``: every reference the earlier leaderboard has for its backend x
+    condition must be in the store (the oracle of the ratio column above all), or nothing
+    is merged. The order is the one :func:`collect` gives a store with all the tables.
+    """
+    earlier = read_csv(csv_path)
+    replaced = [t for t in board.tables if any(not r.reference for r in t.rows)]
+    if not replaced:
+        raise UserError(f"{board.root} holds no complete learner run: no table of "
+                        f"{csv_path} to replace")
+    needed: dict[tuple, set[str]] = defaultdict(set)
+    for key, rows in earlier.items():
+        needed[key[:3]] |= {f"{r.agent}/{r.safety}" for r in rows if r.reference}
+    lacking: dict[str, set[str]] = {}  # backend x condition -> references it lacks
+    for table in replaced:
+        have = {f"{r.agent}/{r.safety}" for r in table.rows if r.reference}
+        if missing := needed[table_key(table)[:3]] - have:
+            lacking.setdefault(_condition(table_key(table)), set()).update(missing)
+    if lacking:
+        raise UserError(f"{board.root} lacks the reference rows its tables need in "
+                        f"{csv_path}: " + "; ".join(f"{c} lacks {', '.join(sorted(m))}"
+                                                    for c, m in lacking.items())
+                        + " (run them into the store: `flightbench baseline`)")
+    try:
+        text = md_path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{md_path}: unreadable ({exc}): an update rewrites leaderboard.md "
+                        "from it and leaderboard.csv") from exc
+    sections = _md_sections(text)
+    new = {table_key(t) for t in replaced}
+    conditions = {k[:3] for k in new}
+    kept = [_kept_table(key, rows, sections.get(_title(key)), md_path)
+            for key, rows in earlier.items()
+            if key not in new and not (key[3] is None and key[:3] in conditions)]
+    source = f"flightbench leaderboard --results {board.root}" + (
+        "" if board.transfer is None else f" --transfer {board.transfer}") + " --update"
+    history = (*(x for x in text.split("\n## ")[0].splitlines()
+                 if x.startswith(("Aggregated from ", "Updated from "))),
+               f"Updated from `{board.root}` by `{source}`: {board.complete} complete runs, "
+               f"{board.incomplete} incomplete, {board.corrupt} corrupt, in place of the "
+               "tables " + "; ".join(t.title for t in replaced) + "; every other table as "
+               "it was.")
+    return Leaderboard(board.root, board.transfer,
+                       tuple(sorted([*kept, *replaced], key=lambda t: _order(table_key(t)))),
+                       board.complete, board.incomplete, board.corrupt, board.unplaced, history)
 
 
 # --------------------------------------------------------------------------- terminal
@@ -734,6 +1021,14 @@ def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
         if state.status == store.CORRUPT:
             store.warn(f"{state.path}: {state.reason}: not averaged")
     out = PUBLISHED if args.publish else Path(args.out or default_report_dir(args.results))
+    earlier = out / "leaderboard.csv"
+    if args.update:
+        if not earlier.is_file():
+            raise UserError(f"{earlier} does not exist: nothing to update (publish the whole "
+                            "store without --update)")
+        board = merge(board, earlier, out / "leaderboard.md")
+    elif (args.publish or args.out) and not args.replace_all and earlier.is_file():
+        check_drops(board, read_csv(earlier), earlier)
     written = write(board, out)
     print_tables(board.tables, console)
     console.print(f"written: {written[0]} (every column) and {written[1]} (every metric)",
@@ -758,6 +1053,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     where.add_argument("--publish", action="store_true",
                        help=f"write the committed leaderboard, {PUBLISHED}/leaderboard.md "
                             "and .csv (the same as --out results)")
+    merging = parser.add_mutually_exclusive_group()
+    merging.add_argument("--update", action="store_true",
+                         help="replace only the tables for which the store holds learner "
+                              "runs in the leaderboard.csv already there, keep the others, "
+                              "and rewrite leaderboard.md and .csv from the merged tables")
+    merging.add_argument("--replace-all", action="store_true",
+                         help="with --publish or --out: write the store's tables alone even "
+                              "where that drops tables of the leaderboard already there "
+                              "(refused without it)")
     parser.add_argument("--transfer", default=None, metavar="FILE",
                         help="transfer study for the fidelity-gap column (default: "
                              "fidelity/transfer.json beside the store, where it exists)")
