@@ -98,7 +98,9 @@ stage_safety() {  # ~40 min: flightbench safety-check on JSBSim, every mechanism
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
   flightbench transfer
   flightbench fidelity --transfer-results results/fidelity/transfer.json
-  flightbench leaderboard --out results
+  # the whole store is the whole leaderboard here; one table regenerated in a fresh store
+  # is merged into the published one with --update instead (results/README.md)
+  flightbench leaderboard --publish --replace-all
   flightbench plot --what runs --out results/figures
   flightbench plot --what pareto --out results/figures
 }

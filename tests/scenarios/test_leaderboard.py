@@ -12,12 +12,14 @@ from rich.console import Console
 from scenarios.cli import main
 from scenarios.report.leaderboard import (
     GAP_COLUMN,
+    Q_RMSE,
     RANKING_RULE,
+    TABLE_COLUMNS,
     build_leaderboard,
     leaderboard_tables,
     print_tables,
 )
-from scenarios.results.stats import bootstrap_ci
+from scenarios.results.stats import Cell, bootstrap_ci
 
 REPO = Path(__file__).resolve().parents[2]
 #: Steps of a whole episode of the fixture's task: 100 s at 0.2 s.
@@ -275,3 +277,213 @@ def test_a_run_whose_files_changed_is_flagged_not_averaged(store, tmp_path, capl
     assert f"`{run.name}` (eval.jsonl changed after the run completed" in markdown
     qpf = next(r for r in table_rows(markdown, "lti-thesis") if r[2] == "qpf")
     assert qpf[4] == "2"
+
+
+# ------------------------------------------------------------ --update: one table regenerated
+
+#: The csv lines of table B, the 20-episode table: what an update of it replaces.
+B_TABLE = "lti-thesis,900.0,20000.0,20,benchmark,"
+
+
+def references(root):
+    for seed in (0, 1):
+        write_run(root, "lti-thesis", "none", seed, 0.0, 0.3, episodes=1, agent="oracle",
+                  kind="reference", controller="oracle")
+        write_run(root, "lti-thesis", "none", seed, 0.0, 2.5, episodes=1, agent="hold-trim",
+                  kind="reference", controller="hold-trim", eval_cost=5.0)
+
+
+def table_a(root):
+    """The 100-episode tables on lti-thesis and jsbsim, one incomplete run noted under one."""
+    for seed in range(3):
+        write_run(root, "lti-thesis", "pure", seed, 30 + seed, 0.5 + 0.01 * seed,
+                  eval_cost=10.0)
+        write_run(root, "lti-thesis", "qpf", seed, 10 + seed, 0.7 + 0.02 * seed)
+        write_run(root, "jsbsim", "qpf", seed, 15 + seed, 0.9 - 0.01 * seed)
+    write_run(root, "lti-thesis", "qpf", 9, 0.0, 0.0, complete=False)
+
+
+def table_b(root, q_rmse):
+    for seed in range(2):
+        write_run(root, "lti-thesis", "qpf", seed, 50 + seed, q_rmse + 0.01 * seed, episodes=20)
+        write_run(root, "lti-thesis", "pure", seed, 70 + seed, q_rmse / 2, episodes=20,
+                  eval_cost=3.0)
+
+
+def publish(root, out, *flags):
+    return main(["leaderboard", "--results", str(root), "--out", str(out), *flags])
+
+
+def files(out):
+    return {name: (out / name).read_bytes() for name in ("leaderboard.csv", "leaderboard.md")}
+
+
+@pytest.fixture
+def published(tmp_path):
+    """A leaderboard of tables A and B published to a folder, and a fresh store with B'."""
+    first = tmp_path / "first" / "runs"
+    table_a(first)
+    table_b(first, 0.8)
+    references(first)
+    out = tmp_path / "published"
+    assert publish(first, out) == 0
+    second = tmp_path / "second" / "runs"
+    table_b(second, 1.4)
+    references(second)
+    return out, second
+
+
+def after_rule(markdown):
+    """The markdown from the note under its provenance lines on: the tables."""
+    return markdown.split("`q RMSE / oracle`: greedy", 1)[1]
+
+
+def test_update_replaces_the_stores_table_and_keeps_every_other_byte_for_byte(
+        published, tmp_path):
+    out, second = published
+    before = files(out)
+    assert publish(second, out, "--update") == 0
+    after = files(out)
+    old, new = (before["leaderboard.csv"].decode().splitlines(),
+                after["leaderboard.csv"].decode().splitlines())
+    # A (every table but B) unchanged line for line, B replaced by B'
+    assert [x for x in new if not x.startswith(B_TABLE)] == [
+        x for x in old if not x.startswith(B_TABLE)]
+    assert publish(second, tmp_path / "alone") == 0
+    alone = (tmp_path / "alone" / "leaderboard.csv").read_text().splitlines()
+    replaced = [x for x in new if x.startswith(B_TABLE)]
+    assert replaced == [x for x in alone if x.startswith(B_TABLE)]
+    assert replaced != [x for x in old if x.startswith(B_TABLE)]
+    # the same files, tables and order as a full publish of a store with A and B'
+    combined = tmp_path / "combined" / "runs"
+    table_a(combined)
+    table_b(combined, 1.4)
+    references(combined)
+    assert publish(combined, tmp_path / "full") == 0
+    full = files(tmp_path / "full")
+    assert after["leaderboard.csv"] == full["leaderboard.csv"]
+    markdown = after["leaderboard.md"].decode()
+    assert after_rule(markdown) == after_rule(full["leaderboard.md"].decode())
+    assert "Incomplete runs (not averaged): `t100__lti-thesis__q-learning__qpf__seed9`" in (
+        sections(markdown, "lti-thesis")[0])  # a kept table keeps its notes
+    # the provenance of both: the first publish and the update
+    head = markdown.split("`q RMSE / oracle`: greedy")[0]
+    assert f"Aggregated from `{out.parent / 'first' / 'runs'}`" in head
+    assert f"Updated from `{second}`" in head and "20-episode protocol" in head
+
+
+def test_the_updated_markdown_shows_the_csvs_numbers(published):
+    out, second = published
+    assert publish(second, out, "--update") == 0
+    with open(out / "leaderboard.csv") as fh:
+        cells = {(r["backend"], r["table_episodes"], r["rank"]): r for r in csv.DictReader(fh)
+                 if r["metric"] == "greedy q RMSE (deg/s)"}
+    markdown = (out / "leaderboard.md").read_text()
+    shown = 0
+    for backend in ("jsbsim", "lti-thesis"):
+        for index, section in enumerate(sections(markdown, backend)):
+            episodes = section.split(" — ")[1].split("-episode")[0]
+            for row in table_rows(markdown, backend, index):
+                rank = row[0].strip("| ")
+                r = cells[(backend, episodes, rank)]
+                expected = Cell(float(r["mean"]), float(r["ci_low"]), float(r["ci_high"]),
+                                int(r["seeds"]))
+                assert row[TABLE_COLUMNS.index(Q_RMSE)] == expected.format()
+                shown += 1
+    assert shown == 1 + 4 + 4  # jsbsim's qpf; lti-thesis's A and B', each with two references
+
+
+def test_publishing_a_store_that_would_drop_tables_is_refused_without_update(
+        published, tmp_path, capsys, monkeypatch):
+    out, second = published
+    before = files(out)
+    capsys.readouterr()
+    assert publish(second, out) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert str(out / "leaderboard.csv") in line and "--update" in line
+    assert "jsbsim — 900 ft/s @ 20000 ft — 100-episode protocol (canonical)" in line
+    assert "lti-thesis — 900 ft/s @ 20000 ft — 100-episode protocol" in line
+    assert files(out) == before
+    # --publish: the committed folder, the same refusal
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results").mkdir()
+    for name, body in before.items():
+        (tmp_path / "results" / name).write_bytes(body)
+    assert main(["leaderboard", "--results", str(second), "--publish"]) == 2
+    assert "--replace-all" in capsys.readouterr().err
+    assert files(tmp_path / "results") == before
+    # asked for: the store alone
+    assert publish(second, out, "--replace-all") == 0
+    rows = (out / "leaderboard.csv").read_text().splitlines()[1:]
+    assert rows and all(x.startswith(B_TABLE) for x in rows)
+
+
+def test_an_update_without_the_references_a_table_needs_is_refused(published, tmp_path, capsys):
+    out, _ = published
+    before = files(out)
+    third = tmp_path / "third" / "runs"
+    table_b(third, 1.4)
+    for seed in (0, 1):  # hold-trim, no oracle: the ratio column would have no denominator
+        write_run(third, "lti-thesis", "none", seed, 0.0, 2.5, episodes=1, agent="hold-trim",
+                  kind="reference", controller="hold-trim")
+    capsys.readouterr()
+    assert publish(third, out, "--update") == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "lti-thesis × 900 ft/s @ 20000 ft lacks oracle/none" in line
+    assert "hold-trim" not in line
+    assert files(out) == before
+
+
+def test_an_update_needs_a_published_leaderboard(published, tmp_path, capsys):
+    _, second = published
+    assert publish(second, tmp_path / "empty", "--update") == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "empty").exists()
+
+
+def drop_a_metric(text):
+    return "\n".join(x for x in text.splitlines() if ",greedy return," not in x) + "\n"
+
+
+@pytest.mark.parametrize(("edit", "named"), [
+    (lambda t: "a,b\n1,2\n", "header a, b"),
+    (lambda t: t.replace("lti-thesis,900.0,", "lti-thesis,fast,", 1), "vt_fps='fast'"),
+    (lambda t: t.replace(",True,,", ",yes,,", 1), "reference='yes'"),
+    (lambda t: t.replace(",benchmark,q-learning,qpf,False,100,", ",benchmark,q-learning,qpf,"
+                         "False,100,x", 1), "rank="),
+    (drop_a_metric, "lacks greedy return"),
+    (lambda t: t.replace("\n", ",extra\n", 2).replace(",extra", "", 1),
+     "more fields than the header")])
+def test_a_leaderboard_csv_that_is_not_one_is_refused_naming_it(published, capsys, edit, named):
+    out, second = published
+    csv_path = out / "leaderboard.csv"
+    csv_path.write_text(edit(csv_path.read_text()))
+    before = files(out)
+    capsys.readouterr()
+    for flags in (["--update"], []):  # merged, or checked for the tables it would drop
+        assert publish(second, out, *flags) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert str(csv_path) in line and named in line and "not a leaderboard csv" in line
+    assert files(out) == before
+
+
+def test_an_update_refuses_a_markdown_that_disagrees_with_its_csv(published, capsys):
+    out, second = published
+    md = out / "leaderboard.md"
+    text = md.read_text()
+    assert "| q-learning | qpf | 100 | 3 |" in text
+    md.write_text(text.replace("| q-learning | qpf | 100 | 3 |", "| q-learning | qpf | 100 | 4 |"))
+    before = files(out)
+    assert publish(second, out, "--update") == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert str(md) in line and "seeds is '4', leaderboard.csv says '3'" in line
+    assert files(out) == before
+
+
+def test_the_regeneration_script_publishes_with_the_flag_it_needs():
+    from scenarios.cli import build_parser
+
+    (command,) = [x.split() for x in (REPO / "results" / "regenerate.sh").read_text()
+                  .splitlines() if x.strip().startswith("flightbench leaderboard")]
+    args = build_parser().parse_args(command[1:])
+    assert args.publish and args.replace_all and not args.update
