@@ -90,7 +90,8 @@ __all__ = [
     "CANONICAL_EPISODES", "HEADLINE", "OOB", "Q_RMSE", "RANKING_RULE", "TRAIN_COST",
     "Leaderboard", "LeaderboardRow",
     "LeaderboardTable", "build_leaderboard", "collect", "default_report_dir",
-    "leaderboard_tables", "load_runs", "print_tables", "register", "training_episodes",
+    "leaderboard_tables", "load_runs", "merge", "print_tables", "read_csv", "read_leaderboard",
+    "register", "training_episodes",
 ]
 
 DEFAULT_ROOT = Path("results/runs")
@@ -611,7 +612,7 @@ def markdown(board: Leaderboard) -> str:
         lines += [x for note in table.notes for x in ("", note)]
         lines.append("")
     if board.unplaced:
-        lines += ["## Runs without a readable config", *board.unplaced, ""]
+        lines += [f"## {UNPLACED}", *board.unplaced, ""]
     return "\n".join(lines)
 
 
@@ -898,52 +899,82 @@ def check_drops(board: Leaderboard, earlier: dict[TableKey, list[CsvRow]],
             "publish the store alone")
 
 
-def merge(board: Leaderboard, csv_path: Path, md_path: Path) -> Leaderboard:
+#: The markdown section of the runs without a readable config: not a table.
+UNPLACED = "Runs without a readable config"
+
+
+def read_leaderboard(csv_path: str | Path, md_path: str | Path) -> Leaderboard:
+    """A published leaderboard read back: every table of its csv, checked against its md.
+
+    The numbers come from ``leaderboard.csv`` (:func:`read_csv`); each table's section of
+    ``leaderboard.md`` must show them (every column the numbers decide), and gives what the
+    csv does not hold: the notes under a table (the oracle's bound, the runs not averaged),
+    an evaluated-only agent's cell, the gap's LTI backend, and the provenance lines at the
+    top (:attr:`Leaderboard.history`). :func:`markdown` and :func:`write` of the result give
+    the two files back byte for byte. A pair that is not one leaderboard is a
+    :class:`UserError` naming the file.
+    """
+    csv_path, md_path = Path(csv_path), Path(md_path)
+    earlier = read_csv(csv_path)
+    try:
+        text = md_path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{md_path}: unreadable ({exc}): expected the leaderboard.md written "
+                        f"with {csv_path}") from exc
+    sections = _md_sections(text)
+    extra = sorted(set(sections) - {_title(k) for k in earlier} - {UNPLACED})
+    if extra:
+        raise UserError(f"{md_path}: table {extra[0]!r} is not in {csv_path}: the two are not "
+                        "one leaderboard; publish the whole store (--replace-all)")
+    tables = tuple(_kept_table(key, rows, sections.get(_title(key)), md_path)
+                   for key, rows in earlier.items())
+    history = tuple(x for x in text.split("\n## ")[0].splitlines()
+                    if x.startswith(("Aggregated from ", "Updated from ")))
+    return Leaderboard(str(csv_path.parent), None, tables, 0, 0, 0,
+                       tuple(sections.get(UNPLACED, ())), history)
+
+
+def merge(board: Leaderboard, earlier: Leaderboard) -> Leaderboard:
     """``board``'s learner tables in place of the same tables of an earlier leaderboard.
 
-    The earlier one is at ``csv_path`` and ``md_path``; every other table of it is kept as
-    it was. The regeneration of one table in a fresh store. A replaced table takes its reference
-    rows from ``board``: every reference the earlier leaderboard has for its backend x
-    condition must be in the store (the oracle of the ratio column above all), or nothing
-    is merged. The order is the one :func:`collect` gives a store with all the tables.
+    The regeneration of one table in a fresh store: every table of ``earlier``
+    (:func:`read_leaderboard`) that ``board`` has no learner rows for is kept as it was. A
+    replaced table takes its reference rows from ``board``: every reference ``earlier`` has
+    for its backend x condition must be in the store (the oracle of the ratio column above
+    all), or nothing is merged. The order is the one :func:`collect` gives a store with all
+    the tables.
     """
-    earlier = read_csv(csv_path)
     replaced = [t for t in board.tables if any(not r.reference for r in t.rows)]
     if not replaced:
         raise UserError(f"{board.root} holds no complete learner run: no table of "
-                        f"{csv_path} to replace")
+                        f"{earlier.root} to replace")
     needed: dict[tuple, set[str]] = defaultdict(set)
-    for key, rows in earlier.items():
-        needed[key[:3]] |= {f"{r.agent}/{r.safety}" for r in rows if r.reference}
+    for table in earlier.tables:
+        needed[table_key(table)[:3]] |= {f"{r.agent}/{r.safety}" for r in table.rows
+                                         if r.reference}
     lacking: dict[str, set[str]] = {}  # backend x condition -> references it lacks
     for table in replaced:
         have = {f"{r.agent}/{r.safety}" for r in table.rows if r.reference}
         if missing := needed[table_key(table)[:3]] - have:
             lacking.setdefault(_condition(table_key(table)), set()).update(missing)
     if lacking:
-        raise UserError(f"{board.root} lacks the reference rows its tables need in "
-                        f"{csv_path}: " + "; ".join(f"{c} lacks {', '.join(sorted(m))}"
-                                                    for c, m in lacking.items())
+        raise UserError(f"{board.root} lacks the reference rows its tables need in the "
+                        f"leaderboard of {earlier.root}: "
+                        + "; ".join(f"{c} lacks {', '.join(sorted(m))}"
+                                    for c, m in lacking.items())
                         + " (run them into the store: `flightbench baseline`)")
-    try:
-        text = md_path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{md_path}: unreadable ({exc}): an update rewrites leaderboard.md "
-                        "from it and leaderboard.csv") from exc
-    sections = _md_sections(text)
     new = {table_key(t) for t in replaced}
     conditions = {k[:3] for k in new}
-    kept = [_kept_table(key, rows, sections.get(_title(key)), md_path)
-            for key, rows in earlier.items()
-            if key not in new and not (key[3] is None and key[:3] in conditions)]
+    kept = [t for t in earlier.tables if table_key(t) not in new
+            # a table of reference rows only gives way to learner tables, as in collect
+            and not (t.episodes is None and table_key(t)[:3] in conditions)]
     source = f"flightbench leaderboard --results {board.root}" + (
         "" if board.transfer is None else f" --transfer {board.transfer}") + " --update"
-    history = (*(x for x in text.split("\n## ")[0].splitlines()
-                 if x.startswith(("Aggregated from ", "Updated from "))),
+    history = (*earlier.history,
                f"Updated from `{board.root}` by `{source}`: {board.complete} complete runs, "
-               f"{board.incomplete} incomplete, {board.corrupt} corrupt, in place of the "
-               "tables " + "; ".join(t.title for t in replaced) + "; every other table as "
-               "it was.")
+               f"{board.incomplete} incomplete, {board.corrupt} corrupt, in place of its "
+               "tables (" + "; ".join(t.title for t in replaced) + "); every other table "
+               "as it was.")
     return Leaderboard(board.root, board.transfer,
                        tuple(sorted([*kept, *replaced], key=lambda t: _order(table_key(t)))),
                        board.complete, board.incomplete, board.corrupt, board.unplaced, history)
@@ -1026,7 +1057,7 @@ def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
         if not earlier.is_file():
             raise UserError(f"{earlier} does not exist: nothing to update (publish the whole "
                             "store without --update)")
-        board = merge(board, earlier, out / "leaderboard.md")
+        board = merge(board, read_leaderboard(earlier, out / "leaderboard.md"))
     elif (args.publish or args.out) and not args.replace_all and earlier.is_file():
         check_drops(board, read_csv(earlier), earlier)
     written = write(board, out)

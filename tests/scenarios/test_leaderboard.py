@@ -487,3 +487,23 @@ def test_the_regeneration_script_publishes_with_the_flag_it_needs():
                   .splitlines() if x.strip().startswith("flightbench leaderboard")]
     args = build_parser().parse_args(command[1:])
     assert args.publish and args.replace_all and not args.update
+
+
+def test_the_committed_leaderboard_reads_back_into_the_same_two_files(tmp_path):
+    """What an update of the committed leaderboard starts from: both files, byte for byte."""
+    from scenarios.report.leaderboard import read_leaderboard, write
+
+    results = REPO / "results"
+    board = read_leaderboard(results / "leaderboard.csv", results / "leaderboard.md")
+    assert len(board.tables) > 1 and board.history
+    write(board, tmp_path)
+    assert files(tmp_path) == files(results)
+
+
+def test_a_published_leaderboard_reads_back_into_the_same_two_files(published, tmp_path):
+    from scenarios.report.leaderboard import read_leaderboard, write
+
+    out, _ = published
+    board = read_leaderboard(out / "leaderboard.csv", out / "leaderboard.md")
+    write(board, tmp_path / "again")
+    assert files(tmp_path / "again") == files(out)
