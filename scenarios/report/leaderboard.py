@@ -56,6 +56,12 @@ Outputs: ``flightbench leaderboard`` prints compact tables of the headline colum
 ``reports/`` beside the store it read (``<store>/../reports``), or to ``--out DIR``;
 ``--publish`` writes the committed ``results/leaderboard.*``.
 
+Updates: ``--update`` (:func:`merge`) replaces only the tables for which the store holds
+learner runs in the leaderboard already in the target folder (:func:`read_leaderboard`), so
+one table regenerated in a fresh store is published without the hours the whole store takes;
+without it, ``--publish`` and ``--out`` refuse to drop a table of the leaderboard there unless
+``--replace-all``.
+
 For other renderers (a web page): :func:`leaderboard_tables` returns the tables as data,
 a list of :class:`LeaderboardTable`, each with its ``title``, ``ranking_rule``, ``columns``,
 ``rows`` (:class:`LeaderboardRow`: the numeric :class:`~scenarios.results.stats.Cell` and the
