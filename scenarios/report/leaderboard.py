@@ -940,6 +940,29 @@ def read_leaderboard(csv_path: str | Path, md_path: str | Path) -> Leaderboard:
                        tuple(sections.get(UNPLACED, ())), history)
 
 
+def _warn_references_differ(replaced: Sequence[LeaderboardTable],
+                            earlier: Leaderboard) -> None:
+    """One warning per reference row whose q RMSE in the store differs from the earlier one.
+
+    The kept tables of a backend x condition keep their reference rows (and the ratios to
+    the oracle) while a replaced one takes the store's: where the two differ, the tables of
+    one condition no longer show the same reference, which the reader should be told.
+    """
+    shown = {(*table_key(t)[:3], r.agent, r.safety): r.cells[Q_RMSE] for t in earlier.tables
+             for r in t.rows if r.reference}
+    seen = set()
+    for table in replaced:
+        for row in (r for r in table.rows if r.reference):
+            key = (*table_key(table)[:3], row.agent, row.safety)
+            before = shown.get(key)
+            if key in seen or before is None or before == row.cells[Q_RMSE]:
+                continue
+            seen.add(key)
+            store.warn(f"{_condition(table_key(table))}: the store's {row.agent}/{row.safety} "
+                       f"q RMSE is {row.cells[Q_RMSE].format()}, the kept tables show "
+                       f"{before.format()} (only the replaced tables show the store's)")
+
+
 def merge(board: Leaderboard, earlier: Leaderboard) -> Leaderboard:
     """``board``'s learner tables in place of the same tables of an earlier leaderboard.
 
@@ -969,6 +992,7 @@ def merge(board: Leaderboard, earlier: Leaderboard) -> Leaderboard:
                         + "; ".join(f"{c} lacks {', '.join(sorted(m))}"
                                     for c, m in lacking.items())
                         + " (run them into the store: `flightbench baseline`)")
+    _warn_references_differ(replaced, earlier)
     new = {table_key(t) for t in replaced}
     conditions = {k[:3] for k in new}
     kept = [t for t in earlier.tables if table_key(t) not in new

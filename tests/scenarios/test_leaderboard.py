@@ -339,10 +339,11 @@ def after_rule(markdown):
 
 
 def test_update_replaces_the_stores_table_and_keeps_every_other_byte_for_byte(
-        published, tmp_path):
+        published, tmp_path, caplog):
     out, second = published
     before = files(out)
     assert publish(second, out, "--update") == 0
+    assert caplog.messages == []  # the same reference rows in both stores
     after = files(out)
     old, new = (before["leaderboard.csv"].decode().splitlines(),
                 after["leaderboard.csv"].decode().splitlines())
@@ -507,3 +508,20 @@ def test_a_published_leaderboard_reads_back_into_the_same_two_files(published, t
     board = read_leaderboard(out / "leaderboard.csv", out / "leaderboard.md")
     write(board, tmp_path / "again")
     assert files(tmp_path / "again") == files(out)
+
+
+def test_an_update_whose_references_differ_from_the_kept_tables_says_so(
+        published, tmp_path, caplog):
+    out, _ = published
+    fourth = tmp_path / "fourth" / "runs"
+    table_b(fourth, 1.4)
+    for seed in (0, 1):
+        write_run(fourth, "lti-thesis", "none", seed, 0.0, 0.35, episodes=1, agent="oracle",
+                  kind="reference", controller="oracle")
+        write_run(fourth, "lti-thesis", "none", seed, 0.0, 2.5, episodes=1, agent="hold-trim",
+                  kind="reference", controller="hold-trim", eval_cost=5.0)
+    assert publish(fourth, out, "--update") == 0
+    assert caplog.messages == [
+        "warning: lti-thesis × 900 ft/s @ 20000 ft: the store's oracle/none q RMSE is 0.35 "
+        "[0.35, 0.35], the kept tables show 0.3 [0.3, 0.3] (only the replaced tables show the "
+        "store's)"]
