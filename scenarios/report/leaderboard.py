@@ -855,18 +855,19 @@ def _kept_table(key: TableKey, rows: Sequence[CsvRow], section: list[str] | None
     """
     title = _title(key)
     where = f"{md}: table {title!r}"
-    if section is None:
+    if section is None or len(section) < 3:
         raise UserError(f"{where} is missing: leaderboard.md and .csv are not one leaderboard; "
                         "publish the whole store (--replace-all)")
-    rule, header, _, *body = [*section, "", "", ""][:max(3, len(section))]
-    texts = [dict(zip(TABLE_COLUMNS, _cells(x), strict=False)) for x in body
-             if x.startswith("| ")]
-    if rule != RANKING_RULE or tuple(_cells(header)) != TABLE_COLUMNS or len(texts) != len(rows):
+    rule, header, _separator, *body = section
+    lines = [_cells(x) for x in body if x.startswith("| ")]
+    if (rule != RANKING_RULE or tuple(_cells(header)) != TABLE_COLUMNS
+            or len(lines) != len(rows) or any(len(x) != len(TABLE_COLUMNS) for x in lines)):
         raise UserError(f"{where}: its ranking rule, columns or row count differ from this "
                         "version's or from leaderboard.csv: publish the whole store "
                         "(--replace-all)")
     ranked = []
-    for row, text in zip(rows, texts, strict=True):
+    for row, text in zip(rows, (dict(zip(TABLE_COLUMNS, x, strict=True)) for x in lines),
+                         strict=True):
         derived = _derived_text(row.rank, row.safety, row.episodes, row.cells)
         wrong = [c for c, value in derived.items() if text.get(c) != value]
         if text.get("agent") not in (row.agent, row.agent + EVALUATED):
