@@ -35,9 +35,10 @@ import copy
 import dataclasses
 import importlib
 import inspect
+import math
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
@@ -45,11 +46,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["ALGORITHM_PACKAGES", "INTERNAL_MECHANISMS", "RESERVED_ARGUMENTS", "UNSUPPORTED",
+from agents.params import check_choice, check_int, check_real, scale_tuple
+
+__all__ = ["AGENT_ARGUMENTS", "ALGORITHM_PACKAGES", "INTEGRATION_INFO", "MECHANISMS",
+           "RESERVED_ARGUMENTS", "SAFETY_MECHANISMS", "UNSUPPORTED", "Mechanism",
            "SB3AlgorithmConfig", "SpacesEnv", "action_kinds", "algorithm_class", "algorithms",
-           "argument_default", "construction_problem", "literal_policy_kwargs",
-           "read_zoo_params",
-           "constructor_arguments", "unknown_arguments", "unsupported_mechanism"]
+           "argument_default", "construction_problem", "constructor_arguments",
+           "literal_policy_kwargs", "mechanism_problem", "mechanism_table", "read_zoo_params",
+           "supporting", "unknown_arguments", "unsupported_mechanism"]
 
 #: The packages whose algorithms ``kind: sb3`` may name (the second is optional).
 ALGORITHM_PACKAGES = ("stable_baselines3", "sb3_contrib")
@@ -57,8 +61,9 @@ ALGORITHM_PACKAGES = ("stable_baselines3", "sb3_contrib")
 #: networks are built, the rollout buffer it keeps between episodes, and its silence.
 RESERVED_ARGUMENTS = ("env", "seed", "_init_setup_model", "rollout_buffer_class", "verbose",
                       "tensorboard_log")
-#: Keys of ``params`` that are the agent's, not the algorithm's: the observation divisors.
-AGENT_ARGUMENTS = ("obs_scale",)
+#: Keys of ``params`` that are the agent's, not the algorithm's: the observation divisors,
+#: torch's thread count, and whether continuous actions are normalised to ``[-1, 1]``.
+AGENT_ARGUMENTS = ("obs_scale", "torch_threads", "normalise_actions")
 
 
 #: Installed algorithms the episode-by-episode loop cannot drive, and why.
@@ -180,28 +185,213 @@ def action_kinds(cls: type) -> tuple[str, ...]:
     return tuple(kinds)
 
 
+# --------------------------------------------------------------------------- mechanisms
+
+
+def _off_policy(cls: type) -> bool:
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    return issubclass(cls, OffPolicyAlgorithm)
+
+
+def _epsilon_greedy(cls: type) -> bool:
+    """SB3's ε-greedy algorithms (DQN, QRDQN): they take ``exploration_initial_eps``."""
+    return _off_policy(cls) and "exploration_initial_eps" in constructor_arguments(cls)[0]
+
+
+def _sb3_dqn(cls: type) -> bool:
+    """SB3's DQN and its subclasses: the Q-network the modifier subclasses is theirs."""
+    from stable_baselines3 import DQN
+
+    return issubclass(cls, DQN)
+
+
+def _off_policy_of(kind: str) -> Callable[[type], bool]:
+    def fits(cls: type) -> bool:
+        return _off_policy(cls) and kind in action_kinds(cls)
+
+    return fits
+
+
+def _check_k_q(value: Any) -> float:
+    check_real("k_q", value, 0.0, math.inf)
+    return float(value)
+
+
+def _check_apf_cap(value: Any) -> float:
+    check_real("apf_cap", value, 0.0, math.inf, low_open=True)
+    return float(value)
+
+
+def _check_factor(value: Any) -> float:
+    check_real("factor", value, 0.0, 1.0)
+    return float(value)
+
+
+def _check_schedule(value: Any) -> str:
+    from agents.dqn.config import EXPLORATION_SCHEDULES
+
+    check_choice("schedule", value, EXPLORATION_SCHEDULES)
+    return str(value)
+
+
+@dataclass(frozen=True)
+class Mechanism:
+    """An extension of the SB3 agent that reaches into the algorithm, and what it fits.
+
+    The torch side of each (a mixin of the model class, a policy, a hook of the agent) is
+    in :mod:`agents.sb3_generic`; here is what the scenario check and the config need
+    without torch: which algorithms have the internals it changes, and its settings.
+
+    Attributes:
+        name: its key in a config's ``mechanisms``.
+        does: what it changes, in one line.
+        fits_whom: the algorithms it fits, in words (the ``expected`` of a refusal).
+        fits: whether an algorithm class has what it needs.
+        settings: each setting's default and its check (which returns the value to keep).
+        safety: the ``kind: sb3`` safety integration that switches it on (``None``: it is
+            asked for by name in ``mechanisms``).
+    """
+
+    name: str
+    does: str
+    fits_whom: str
+    fits: Callable[[type], bool]
+    settings: Mapping[str, tuple[Any, Callable[[Any], Any]]] = field(default_factory=dict)
+    safety: str | None = None
+
+    def resolved(self, values: Mapping[str, Any] | None) -> dict[str, Any]:
+        """The settings ``values`` completed with the defaults, each checked."""
+        values = dict(values or {})
+        unknown = sorted(set(values) - set(self.settings))
+        if unknown:
+            raise ValueError(f"mechanism {self.name!r}: unknown settings {unknown}; expected "
+                             f"some of {sorted(self.settings)}")
+        return {key: check(values.get(key, default))
+                for key, (default, check) in self.settings.items()}
+
+
+#: The mechanisms that need the algorithm's internals, each declaring which algorithms it
+#: fits; a config naming one for another algorithm is refused. The wrappers (shaping, the
+#: shield and the filter as env layers) need none and fit every algorithm.
+MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
+    Mechanism("q-modifier", "the Q-value modifier Q~ = Q - k_q U_a in the Q-network "
+              "(agents.dqn.policies)", "DQN", _sb3_dqn,
+              {"k_q": (1.0, _check_k_q), "apf_cap": (1.0e4, _check_apf_cap)},
+              safety="q-modifier"),
+    Mechanism("shield-replay", "the replay buffer stores what the shield or filter executed, "
+              "and the replaced proposal at its penalty", "the off-policy algorithms of "
+              "discrete actions", _off_policy_of("discrete"), safety="shield"),
+    Mechanism("executed-replay", "the replay buffer stores the continuous action the filter "
+              "executed instead of the proposal", "the off-policy algorithms of continuous "
+              "actions", _off_policy_of("continuous")),
+    Mechanism("episode-epsilon", "ε is set per episode from the schedule and held for all "
+              "of it (linear: SB3's schedule over the episodes; thesis: the schedule's "
+              "decays)", "the ε-greedy algorithms", _epsilon_greedy,
+              {"schedule": ("linear", _check_schedule)}),
+    Mechanism("field-epsilon", "ε is multiplied by factor where the potential field is "
+              "present (info['apf'] > 0)", "the ε-greedy algorithms", _epsilon_greedy,
+              {"factor": (1.0, _check_factor)}),
+)}
+#: The mechanism each ``kind: sb3`` safety integration switches on.
+SAFETY_MECHANISMS = {m.safety: m.name for m in MECHANISMS.values() if m.safety is not None}
+#: The ``info`` keys each integration needs from the env (at reset, at every step): a
+#: missing one means the wrapper is not stacked, and the agent says so before training.
+INTEGRATION_INFO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "none": ((), ()), "rpf": ((), ("shaping",)), "potential": ((), ("shaping",)),
+    "q-modifier": ((), ()), "shield": (("shield",), ()), "filter": (("filter",), ("filter",)),
+}
+
+
+def mechanism_problem(name: str, cls: type) -> str | None:
+    """Why algorithm ``cls`` cannot take mechanism ``name`` (``None``: it can)."""
+    if name not in MECHANISMS:
+        return f"mechanism {name!r} is unknown; expected one of {', '.join(MECHANISMS)}"
+    mechanism = MECHANISMS[name]
+    if mechanism.fits(cls):
+        return None
+    return (f"mechanism {name!r} needs the algorithm's internals; it is supported by "
+            f"{mechanism.fits_whom} ({', '.join(supporting(name)) or 'none installed'}), "
+            f"not by {cls.__name__}")
+
+
+def supporting(name: str) -> list[str]:
+    """The installed algorithms that mechanism ``name`` fits, by name."""
+    return [algo for algo, cls in sorted(algorithms().items()) if MECHANISMS[name].fits(cls)]
+
+
+def mechanism_table() -> str:
+    """The README's table of the installed algorithms x :data:`MECHANISMS`, in Markdown.
+
+    Derived from the declarations, so it cannot drift: a test checks that the README holds
+    this very table.
+    """
+    names = list(MECHANISMS)
+    lines = ["| algorithm | actions | " + " | ".join(f"`{n}`" for n in names) + " |",
+             "|---|---|" + "---|" * len(names)]
+    for algo, cls in sorted(algorithms().items()):
+        cells = ["yes" if MECHANISMS[n].fits(cls) else "" for n in names]
+        lines.append(f"| {algo} | {', '.join(action_kinds(cls))} | " + " | ".join(cells)
+                     + " |")
+    return "\n".join(lines)
+
+
 @dataclass(frozen=True)
 class SB3AlgorithmConfig:
-    """A ``kind: sb3`` agent: the algorithm and its constructor arguments.
+    """An SB3 agent: the algorithm, its constructor arguments, the mechanisms it takes.
+
+    ``kind: sb3`` writes one directly; ``kind: dqn`` and ``kind: sac`` are presets of it
+    (:meth:`agents.dqn.DQNConfig.to_sb3`, :meth:`agents.sac.SACConfig.to_sb3`).
 
     Attributes:
         algo: the algorithm's class name in stable_baselines3 or sb3_contrib (``PPO``).
-        params: its constructor arguments (``policy`` defaults to ``MlpPolicy``), and
-            ``obs_scale``: per-entry divisors of the observation (default: DQN's and SAC's).
-        replay_executed: an off-policy algorithm of discrete actions replays what the shield
-            executed, and the vetoed proposal at the shield's penalty (the ``shield``
-            integration, :data:`INTERNAL_MECHANISMS`).
+        params: its constructor arguments (``policy`` defaults to ``MlpPolicy``), and the
+            agent's own (:data:`AGENT_ARGUMENTS`): ``obs_scale``, per-entry divisors of the
+            observation (default: :data:`~agents.dqn.config.F16_OBS_SCALE`, ``None``: none);
+            ``torch_threads`` (default 1); ``normalise_actions`` (default true: a
+            continuous algorithm acts in ``[-1, 1]``, mapped onto the env's bounds).
+        mechanisms: name -> settings of each :data:`MECHANISMS` entry the agent uses; the
+            settings are completed with their defaults, and an algorithm the mechanism does
+            not fit is refused.
+        integration: the safety integration (:data:`INTEGRATION_INFO`), whose ``info`` keys
+            the agent checks the env publishes.
     """
 
     algo: str
     params: dict[str, Any] = field(default_factory=dict)
-    replay_executed: bool = False
+    mechanisms: dict[str, dict[str, Any]] = field(default_factory=dict)
+    integration: str = "none"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mechanisms, Mapping):
+            raise ValueError(f"mechanisms must be a mapping of names to settings, got "
+                             f"{self.mechanisms!r}")
+        cls = algorithm_class(self.algo)
+        resolved = {}
+        for name, values in self.mechanisms.items():
+            problem = mechanism_problem(name, cls)
+            if problem is not None:
+                raise ValueError(problem)
+            resolved[name] = MECHANISMS[name].resolved(values)
+        object.__setattr__(self, "mechanisms", resolved)
+        check_choice("integration", self.integration, tuple(INTEGRATION_INFO))
+        if "obs_scale" in self.params and self.params["obs_scale"] is not None:
+            scale_tuple(self.params["obs_scale"])
+        check_int("torch_threads", self.params.get("torch_threads", 1), 1)
+        if not isinstance(self.params.get("normalise_actions", True), bool):
+            raise ValueError(f"normalise_actions must be true or false, got "
+                             f"{self.params['normalise_actions']!r}")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> SB3AlgorithmConfig:
         """From a run config's agent params; an unknown algorithm or argument is an error."""
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown SB3 config keys {unknown}; expected some of "
+                             f"{[f.name for f in dataclasses.fields(cls)]}")
         config = cls(str(values["algo"]), dict(values.get("params") or {}),
-                     bool(values.get("replay_executed", False)))
+                     dict(values.get("mechanisms") or {}),
+                     str(values.get("integration", "none")))
         bad = unknown_arguments(algorithm_class(config.algo), config.params)
         if bad:
             raise ValueError(f"params {bad!r}: not arguments of {config.algo}")
@@ -218,6 +408,21 @@ class SB3AlgorithmConfig:
         scale = self.params.get("obs_scale", F16_OBS_SCALE)
         return None if scale is None else [float(v) for v in scale]
 
+    def torch_threads(self) -> int:
+        """``torch.set_num_threads`` while training and acting (process-wide)."""
+        return int(self.params.get("torch_threads", 1))
+
+    def normalise_actions(self) -> bool:
+        """Whether a continuous algorithm acts in ``[-1, 1]`` (mapped onto the env's bounds)."""
+        return bool(self.params.get("normalise_actions", True))
+
+    def required_info(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The ``info`` keys the env must publish (at reset, at every step)."""
+        reset, step = INTEGRATION_INFO[self.integration]
+        if self.mechanisms.get("field-epsilon", {}).get("factor", 1.0) != 1.0:
+            reset, step = (*reset, "apf"), (*step, "apf")
+        return reset, step
+
     def arguments(self) -> dict[str, Any]:
         """The constructor arguments, ``policy`` first, as a deep copy.
 
@@ -228,28 +433,16 @@ class SB3AlgorithmConfig:
         return {"policy": args.pop("policy", "MlpPolicy"), **args}
 
 
-
-#: The safety integrations of ``kind: sb3`` that reach into the algorithm (the others are
-#: wrappers of the env, which any algorithm flies), and which algorithms have what they need.
-INTERNAL_MECHANISMS = {
-    "shield": "the off-policy algorithms of discrete actions (DQN, QRDQN): the replay buffer "
-              "stores what the shield executed and the vetoed proposal at its penalty",
-    "q-modifier": "no algorithm of kind sb3: the Q-value modifier is built into the DQN agent's "
-                  "network (kind: dqn, safety q-modifier)",
-}
-
-
 def unsupported_mechanism(safety: str, cls: type) -> str | None:
-    """Why algorithm ``cls`` cannot take integration ``safety`` (``None``: it can)."""
-    if safety not in INTERNAL_MECHANISMS:
-        return None
-    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    """Why algorithm ``cls`` cannot take integration ``safety`` (``None``: it can).
 
-    if safety == "shield" and issubclass(cls, OffPolicyAlgorithm) and (
-            "discrete" in action_kinds(cls)):
+    The integrations that are env layers fit every algorithm; those that switch on a
+    mechanism (:data:`SAFETY_MECHANISMS`) fit the algorithms the mechanism declares.
+    """
+    if safety not in SAFETY_MECHANISMS:
         return None
-    return (f"safety {safety!r} needs the algorithm's internals; it is supported by "
-            f"{INTERNAL_MECHANISMS[safety]}, not by {cls.__name__}")
+    problem = mechanism_problem(SAFETY_MECHANISMS[safety], cls)
+    return None if problem is None else f"safety {safety!r}: {problem}"
 
 
 # --------------------------------------------------------------------------- rl-zoo files

@@ -1,10 +1,13 @@
-"""SB3's DQN with the four changes the benchmark needs, each a small override.
+"""The DQN family's mechanisms, as mixins of the SB3 model class (:mod:`agents.sb3_generic`).
 
-1. **Replay of what the shield did.** When the env publishes ``info["shield"]``
-   (:class:`envs.wrappers.BacktrackingShield`) or ``info["filter"]``
-   (:class:`envs.wrappers.PredictiveSafetyFilter`, the same columns;
-   :mod:`envs.wrappers.mechanism`), SB3 would store the action the agent
-   *proposed*. :meth:`FlightDQN._replay_rows` stores instead, per step::
+Each is declared, with the algorithms it fits, in :data:`agents.sb3_algorithms.MECHANISMS`;
+the SB3 agent mixes in those its config names.
+
+1. **Replay of what the shield did** (``shield-replay``, :class:`ShieldReplay`). When the
+   env publishes ``info["shield"]`` (:class:`envs.wrappers.BacktrackingShield`) or
+   ``info["filter"]`` (:class:`envs.wrappers.PredictiveSafetyFilter`, the same columns;
+   :mod:`envs.wrappers.mechanism`), SB3 would store the action the agent *proposed*.
+   :meth:`ShieldReplay._replay_rows` stores instead, per step::
 
        (s, a_executed, r, s', done)                   always
        (s, a_proposed, r - penalty, s', done)         also, when the shield intervened
@@ -18,16 +21,16 @@
    intervene repeat their ordinary transition there (with ``n_envs = 1``, the agent's
    setting, this never happens). It needs SB3's plain one-step buffer: the memory-saving
    and n-step buffers read ``s'`` from the next row.
-2. **Episode-bounded rollouts** and 3. **progress by episode**: :class:`agents.sb3.EpisodeBounded`
-   (shared with SAC): ``learn`` can stop at an episode boundary, and ``progress_remaining``
-   (what SB3's ε schedule reads) can be set from the schedule instead of a step budget.
-4. **Less exploration inside the field.** With ``field_epsilon_factor < 1`` and a
-   ``field_present`` probe, :meth:`predict` explores at ``factor * ε`` where the probe says
-   the potential field is present (the tabular backtracking policy's halved ε). SB3's
-   uniformly random warm-up before ``learning_starts`` is not ε-greedy and is unchanged.
-
-Also, ``train`` regresses the online network with the Q-value modifier switched off (see
-:mod:`agents.dqn.policies`).
+2. **ε per episode** (``episode-epsilon``, :func:`hold_episode_epsilon`): ε is set from the
+   schedule at each training episode's start and held for all of it.
+3. **Less exploration inside the field** (``field-epsilon``, :class:`FieldEpsilon`). With
+   ``field_epsilon_factor < 1`` and a ``field_present`` probe, ``predict`` explores at
+   ``factor * ε`` where the probe says the potential field is present (the tabular
+   backtracking policy's halved ε). SB3's uniformly random warm-up before
+   ``learning_starts`` is not ε-greedy and is unchanged.
+4. **The Q-value modifier** (``q-modifier``, :class:`ModifiedTraining` with the policy of
+   :mod:`agents.dqn.policies`): ``train`` regresses the online network with the modifier
+   switched off.
 """
 
 from __future__ import annotations
@@ -36,13 +39,15 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import DQN
+from stable_baselines3.common.utils import ConstantSchedule, LinearSchedule
 
 from agents.dqn.policies import ModifiedQNetwork
 from agents.sb3 import EpisodeBounded, ReplayRow
+from agents.schedule import Schedule
 from envs.wrappers.mechanism import action_record
 
-__all__ = ["FlightDQN", "shield_columns", "shield_replay_rows"]
+__all__ = ["FieldEpsilon", "ModifiedTraining", "ShieldReplay", "hold_episode_epsilon",
+           "shield_columns", "shield_replay_rows"]
 
 
 def shield_columns(
@@ -92,37 +97,47 @@ def shield_replay_rows(buffer_action: np.ndarray, reward: np.ndarray,
         intervened.sum())
 
 
-class FlightDQN(EpisodeBounded, DQN):
-    """SB3 ``DQN`` that replays shield outcomes and can stop at episode boundaries."""
+class ShieldReplay(EpisodeBounded):
+    """Replay what the shield executed, and the vetoed proposal at a penalty (module, 1)."""
 
-    def __init__(
-        self,
-        policy: Any,
-        env: Any,
-        *,
-        field_epsilon_factor: float = 1.0,
-        field_present: Callable[[], bool] | None = None,
-        **dqn_kwargs: Any,
-    ) -> None:
-        """Build the model; the benchmark's switches are keywords of their own.
+    #: How many shield-penalty rows were added to the buffer (telemetry, tests).
+    penalty_rows = 0
 
-        Args:
-            policy: as for ``stable_baselines3.DQN``.
-            env: as for ``stable_baselines3.DQN``.
-            field_epsilon_factor: ε multiplier where ``field_present()`` is true, in (0, 1]
-                (1: no change; see the module docstring).
-            field_present: the probe that says whether the potential field is present at the
-                state the model is about to act from; ``None`` never scales ε.
-            **dqn_kwargs: every other argument of ``stable_baselines3.DQN``.
+    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
+                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
+        """The executed row, and the penalty row where the shield intervened."""
+        rows, penalised = shield_replay_rows(buffer_action, reward, infos)
+        self.penalty_rows += penalised
+        return rows
 
-        ``stop_at_episode_end`` and ``progress_override`` start off; the agent switches them
-        for its episode-by-episode loop.
-        """
-        #: How many shield-penalty rows were added to the buffer (telemetry, tests).
-        self.penalty_rows = 0
-        self.field_epsilon_factor = float(field_epsilon_factor)
-        self.field_present = field_present
-        super().__init__(policy, env, **dqn_kwargs)
+
+def hold_episode_epsilon(model: Any, name: str, episode: int, schedule: Schedule,
+                         progress: float) -> float:
+    """Set ε of training episode ``episode`` on the model, held for all of it; returns it.
+
+    ``linear`` is SB3's schedule read at the episode's progress; ``thesis`` the schedule's
+    own step decays from ``exploration_initial_eps``. SB3 re-reads its schedule after every
+    step, so the schedule becomes the constant.
+    """
+    if name == "linear":
+        eps = float(LinearSchedule(model.exploration_initial_eps, model.exploration_final_eps,
+                                   model.exploration_fraction)(progress))
+    else:
+        eps = schedule.epsilon(episode, model.exploration_initial_eps)
+    model.exploration_schedule = ConstantSchedule(eps)
+    model.exploration_rate = eps
+    return eps
+
+
+class FieldEpsilon(EpisodeBounded):
+    """ε-greedy prediction with ε scaled inside the potential field (module docstring, 3).
+
+    The agent sets ``field_epsilon_factor`` and the ``field_present`` probe (whether the
+    field is present at the state the model is about to act from).
+    """
+
+    field_epsilon_factor = 1.0
+    field_present: Callable[[], bool] | None = None
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False) -> tuple[np.ndarray, Any]:
@@ -131,28 +146,23 @@ class FlightDQN(EpisodeBounded, DQN):
                   and self.field_present is not None and self.field_present())
         if not scaled:
             return super().predict(observation, state, episode_start, deterministic)
-        rate = self.exploration_rate
-        self.exploration_rate = rate * self.field_epsilon_factor
+        model: Any = self
+        rate = model.exploration_rate
+        model.exploration_rate = rate * self.field_epsilon_factor
         try:
             return super().predict(observation, state, episode_start, deterministic)
         finally:
-            self.exploration_rate = rate
+            model.exploration_rate = rate
 
-    # --------------------------------------------------------------- the replay buffer
 
-    def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
-                     infos: list[dict[str, Any]]) -> list[ReplayRow]:
-        """The executed row, and the penalty row where the shield intervened (module docstring)."""
-        rows, penalised = shield_replay_rows(buffer_action, reward, infos)
-        self.penalty_rows += penalised
-        return rows
-
-    # --------------------------------------------------------------- the Q-value modifier
+class ModifiedTraining(EpisodeBounded):
+    """SB3's update with the online network regressed without the Q-value modifier."""
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """SB3's update; the online network is regressed without the Q-value modifier."""
-        if isinstance(self.q_net, ModifiedQNetwork):
-            with self.q_net.modifier_off():
+        """SB3's update, the modifier switched off (:mod:`agents.dqn.policies`)."""
+        q_net = getattr(self, "q_net", None)
+        if isinstance(q_net, ModifiedQNetwork):
+            with q_net.modifier_off():
                 super().train(gradient_steps, batch_size)
         else:
             super().train(gradient_steps, batch_size)

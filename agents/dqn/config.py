@@ -17,7 +17,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agents.base import config_from_dict
 from agents.params import check_choice as _check_choice
@@ -25,6 +25,9 @@ from agents.params import check_int as _check_int
 from agents.params import check_real as _check_real
 from agents.params import int_tuple as _int_tuple
 from agents.params import scale_tuple as _scale_tuple
+
+if TYPE_CHECKING:
+    from agents.sb3_algorithms import SB3AlgorithmConfig
 
 __all__ = ["EXPLORATION_SCHEDULES", "F16_OBS_SCALE", "INTEGRATIONS", "DQNConfig"]
 
@@ -136,3 +139,32 @@ class DQNConfig:
         out["net_arch"] = list(self.net_arch)
         out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
         return out
+
+    def to_sb3(self) -> SB3AlgorithmConfig:
+        """The ``kind: sb3`` config this preset is: SB3's DQN with the benchmark's mechanisms.
+
+        ε is held per episode (``episode-epsilon``), what a shield or filter executed is
+        replayed (``shield-replay``, whatever the integration: without a record the row is
+        SB3's own), ε is scaled in the field where ``field_epsilon_factor`` asks, and the
+        ``q-modifier`` integration is the Q-value modifier.
+        """
+        from agents.sb3_algorithms import SB3AlgorithmConfig
+
+        mechanisms: dict[str, dict[str, Any]] = {
+            "episode-epsilon": {"schedule": self.exploration_schedule}, "shield-replay": {}}
+        if self.field_epsilon_factor != 1.0:
+            mechanisms["field-epsilon"] = {"factor": self.field_epsilon_factor}
+        if self.integration == "q-modifier":
+            mechanisms["q-modifier"] = {"k_q": self.k_q, "apf_cap": self.apf_cap}
+        out = self.to_dict()
+        params = {name: out[name] for name in _SB3_ARGUMENTS}
+        params["policy_kwargs"] = {"net_arch": out["net_arch"]}
+        return SB3AlgorithmConfig("DQN", params, mechanisms, self.integration)
+
+
+#: The fields of :class:`DQNConfig` that are SB3 DQN's arguments (or the SB3 agent's own)
+#: by the same name.
+_SB3_ARGUMENTS = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma",
+                  "train_freq", "gradient_steps", "target_update_interval",
+                  "exploration_fraction", "exploration_initial_eps", "exploration_final_eps",
+                  "max_grad_norm", "obs_scale", "torch_threads")

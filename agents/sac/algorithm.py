@@ -1,13 +1,13 @@
-"""SB3's SAC with the two changes the benchmark needs, and the agent's action scaling.
+"""The continuous-action pieces of the SB3 agent: executed-action replay, action scaling.
 
-1. **Replay of the executed action.** A layer that may change the agent's action (a safety
-   filter, the shield; :data:`agents.sb3.ACTION_RECORDS`) publishes what the env flew in
-   ``info[key]["executed"]``, in the env's units. SB3 would store the action the policy
-   proposed; :meth:`FlightSAC._replay_rows` stores the executed one (mapped into the
-   policy's units), so the critics learn the transition that happened. Without such a
-   record the proposed action is the executed one and nothing changes.
-2. **Episode-bounded rollouts** and **progress by episode**
-   (:class:`agents.sb3.EpisodeBounded`, shared with DQN).
+**Replay of the executed action** (``executed-replay``, :class:`ExecutedReplay`, declared in
+:data:`agents.sb3_algorithms.MECHANISMS` for the off-policy algorithms of continuous
+actions; the SAC preset's). A layer that may change the agent's action (a safety filter;
+:data:`agents.sb3.ACTION_RECORDS`) publishes what the env flew in
+``info[key]["executed"]``, in the env's units. SB3 would store the action the policy
+proposed; :meth:`ExecutedReplay._replay_rows` stores the executed one (mapped into the
+policy's units), so the critics learn the transition that happened. Without such a record
+the proposed action is the executed one and nothing changes.
 
 :class:`ActionScaling` is the fixed affine map between the agent's ``[-1, 1]`` and the env's
 ``Box`` bounds (Gymnasium's ``RescaleAction``); :class:`NormalisedActions` applies it as a
@@ -22,11 +22,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import SAC
 
 from agents.sb3 import EpisodeBounded, ReplayRow, executed_action
 
-__all__ = ["ActionScaling", "FlightSAC", "NormalisedActions"]
+__all__ = ["ActionScaling", "ExecutedReplay", "NormalisedActions"]
 
 
 @dataclass(frozen=True)
@@ -78,31 +77,17 @@ class NormalisedActions(gym.ActionWrapper[Any, np.ndarray, Any]):
         return self.scaling.to_env(action).astype(np.float32)
 
 
-class FlightSAC(EpisodeBounded, SAC):
-    """SB3 ``SAC`` that stores executed actions and can stop at episode boundaries."""
+class ExecutedReplay(EpisodeBounded):
+    """Store the executed continuous action instead of the proposal (module docstring).
 
-    def __init__(
-        self,
-        policy: Any,
-        env: Any,
-        *,
-        executed_to_model: Callable[[Any], np.ndarray] | None = None,
-        **sac_kwargs: Any,
-    ) -> None:
-        """Build the model.
+    The agent sets ``executed_to_model``: it maps an executed action in the env's units
+    into the model's action space (:meth:`ActionScaling.to_agent` when actions are
+    normalised); ``None``: the units are the same.
+    """
 
-        Args:
-            policy: as for ``stable_baselines3.SAC``.
-            env: as for ``stable_baselines3.SAC``.
-            executed_to_model: maps an executed action in the env's units into the model's
-                action space (the agent's :meth:`ActionScaling.to_agent` when actions are
-                normalised); ``None``: the units are the same.
-            **sac_kwargs: every other argument of ``stable_baselines3.SAC``.
-        """
-        self.executed_to_model = executed_to_model
-        #: How many stored transitions carry an action other than the proposed one.
-        self.replaced_actions = 0
-        super().__init__(policy, env, **sac_kwargs)
+    executed_to_model: Callable[[Any], np.ndarray] | None = None
+    #: How many stored transitions carry an action other than the proposed one.
+    replaced_actions = 0
 
     def _replay_rows(self, buffer_action: np.ndarray, reward: np.ndarray,
                      infos: list[dict[str, Any]]) -> list[ReplayRow]:

@@ -17,11 +17,14 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agents.base import config_from_dict
 from agents.dqn.config import F16_OBS_SCALE
 from agents.params import check_choice, check_int, check_real, int_tuple, is_real, scale_tuple
+
+if TYPE_CHECKING:
+    from agents.sb3_algorithms import SB3AlgorithmConfig
 
 __all__ = ["INTEGRATIONS", "SACConfig"]
 
@@ -119,3 +122,23 @@ class SACConfig:
         out["net_arch"] = list(self.net_arch)
         out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
         return out
+
+    def to_sb3(self) -> SB3AlgorithmConfig:
+        """The ``kind: sb3`` config this preset is: SB3's SAC replaying the executed action.
+
+        Whatever the integration, an action a layer of the env executed instead of the
+        proposal is what the replay buffer stores (``executed-replay``).
+        """
+        from agents.sb3_algorithms import SB3AlgorithmConfig
+
+        out = self.to_dict()
+        params = {name: out[name] for name in _SB3_ARGUMENTS}
+        params["policy_kwargs"] = {"net_arch": out["net_arch"]}
+        return SB3AlgorithmConfig("SAC", params, {"executed-replay": {}}, self.integration)
+
+
+#: The fields of :class:`SACConfig` that are SB3 SAC's arguments (or the SB3 agent's own)
+#: by the same name.
+_SB3_ARGUMENTS = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau",
+                  "gamma", "train_freq", "gradient_steps", "target_update_interval", "ent_coef",
+                  "target_entropy", "obs_scale", "normalise_actions", "torch_threads")

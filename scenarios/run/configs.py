@@ -123,10 +123,13 @@ def build_agent(config: Mapping[str, Any]) -> Any:
 
         return make_external(agent["params"]["entry_point"], agent["params"]["params"],
                              int(config["grid"]["seed"]), agent["name"])
-    if agent["kind"] == "sb3":
+    if agent["kind"] in ("sb3", "dqn", "sac"):
+        # The one SB3 agent (torch and SB3, only for such a run); dqn and sac are its presets.
         from agents.sb3_generic import SB3AlgorithmAgent, SB3AlgorithmConfig
 
-        return SB3AlgorithmAgent(SB3AlgorithmConfig.from_dict(agent["params"]))
+        if agent["kind"] == "sb3":
+            return SB3AlgorithmAgent(SB3AlgorithmConfig.from_dict(agent["params"]))
+        return SB3AlgorithmAgent(_config_class(agent["kind"]).from_dict(agent["params"]))
     if agent["kind"] == "tabular":
         from agents.tabular import TabularAgent
 
@@ -139,13 +142,7 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.reference import ReferenceAgent
 
         return ReferenceAgent(_config_class("reference").from_dict(agent["params"]))
-    if agent["kind"] == "sac":
-        from agents.sac.agent import SACAgent  # torch and SB3, only for a SAC run
-
-        return SACAgent(_config_class("sac").from_dict(agent["params"]))
-    from agents.dqn.agent import DQNAgent  # torch and SB3, only for a DQN run
-
-    return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
+    raise ValueError(f"agent kind {agent['kind']!r}: expected one of {AGENT_KINDS}")
 
 
 def load_agent(config: Mapping[str, Any], path: str | os.PathLike[str]) -> Any:

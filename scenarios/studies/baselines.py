@@ -197,13 +197,10 @@ def _load_agent(run_dir: Path, config: Mapping[str, Any]) -> Agent:
         from agents.reference import ReferenceAgent
 
         return ReferenceAgent.load(path)
-    if kind == "sac":
-        from agents.sac.agent import SACAgent  # torch, imported only when needed
+    # dqn, sac and sb3: the one SB3 agent (torch, imported only when needed)
+    from agents.sb3_generic import SB3AlgorithmAgent
 
-        return SACAgent.load(path)
-    from agents.dqn.agent import DQNAgent  # torch, imported only when needed
-
-    return DQNAgent.load(path)
+    return SB3AlgorithmAgent.load(path)
 
 
 #: What loading a missing or damaged agent file raises.
