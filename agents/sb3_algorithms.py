@@ -276,7 +276,8 @@ class Mechanism:
 #: shield and the filter as env layers) need none and fit every algorithm.
 MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
     Mechanism("q-modifier", "the Q-value modifier Q~ = Q - k_q U_a in the Q-network "
-              "(agents.dqn.policies)", "DQN", _sb3_dqn,
+              "(agents.dqn.policies)", "SB3's DQN (the Q-network the modifier subclasses)",
+              _sb3_dqn,
               {"k_q": (1.0, _check_k_q), "apf_cap": (1.0e4, _check_apf_cap)},
               safety="q-modifier"),
     Mechanism("shield-replay", "the replay buffer stores what the shield or filter executed, "
@@ -310,9 +311,9 @@ def mechanism_problem(name: str, cls: type) -> str | None:
     mechanism = MECHANISMS[name]
     if mechanism.fits(cls):
         return None
-    return (f"mechanism {name!r} needs the algorithm's internals; it is supported by "
-            f"{mechanism.fits_whom} ({', '.join(supporting(name)) or 'none installed'}), "
-            f"not by {cls.__name__}")
+    return (f"mechanism {name!r} reaches into the algorithm's internals, which it has for "
+            f"{mechanism.fits_whom} (installed: {', '.join(supporting(name)) or 'none'}), "
+            f"not for {cls.__name__}")
 
 
 def supporting(name: str) -> list[str]:

@@ -15,7 +15,8 @@ tabular ``qpf-backtracking``  PotentialFieldWrapper, BacktrackingShield; agent p
 tabular ``qpf-softmax``       PotentialFieldWrapper; agent policy ``softmax2`` and QPF
 tabular ``filter``            PredictiveSafetyFilter(safety.filter); the pure learner
                               (no QPF, ε-greedy), trained through the Gymnasium chain
-dqn ``none``                  (none); DQNConfig.integration = none
+dqn ``none``                  (none); DQNConfig.integration = none (dqn and sac are
+                              presets of sb3: DQNConfig.to_sb3, SACConfig.to_sb3)
 dqn ``shaping``               PotentialFieldWrapper, RewardShaping(safety.dqn_shaping);
                               integration = rpf | potential
 dqn ``q-modifier``            PotentialFieldWrapper; integration = q-modifier
@@ -38,11 +39,18 @@ external, sb3 ``shaping``     PotentialFieldWrapper, RewardShaping(potential,
 external, sb3                 PotentialFieldWrapper, BacktrackingShield: the shield as
 ``backtracking``              a wrapper; the agent learns from what it proposed
 external, sb3 ``filter``      PredictiveSafetyFilter(safety.filter), a wrapper
-sb3 ``shield``                as ``backtracking``, and the replay buffer stores what the
-                              shield executed and the proposal at its penalty (DQN's
-                              rows): off-policy algorithms of discrete actions only
-sb3 ``q-modifier``            refused: DQN's network modifier is ``kind: dqn``'s
+sb3 ``shield``                as ``backtracking``, and mechanism ``shield-replay``: the
+                              replay buffer stores what the shield executed and the
+                              proposal at its penalty (DQN's rows)
+sb3 ``q-modifier``            PotentialFieldWrapper; mechanism ``q-modifier`` (DQN's
+                              network modifier), its settings from ``mechanisms``
 ============================  =====================================================  ======
+
+A ``kind: sb3`` mechanism that a safety integration switches on
+(:data:`agents.sb3_algorithms.SAFETY_MECHANISMS`) is used in that integration's runs only;
+the agent's ``mechanisms`` give its settings. The others it lists are used in every run.
+Which algorithms each mechanism fits is declared in
+:data:`agents.sb3_algorithms.MECHANISMS`; the scenario check refuses the rest.
 
 Tabular stacks end in ``TableDiscretisation`` (the agent's ``bins``, thesis Table 1 by
 default). The filter's model is the backend's linear model at the trim (the base env's
@@ -86,8 +94,8 @@ REFERENCE_SAFETY = ("none",)
 #: wrap any agent: none, potential-based shaping, the backtracking shield, the safety filter.
 EXTERNAL_SAFETY = ("none", "shaping", "backtracking", "filter")
 #: Safety integrations of an SB3 algorithm by name (kind ``sb3``): the wrappers, and the two
-#: that need the algorithm's internals (agents.sb3_algorithms.INTERNAL_MECHANISMS says which
-#: algorithms have them; the scenario check refuses the rest).
+#: that switch on a mechanism in the algorithm's internals (agents.sb3_algorithms.MECHANISMS
+#: says which algorithms have them; the scenario check refuses the rest).
 SB3_SAFETY = (*EXTERNAL_SAFETY, "shield", "q-modifier")
 
 
@@ -177,13 +185,14 @@ def _sac(
 
 def _wrappers_only(safety: str, scenario: Scenario, gamma: float) -> WrapperStack:
     """The stack of an integration that is the env's layers alone (external and sb3 agents)."""
-    _, shield = _field_and_shield(scenario)
+    field, shield = _field_and_shield(scenario)
     stacks: dict[str, dict[str, Any]] = {
         "none": {},
         "shaping": _shaping(scenario, "potential", gamma),
         "backtracking": shield,
         "shield": shield,
         "filter": _filter(scenario),
+        "q-modifier": field,
     }
     return WrapperStack(**stacks[safety])
 
@@ -195,12 +204,28 @@ def _external(safety: str, scenario: Scenario, agent: Any
     return config, _wrappers_only(safety, scenario, float(params.get("gamma", 0.99)))
 
 
+#: The SB3 agent's integration (the ``info`` keys it checks) of each ``kind: sb3`` safety.
+_SB3_INTEGRATION = {"none": "none", "shaping": "potential", "backtracking": "shield",
+                    "shield": "shield", "filter": "filter", "q-modifier": "q-modifier"}
+
+
 def _sb3(safety: str, scenario: Scenario, agent: Any) -> tuple[dict[str, Any], WrapperStack]:
-    from agents.sb3_algorithms import algorithm_class, argument_default
+    from agents.sb3_algorithms import (
+        MECHANISMS,
+        SAFETY_MECHANISMS,
+        algorithm_class,
+        argument_default,
+    )
 
     params = dict(agent.params)
     gamma = params.get("gamma", argument_default(algorithm_class(agent.algo), "gamma", 0.99))
-    config = {"algo": agent.algo, "params": params, "replay_executed": safety == "shield"}
+    switched = SAFETY_MECHANISMS.get(safety)
+    names = [n for n in agent.mechanisms if MECHANISMS[n].safety is None or n == switched]
+    if switched is not None and switched not in names:
+        names.append(switched)
+    mechanisms = {n: MECHANISMS[n].resolved(agent.mechanisms.get(n)) for n in names}
+    config = {"algo": agent.algo, "params": params, "mechanisms": mechanisms,
+              "integration": _SB3_INTEGRATION[safety]}
     return config, _wrappers_only(safety, scenario, float(gamma))
 
 

@@ -473,7 +473,8 @@ def _check_sb3_algorithms(
                       else f"is no argument of {agent.algo}")
             lines.append(problem_line(
                 ("agents", i, "params", key), f"{key} {reason}; expected one of "
-                f"{', '.join(sorted(names))} (or obs_scale)", raw, source, overrides))
+                f"{', '.join(sorted(names))} (or the agent's "
+                f"{', '.join(algos.AGENT_ARGUMENTS)})", raw, source, overrides))
         kinds = algos.action_kinds(cls)
         if agent.actions != "auto" and agent.actions not in kinds:
             lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
@@ -482,12 +483,26 @@ def _check_sb3_algorithms(
         continuous = sb3_continuous(agent)
         bad_keys = bool(algos.unknown_arguments(cls, agent.params))
         if not bad_keys and agent.actions in (*kinds, "auto"):
-            problem = algos.construction_problem(
-                cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            try:
+                problem = algos.construction_problem(
+                    cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            except ValueError as exc:  # a value of the agent's own arguments (obs_scale)
+                problem = str(exc)
             if problem is not None:
                 lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
                                           f"values {agent.algo} accepts", raw, source,
                                           overrides))
+        for name, settings in agent.mechanisms.items():
+            why = algos.mechanism_problem(name, cls)
+            if why is None:
+                try:
+                    algos.MECHANISMS[name].resolved(settings)
+                except ValueError as exc:
+                    why = str(exc)
+            if why is not None:
+                lines.append(problem_line(("agents", i, "mechanisms", name), f"{why}; expected "
+                                          "a mechanism the algorithm fits, with its settings",
+                                          raw, source, overrides))
         for j, safety in enumerate(agent.safety):
             why = algos.unsupported_mechanism(safety, cls)
             if why is None and continuous and safety in ("backtracking", "shield"):

@@ -712,10 +712,17 @@ class SB3AgentSpec(_AgentBase):
         "auto", description="auto: discrete levels when the algorithm takes them, else the "
         "continuous elevator."
     )
+    mechanisms: dict[str, dict[str, Any] | None] = Field(
+        default_factory=dict,
+        description="Mechanisms in the algorithm's internals (agents.sb3_algorithms."
+        "MECHANISMS), name -> settings, each checked against the algorithms it fits: "
+        "episode-epsilon, field-epsilon, executed-replay in every run; q-modifier and "
+        "shield-replay (settings only) in the runs of the safety of that name (shield).",
+    )
     safety: list[Literal[SB3_SAFETY]] = Field(  # type: ignore[valid-type]
         default=["none"], min_length=1,
-        description=f"Safety integrations, any of {SB3_SAFETY} (shield and q-modifier need "
-        "the algorithm's internals).",
+        description=f"Safety integrations, any of {SB3_SAFETY} (shield and q-modifier switch "
+        "on mechanisms in the algorithm's internals).",
     )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from agents import Agent, DQNAgent, DQNConfig, Schedule
+from agents import Agent, DQNConfig, SB3AlgorithmAgent, Schedule
 from agents.base import StoredFileError
 from agents.dqn.policies import ModifiedDQNPolicy
 from envs import F16PitchTrackEnv
@@ -58,7 +58,7 @@ def test_dqn_beats_random_and_holding_trim_on_the_lti_task():
     # slack for seed 0; an agent that does not learn fails both (checked with lr = 1e-9).
     cfg = DQNConfig(learning_rate=3e-3, gamma=0.98, learning_starts=500,
                     target_update_interval=250, exploration_fraction=0.3)
-    agent = DQNAgent(cfg)
+    agent = SB3AlgorithmAgent(cfg)
     history = agent.train(f16(), schedule(150), seed=0)
     assert len(history) == 150 and all(m.length == 100 for m in history)
     rng = np.random.default_rng(0)
@@ -70,7 +70,7 @@ def test_dqn_beats_random_and_holding_trim_on_the_lti_task():
 
 
 def test_training_runs_the_schedule_episode_by_episode():
-    agent = DQNAgent(DQNConfig(**QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(**QUICK))
     seen = []
     sched = schedule(6, greedy_last=1, greedy_every=3)  # greedy: episodes 2 and 5
     history = agent.train(f16(2.0), sched, seed=3, callback=seen.append)
@@ -88,7 +88,7 @@ def test_training_runs_the_schedule_episode_by_episode():
 
 
 def test_thesis_exploration_schedule_uses_the_schedule_decays():
-    agent = DQNAgent(DQNConfig(**QUICK, exploration_schedule="thesis",
+    agent = SB3AlgorithmAgent(DQNConfig(**QUICK, exploration_schedule="thesis",
                                exploration_initial_eps=0.1))
     sched = Schedule(n_episodes=4, greedy_every=0, greedy_last=0, decay_at=(2,))
     history = agent.train(f16(1.0), sched, seed=0)
@@ -99,7 +99,7 @@ def test_same_seed_gives_identical_greedy_actions_and_other_seeds_differ():
     probes = [f16().reset(seed=s)[0] for s in range(20)]
 
     def actions(seed: int) -> list[int]:
-        agent = DQNAgent(DQNConfig(**QUICK))
+        agent = SB3AlgorithmAgent(DQNConfig(**QUICK))
         agent.train(f16(4.0), schedule(6), seed=seed)
         return [agent.act(o) for o in probes], agent.q_values(probes[0])
 
@@ -128,7 +128,7 @@ def test_replay_buffer_stores_executed_actions_and_penalty_rows():
     env = Recorder(BacktrackingShield(PotentialFieldWrapper(f16(30.0)), penalty=7.5))
     # learning_starts beyond the run: every action is a uniform draw, so the aircraft wanders
     # off and the shield has work; 3 episodes of 150 steps.
-    agent = DQNAgent(DQNConfig(integration="shield", learning_starts=10_000))
+    agent = SB3AlgorithmAgent(DQNConfig(integration="shield", learning_starts=10_000))
     history = agent.train(env, schedule(4, greedy_last=1), seed=1)
     n_train = sum(m.length for m in history if not m.greedy)
     train_steps = env.steps[:n_train]  # the greedy episode came last and stored nothing
@@ -168,7 +168,7 @@ def test_replay_buffer_stores_executed_actions_and_penalty_rows():
 @pytest.mark.parametrize("in_greedy", [True, False])
 def test_a_shield_off_in_greedy_episodes_never_intervenes_there(in_greedy: bool):
     shield = BacktrackingShield(PotentialFieldWrapper(f16(30.0)), in_greedy=in_greedy)
-    agent = DQNAgent(DQNConfig(integration="shield", learning_starts=10_000))
+    agent = SB3AlgorithmAgent(DQNConfig(integration="shield", learning_starts=10_000))
     history = agent.train(shield, schedule(6, greedy_last=1, greedy_every=2), seed=1)
     greedy = [m.interventions for m in history if m.greedy]
     exploring = [m.interventions for m in history if not m.greedy]
@@ -182,10 +182,10 @@ def test_a_shield_off_in_greedy_episodes_never_intervenes_there(in_greedy: bool)
 
 
 def test_shield_integration_needs_a_shield_in_the_env():
-    agent = DQNAgent(DQNConfig(integration="shield", **QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(integration="shield", **QUICK))
     with pytest.raises(ValueError, match="shield"):
         agent.train(PotentialFieldWrapper(f16(1.0)), schedule(1), seed=0)
-    agent = DQNAgent(DQNConfig(integration="rpf", **QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(integration="rpf", **QUICK))
     with pytest.raises(ValueError, match="shaping"):
         agent.train(f16(1.0), schedule(1), seed=0)
     shaped = RewardShaping(PotentialFieldWrapper(f16(1.0)), mode="rpf", k=0.1)
@@ -231,7 +231,7 @@ def test_modified_network_subtracts_exactly_k_q_times_the_field():
 
 def test_q_modifier_agent_reads_the_field_from_info_and_changes_its_action():
     env = PotentialFieldWrapper(f16(2.0))
-    agent = DQNAgent(DQNConfig(integration="q-modifier", k_q=0.5, **QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(integration="q-modifier", k_q=0.5, **QUICK))
     agent.train(env, schedule(3), seed=0)
     obs, info = env.reset(seed=9)
     zero = {"apf_per_action": np.zeros(N_ACTIONS)}
@@ -245,7 +245,8 @@ def test_q_modifier_agent_reads_the_field_from_info_and_changes_its_action():
     with pytest.raises(ValueError, match="apf_per_action"):
         agent.act(obs)
     with pytest.raises(ValueError, match="apf_per_action"):
-        DQNAgent(DQNConfig(integration="q-modifier", **QUICK)).train(f16(1.0), schedule(1), 0)
+        SB3AlgorithmAgent(DQNConfig(integration="q-modifier", **QUICK)).train(f16(1.0),
+                                                                               schedule(1), 0)
 
 
 # ----------------------------------------------------------------------------- storage
@@ -254,7 +255,7 @@ def test_q_modifier_agent_reads_the_field_from_info_and_changes_its_action():
 @pytest.mark.parametrize("integration", ["none", "q-modifier"])
 def test_save_and_load_reproduce_greedy_actions(tmp_path: Path, integration: str):
     env = PotentialFieldWrapper(f16(4.0))
-    agent = DQNAgent(DQNConfig(integration=integration, k_q=0.3, **QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(integration=integration, k_q=0.3, **QUICK))
     agent.train(env, schedule(4), seed=2)
     probes = []
     for s in range(15):
@@ -265,7 +266,7 @@ def test_save_and_load_reproduce_greedy_actions(tmp_path: Path, integration: str
     path = tmp_path / "dqn.zip"
     agent.save(path)
     assert [p.name for p in tmp_path.iterdir()] == ["dqn.zip"]  # no temporary left behind
-    loaded = DQNAgent.load(path)
+    loaded = SB3AlgorithmAgent.load(path)
     assert loaded.config == agent.config
     assert [loaded.act(o, info=i) for o, i in probes] == [agent.act(o, info=i) for o, i in probes]
     np.testing.assert_array_equal(loaded.q_values(*probes[3]), agent.q_values(*probes[3]))
@@ -274,13 +275,13 @@ def test_save_and_load_reproduce_greedy_actions(tmp_path: Path, integration: str
 def test_load_rejects_a_foreign_file(tmp_path: Path):
     path = tmp_path / "x.zip"
     path.write_bytes(b"not a zip")
-    with pytest.raises(StoredFileError, match=f"{path} is not a DQN agent file"):
-        DQNAgent.load(path)
+    with pytest.raises(StoredFileError, match=f"{path} is not a SB3 agent file"):
+        SB3AlgorithmAgent.load(path)
     write_npz(path, x=np.zeros(2))
     with pytest.raises(StoredFileError, match="lacks the members"):
-        DQNAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     with pytest.raises(ValueError, match="no model"):
-        DQNAgent().act(np.zeros(6, dtype=np.float32))
+        SB3AlgorithmAgent(DQNConfig()).act(np.zeros(6, dtype=np.float32))
 
 
 def write_npz(path: Path, **arrays: np.ndarray) -> None:
@@ -293,7 +294,7 @@ def stored_members(path: Path) -> dict[str, np.ndarray]:
         return {name: npz[name] for name in npz.files}
 
 
-def model_snapshot(agent: DQNAgent) -> dict:
+def model_snapshot(agent: SB3AlgorithmAgent) -> dict:
     """What SB3 learns and counts, as comparable values."""
     model = agent.model
     optimizer = model.policy.optimizer.state_dict()
@@ -305,7 +306,7 @@ def model_snapshot(agent: DQNAgent) -> dict:
     }
 
 
-def assert_same_model(a: DQNAgent, b: DQNAgent) -> None:
+def assert_same_model(a: SB3AlgorithmAgent, b: SB3AlgorithmAgent) -> None:
     sa, sb = model_snapshot(a), model_snapshot(b)
     assert sa["counters"] == sb["counters"]
     for key in ("params", "moments"):
@@ -314,12 +315,12 @@ def assert_same_model(a: DQNAgent, b: DQNAgent) -> None:
 
 
 def test_load_restores_the_stored_model_and_leaves_the_process_generators(tmp_path: Path):
-    agent = DQNAgent(DQNConfig(**{**QUICK, "learning_starts": 10}))
+    agent = SB3AlgorithmAgent(DQNConfig(**{**QUICK, "learning_starts": 10}))
     agent.train(f16(2.0), schedule(3), seed=1)
     path = tmp_path / "agent.zip"
     agent.save(path)
     before = (th.get_rng_state(), np.random.get_state()[1].copy())
-    loaded = DQNAgent.load(path)
+    loaded = SB3AlgorithmAgent.load(path)
     assert th.equal(th.get_rng_state(), before[0])
     assert np.array_equal(np.random.get_state()[1], before[1])
     assert_same_model(agent, loaded)
@@ -328,32 +329,36 @@ def test_load_restores_the_stored_model_and_leaves_the_process_generators(tmp_pa
 
 
 def test_load_refuses_a_file_that_does_not_fit_its_network(tmp_path: Path):
-    agent = DQNAgent(DQNConfig(**QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(**QUICK))
     agent.train(f16(2.0), schedule(1), seed=1)
     path = tmp_path / "agent.zip"
     agent.save(path)
     clean = stored_members(path)
     meta = json.loads(str(clean["meta"]))
     for change, message in [
-        ({"config": {**meta["config"], "net_arch": [16]}}, "size mismatch"),
-        ({"n_apf": 3}, "n_apf=3"),
+        ({"config": {**meta["config"], "params": {**meta["config"]["params"],
+                                                   "policy_kwargs": {"net_arch": [16]}}}},
+         "size mismatch"),
+        ({"obs_scale": [1.0, 2.0, 3.0]}, "obs_scale of 3 entries"),
+        ({"config": {**meta["config"], "mechanisms": {"q-modifier": {}}}},
+         "n_apf=11 do not fit"),
         ({"model": {**meta["model"], "num_timesteps": "many"}}, "num_timesteps"),
-        ({"format": "flightbench.dqn/1"}, "has format 'flightbench.dqn/1'"),
+        ({"format": "flightbench.dqn/2"}, "has format 'flightbench.dqn/2'"),
     ]:
         write_npz(path, **{**clean, "meta": np.array(json.dumps({**meta, **change}))})
         with pytest.raises(StoredFileError, match=message):
-            DQNAgent.load(path)
+            SB3AlgorithmAgent.load(path)
     write_npz(path, **{**clean, "observation_low": clean["observation_low"].astype(np.float64)})
     with pytest.raises(StoredFileError, match="float32"):
-        DQNAgent.load(path)
+        SB3AlgorithmAgent.load(path)
 
 
 def test_checkpoint_restores_sb3_s_counters_optimiser_and_buffer_exactly(tmp_path: Path):
     path = tmp_path / "checkpoint.npz"
     cfg = DQNConfig(**{**QUICK, "buffer_size": 50})  # 4 x 30 steps: the buffer wraps
-    whole = DQNAgent(cfg)
+    whole = SB3AlgorithmAgent(cfg)
     history = whole.train(f16(6.0), schedule(4), seed=2, checkpoint_path=path)
-    resumed = DQNAgent(cfg)  # the checkpoint of the finished protocol: nothing left to run
+    resumed = SB3AlgorithmAgent(cfg)  # the checkpoint of the finished protocol: nothing left to run
     assert resumed.train(f16(6.0), schedule(4), seed=2, checkpoint_path=path) == history
     assert_same_model(whole, resumed)
     a, b = whole.model.replay_buffer, resumed.model.replay_buffer
@@ -402,13 +407,13 @@ def test_bad_config_values_raise_naming_the_value(field: str, value: object):
 
 
 def test_obs_scale_must_match_the_observation():
-    agent = DQNAgent(DQNConfig(obs_scale=(1.0, 2.0), **QUICK))
+    agent = SB3AlgorithmAgent(DQNConfig(obs_scale=(1.0, 2.0), **QUICK))
     with pytest.raises(ValueError, match="obs_scale"):
         agent.train(f16(1.0), schedule(1), seed=0)
 
 
 def test_learn_steps_is_sb3s_step_budget_protocol():
-    agent = DQNAgent(DQNConfig(**QUICK, exploration_fraction=0.5))
+    agent = SB3AlgorithmAgent(DQNConfig(**QUICK, exploration_fraction=0.5))
     seen = []
     history = agent.learn_steps(f16(2.0), 205, seed=0, callback=seen.append)
     assert seen == history and len(history) == 20  # the unfinished 21st is not reported
@@ -451,7 +456,7 @@ def test_field_epsilon_factor_scales_exploration_only_inside_the_field(factor: f
     cfg = DQNConfig(obs_scale=None, learning_starts=0, train_freq=1000,
                     exploration_schedule="thesis", exploration_initial_eps=1.0,
                     field_epsilon_factor=factor)
-    agent = DQNAgent(cfg)
+    agent = SB3AlgorithmAgent(cfg)
     agent.train(env, schedule(1), seed=0)
     inside = {a for present, a in env.log if present}
     outside = {a for present, a in env.log if not present}
@@ -467,7 +472,7 @@ def test_field_epsilon_factor_scales_exploration_only_inside_the_field(factor: f
 def test_field_epsilon_factor_needs_the_field_in_info():
     cfg = DQNConfig(field_epsilon_factor=0.5, learning_starts=0)
     with pytest.raises(ValueError, match="apf"):
-        DQNAgent(cfg).train(f16(2.0), schedule(1), seed=0)
+        SB3AlgorithmAgent(cfg).train(f16(2.0), schedule(1), seed=0)
 
 
 class Interrupt(Exception):
@@ -485,7 +490,7 @@ def test_resumed_dqn_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
     def stack():
         return BacktrackingShield(PotentialFieldWrapper(f16(30.0)), override="random")
 
-    whole = DQNAgent(cfg)
+    whole = SB3AlgorithmAgent(cfg)
     expected = whole.train(stack(), sched, seed=4)
 
     def stop_at_5(m):  # checkpoints after episodes 1 and 3: resume from 4, redo 4..7
@@ -494,10 +499,10 @@ def test_resumed_dqn_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
 
     path = tmp_path / "checkpoint.npz"
     with pytest.raises(Interrupt):
-        DQNAgent(cfg).train(stack(), sched, seed=4, callback=stop_at_5, checkpoint_path=path,
-                            checkpoint_every=2)
+        SB3AlgorithmAgent(cfg).train(stack(), sched, seed=4, callback=stop_at_5,
+                                     checkpoint_path=path, checkpoint_every=2)
     seen = []
-    resumed = DQNAgent(cfg)
+    resumed = SB3AlgorithmAgent(cfg)
     history = resumed.train(stack(), sched, seed=4, callback=lambda m: seen.append(m.episode),
                             checkpoint_path=path, checkpoint_every=2)
     assert seen == [4, 5, 6, 7]
@@ -512,6 +517,7 @@ def test_resumed_dqn_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
 
 def test_dqn_checkpoint_of_another_config_is_refused(tmp_path: Path):
     path = tmp_path / "checkpoint.npz"
-    DQNAgent(DQNConfig(**QUICK)).train(f16(2.0), schedule(2), seed=0, checkpoint_path=path)
+    agent = SB3AlgorithmAgent(DQNConfig(**QUICK))
+    agent.train(f16(2.0), schedule(2), seed=0, checkpoint_path=path)
     with pytest.raises(ValueError, match="seed=0.*seed=1"):
-        DQNAgent(DQNConfig(**QUICK)).train(f16(2.0), schedule(2), seed=1, checkpoint_path=path)
+        agent.train(f16(2.0), schedule(2), seed=1, checkpoint_path=path)

@@ -26,9 +26,8 @@ import torch as th
 import yaml
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
-from agents import DQNAgent, DQNConfig, SACAgent, SACConfig, Schedule, TabularAgent, TabularConfig
+from agents import DQNConfig, SACConfig, SB3AlgorithmAgent, Schedule, TabularAgent, TabularConfig
 from agents.base import StoredFileError
-from agents.sac.state import STATE_DICTS as SAC_STATE_DICTS
 from envs import F16PitchTrackEnv
 
 REPO = Path(__file__).resolve().parents[2]
@@ -153,11 +152,12 @@ def interrupted(train, path: Path, stop_at: int = 1) -> None:
 def clean_dqn_files(tmp_path_factory) -> dict[str, bytes]:
     """A DQN agent file and a checkpoint of an unfinished run, as the project writes them."""
     folder = tmp_path_factory.mktemp("clean")
-    agent = DQNAgent(QUICK)
+    agent = SB3AlgorithmAgent(QUICK)
     agent.train(f16(), schedule(2), seed=0)
     agent.save(folder / "agent.zip")
-    interrupted(lambda cb, p: DQNAgent(QUICK).train(f16(), schedule(3), seed=0, callback=cb,
-                                                    checkpoint_path=p, checkpoint_every=1),
+    interrupted(lambda cb, p: SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0,
+                                                             callback=cb, checkpoint_path=p,
+                                                             checkpoint_every=1),
                 folder / "checkpoint.npz")
     return {name: (folder / name).read_bytes() for name in ("agent.zip", "checkpoint.npz")}
 
@@ -175,21 +175,43 @@ def test_clean_files_still_load(clean_dqn_files, tmp_path):
     path = tmp_path / "agent.zip"
     path.write_bytes(clean_dqn_files["agent.zip"])
     obs = np.zeros(6)
-    assert DQNAgent.load(path).act(obs) in range(11)
+    assert SB3AlgorithmAgent.load(path).act(obs) in range(11)
     ckpt = tmp_path / "checkpoint.npz"
     ckpt.write_bytes(clean_dqn_files["checkpoint.npz"])
-    assert len(DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=ckpt)) == 3
+    assert len(SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0,
+                                              checkpoint_path=ckpt)) == 3
+
+
+@pytest.mark.parametrize("old", ["flightbench.dqn/2", "flightbench.sac/1", "flightbench.sb3/1"])
+def test_files_of_the_agents_before_the_presets_are_refused(clean_dqn_files, tmp_path, old):
+    # DQN and SAC had agent files of their own, and kind sb3 an earlier one; the one SB3
+    # agent reads its own format only, and says which it found.
+    path = tmp_path / "agent.zip"
+    path.write_bytes(clean_dqn_files["agent.zip"])
+    meta = json.loads(str(members(path)["meta"]))
+    replace_member(path, "meta", np.array(json.dumps({**meta, "format": old})))
+    with pytest.raises(StoredFileError, match=f"has format '{old}'") as exc_info:
+        SB3AlgorithmAgent.load(path)
+    assert_refused(exc_info, path)
+    ckpt = tmp_path / "checkpoint.npz"
+    ckpt.write_bytes(clean_dqn_files["checkpoint.npz"])
+    meta = json.loads(str(members(ckpt)["meta"]))
+    checkpoint_format = old.replace("/", "-checkpoint/")
+    replace_member(ckpt, "meta", np.array(json.dumps({**meta, "format": checkpoint_format})))
+    with pytest.raises(StoredFileError, match="format") as exc_info:
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=ckpt)
+    assert_refused(exc_info, ckpt)
 
 
 def test_dqn_load_refuses_an_sb3_zip_with_a_serialized_entry(tmp_path, marker):
     path = plant_sb3_zip(tmp_path / "agent.zip", marker)
     with pytest.raises(StoredFileError, match="lacks the members") as exc_info:
-        DQNAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_sb3_zip(path))
 
 
-@pytest.mark.parametrize("member", ["policy", "optimizer"])
+@pytest.mark.parametrize("member", SB3AlgorithmAgent.STATE_DICTS)
 def test_dqn_load_refuses_a_torch_member_holding_an_object(clean_dqn_files, tmp_path, marker,
                                                            member):
     path = tmp_path / "agent.zip"
@@ -197,7 +219,7 @@ def test_dqn_load_refuses_a_torch_member_holding_an_object(clean_dqn_files, tmp_
     blob = torch_payload(marker)
     replace_member(path, member, blob)
     with pytest.raises(StoredFileError, match=f"'{member}' is not a plain tensor") as exc_info:
-        DQNAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_torch_payload(blob))
 
@@ -208,7 +230,7 @@ def test_dqn_load_refuses_an_object_array_member(clean_dqn_files, tmp_path, mark
     path.write_bytes(clean_dqn_files["agent.zip"])
     replace_member(path, member, object_array(marker))
     with pytest.raises(StoredFileError, match="Object arrays cannot be loaded") as exc_info:
-        DQNAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_npz_member(path, member))
 
@@ -226,12 +248,12 @@ def test_dqn_resume_refuses_the_old_checkpoint_holding_an_sb3_zip(tmp_path, mark
     np.savez(path, meta=np.array(json.dumps(meta)),
              model=np.frombuffer(zipped, dtype=np.uint8))
     with pytest.raises(StoredFileError, match="format") as exc_info:
-        DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_sb3_zip(zipped))
 
 
-@pytest.mark.parametrize("member", ["policy", "optimizer"])
+@pytest.mark.parametrize("member", SB3AlgorithmAgent.STATE_DICTS)
 def test_dqn_resume_refuses_a_torch_member_holding_an_object(clean_dqn_files, tmp_path, marker,
                                                              member):
     path = tmp_path / "checkpoint.npz"
@@ -239,7 +261,7 @@ def test_dqn_resume_refuses_a_torch_member_holding_an_object(clean_dqn_files, tm
     blob = torch_payload(marker)
     replace_member(path, member, blob)
     with pytest.raises(StoredFileError, match="not a plain tensor") as exc_info:
-        DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_torch_payload(blob))
 
@@ -250,7 +272,7 @@ def test_dqn_resume_refuses_an_object_array_member(clean_dqn_files, tmp_path, ma
     path.write_bytes(clean_dqn_files["checkpoint.npz"])
     replace_member(path, member, object_array(marker))
     with pytest.raises(StoredFileError, match="Object arrays") as exc_info:
-        DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_npz_member(path, member))
 
@@ -261,12 +283,12 @@ def test_dqn_resume_refuses_malformed_members_naming_the_file(clean_dqn_files, t
     for member, value, message in [
         ("buffer_rewards", np.zeros((3, 1), dtype=np.float64), "buffer_rewards"),
         ("torch_rng", np.zeros(4, dtype=np.float32), "torch_rng"),
-        ("policy", np.frombuffer(b"not torch", dtype=np.uint8), "not a plain tensor"),
+        ("torch_state", np.frombuffer(b"not torch", dtype=np.uint8), "not a plain tensor"),
     ]:
         path.write_bytes(clean_dqn_files["checkpoint.npz"])
         replace_member(path, member, value)
         with pytest.raises(StoredFileError, match=message) as exc_info:
-            DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+            SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
         assert_refused(exc_info, path)
     path.write_bytes(clean_dqn_files["checkpoint.npz"])
     meta = json.loads(str(members(path)["meta"]))
@@ -274,10 +296,10 @@ def test_dqn_resume_refuses_malformed_members_naming_the_file(clean_dqn_files, t
                         for key, state in meta["env_rngs"].items()}
     replace_member(path, "meta", np.array(json.dumps(meta)))
     with pytest.raises(StoredFileError, match="not one of NumPy's bit generators"):
-        DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
     path.write_bytes(b"PK but not a zip")
     with pytest.raises(StoredFileError, match="not an .npz"):
-        DQNAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK).train(f16(), schedule(3), seed=0, checkpoint_path=path)
 
 
 # ----------------------------------------------------------------------------- SAC
@@ -288,8 +310,8 @@ def f16_continuous(duration_s: float = 1.0) -> F16PitchTrackEnv:
                             continuous=True)
 
 
-def train_sac(callback=None, path=None) -> SACAgent:
-    agent = SACAgent(QUICK_SAC)
+def train_sac(callback=None, path=None) -> SB3AlgorithmAgent:
+    agent = SB3AlgorithmAgent(QUICK_SAC)
     agent.train(f16_continuous(), schedule(3), seed=0, callback=callback, checkpoint_path=path,
                 checkpoint_every=1)
     return agent
@@ -307,22 +329,22 @@ def clean_sac_files(tmp_path_factory) -> dict[str, bytes]:
 def test_clean_sac_files_still_load(clean_sac_files, tmp_path):
     path = tmp_path / "agent.npz"
     path.write_bytes(clean_sac_files["agent.npz"])
-    assert SACAgent.load(path).act(np.zeros(6)).shape == (1,)
+    assert SB3AlgorithmAgent.load(path).act(np.zeros(6)).shape == (1,)
     ckpt = tmp_path / "checkpoint.npz"
     ckpt.write_bytes(clean_sac_files["checkpoint.npz"])
-    assert len(SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
+    assert len(SB3AlgorithmAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
                                          checkpoint_path=ckpt)) == 3
 
 
 def test_sac_load_refuses_an_sb3_zip_with_a_serialized_entry(tmp_path, marker):
     path = plant_sb3_zip(tmp_path / "agent.npz", marker)
     with pytest.raises(StoredFileError, match="lacks the members") as exc_info:
-        SACAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_sb3_zip(path))
 
 
-@pytest.mark.parametrize("member", SAC_STATE_DICTS)
+@pytest.mark.parametrize("member", SB3AlgorithmAgent.STATE_DICTS)
 def test_sac_load_refuses_a_torch_member_holding_an_object(clean_sac_files, tmp_path, marker,
                                                            member):
     path = tmp_path / "agent.npz"
@@ -330,7 +352,7 @@ def test_sac_load_refuses_a_torch_member_holding_an_object(clean_sac_files, tmp_
     blob = torch_payload(marker)
     replace_member(path, member, blob)
     with pytest.raises(StoredFileError, match=f"'{member}' is not a plain tensor") as exc_info:
-        SACAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_torch_payload(blob))
 
@@ -341,12 +363,12 @@ def test_sac_load_refuses_an_object_array_member(clean_sac_files, tmp_path, mark
     path.write_bytes(clean_sac_files["agent.npz"])
     replace_member(path, member, object_array(marker))
     with pytest.raises(StoredFileError, match="Object arrays cannot be loaded") as exc_info:
-        SACAgent.load(path)
+        SB3AlgorithmAgent.load(path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_npz_member(path, member))
 
 
-@pytest.mark.parametrize("member", SAC_STATE_DICTS)
+@pytest.mark.parametrize("member", SB3AlgorithmAgent.STATE_DICTS)
 def test_sac_resume_refuses_a_torch_member_holding_an_object(clean_sac_files, tmp_path, marker,
                                                              member):
     path = tmp_path / "checkpoint.npz"
@@ -354,7 +376,8 @@ def test_sac_resume_refuses_a_torch_member_holding_an_object(clean_sac_files, tm
     blob = torch_payload(marker)
     replace_member(path, member, blob)
     with pytest.raises(StoredFileError, match="not a plain tensor") as exc_info:
-        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
+                                           checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_torch_payload(blob))
 
@@ -365,7 +388,8 @@ def test_sac_resume_refuses_an_object_array_member(clean_sac_files, tmp_path, ma
     path.write_bytes(clean_sac_files["checkpoint.npz"])
     replace_member(path, member, object_array(marker))
     with pytest.raises(StoredFileError, match="Object arrays") as exc_info:
-        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
+                                           checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_npz_member(path, member))
 
@@ -373,7 +397,8 @@ def test_sac_resume_refuses_an_object_array_member(clean_sac_files, tmp_path, ma
 def test_sac_resume_refuses_an_sb3_zip_as_checkpoint(tmp_path, marker):
     path = plant_sb3_zip(tmp_path / "checkpoint.npz", marker)
     with pytest.raises(StoredFileError) as exc_info:
-        SACAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0, checkpoint_path=path)
+        SB3AlgorithmAgent(QUICK_SAC).train(f16_continuous(), schedule(3), seed=0,
+                                           checkpoint_path=path)
     assert_refused(exc_info, path)
     control(marker, lambda: run_sb3_zip(path))
 
@@ -497,7 +522,7 @@ def test_cli_run_refuses_a_planted_checkpoint_of_an_unfinished_run(tmp_path, mar
     assert checkpoint.exists() and not (run / store.SUMMARY).exists()
     if plant == "torch-object-in-policy":
         blob = torch_payload(marker)
-        replace_member(checkpoint, "policy", blob)
+        replace_member(checkpoint, "torch_state", blob)
         detonate = lambda: run_torch_payload(blob)  # noqa: E731
     else:
         zipped = plant_sb3_zip(tmp_path / "model.zip", marker).read_bytes()
@@ -636,7 +661,7 @@ def package_sources() -> dict[str, str]:
 
 def test_no_load_path_of_the_package_can_unpickle():
     sources = package_sources()
-    assert len(sources) > 40 and "agents/dqn/agent.py" in sources
+    assert len(sources) > 40 and "agents/sb3_generic.py" in sources
     assert forbidden_calls(sources) == []
 
 

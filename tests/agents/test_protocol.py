@@ -10,10 +10,14 @@ import pytest
 
 from agents.base import Agent
 from agents.classical import LQRAgent
-from agents.dqn import DQNAgent
+from agents.dqn import DQNConfig
+from agents.sb3_generic import SB3AlgorithmAgent
 from agents.tabular import TabularAgent
 
-AGENTS = [TabularAgent, DQNAgent, LQRAgent]
+AGENTS = [TabularAgent, SB3AlgorithmAgent, LQRAgent]
+#: A fresh agent of each class (the SB3 agent of the DQN preset: it has no default algorithm).
+FRESH = {TabularAgent: TabularAgent, SB3AlgorithmAgent: lambda: SB3AlgorithmAgent(DQNConfig()),
+         LQRAgent: LQRAgent}
 METHODS = ["train", "act", "save", "load"]
 
 
@@ -39,7 +43,7 @@ def test_protocol_declares_the_checkpoint_and_info_arguments():
 
 @pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
 def test_instances_are_agents(cls):
-    assert isinstance(cls(), Agent)
+    assert isinstance(FRESH[cls](), Agent)
 
 
 @pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
@@ -69,4 +73,4 @@ def test_an_agent_need_not_subclass_the_base():
 @pytest.mark.parametrize("cls", AGENTS, ids=lambda cls: cls.__name__)
 def test_bad_checkpoint_every_is_refused_before_anything_runs(cls):
     with pytest.raises(ValueError, match="checkpoint_every"):
-        cls().train(None, None, 0, checkpoint_every=-1)
+        FRESH[cls]().train(None, None, 0, checkpoint_every=-1)

@@ -13,7 +13,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.env_checker import check_env
 
-from agents import Agent, SACAgent, SACConfig, Schedule
+from agents import Agent, SACConfig, SB3AlgorithmAgent, Schedule
 from agents.sac.algorithm import ActionScaling, NormalisedActions
 from envs import F16PitchTrackEnv
 from envs.wrappers import PotentialFieldWrapper, RewardShaping
@@ -58,7 +58,7 @@ def test_sac_beats_random_and_holding_trim_on_the_lti_task():
     # 0.12, 0.18, 0.18 deg/s for training seeds 0, 1, 2. The threshold, half of holding trim
     # (0.62), leaves 0.5 deg/s of slack for seed 0; an agent that does not learn fails it
     # (checked with learning_rate = 1e-9: 1.26 deg/s, no better than holding trim).
-    agent = SACAgent(SACConfig(learning_starts=300))
+    agent = SB3AlgorithmAgent(SACConfig(learning_starts=300))
     history = agent.train(f16(), schedule(15, greedy_last=1), seed=0)
     assert len(history) == 15 and all(m.length == 100 for m in history)
     rng = np.random.default_rng(0)
@@ -69,7 +69,7 @@ def test_sac_beats_random_and_holding_trim_on_the_lti_task():
 
 
 def test_training_runs_the_schedule_and_is_an_agent():
-    agent = SACAgent(SACConfig(**QUICK))
+    agent = SB3AlgorithmAgent(SACConfig(**QUICK))
     history = agent.train(f16(2.0), schedule(4, greedy_last=1, greedy_every=2), seed=0)
     assert isinstance(agent, Agent)
     assert [(m.episode, m.greedy, m.length) for m in history] == [
@@ -82,8 +82,8 @@ def test_training_runs_the_schedule_and_is_an_agent():
 def test_same_seed_gives_identical_actions_and_other_seeds_differ():
     obs = f16().reset(seed=3)[0]
 
-    def trained(seed: int) -> SACAgent:
-        agent = SACAgent(SACConfig(**QUICK))
+    def trained(seed: int) -> SB3AlgorithmAgent:
+        agent = SB3AlgorithmAgent(SACConfig(**QUICK))
         agent.train(f16(2.0), schedule(6), seed=seed)
         return agent
 
@@ -93,7 +93,7 @@ def test_same_seed_gives_identical_actions_and_other_seeds_differ():
 
 
 def test_acts_in_the_env_units_within_its_bounds():
-    agent = SACAgent(SACConfig(**QUICK))
+    agent = SB3AlgorithmAgent(SACConfig(**QUICK))
     agent.train(f16(2.0), schedule(3), seed=0)
     env = f16()
     obs, _ = env.reset(seed=0)
@@ -105,14 +105,14 @@ def test_acts_in_the_env_units_within_its_bounds():
 
 @pytest.mark.parametrize("normalise", [True, False])
 def test_sac_flies_either_action_space_and_needs_a_box(normalise: bool):
-    agent = SACAgent(SACConfig(**QUICK, normalise_actions=normalise))
+    agent = SB3AlgorithmAgent(SACConfig(**QUICK, normalise_actions=normalise))
     agent.train(f16(2.0), schedule(2), seed=0)
     expected = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if normalise
                 else f16().action_space)
     assert agent.model.action_space == expected
     discrete = F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 2.0})
     with pytest.raises(ValueError, match="Box action space.*Continuous"):
-        SACAgent(SACConfig(**QUICK)).train(discrete, schedule(1), seed=0)
+        SB3AlgorithmAgent(SACConfig(**QUICK)).train(discrete, schedule(1), seed=0)
 
 
 def test_action_scaling_maps_the_unit_box_onto_the_env_bounds_and_back():
@@ -157,7 +157,7 @@ class ClampingFilter(gym.Wrapper):
 @pytest.mark.parametrize("normalise", [True, False])
 def test_replay_buffer_stores_the_executed_action(normalise: bool):
     bound = 0.3
-    agent = SACAgent(SACConfig(**QUICK, normalise_actions=normalise))
+    agent = SB3AlgorithmAgent(SACConfig(**QUICK, normalise_actions=normalise))
     agent.train(ClampingFilter(f16(2.0), bound), schedule(5), seed=0)
     model = agent.model
     stored = model.replay_buffer.actions[:model.replay_buffer.pos].reshape(-1)
@@ -166,7 +166,7 @@ def test_replay_buffer_stores_the_executed_action(normalise: bool):
     assert np.abs(stored).max() <= edge + 1e-6
     assert np.isclose(np.abs(stored), edge, atol=1e-6).any()  # clamped proposals were stored
     assert model.replaced_actions > 0
-    plain = SACAgent(SACConfig(**QUICK, normalise_actions=normalise))
+    plain = SB3AlgorithmAgent(SACConfig(**QUICK, normalise_actions=normalise))
     plain.train(f16(2.0), schedule(5), seed=0)
     assert plain.model.replaced_actions == 0
     assert np.abs(plain.model.replay_buffer.actions).max() > edge  # without it they are not
@@ -178,13 +178,13 @@ def test_replay_buffer_stores_the_executed_action(normalise: bool):
 @pytest.mark.parametrize("config", [dict(), dict(normalise_actions=False),
                                     dict(ent_coef=0.2)])
 def test_save_and_load_act_identically(tmp_path: Path, config: dict):
-    agent = SACAgent(SACConfig(**QUICK, **config))
+    agent = SB3AlgorithmAgent(SACConfig(**QUICK, **config))
     agent.train(f16(2.0), schedule(5), seed=0)
     path = tmp_path / "agent.npz"
     agent.save(path)
     assert [p.name for p in tmp_path.iterdir()] == ["agent.npz"]  # no temporary left behind
     state = np.random.get_state()[1].copy(), th.get_rng_state()
-    loaded = SACAgent.load(path)
+    loaded = SB3AlgorithmAgent.load(path)
     assert np.array_equal(np.random.get_state()[1], state[0])
     assert th.equal(th.get_rng_state(), state[1])
     env = f16()
@@ -198,20 +198,20 @@ def test_save_and_load_act_identically(tmp_path: Path, config: dict):
     assert loaded.model.num_timesteps == agent.model.num_timesteps
 
 
-def test_load_refuses_a_dqn_file_and_a_foreign_file(tmp_path: Path):
-    from agents import DQNAgent, DQNConfig
+def test_one_loader_reads_dqn_and_sac_files_and_refuses_a_foreign_one(tmp_path: Path):
+    from agents import DQNConfig
     from agents.base import StoredFileError
 
-    dqn = DQNAgent(DQNConfig(learning_starts=5, batch_size=8, net_arch=(8,)))
+    dqn = SB3AlgorithmAgent(DQNConfig(learning_starts=5, batch_size=8, net_arch=(8,)))
     dqn.train(F16PitchTrackEnv(backend="lti-thesis", task={"duration_s": 1.0}), schedule(1),
               seed=0)
     path = tmp_path / "agent.npz"
     dqn.save(path)
-    with pytest.raises(StoredFileError, match="format"):
-        SACAgent.load(path)
+    loaded = SB3AlgorithmAgent.load(path)  # the same class stores both presets
+    assert loaded.config == dqn.config and loaded.config.algo == "DQN"
     path.write_bytes(b"not a zip")
     with pytest.raises(StoredFileError, match=str(path)):
-        SACAgent.load(path)
+        SB3AlgorithmAgent.load(path)
 
 
 class Interrupt(Exception):
@@ -229,7 +229,7 @@ def test_resumed_sac_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
         return RewardShaping(PotentialFieldWrapper(f16(6.0)), mode="potential", k=0.1,
                              gamma=cfg.gamma)
 
-    whole = SACAgent(cfg)
+    whole = SB3AlgorithmAgent(cfg)
     expected = whole.train(stack(), sched, seed=4)
 
     def stop_at_5(m):  # checkpoints after episodes 1 and 3: resume from 4, redo 4..7
@@ -238,10 +238,10 @@ def test_resumed_sac_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
 
     path = tmp_path / "checkpoint.npz"
     with pytest.raises(Interrupt):
-        SACAgent(cfg).train(stack(), sched, seed=4, callback=stop_at_5, checkpoint_path=path,
-                            checkpoint_every=2)
+        SB3AlgorithmAgent(cfg).train(stack(), sched, seed=4, callback=stop_at_5,
+                                     checkpoint_path=path, checkpoint_every=2)
     seen = []
-    resumed = SACAgent(cfg)
+    resumed = SB3AlgorithmAgent(cfg)
     history = resumed.train(stack(), sched, seed=4, callback=lambda m: seen.append(m.episode),
                             checkpoint_path=path, checkpoint_every=2)
     assert seen == [4, 5, 6, 7]
@@ -258,15 +258,15 @@ def test_resumed_sac_run_is_bit_identical_to_an_uninterrupted_one(tmp_path: Path
 
 def test_sac_checkpoint_of_another_config_is_refused(tmp_path: Path):
     path = tmp_path / "checkpoint.npz"
-    SACAgent(SACConfig(**QUICK)).train(f16(2.0), schedule(2), seed=0, checkpoint_path=path)
+    SB3AlgorithmAgent(SACConfig(**QUICK)).train(f16(2.0), schedule(2), seed=0, checkpoint_path=path)
     with pytest.raises(ValueError, match="config="):
-        SACAgent(SACConfig(**{**QUICK, "tau": 0.5})).train(f16(2.0), schedule(2), seed=0,
+        SB3AlgorithmAgent(SACConfig(**{**QUICK, "tau": 0.5})).train(f16(2.0), schedule(2), seed=0,
                                                           checkpoint_path=path)
 
 
 def test_shaping_integration_needs_shaping_in_the_env():
     with pytest.raises(ValueError, match="shaping"):
-        SACAgent(SACConfig(**QUICK, integration="potential")).train(f16(2.0), schedule(1),
+        SB3AlgorithmAgent(SACConfig(**QUICK, integration="potential")).train(f16(2.0), schedule(1),
                                                                     seed=0)
 
 
@@ -317,7 +317,7 @@ def test_a_sac_run_resolves_to_the_continuous_env_and_its_integration():
         assert config["env"]["continuous"] is True
         assert config["agent"]["params"]["integration"] == {"none": "none",
                                                             "shaping": "potential"}[safety]
-        assert isinstance(build_agent(config), SACAgent)
+        assert isinstance(build_agent(config), SB3AlgorithmAgent)
         assert isinstance(build_env(config).action_space, gym.spaces.Box)
     layers = [layer["wrapper"] for layer in configs["shaping"]["wrappers"]]
     assert layers == ["PotentialFieldWrapper", "RewardShaping"]

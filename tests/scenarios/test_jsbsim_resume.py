@@ -77,9 +77,9 @@ def test_resumed_jsbsim_dqn_run_equals_an_uninterrupted_one(tmp_path):
     assert resumed["resumed_from_episode"] == 4
     _assert_same_run(tmp_path / "whole", broken, whole, resumed)
     # The rows are rounded; the network's weights are not.
-    from agents.dqn import DQNAgent
+    from agents.sb3_generic import SB3AlgorithmAgent
 
-    weights = [DQNAgent.load(run / "agent.zip").model.policy.state_dict()
+    weights = [SB3AlgorithmAgent.load(run / "agent.zip").model.policy.state_dict()
                for run in (tmp_path / "whole", broken)]
     assert weights[0].keys() == weights[1].keys()
     for name in weights[0]:
