@@ -250,7 +250,11 @@ class Mechanism:
         fits: whether an algorithm class has what it needs.
         settings: each setting's default and its check (which returns the value to keep).
         safety: the ``kind: sb3`` safety integration that switches it on (``None``: it is
-            asked for by name in ``mechanisms``).
+            asked for by name in ``mechanisms`` only).
+        safety_runs_only: listed in a ``kind: sb3`` agent's ``mechanisms``, it gives the
+            settings of its safety's runs and is off in the others (the Q-value modifier
+            reads the field that its integration stacks); otherwise a listed mechanism is
+            on in every run.
     """
 
     name: str
@@ -259,6 +263,7 @@ class Mechanism:
     fits: Callable[[type], bool]
     settings: Mapping[str, tuple[Any, Callable[[Any], Any]]] = field(default_factory=dict)
     safety: str | None = None
+    safety_runs_only: bool = False
 
     def resolved(self, values: Mapping[str, Any] | None) -> dict[str, Any]:
         """The settings ``values`` completed with the defaults, each checked."""
@@ -279,7 +284,7 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
               "(agents.dqn.policies)", "SB3's DQN (the Q-network the modifier subclasses)",
               _sb3_dqn,
               {"k_q": (1.0, _check_k_q), "apf_cap": (1.0e4, _check_apf_cap)},
-              safety="q-modifier"),
+              safety="q-modifier", safety_runs_only=True),
     Mechanism("shield-replay", "the replay buffer stores what the shield or filter executed, "
               "and the replaced proposal at its penalty", "the off-policy algorithms of "
               "discrete actions", _off_policy_of("discrete"), safety="shield"),

@@ -46,9 +46,10 @@ sb3 ``q-modifier``            PotentialFieldWrapper; mechanism ``q-modifier`` (D
                               network modifier), its settings from ``mechanisms``
 ============================  =====================================================  ======
 
-A ``kind: sb3`` mechanism that a safety integration switches on
-(:data:`agents.sb3_algorithms.SAFETY_MECHANISMS`) is used in that integration's runs only;
-the agent's ``mechanisms`` give its settings. The others it lists are used in every run.
+A ``kind: sb3`` safety integration may switch on a mechanism
+(:data:`agents.sb3_algorithms.SAFETY_MECHANISMS`: ``shield``, ``q-modifier``); the agent's
+``mechanisms`` are on in every run, except the Q-value modifier, which reads the field its
+integration stacks: listed there, it gives the settings of the ``q-modifier`` runs.
 Which algorithms each mechanism fits is declared in
 :data:`agents.sb3_algorithms.MECHANISMS`; the scenario check refuses the rest.
 
@@ -220,7 +221,7 @@ def _sb3(safety: str, scenario: Scenario, agent: Any) -> tuple[dict[str, Any], W
     params = dict(agent.params)
     gamma = params.get("gamma", argument_default(algorithm_class(agent.algo), "gamma", 0.99))
     switched = SAFETY_MECHANISMS.get(safety)
-    names = [n for n in agent.mechanisms if MECHANISMS[n].safety is None or n == switched]
+    names = [n for n in agent.mechanisms if not MECHANISMS[n].safety_runs_only or n == switched]
     if switched is not None and switched not in names:
         names.append(switched)
     mechanisms = {n: MECHANISMS[n].resolved(agent.mechanisms.get(n)) for n in names}

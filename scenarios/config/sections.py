@@ -715,9 +715,9 @@ class SB3AgentSpec(_AgentBase):
     mechanisms: dict[str, dict[str, Any] | None] = Field(
         default_factory=dict,
         description="Mechanisms in the algorithm's internals (agents.sb3_algorithms."
-        "MECHANISMS), name -> settings, each checked against the algorithms it fits: "
-        "episode-epsilon, field-epsilon, executed-replay in every run; q-modifier and "
-        "shield-replay (settings only) in the runs of the safety of that name (shield).",
+        "MECHANISMS), name -> settings, each checked against the algorithms it fits and "
+        "on in every run; q-modifier gives the settings of the q-modifier runs only (the "
+        "field it reads is that integration's).",
     )
     safety: list[Literal[SB3_SAFETY]] = Field(  # type: ignore[valid-type]
         default=["none"], min_length=1,

@@ -75,7 +75,7 @@ def test_sb3_runs_train_the_algorithm_and_store_it_without_pickle(store):
     config = json.loads((run / "config.json").read_text())
     assert config["agent"]["params"] == {  # as written: SB3 adds to its own copy
         "algo": "A2C", "params": {"n_steps": 8, "policy_kwargs": {"net_arch": [8]}},
-        "replay_executed": False}
+        "mechanisms": {}, "integration": "none"}
     assert "continuous" not in config["env"]  # A2C takes the discrete levels
     from agents.sb3_generic import SB3AlgorithmAgent
 
@@ -153,15 +153,69 @@ def test_mechanisms_that_need_internals_are_refused_where_the_algorithm_lacks_th
     check("DQN", "shield")  # DQN replays the shield's rows
     check("PPO", "backtracking")  # the shield as a wrapper: any discrete algorithm
     check("SAC", "filter")
+    check("DQN", "q-modifier")  # the modifier subclasses DQN's Q-network
     with pytest.raises(ScenarioError, match=r"agents\[0\]\.safety\[0\].*internals.*PPO"):
         check("PPO", "shield")
-    with pytest.raises(ScenarioError, match="kind: dqn"):
-        check("DQN", "q-modifier")
+    with pytest.raises(ScenarioError, match=r"agents\[0\]\.safety\[0\].*q-modifier.*A2C"):
+        check("A2C", "q-modifier")
     with pytest.raises(ScenarioError, match="discrete levels"):
         check("SAC", "backtracking")  # SAC flies continuous actions
     with pytest.raises(ScenarioError, match="continuous actions"):
         validate(scenario([{"name": "e", "kind": "external", "entry_point": EXAMPLE,
                             "actions": "continuous", "safety": ["backtracking"]}]))
+
+
+def test_a_mechanism_the_algorithm_lacks_is_refused_naming_file_key_and_fit(tmp_path, capsys):
+    path = write(tmp_path, [{"name": "ppo", "kind": "sb3", "algo": "PPO",
+                             "mechanisms": {"episode-epsilon": {"schedule": "thesis"}}}])
+    assert main(["run", str(path), "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "agents[0].mechanisms.episode-epsilon" in err
+    assert "ε-greedy algorithms" in err and "DQN" in err and "not for PPO" in err
+    assert not (tmp_path / "res").exists()
+    for mechanisms, message in [({"episode-epsilon": {"schedule": "cosine"}}, "cosine"),
+                                ({"field-epsilon": {"facter": 0.5}}, "facter"),
+                                ({"replay": {}}, "unknown")]:
+        with pytest.raises(ScenarioError, match=message):
+            validate(scenario([{"name": "dqn", "kind": "sb3", "algo": "DQN",
+                                "mechanisms": mechanisms}]))
+
+
+@pytest.mark.parametrize(("kind", "safety"), [("dqn", "q-modifier"), ("dqn", "backtracking"),
+                                              ("sac", "filter")])
+def test_the_dqn_and_sac_kinds_are_presets_of_sb3(kind, safety):
+    # kind: sb3 with the preset's algorithm, arguments and mechanisms written out is the
+    # same agent, run for run: the same config reaches the one agent, and the same rows.
+    from agents.dqn import DQNConfig
+    from agents.sac import SACConfig
+    from agents.schedule import Schedule
+    from scenarios.config.schema import expand
+    from scenarios.run.configs import build_agent, build_env, resolve
+
+    params = {"learning_starts": 15, "batch_size": 8, "buffer_size": 300}
+    preset = (DQNConfig if kind == "dqn" else SACConfig)(**params).to_sb3()
+    mechanisms = {**preset.mechanisms, "q-modifier": {"k_q": 0.5}}
+    if safety == "backtracking":
+        mechanisms["field-epsilon"] = {"factor": 0.5}  # what kind dqn's backtracking sets
+    if kind == "sac":
+        mechanisms.pop("q-modifier")
+    s = validate(scenario([
+        {"name": "preset", "kind": kind, "safety": [safety],
+         "params": {**params, **({"k_q": 0.5} if kind == "dqn" else {})}},
+        {"name": "written", "kind": "sb3", "algo": preset.algo, "safety": [safety],
+         "params": preset.params, "mechanisms": mechanisms}]))
+    histories, configs = [], []
+    for spec in expand(s):
+        config = resolve(s, spec)
+        agent = build_agent(config)
+        configs.append(agent.config)
+        histories.append(agent.train(build_env(config), Schedule(4, 2, 1, ()), seed=5))
+    # the integrations name the same wrappers; kind: sb3's backtracking has no replay of its
+    # own, so the preset's shield rows come from its mechanisms either way
+    assert configs[0].mechanisms == configs[1].mechanisms
+    assert configs[0].params == configs[1].params and configs[0].algo == configs[1].algo
+    assert histories[0] == histories[1]
+    assert sum(m.length for m in histories[0]) > 0
 
 
 def test_continuous_algorithms_fly_the_continuous_env():
@@ -232,7 +286,7 @@ def test_the_shield_integration_replays_the_shield_rows_in_an_off_policy_algorit
                             "params": {"learning_starts": 3, "buffer_size": 200},
                             "safety": ["shield"]}]))
     config = resolve(s, expand(s)[0])
-    assert config["agent"]["params"]["replay_executed"] is True
+    assert config["agent"]["params"]["mechanisms"] == {"shield-replay": {}}
     agent = build_agent(config)
     from agents.schedule import Schedule
 
