@@ -1,7 +1,7 @@
-"""What the stable-baselines3 agents (DQN, SAC) share, so each piece has one home.
+"""The SB3 agent's building blocks, below its mechanisms, so each piece has one home.
 
 - **The agent's view of the env** (:class:`AgentView`, :func:`scaled_observation`): fixed
-  observation scaling (optionally the field per action, for DQN's Q-value modifier), the
+  observation scaling (optionally the field per action, for the Q-value modifier), the
   ``info`` keys an integration needs, and the episode tallies fed to the runner's callback.
 - **Episode-bounded rollouts** (:class:`EpisodeBounded`): SB3's off-policy ``learn`` ended at
   the next episode boundary, so an agent can follow a :class:`~agents.schedule.Schedule`
@@ -113,7 +113,7 @@ class EpisodeBounded(ScheduledLearn, OffPolicyAlgorithm):
     target updates. The gradient round of the truncated rollout still runs. With
     ``progress_override`` set, ``progress_remaining`` (what SB3's schedules read) comes from
     the agent's schedule instead of a step budget. Mixed in before the SB3 class
-    (``class FlightDQN(EpisodeBounded, DQN)``).
+    (:func:`agents.sb3_generic.episode_bounded` builds ``(mixins..., EpisodeBounded, DQN)``).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:

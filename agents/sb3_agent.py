@@ -1,11 +1,12 @@
-"""The part of the SB3 agents (DQN, SAC) above the model: the training loop and checkpoints.
+"""The part of the SB3 agent above the model: the training loop and checkpoints.
 
 :class:`SB3Agent` runs a :class:`~agents.schedule.Schedule` episode by episode with SB3's
-own loop (:class:`agents.sb3.EpisodeBounded`) and writes and resumes its checkpoints. What
-differs between the agents is asked of the subclass: how the model and its view of the env
-are built (``_build``), what a training episode sets on the model and which exploration
-rate its metrics record (``_exploration``), and which of the model's state is stored
-(``_model_state`` / ``_restore_model``, in each agent's ``state`` module).
+own loop (:class:`agents.sb3.EpisodeBounded`) and writes and resumes its checkpoints; it is
+kept apart from the model's side, :class:`agents.sb3_generic.SB3AlgorithmAgent` (the one
+SB3 agent, of every algorithm and preset), which answers how the model and its view of the
+env are built (``_build``), what a training episode sets on the model and which
+exploration its metrics record (``_exploration``), and which of the model's state is stored
+(``_model_state`` / ``_restore_model``).
 
 A checkpoint holds the networks' and optimisers' tensors, SB3's counters, the replay
 buffer's filled rows, every generator (Python, NumPy, torch, the action space, and each in
@@ -63,11 +64,11 @@ _UNBOUNDED = 10**15
 
 
 class SB3Agent(AgentBase, Generic[M]):
-    """An SB3 agent's schedule loop and checkpoints (see the module docstring).
+    """The SB3 agent's schedule loop and checkpoints (see the module docstring).
 
     Class attributes a subclass sets:
 
-    - ``NAME``: the agent's name in messages (``"DQN"``);
+    - ``NAME``: the agent's name in messages (``"SB3"``);
     - ``CHECKPOINT_FORMAT``: the ``format`` its checkpoints carry;
     - ``STATE_DICTS``: the members its model's tensor state dicts are stored as.
     """

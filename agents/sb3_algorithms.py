@@ -327,18 +327,27 @@ def supporting(name: str) -> list[str]:
 
 
 def mechanism_table() -> str:
-    """The README's table of the installed algorithms x :data:`MECHANISMS`, in Markdown.
+    """The README's tables of :data:`MECHANISMS` and of the installed algorithms x them.
 
     Derived from the declarations, so it cannot drift: a test checks that the README holds
-    this very table.
+    this very text.
     """
     names = list(MECHANISMS)
-    lines = ["| algorithm | actions | " + " | ".join(f"`{n}`" for n in names) + " |",
-             "|---|---|" + "---|" * len(names)]
+    lines = ["| mechanism | what it changes | fits | switched on by |", "|---|---|---|---|"]
+    for m in MECHANISMS.values():
+        by = f"`safety: {m.safety}`, or `mechanisms`" if m.safety else "`mechanisms`"
+        if m.safety_runs_only:
+            by = f"`safety: {m.safety}` (`mechanisms` gives its settings)"
+        settings = ", ".join(f"`{k}` ({d})" for k, (d, _) in m.settings.items())
+        lines.append(f"| `{m.name}` | {m.does}{'; settings ' + settings if settings else ''} "
+                     f"| {m.fits_whom} | {by} |")
+    lines += ["", "| algorithm | actions | " + " | ".join(f"`{n}`" for n in names) + " |",
+              "|---|---|" + "---|" * len(names)]
     for algo, cls in sorted(algorithms().items()):
+        package = " (sb3-contrib)" if cls.__module__.startswith("sb3_contrib") else ""
         cells = ["yes" if MECHANISMS[n].fits(cls) else "" for n in names]
-        lines.append(f"| {algo} | {', '.join(action_kinds(cls))} | " + " | ".join(cells)
-                     + " |")
+        lines.append(f"| {algo}{package} | {', '.join(action_kinds(cls))} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

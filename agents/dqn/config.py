@@ -54,7 +54,10 @@ F16_OBS_SCALE = (4.0, 4.0, 2.0, 500.0, 1.0, 1.0)
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Hyperparameters of :class:`agents.dqn.DQNAgent`; SB3 names where SB3 has the knob.
+    """The ``kind: dqn`` preset of the SB3 agent; SB3 names where SB3 has the knob.
+
+    :meth:`to_sb3` is the :class:`~agents.sb3_algorithms.SB3AlgorithmConfig` it stands for,
+    which :class:`agents.sb3_generic.SB3AlgorithmAgent` trains.
 
     Attributes:
         learning_rate: Adam step size, > 0.

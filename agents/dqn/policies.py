@@ -11,7 +11,7 @@ one place the field enters. ``forward`` returns ``Q~``. SB3 therefore uses ``Q~`
 asks the network for values: greedy actions (the exploiting branch of ε-greedy during
 training, and deterministic evaluation) and the target network's ``max_a' Q~_target(s', a')``
 in the TD target. The online network is regressed with its modifier switched off
-(:meth:`ModifiedQNetwork.modifier_off`, used by :class:`agents.dqn.algorithm.FlightDQN`)::
+(:meth:`ModifiedQNetwork.modifier_off`, used by :class:`agents.dqn.algorithm.ModifiedTraining`)::
 
     Q_theta(s, a)  <-  r + gamma (1 - done) max_a' [Q_theta_target(s', a') - k_q U_a'(s')]
 

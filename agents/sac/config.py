@@ -37,7 +37,10 @@ INTEGRATIONS = ("none", "rpf", "potential", "filter")
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Hyperparameters of :class:`agents.sac.SACAgent`; SB3 names where SB3 has the knob.
+    """The ``kind: sac`` preset of the SB3 agent; SB3 names where SB3 has the knob.
+
+    :meth:`to_sb3` is the :class:`~agents.sb3_algorithms.SB3AlgorithmConfig` it stands for,
+    which :class:`agents.sb3_generic.SB3AlgorithmAgent` trains.
 
     Attributes:
         learning_rate: Adam step size of actor, critics and entropy coefficient, > 0.

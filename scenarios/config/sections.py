@@ -580,7 +580,7 @@ class TabularAgentSpec(_AgentBase):
 
 
 class DQNAgentSpec(_AgentBase):
-    """A DQN learner (agents.dqn) on the continuous observation."""
+    """A DQN learner on the continuous observation: the SB3 agent's DQN preset (agents.dqn)."""
 
     kind: Literal["dqn"] = Field(description="Agent family.")
     params: dict[str, Any] = Field(
@@ -594,7 +594,7 @@ class DQNAgentSpec(_AgentBase):
 
 
 class SACAgentSpec(_AgentBase):
-    """A SAC learner (agents.sac) flying the elevator continuously (the env's Box actions)."""
+    """A SAC learner flying the elevator continuously: the SB3 agent's SAC preset (agents.sac)."""
 
     kind: Literal["sac"] = Field(description="Agent family.")
     params: dict[str, Any] = Field(

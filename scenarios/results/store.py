@@ -6,7 +6,7 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         config.json         the resolved config of the run (written first)
         episodes.jsonl      one JSON object per training episode, in episode order
         eval.jsonl          one JSON object per evaluation episode
-        agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save); an
+        agent.npz|agent.zip the trained agent (TabularAgent.save / SB3AlgorithmAgent.save); an
         agent.external      external agent's own save writes agent.external
         telemetry.mcap      per-step telemetry (scenarios.report.telemetry), when logged
         summary.json        aggregates + provenance; written last: its presence with

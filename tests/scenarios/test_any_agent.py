@@ -218,6 +218,15 @@ def test_the_dqn_and_sac_kinds_are_presets_of_sb3(kind, safety):
     assert sum(m.length for m in histories[0]) > 0
 
 
+def test_the_readme_table_of_mechanisms_is_the_one_the_declarations_give():
+    pytest.importorskip("sb3_contrib")  # the README lists sb3-contrib's algorithms too
+    from agents.sb3_algorithms import mechanism_table
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    begin, end = "<!-- mechanism-table: begin -->\n", "\n<!-- mechanism-table: end -->"
+    assert readme[readme.index(begin) + len(begin):readme.index(end)] == mechanism_table()
+
+
 def test_continuous_algorithms_fly_the_continuous_env():
     from scenarios.config.schema import expand
     from scenarios.run.configs import resolve
