@@ -21,6 +21,12 @@ the SB3 agent mixes in those its config names.
    intervene repeat their ordinary transition there (with ``n_envs = 1``, the agent's
    setting, this never happens). It needs SB3's plain one-step buffer: the memory-saving
    and n-step buffers read ``s'`` from the next row.
+
+   The penalty is charged to the proposed action only. The tabular agent's
+   ``penalty_target="previous"`` (thesis Algorithm 2: ``Q[s_prev, a_prev] -= penalty``) is a
+   one-off edit of a table entry; a network has no entry to edit, and the replay analogue (a
+   copy of the previous transition with its reward lowered) would teach a different target,
+   ``r_prev - penalty + γ max Q(s, ·)``, every time it is sampled, so it is not offered.
 2. **ε per episode** (``episode-epsilon``, :func:`hold_episode_epsilon`): ε is set from the
    schedule at each training episode's start and held for all of it.
 3. **Less exploration inside the field** (``field-epsilon``, :class:`FieldEpsilon`). With
