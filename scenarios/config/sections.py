@@ -580,7 +580,7 @@ class TabularAgentSpec(_AgentBase):
 
 
 class DQNAgentSpec(_AgentBase):
-    """A DQN learner (agents.dqn) on the continuous observation."""
+    """A DQN learner on the continuous observation: the SB3 agent's DQN preset (agents.dqn)."""
 
     kind: Literal["dqn"] = Field(description="Agent family.")
     params: dict[str, Any] = Field(
@@ -594,7 +594,7 @@ class DQNAgentSpec(_AgentBase):
 
 
 class SACAgentSpec(_AgentBase):
-    """A SAC learner (agents.sac) flying the elevator continuously (the env's Box actions)."""
+    """A SAC learner flying the elevator continuously: the SB3 agent's SAC preset (agents.sac)."""
 
     kind: Literal["sac"] = Field(description="Agent family.")
     params: dict[str, Any] = Field(
@@ -712,10 +712,17 @@ class SB3AgentSpec(_AgentBase):
         "auto", description="auto: discrete levels when the algorithm takes them, else the "
         "continuous elevator."
     )
+    mechanisms: dict[str, dict[str, Any] | None] = Field(
+        default_factory=dict,
+        description="Mechanisms in the algorithm's internals (agents.sb3_algorithms."
+        "MECHANISMS), name -> settings, each checked against the algorithms it fits and "
+        "on in every run; q-modifier gives the settings of the q-modifier runs only (the "
+        "field it reads is that integration's).",
+    )
     safety: list[Literal[SB3_SAFETY]] = Field(  # type: ignore[valid-type]
         default=["none"], min_length=1,
-        description=f"Safety integrations, any of {SB3_SAFETY} (shield and q-modifier need "
-        "the algorithm's internals).",
+        description=f"Safety integrations, any of {SB3_SAFETY} (shield and q-modifier switch "
+        "on mechanisms in the algorithm's internals).",
     )
 
 
