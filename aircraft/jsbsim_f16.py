@@ -92,6 +92,17 @@ Altitude range
     altitude plus deviation) is reported as ground contact by the first ``step``, at t = 0,
     without flying into the terrain, where JSBSim's gear forces would otherwise turn the
     state into NaN.
+
+Disturbances
+    Off by default. ``disturbances`` (:class:`~aircraft.disturbances.Disturbances`) switches
+    on JSBSim's own MIL-F-8785C turbulence (``atmosphere/turb-type = 4``, the Dryden form,
+    with the level's ``atmosphere/turbulence/milspec/severity`` and
+    ``windspeed_at_20ft_AGL-fps``) and its 1-cos gust (``atmosphere/cosine-gust``); the
+    numbers, and why type 4, are in :mod:`aircraft.disturbances`. They are set on each
+    reset's new model after it is placed (the trim is solved in still air), and the
+    turbulence is drawn from ``atmosphere/randomseed``, which the reset's seed sets: the same
+    seed flies the same air whatever the agent does. The gust starts on the agent step at
+    its onset.
 """
 
 from __future__ import annotations
@@ -110,6 +121,7 @@ import numpy as np
 import scipy.optimize
 
 from aircraft.base import StepResult
+from aircraft.disturbances import Disturbances
 from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
 from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
@@ -280,6 +292,7 @@ class JSBSimF16:
         rate_hz: JSBSim integration rate (default 120 Hz, the model's own).
         pitch_mode: ``"direct"`` (fbw-override) or ``"fbw"`` (the flight-control law).
         lateral_hold: wings-leveller settings.
+        disturbances: turbulence and gust (default: still air).
 
     Raises:
         TrimFailureError: JSBSim cannot trim at ``condition``.
@@ -296,6 +309,7 @@ class JSBSimF16:
         rate_hz: float = 120.0,
         pitch_mode: PitchMode = "direct",
         lateral_hold: LateralHold | None = None,
+        disturbances: Disturbances | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"integration rate rate_hz={rate_hz!r}: expected a value > 0 Hz")
@@ -314,6 +328,11 @@ class JSBSimF16:
         self.substeps = int(substeps)
         self.pitch_mode: PitchMode = pitch_mode
         self.lateral_hold = lateral_hold or LateralHold()
+        self.disturbances = disturbances or Disturbances()
+        if self.disturbances.gust is not None:
+            self.disturbances.gust.check_onset(self.dt)
+        #: Time at which the armed gust starts (None: none armed).
+        self._gust_at: float | None = None
         self._controls: _TrimControls | None = None
         self._x = np.zeros((1, 5))
         self._t = 0.0
@@ -475,6 +494,7 @@ class JSBSimF16:
         if dev.shape != (5,):
             raise ValueError(f"deviation has shape {given.shape}: expected (5,) or (1, 5)")
         self._place(self._controls, dev, seed)
+        self._set_disturbances()
         self._t = 0.0
         self.elevator_cmd_deg = 0.0
         self._x = self._read_state()
@@ -525,6 +545,35 @@ class JSBSimF16:
         fdm.run()  # control laws that read the air data
         fdm.resume_integration()
 
+    def _set_disturbances(self) -> None:
+        """Switch the episode's turbulence on and arm its gust, on the model just placed."""
+        fdm, air = self.fdm, self.disturbances
+        level = air.level
+        if level is not None:
+            fdm["atmosphere/turb-type"] = 4  # ttTustin: the Dryden form (aircraft.disturbances)
+            fdm["atmosphere/turbulence/milspec/severity"] = level.severity
+            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = level.w20_fps
+        self._gust_at = None
+        gust = air.gust
+        if gust is not None:
+            assert self._controls is not None
+            half = 0.5 * gust.duration(self._controls.point.condition.vt_fps)
+            for name, value in (
+                ("startup-duration-sec", half), ("steady-duration-sec", 0.0),
+                ("end-duration-sec", half), ("magnitude-ft_sec", gust.amplitude_fps),
+                ("frame", 3),  # local north-east-down
+                ("X-velocity-ft_sec", 0.0), ("Y-velocity-ft_sec", 0.0),
+                ("Z-velocity-ft_sec", -1.0),  # up
+            ):
+                fdm[f"atmosphere/cosine-gust/{name}"] = value
+            self._gust_at = gust.onset_s
+
+    def _start_gust_if_due(self) -> None:
+        """Start the armed gust on the agent step that begins at its onset."""
+        if self._gust_at is not None and self._t >= self._gust_at - 1e-9 * self.dt:
+            self.fdm["atmosphere/cosine-gust/start"] = 1
+            self._gust_at = None
+
     def _check_start(self) -> Divergence | None:
         """A start the model cannot fly from, reported by the first ``step`` at t = 0."""
         agl = self._nodes.agl.get_double_value()
@@ -563,6 +612,7 @@ class JSBSimF16:
         """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface)."""
         if self._divergence is not None:
             return StepResult(self._x.copy(), self._divergence)
+        self._start_gust_if_due()
         assert self._controls is not None
         trim_stick = self._controls.pitch_trim_norm
         if not isinstance(elevator_deg, float):  # plain floats skip the array round trip

@@ -14,6 +14,12 @@ printed. They carry quirks that this module reports rather than hides:
 
 Continuous models are discretised exactly with a zero-order hold (matrix exponential of the
 augmented system), never with Euler steps.
+
+Disturbances (off by default): :class:`LTIAircraft` flies the Dryden vertical gust and the
+1-cos gust of :mod:`aircraft.disturbances` as an angle-of-attack input
+``alpha_g = w_g / V`` on the column :func:`~aircraft.disturbances.gust_alpha_column`, held
+over each :data:`~aircraft.disturbances.SUBSTEP_RATE_HZ` sub-step and integrated exactly
+(:func:`disturbance_response`); the alpha it reports is the air-relative ``alpha + alpha_g``.
 """
 
 from __future__ import annotations
@@ -29,6 +35,13 @@ import numpy as np
 import scipy.linalg
 
 from aircraft.base import StepResult
+from aircraft.disturbances import (
+    SUBSTEP_RATE_HZ,
+    Disturbances,
+    DrydenFilter,
+    gust_alpha_column,
+    turbulence_scales,
+)
 from aircraft.errors import UnknownConditionError
 from aircraft.state import N_STATES, TrimCondition, TrimPoint
 
@@ -37,6 +50,7 @@ __all__ = [
     "LTIModel",
     "THESIS_VARIANTS",
     "discretise_zoh",
+    "disturbance_response",
     "lti_step",
     "thesis_model",
     "thesis_model_for",
@@ -102,6 +116,21 @@ def discretise_zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray,
     augmented[:n, n] = B
     phi = scipy.linalg.expm(augmented * dt)
     return phi[:n, :n].copy(), phi[:n, n].copy()
+
+
+def disturbance_response(a: np.ndarray, b_d: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
+    """``G`` (5, n_sub): the state change over ``dt`` per unit of an input held on each sub-step.
+
+    With the input ``d[k]`` held over sub-step ``k`` of ``h = dt / n_sub``, the exact
+    response is ``x(dt) = Ad x(0) + Bd u + G d``, ``G[:, k] = Ad_h^(n_sub - 1 - k) Bd_h``.
+    """
+    ad_h, bd_h = discretise_zoh(a, b_d, dt / n_sub)
+    g = np.empty((a.shape[0], n_sub))
+    column = bd_h
+    for k in range(n_sub - 1, -1, -1):
+        g[:, k] = column
+        column = ad_h @ column
+    return g
 
 
 @numba.njit(cache=True, inline="always")
@@ -199,10 +228,14 @@ class LTIAircraft:
     (3, 5)
     >>> plane.step([0.5, 0.0, -0.5]).state.shape
     (3, 5)
+
+    ``disturbances`` (one aircraft only) flies turbulence and a gust (module docstring); the
+    turbulence is drawn from a generator of its own seeded by ``reset``'s seed.
     """
 
     def __init__(
-        self, model: LTIModel, dt: float = 0.2, batch_size: int = 1, backend: str = "lti"
+        self, model: LTIModel, dt: float = 0.2, batch_size: int = 1, backend: str = "lti",
+        disturbances: Disturbances | None = None,
     ) -> None:
         if int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected an integer >= 1")
@@ -214,6 +247,13 @@ class LTIAircraft:
         Ad, Bd = discretise_zoh(model.A, model.B, self.dt)
         self.Ad, self.Bd = Ad, Bd
         self._x = np.zeros((self.batch_size, 5))
+        self.disturbances = disturbances or Disturbances()
+        self._air: _LinearAir | None = None
+        if self.disturbances.active:
+            if self.batch_size != 1:
+                raise ValueError(f"disturbances with batch_size={batch_size!r}: a linear "
+                                 "aircraft flies disturbances one at a time (batch_size=1)")
+            self._air = _LinearAir(self.disturbances, model, self.dt)
 
     @property
     def state(self) -> np.ndarray:
@@ -228,6 +268,8 @@ class LTIAircraft:
             self._x = np.zeros((self.batch_size, 5))
         else:
             self._x = self._as_batch(deviation, "deviation").copy()
+        if self._air is not None:
+            self._air.reset(seed)
         return self._x.copy()
 
     def reset_where(self, mask: np.ndarray, deviation: np.ndarray) -> None:
@@ -241,8 +283,14 @@ class LTIAircraft:
         # make aircraft i of a batch differ in the last bit from the same aircraft alone.
         nxt = np.empty_like(self._x)
         _lti_step_rows(self._x, self.Ad, self.Bd, u, nxt)
+        if self._air is None:
+            self._x = nxt
+            return StepResult(nxt, None)
+        nxt[0] += self._air.step_response()
         self._x = nxt
-        return StepResult(nxt, None)
+        reported = nxt.copy()
+        reported[0, 1] += self._air.alpha_now()
+        return StepResult(reported, None)
 
     def _as_batch(self, array: np.ndarray, what: str) -> np.ndarray:
         array = np.asarray(array, dtype=float)
@@ -253,3 +301,60 @@ class LTIAircraft:
                 f"{what} has shape {array.shape}: expected ({self.batch_size}, 5) or (5,)"
             )
         return array
+
+
+#: Stream of the linear backends' turbulence in the SeedSequence of a reset's seed.
+_TURBULENCE_STREAM = 1
+
+
+class _LinearAir:
+    """The disturbances one linear aircraft flies: the sub-step gust sequence and its effect.
+
+    Args:
+        air: the turbulence and gust.
+        model: the linear model (its trim gives V, h and the gust column).
+        dt: agent step, s.
+    """
+
+    def __init__(self, air: Disturbances, model: LTIModel, dt: float) -> None:
+        self.air = air
+        condition = model.trim.condition
+        self.vt = float(condition.vt_fps)
+        self.h = float(condition.h_ft)
+        self.n_sub = max(1, round(dt * SUBSTEP_RATE_HZ))
+        self.h_s = dt / self.n_sub
+        if air.gust is not None:
+            air.gust.check_onset(dt)
+        self.g = disturbance_response(model.A, gust_alpha_column(model.A), dt, self.n_sub)
+        self.filter: DrydenFilter | None = None
+        self.k = 0  # sub-steps flown since reset
+
+    def reset(self, seed: int | None) -> None:
+        """Still air at t = 0; the turbulence drawn from the reset's seed."""
+        self.k = 0
+        if self.air.turbulence != "none":
+            sigma, length = turbulence_scales(self.air.turbulence, self.h)
+            stream = np.random.SeedSequence(seed, spawn_key=(_TURBULENCE_STREAM,))
+            self.filter = DrydenFilter(sigma, length, self.vt, self.h_s,
+                                       np.random.default_rng(stream))
+
+    def _up_fps(self, n: int) -> np.ndarray:
+        """The next ``n`` sub-steps' vertical air velocity (ft/s, up); moves on ``n``."""
+        w = np.zeros(n)
+        if self.filter is not None:
+            w += self.filter.advance(n)
+        if self.air.gust is not None:
+            w += self.air.gust.up_fps((self.k + np.arange(n)) * self.h_s, self.vt)
+        self.k += n
+        return w
+
+    def step_response(self) -> np.ndarray:
+        """The state change the next agent step's air makes, ``(5,)``."""
+        return self.g @ (self._up_fps(self.n_sub) / self.vt)
+
+    def alpha_now(self) -> float:
+        """``alpha_g`` (rad) at the current time: the next sub-step's value."""
+        w = 0.0 if self.filter is None else self.filter.output()
+        if self.air.gust is not None:
+            w += float(self.air.gust.up_fps(self.k * self.h_s, self.vt))
+        return w / self.vt

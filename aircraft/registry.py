@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from aircraft.base import Aircraft
+from aircraft.disturbances import Disturbances
 from aircraft.errors import UnknownBackendError
 from aircraft.jsbsim_f16 import JSBSimF16, LateralHold, PitchMode
 from aircraft.lti import LTIAircraft, thesis_model_for
@@ -24,6 +25,7 @@ def make_aircraft(
     rate_hz: float = 120.0,
     lateral_hold: LateralHold | None = None,
     thesis_corrected: bool = False,
+    disturbances: Disturbances | None = None,
 ) -> Aircraft:
     """Build an aircraft backend.
 
@@ -37,6 +39,7 @@ def make_aircraft(
         rate_hz: JSBSim integration rate.
         lateral_hold: JSBSim wings-leveller settings.
         thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected variant.
+        disturbances: turbulence and gust (:mod:`aircraft.disturbances`; default still air).
 
     >>> make_aircraft("lti-thesis", (900, 20000), batch_size=4).batch_size
     4
@@ -44,17 +47,19 @@ def make_aircraft(
     if not isinstance(condition, TrimCondition):
         condition = TrimCondition(*map(float, condition))
     if backend == "lti-thesis":
-        return LTIAircraft(thesis_model_for(condition, thesis_corrected), dt, batch_size, backend)
+        return LTIAircraft(thesis_model_for(condition, thesis_corrected), dt, batch_size, backend,
+                           disturbances)
     if backend == "lti-jsbsim":
         from aircraft.linearise import linearise
 
-        return LTIAircraft(linearise(condition, pitch_mode, rate_hz), dt, batch_size, backend)
+        return LTIAircraft(linearise(condition, pitch_mode, rate_hz), dt, batch_size, backend,
+                           disturbances)
     if backend == "jsbsim":
         if batch_size != 1:
             raise ValueError(
                 f"batch_size={batch_size!r} with backend 'jsbsim': a JSBSim aircraft flies one "
                 "airframe; use a vector env for many"
             )
-        return JSBSimF16(condition, dt, rate_hz, pitch_mode, lateral_hold)
+        return JSBSimF16(condition, dt, rate_hz, pitch_mode, lateral_hold, disturbances)
     raise UnknownBackendError(f"unknown aircraft backend {backend!r}: expected one of "
                               f"{', '.join(BACKENDS)}")

@@ -46,10 +46,12 @@ import gymnasium as gym
 import numpy as np
 
 from aircraft import BACKENDS, LTIAircraft, make_aircraft
+from aircraft.disturbances import Disturbances, Gust
 from aircraft.jsbsim_f16 import LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
+from envs.noise import SensorNoise
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
 __all__ = ["LTI_BACKENDS", "RENDER_MODES", "F16PitchTrackEnv", "PitchTrackArgs",
@@ -138,6 +140,12 @@ class PitchTrackArgs:
         model: on a linear backend, fly this :class:`~aircraft.lti.LTIModel` instead of the
             backend's own (a perturbed or partly swapped model, for a study); its trim must
             be the env's condition.
+        turbulence: ``"none"`` (default), ``"light"``, ``"moderate"`` or ``"severe"``
+            (:mod:`aircraft.disturbances`).
+        gust: a discrete 1-cos vertical gust, a :class:`~aircraft.disturbances.Gust` or a
+            mapping of its fields; ``None`` (default) is none.
+        sensor_noise: ``"none"`` (default), a level of :data:`envs.noise.NOISE_LEVELS`, or
+            a mapping of observation channel to sigma (:mod:`envs.noise`).
     """
 
     backend: str = "jsbsim"
@@ -150,6 +158,9 @@ class PitchTrackArgs:
     thesis_corrected: bool = False
     lateral_hold: LateralHold | None = None
     model: LTIModel | None = None
+    turbulence: str = "none"
+    gust: Gust | dict[str, Any] | None = None
+    sensor_noise: str | dict[str, Any] = "none"
 
     def __post_init__(self) -> None:
         check_backend(self.backend)
@@ -174,6 +185,18 @@ class PitchTrackArgs:
             if self.model.trim.condition != condition:
                 raise ValueError(f"model {self.model.name!r} is trimmed at "
                                  f"{self.model.trim.condition}: expected {condition}")
+        gust = self.disturbances().gust
+        if gust is not None:
+            gust.check_onset(self.task_config().dt)
+        self.noise()
+
+    def disturbances(self) -> Disturbances:
+        """The turbulence and gust the aircraft flies in (still air by default)."""
+        return Disturbances(self.turbulence, Gust.from_value(self.gust))
+
+    def noise(self) -> SensorNoise:
+        """A new :class:`~envs.noise.SensorNoise` of ``sensor_noise``."""
+        return SensorNoise(self.sensor_noise)
 
     def task_config(self) -> TaskConfig:
         """The task, its "auto" envelope resolved for the backend (:mod:`envs.task`)."""
@@ -182,11 +205,12 @@ class PitchTrackArgs:
     def make_aircraft(self, dt: float, batch_size: int) -> Any:
         """``batch_size`` aircraft of the backend at the trim condition, stepping every ``dt``."""
         if self.model is not None:
-            return LTIAircraft(self.model, dt, batch_size, self.backend)
+            return LTIAircraft(self.model, dt, batch_size, self.backend, self.disturbances())
         return make_aircraft(
             self.backend, TrimCondition(float(self.vt_fps), float(self.h_ft)), dt=dt,
             batch_size=batch_size, pitch_mode=self.pitch_mode, rate_hz=self.rate_hz,
             lateral_hold=self.lateral_hold, thesis_corrected=self.thesis_corrected,
+            disturbances=self.disturbances(),
         )
 
 
@@ -218,6 +242,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.backend = settings.backend
         self.continuous = settings.continuous
         self.aircraft = settings.make_aircraft(self.task.dt, batch_size=1)
+        self._noise = settings.noise()
         self._pitch_mode: PitchMode = settings.pitch_mode
         self._rate_hz = float(settings.rate_hz)
         self._predictor: AltitudePredictor | None = None
@@ -257,12 +282,13 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
                 raise ValueError(f"reset option deviation={options['deviation']!r}: expected "
                                  "5 finite numbers [Vt ft/s, alpha rad, theta rad, q rad/s, h ft]")
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
+        self._noise.reset(backend_seed)
         self._steps = 0
         signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
         self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
         info = self._info(signals, 0.0, None, cost=0.0)
         self._record_frame(info, new_episode=True)
-        return signals.obs[0], info
+        return self._noise.apply(signals.obs[0]), info
 
     def step(
         self, action: np.ndarray | int
@@ -294,7 +320,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
         self._record_frame(info)
-        return signals.obs[0], reward, terminated, truncated, info
+        return self._noise.apply(signals.obs[0]), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """The current frame (``"rgb_array"``), or draw it in a window (``"human"``).

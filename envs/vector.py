@@ -103,7 +103,8 @@ class BatchedLTIVectorEnv(VectorEnv):
         **kwargs: the other arguments of :class:`~envs.f16.PitchTrackArgs` (trim
             condition, ``continuous``: Box actions ``(B, 1)`` in degrees instead of level
             indices ``(B,)``, task, the JSBSim settings of ``lti-jsbsim``'s linearisation);
-            not ``lateral_hold``, which only JSBSim flies.
+            not ``lateral_hold``, which only JSBSim flies, and no disturbances (refused:
+            they are flown by :class:`~envs.f16.F16PitchTrackEnv`).
 
     >>> envs = BatchedLTIVectorEnv(3, task={"duration_s": 0.4})
     >>> obs, infos = envs.reset(seed=1)
@@ -124,6 +125,10 @@ class BatchedLTIVectorEnv(VectorEnv):
         if "lateral_hold" in kwargs:
             raise TypeError("lateral_hold: the LTI backends have no lateral axis to hold")
         settings = PitchTrackArgs(backend, **kwargs)
+        if settings.disturbances().active or settings.noise().active:
+            raise ValueError("turbulence, gust and sensor_noise: the batched LTI env flies still "
+                             "air without sensor noise; use F16PitchTrackEnv (or Gymnasium's "
+                             "SyncVectorEnv of it) for disturbances")
         self.num_envs = int(num_envs)
         self.settings = settings
         self.task = settings.task_config()
