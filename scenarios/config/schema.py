@@ -388,6 +388,7 @@ def validate(
     lines += _check_sb3_algorithms(scenario, raw, source, overrides)
     lines += _check_integration_steps(scenario, raw, source, overrides)
     lines += _check_filter_margin(scenario, raw, source, overrides)
+    lines += _check_gust_onset(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
@@ -408,6 +409,22 @@ def _check_integration_steps(
         ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
         f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
         {"task": {"dt": dt}}, source, overrides)]
+
+
+def _check_gust_onset(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """A gust starts on an agent step (where JSBSim starts it): onset_s a whole number of dt."""
+    gust = scenario.env.gust
+    if gust is None:
+        return []
+    dt = scenario.task_config().dt
+    steps = gust.onset_s / dt
+    if abs(steps - round(steps)) <= 1e-9 * max(1.0, steps):
+        return []
+    return [problem_line(
+        ("env", "gust", "onset_s"), f"expected a whole number of task.dt={dt:g} s agent steps",
+        raw, source, overrides)]
 
 
 def _unshared(value: Any) -> Any:

@@ -36,6 +36,8 @@ from agents.external import ENTRY_POINT
 from agents.reference import ReferenceConfig
 from agents.schedule import Schedule
 from agents.tabular import TabularConfig
+from aircraft.disturbances import TURBULENCE_NAMES, Gust
+from envs.noise import SensorNoise
 from envs.task import OBS_HIGH, TaskConfig
 from envs.wrappers import DEFAULT_LOOKAHEAD_S, DEFAULT_PENALTY, DEFAULT_U_HIGH, OVERRIDES
 from envs.wrappers.discretise import THESIS_TABLE1, BinSpec
@@ -224,8 +226,40 @@ class Condition(BaseModel):
     h_ft: float = Field(20000.0, ge=0, le=60000, description="Trim altitude, ft.")
 
 
+class GustSection(BaseModel):
+    """A discrete 1-cos vertical gust (aircraft.disturbances.Gust)."""
+
+    model_config = STRICT
+    amplitude_fps: float = Field(
+        ge=-200, le=200, allow_inf_nan=False,
+        description="Peak vertical air velocity, ft/s, positive up."
+    )
+    onset_s: float = Field(
+        0.0, ge=0, allow_inf_nan=False,
+        description="Time after reset at which it starts, s (a whole number of task.dt)."
+    )
+    length_ft: float | None = Field(
+        None, gt=0, allow_inf_nan=False,
+        description="Its length along the path, ft (or give duration_s)."
+    )
+    duration_s: float | None = Field(
+        None, gt=0, allow_inf_nan=False, description="Its duration, s (or give length_ft)."
+    )
+
+    @model_validator(mode="after")
+    def _one_extent(self) -> GustSection:
+        Gust(self.amplitude_fps, self.onset_s, self.length_ft, self.duration_s)  # names it
+        return self
+
+
 class EnvSection(BaseModel):
-    """Settings of the aircraft backend shared by every run."""
+    """Settings of the aircraft backend shared by every run.
+
+    The disturbances (``turbulence``, ``gust``, ``sensor_noise``) are off by default and left
+    out of a run's stored config while off, so every config written before them is unchanged.
+    A run with any of them on trains on the Gymnasium env (the lock-step kernels fly still
+    air without noise).
+    """
 
     model_config = STRICT
     pitch_mode: Literal["direct", "fbw"] = Field(
@@ -235,6 +269,27 @@ class EnvSection(BaseModel):
     thesis_corrected: bool = Field(
         False, description="lti-thesis at 500 ft/s uses the altitude-row-corrected model."
     )
+    turbulence: Literal[TURBULENCE_NAMES] = Field(  # type: ignore[valid-type]
+        "none", exclude_if=lambda value: value == "none",
+        description="MIL-F-8785C turbulence level (aircraft.disturbances): none, light "
+        "(exceedance 1e-2), moderate (1e-3) or severe (1e-5)."
+    )
+    gust: GustSection | None = Field(
+        None, exclude_if=lambda value: value is None,
+        description="A discrete 1-cos vertical gust; none by default."
+    )
+    # One field checked by SensorNoise rather than a union, so a bad value is one line.
+    sensor_noise: Any = Field(
+        "none", exclude_if=lambda value: value == "none",
+        description="Gaussian noise on the observation (envs.noise): none, low, high, or a "
+        "mapping of channel (alpha_dev_deg, theta_dev_deg, q_err_deg_s, h_err_ft) to sigma."
+    )
+
+    @field_validator("sensor_noise")
+    @classmethod
+    def _noise(cls, value: Any) -> Any:
+        SensorNoise(value)  # ValueError names the value and what was expected
+        return dict(value) if isinstance(value, dict) else value
 
 
 class ShieldSection(BaseModel):

@@ -26,7 +26,8 @@ from scenarios.config.schema import RunSpec, Scenario, sb3_continuous
 from scenarios.results import store
 from scenarios.run.episodes import EpisodeStats
 
-__all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "load_agent", "resolve"]
+__all__ = ["build_agent", "build_env", "disturbance_kwargs", "episodes_of", "holds_config",
+           "load_agent", "resolve"]
 
 
 def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
@@ -66,6 +67,12 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     }
 
 
+def disturbance_kwargs(env_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The env's disturbance arguments of a config's ``env`` section (absent while off)."""
+    return {name: env_cfg[name] for name in ("turbulence", "gust", "sensor_noise")
+            if name in env_cfg}
+
+
 def build_env(
     config: Mapping[str, Any], telemetry: Callable[[gym.Env], gym.Env] | None = None
 ) -> EpisodeStats:
@@ -81,7 +88,7 @@ def build_env(
         backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
         task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
         rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
-        continuous=bool(env_cfg.get("continuous", False)),
+        continuous=bool(env_cfg.get("continuous", False)), **disturbance_kwargs(env_cfg),
     )
     env = WrapperStack.from_layers(config["wrappers"]).wrap(env)
     if telemetry is not None:

@@ -20,7 +20,7 @@ import gymnasium as gym
 from envs.wrappers import WrapperStack
 from scenarios.config.names import LOCKSTEP_BACKENDS
 from scenarios.results import store
-from scenarios.run.configs import build_agent, build_env
+from scenarios.run.configs import build_agent, build_env, disturbance_kwargs
 from scenarios.run.episodes import EpisodeRow, EpisodeStats, episode_row, shield_layer
 
 __all__ = [
@@ -167,6 +167,9 @@ def uses_lockstep(config: Mapping[str, Any]) -> bool:
     a full 3000-episode thesis run takes about a second. Such a run is not checkpointed; an
     interruption repeats it.
 
+    A run in disturbed air or with sensor noise does not either: the kernels fly still air
+    and exact observations.
+
     A stack with the predictive safety filter does not: the kernels compile the field,
     shaping and shield but not the filter (its admissible set and per-step interval), so
     the run takes the Gymnasium chain, where the filter is a wrapper like the others,
@@ -174,7 +177,8 @@ def uses_lockstep(config: Mapping[str, Any]) -> bool:
     """
     return (config.get("trainer", "auto") == "auto" and config["agent"]["kind"] == "tabular"
             and config["grid"]["backend"] in LOCKSTEP_BACKENDS
-            and not WrapperStack.from_layers(config["wrappers"]).filter)
+            and not WrapperStack.from_layers(config["wrappers"]).filter
+            and not disturbance_kwargs(config["env"]))
 
 
 def lockstep_env(

@@ -131,6 +131,22 @@ CASES: dict[str, Case] = {
                              ("protocol.decay_factor", "nan", "finite number")),
     "rate_hz inf": Case(variant(JSBSIM, env={"rate_hz": math.inf}),
                         ("env.rate_hz", "inf", "finite number")),
+    # ---- disturbances
+    "turbulence extreme": Case(variant(RUN, env={"turbulence": "extreme"}),
+                               ("env.turbulence", "extreme", "'moderate'")),
+    "gust without its extent": Case(variant(RUN, env={"gust": {"amplitude_fps": 5.0}}),
+                                    ("env.gust", "exactly one")),
+    "gust onset between agent steps": Case(
+        variant(RUN, env={"gust": {"amplitude_fps": 5.0, "onset_s": 0.3, "duration_s": 1.0}}),
+        ("env.gust.onset_s", "0.3", "whole number")),
+    "gust amplitude inf": Case(
+        variant(RUN, env={"gust": {"amplitude_fps": math.inf, "duration_s": 1.0}}),
+        ("env.gust.amplitude_fps", "inf", "finite number")),
+    "sensor noise unknown level": Case(variant(RUN, env={"sensor_noise": "loud"}),
+                                       ("env.sensor_noise", "loud", "one of low, high")),
+    "sensor noise negative sigma": Case(
+        variant(RUN, env={"sensor_noise": {"h_err_ft": -1.0}}),
+        ("env.sensor_noise", "h_err_ft", "sigma >= 0")),
     "tabular alpha nan": Case(variant(RUN, agents__0__params={"alpha": math.nan}),
                               ("agents[0].params.alpha", "nan", "finite number")),
     "tabular q_init -inf": Case(variant(RUN, agents__0__params={"q_init": -math.inf}),
