@@ -5,6 +5,7 @@ and its units are documented in :mod:`aircraft.state`.
 """
 
 from aircraft.base import Aircraft, StepResult
+from aircraft.disturbances import Disturbances, Gust
 from aircraft.errors import (
     AircraftError,
     Divergence,
@@ -24,8 +25,10 @@ __all__ = [
     "STATE_UNITS",
     "Aircraft",
     "AircraftError",
+    "Disturbances",
     "Divergence",
     "DivergenceReason",
+    "Gust",
     "JSBSimF16",
     "LTIAircraft",
     "LTIModel",

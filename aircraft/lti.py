@@ -257,8 +257,11 @@ class LTIAircraft:
 
     @property
     def state(self) -> np.ndarray:
-        """Current deviation states, shape ``(B, 5)`` (a copy)."""
-        return self._x.copy()
+        """Current deviation states, shape ``(B, 5)`` (a copy; alpha air-relative in a gust)."""
+        state = self._x.copy()
+        if self._air is not None:
+            state[0, 1] += self._air.alpha_now()
+        return state
 
     def reset(
         self, deviation: np.ndarray | None = None, *, seed: int | None = None,
@@ -288,9 +291,7 @@ class LTIAircraft:
             return StepResult(nxt, None)
         nxt[0] += self._air.step_response()
         self._x = nxt
-        reported = nxt.copy()
-        reported[0, 1] += self._air.alpha_now()
-        return StepResult(reported, None)
+        return StepResult(self.state, None)
 
     def _as_batch(self, array: np.ndarray, what: str) -> np.ndarray:
         array = np.asarray(array, dtype=float)

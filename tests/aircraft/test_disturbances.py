@@ -105,6 +105,34 @@ def test_same_seed_same_turbulent_flight_other_seed_other(backend):
     assert np.all(fly(3, "none") == fly(4, "none"))  # still air ignores the seed
 
 
+def test_the_air_does_not_depend_on_the_agent():
+    """The same seed gives the same air under other inputs: exactly on a linear model (its
+    turbulence response adds to the calm one), on JSBSim up to the airspeed and altitude
+    the standard's sigma and tau follow (measured: 0.66 of 17.8 ft/s over 10 s)."""
+    def lti(u: float, turbulence: str) -> np.ndarray:
+        plane = make_aircraft("lti-thesis", (VT, H), disturbances=Disturbances(turbulence))
+        plane.reset(np.zeros(5), seed=2)
+        return np.array([plane.step(u).state[0] for _ in range(50)])
+
+    response_up = lti(0.5, "moderate") - lti(0.5, "none")
+    response_down = lti(-0.5, "moderate") - lti(-0.5, "none")
+    np.testing.assert_allclose(response_up, response_down, rtol=0, atol=1e-9)
+
+    def jsbsim_wind(u: float, seed: int) -> np.ndarray:
+        plane = make_aircraft("jsbsim", (VT, H), disturbances=Disturbances("moderate"))
+        plane.reset(np.zeros(5), seed=seed)
+        wind = []
+        for _ in range(50):
+            plane.step(u)
+            wind.append(plane.fdm["atmosphere/total-wind-down-fps"])  # type: ignore[attr-defined]
+        return np.array(wind)
+
+    up, down, other = jsbsim_wind(0.5, 2), jsbsim_wind(-0.5, 2), jsbsim_wind(0.5, 3)
+    peak = np.abs(up).max()
+    assert np.abs(up - down).max() < 0.08 * peak
+    assert np.abs(up - other).max() > 0.3 * peak
+
+
 def test_jsbsim_gust_has_the_one_minus_cosine_shape():
     gust = Gust(20.0, onset_s=0.4, length_ft=450.0)
     plane = make_aircraft("jsbsim", (VT, H), dt=1 / RATE, disturbances=Disturbances(gust=gust))
