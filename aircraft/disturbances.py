@@ -47,15 +47,20 @@ Dryden vertical gust
     airspeed. Only the vertical component is modelled there.
 
 How a vertical gust enters a linear model
-    An upward air velocity ``w_g`` (ft/s) tilts the relative wind by ``alpha_g = w_g / V``:
-    the aerodynamic forces and moments see ``alpha + alpha_g`` while the path angle
-    ``gamma = theta - alpha`` (and so ``h_dot``) stays kinematic. In the longitudinal models
-    alpha and theta enter the kinematics only through gamma (in level flight), so the
-    aerodynamic part of the alpha column is ``A[:, alpha] + A[:, theta]``
-    (:func:`gust_alpha_column`): ``x_dot = A x + B delta_e + (A[:, alpha] + A[:, theta])
-    alpha_g``. Its altitude entry is zero (``-V + V``), its airspeed entry the aerodynamic
-    part of the alpha derivative with gravity's ``+g`` removed. The reported alpha is the
-    air-relative ``alpha + alpha_g``, as JSBSim's ``aero/alpha-rad`` and a vane read it.
+    An upward air velocity ``w_g`` (ft/s) tilts the relative wind by ``alpha_g = w_g / V``.
+    The model's state stays the aircraft's motion over the ground (its alpha the angle
+    between the body and the ground-relative path); the air-relative alpha is
+    ``alpha + alpha_g``. Every row of the model sees the air-relative alpha except the
+    altitude row, whose ``-V alpha`` is the kinematic ``h_dot = V (theta - alpha)`` of the
+    ground-relative path: ``x_dot = A x + B delta_e + b_g alpha_g`` with ``b_g = A[:, alpha]``
+    and ``b_g[h] = 0`` (:func:`gust_alpha_column`). Why: in an air mass rising at a constant
+    ``w``, flying the still-air trim relative to the air (air-relative alpha at trim, ground
+    path climbing at ``w / V``) must be a solution, and it is exactly one for this ``b_g``
+    (the airspeed row's ``+g`` there is the lift, perpendicular to the relative wind, tilted
+    forward by ``alpha_g``); the density change with the altitude climbed is the model's own
+    h column. ``alpha_dot`` derivatives are not in these models, so a changing gust has no
+    extra term. The reported alpha is the air-relative one, as JSBSim's ``aero/alpha-rad``
+    and a vane read it.
 
 Discrete gust
     :class:`Gust`: ``w_g(t) = A/2 (1 - cos(2 pi (t - t0) / T))`` for ``t0 <= t <= t0 + T``,
@@ -341,13 +346,14 @@ class Disturbances:
 
 
 def gust_alpha_column(a: np.ndarray) -> np.ndarray:
-    """Input column of ``alpha_g`` (rad) in a longitudinal model: ``A[:, alpha] + A[:, theta]``.
+    """Input column of ``alpha_g`` (rad) in a longitudinal model: ``A[:, alpha]``, ``h`` entry 0.
 
-    The aerodynamic part of the alpha column (module docstring); its altitude entry is zero.
+    Module docstring, How a vertical gust enters a linear model.
 
     >>> from aircraft.lti import thesis_model
     >>> gust_alpha_column(thesis_model("nominal").A).round(4).tolist()
-    [4.89, -0.9748, 0.0, -4.276, 0.0]
+    [37.06, -0.9748, 0.0, -4.276, 0.0]
     """
-    a = np.asarray(a, float)
-    return a[:, 1] + a[:, 2]
+    column = np.array(a, float)[:, 1]
+    column[4] = 0.0  # h_dot = V (theta - alpha) is the ground path's: kinematic
+    return column

@@ -157,7 +157,7 @@ def test_gust_response_agrees_between_jsbsim_and_its_linearisation():
     """An updraft raises the air-relative alpha; the stable airframe weathercocks nose-down.
 
     Measured (deg, deg/s): JSBSim's alpha peaks at 0.83 and q at -1.38, ``lti-jsbsim`` at
-    0.87 and -1.37, the traces within 0.12 of each other over 2 s.
+    0.87 and -1.37, the traces within 0.13 of each other over 2 s.
     """
     gust = Gust(20.0, onset_s=0.2, duration_s=0.6)
     traces = {}
@@ -173,11 +173,42 @@ def test_gust_response_agrees_between_jsbsim_and_its_linearisation():
     np.testing.assert_allclose(traces["lti-jsbsim"], traces["jsbsim"], atol=0.15)
 
 
-def test_gust_column_is_the_aerodynamic_part_of_alpha():
-    a = thesis_model("nominal").A
-    column = gust_alpha_column(a)
-    assert column[4] == 0.0 and column[2] == 0.0
-    assert column[[1, 3]].tolist() == a[[1, 3], 1].tolist()
+def test_jsbsim_flown_through_the_linear_backends_gust_sequence_agrees_with_it():
+    """The vertical Dryden sequence of ``lti-jsbsim``, fed to JSBSim frame by frame as a
+    vertical wind, gives the same short-period response: this checks how the gust enters
+    the linear model. Measured over 20 s (seed 0, moderate): alpha RMS 0.35 deg and q RMS
+    0.80 deg/s; their differences' RMS 0.056 deg (16 %) and 0.036 deg/s (5 %)."""
+    sigma, length = turbulence_scales("moderate", H)
+    linear = make_aircraft("lti-jsbsim", (VT, H), disturbances=Disturbances("moderate"))
+    linear.reset(np.zeros(5), seed=0)
+    expected = np.degrees([linear.step(0.0).state[0, [1, 3]] for _ in range(100)])
+    stream = np.random.SeedSequence(0, spawn_key=(1,))  # the linear backend's stream
+    up = DrydenFilter(sigma, length, VT, 1 / RATE, np.random.default_rng(stream)).advance(
+        round(20 * RATE))
+    plane = make_aircraft("jsbsim", (VT, H), dt=1 / RATE)
+    plane.reset(np.zeros(5), seed=0)
+    flown = []
+    for k, w in enumerate(up):
+        plane.fdm["atmosphere/gust-down-fps"] = -w  # type: ignore[attr-defined]
+        state = plane.step(0.0).state[0]
+        if k % 24 == 23:
+            flown.append(np.degrees(state[[1, 3]]))
+    difference = np.array(flown) - expected
+    rms = np.sqrt((expected**2).mean(axis=0))
+    assert np.all(rms > [0.1, 0.2])
+    assert np.all(np.sqrt((difference**2).mean(axis=0)) < 0.2 * rms)
+
+
+def test_a_rising_air_mass_carries_the_trimmed_aircraft_with_it():
+    """Galilean invariance: in air rising at w, the still-air trim flown relative to the air
+    (ground-relative alpha -w/V, path climbing at w) is an equilibrium but for the climb."""
+    for model in (thesis_model("nominal"), thesis_model("validation-corrected")):
+        v = model.trim.condition.vt_fps
+        alpha_g = 10.0 / v
+        x = np.array([0.0, -alpha_g, 0.0, 0.0, 0.0])
+        x_dot = model.A @ x + gust_alpha_column(model.A) * alpha_g
+        np.testing.assert_allclose(x_dot[:4], 0.0, atol=1e-12)
+        assert x_dot[4] == pytest.approx(10.0)  # h_dot = w
 
 
 def test_still_air_is_bit_identical_to_no_disturbances():
