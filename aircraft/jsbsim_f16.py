@@ -101,8 +101,9 @@ Disturbances
     numbers, and why type 4, are in :mod:`aircraft.disturbances`. They are set on each
     reset's new model after it is placed (the trim is solved in still air), and the
     turbulence is drawn from ``atmosphere/randomseed``, which the reset's seed sets: the same
-    seed flies the same air whatever the agent does. The gust starts on the agent step at
-    its onset.
+    seed gives the same random draws whatever the agent does (JSBSim filters them at the
+    airspeed and altitude flown, as the standard prescribes). The gust starts on the agent
+    step at its onset (:meth:`JSBSimF16.step`'s first line).
 """
 
 from __future__ import annotations

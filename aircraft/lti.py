@@ -230,7 +230,8 @@ class LTIAircraft:
     (3, 5)
 
     ``disturbances`` (one aircraft only) flies turbulence and a gust (module docstring); the
-    turbulence is drawn from a generator of its own seeded by ``reset``'s seed.
+    turbulence is drawn from a generator of its own seeded by ``reset``'s seed (``None``:
+    fresh entropy, not reproducible).
     """
 
     def __init__(

@@ -4,6 +4,13 @@ The task (observation, reward, cost, initial state) is defined in :mod:`envs.tas
 module binds it to one aircraft from :func:`aircraft.make_aircraft` and adds the Gymnasium
 episode logic.
 
+Disturbances (off by default)
+    ``turbulence`` and ``gust`` are flown by the aircraft (:mod:`aircraft.disturbances`),
+    seeded by the episode's backend seed; ``sensor_noise`` is added to the observation
+    (:mod:`envs.noise`) from a generator of its own seeded by the same seed. Neither draws
+    from ``np_random``, so the start states stay those of still air; the reward, the cost and
+    ``info`` are computed from the true state.
+
 Episode end
     * ``terminated``, ``info["termination"] == "divergence"``: the backend reported a
       :class:`~aircraft.errors.Divergence` (JSBSim ground contact, alpha outside the tables,

@@ -11,7 +11,8 @@ the thesis flight study on one seed grid):
 ``backends``    aircraft backends, each one of :data:`aircraft.BACKENDS`
 ``conditions``  trim conditions, each ``{vt_fps, h_ft}``
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
-``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
+``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``, and
+                the disturbances ``turbulence``, ``gust``, ``sensor_noise`` (off by default)
 ``safety``      the potential field, the shaping gains and the shield's parameters
 ``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr`` |
                 ``reference`` | ``external`` | ``sb3``), ``params``, ``safety``

@@ -41,7 +41,8 @@ incomplete ones; the leaderboard averages complete runs only and lists the other
     ``h_ft``, ``agent``, ``kind`` = ``tabular`` | ``dqn``, ``safety``, ``seed``), ``task``
     (every :class:`~envs.task.TaskConfig` field), ``env`` (``pitch_mode``, ``rate_hz``,
     ``thesis_corrected``; ``continuous: true`` where the agent commands the elevator
-    continuously), ``safety`` (the scenario's safety section), ``agent`` (``name``,
+    continuously; ``turbulence``, ``gust``, ``sensor_noise`` only where switched on),
+    ``safety`` (the scenario's safety section), ``agent`` (``name``,
     ``kind``, ``params``: the agent config actually used, after the integration set
     ``policy``/``qpf`` or ``integration``), ``wrappers`` (the env stack, bottom to top),
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``eval_seeds``,
