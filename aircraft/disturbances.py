@@ -67,7 +67,8 @@ Discrete gust
     positive up, over a duration ``T`` or a length ``T V`` (the aircraft flies through a
     gust ``length_ft`` long at the trim airspeed). On ``jsbsim`` it is JSBSim's own
     ``atmosphere/cosine-gust`` (startup = end = T/2, no steady part, in the local frame),
-    which gives exactly this shape.
+    which gives exactly this shape, except that JSBSim 1.3.3 ends it one frame early (its
+    last sample, 0.3 % of the peak for a 0.5 s gust, reads 0).
 
 Sampling
     Both backends sample a disturbance at the start of each integration step and hold it over

@@ -237,3 +237,48 @@ def test_gust_onset_must_fall_on_an_agent_step():
     with pytest.raises(ValueError, match="one at a time"):
         make_aircraft("lti-thesis", (VT, H), batch_size=2,
                       disturbances=Disturbances("light"))
+
+
+def _fly_rms(flights: list[np.ndarray]) -> np.ndarray:
+    """RMS of alpha (deg), q (deg/s) and h (ft) about their means over fixed-stick flights."""
+    x = np.concatenate([f[10:] for f in flights])  # the first 2 s: turbulence building up
+    return np.array([np.degrees(x[:, 1]).std(), np.degrees(x[:, 3]).std(), x[:, 4].std()])
+
+
+@pytest.mark.slow
+def test_turbulence_response_of_jsbsim_and_its_linearisation(capsys):
+    """The README's numbers: 900 ft/s, 20 000 ft, moderate, fixed stick, 5 seeds x 60 s.
+
+    ``pytest -m slow -s tests/aircraft/test_disturbances.py -k response_of`` prints them.
+    """
+    sigma, length = turbulence_scales("moderate", H)
+    rows = {}
+    for backend in ("jsbsim", "lti-jsbsim", "lti-thesis"):
+        plane = make_aircraft(backend, (VT, H), disturbances=Disturbances("moderate"))
+        flights = []
+        for seed in range(5):
+            plane.reset(np.zeros(5), seed=seed)
+            flights.append(np.array([plane.step(0.0).state[0] for _ in range(300)]))
+        rows[backend] = _fly_rms(flights)
+    vertical = make_aircraft("jsbsim", (VT, H), dt=1 / RATE)
+    flights = []
+    for seed in range(5):  # JSBSim in the linear backends' own vertical gust sequence
+        stream = np.random.SeedSequence(seed, spawn_key=(1,))
+        up = DrydenFilter(sigma, length, VT, 1 / RATE, np.random.default_rng(stream)).advance(
+            round(60 * RATE))
+        vertical.reset(np.zeros(5), seed=seed)
+        states = []
+        for k, w in enumerate(up):
+            vertical.fdm["atmosphere/gust-down-fps"] = -w  # type: ignore[attr-defined]
+            state = vertical.step(0.0).state[0]
+            if k % 24 == 23:
+                states.append(state)
+        flights.append(np.array(states))
+    rows["jsbsim, vertical only"] = _fly_rms(flights)
+    with capsys.disabled():
+        for name, (alpha, q, h) in rows.items():
+            print(f"\n{name:>22}: alpha {alpha:.2f} deg, q {q:.2f} deg/s, h {h:.0f} ft", end="")
+        print()
+    np.testing.assert_allclose(rows["lti-jsbsim"][:2], rows["jsbsim, vertical only"][:2],
+                               rtol=0.1)
+    assert rows["jsbsim"][0] > rows["jsbsim, vertical only"][0]  # u, v, p, q gusts add
