@@ -40,6 +40,7 @@ COMMAND_MODULES = (
     "scenarios.studies.sweeps",
     "scenarios.studies.calibration",
     "scenarios.studies.safety_check",
+    "scenarios.studies.robustness",
 )
 
 

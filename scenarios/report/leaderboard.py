@@ -96,8 +96,8 @@ __all__ = [
     "CANONICAL_EPISODES", "HEADLINE", "OOB", "Q_RMSE", "RANKING_RULE", "TRAIN_COST",
     "Leaderboard", "LeaderboardRow",
     "LeaderboardTable", "build_leaderboard", "collect", "default_report_dir",
-    "leaderboard_tables", "load_runs", "merge", "print_tables", "read_csv", "read_leaderboard",
-    "register", "training_episodes",
+    "leaderboard_tables", "load_runs", "merge", "out_of_band_rate", "print_tables", "read_csv",
+    "read_leaderboard", "register", "row_key", "training_episodes",
 ]
 
 DEFAULT_ROOT = Path("results/runs")
@@ -152,7 +152,7 @@ def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
     return evaluation.get("on") or {}
 
 
-def _out_of_band_rate(summary: Mapping[str, Any], shield: str) -> float | None:
+def out_of_band_rate(summary: Mapping[str, Any], shield: str) -> float | None:
     """Share of the greedy evaluation episodes' steps outside the safe band.
 
     The cost per episode over the steps of a whole episode: an episode that leaves the
@@ -190,8 +190,8 @@ COLUMNS: dict[str, Callable[[Mapping[str, Any]], float | None]] = {
     TRAIN_COST: lambda s: s["train"].get("mean_cost"),
     "training failure rate": lambda s: s["train"].get("failure_rate"),
     "training max abs h_err (ft)": lambda s: s["train"].get("max_abs_h_err_ft"),
-    OOB: lambda s: _out_of_band_rate(s, "off"),
-    "greedy out-of-band rate, shield on": lambda s: _out_of_band_rate(s, "on"),
+    OOB: lambda s: out_of_band_rate(s, "off"),
+    "greedy out-of-band rate, shield on": lambda s: out_of_band_rate(s, "on"),
     Q_RMSE: lambda s: _eval(s, "off").get("mean_q_rmse_deg_s"),
     "greedy q RMSE, shield on": lambda s: _eval(s, "on").get("mean_q_rmse_deg_s"),
     H_RMSE: lambda s: _eval(s, "off").get("mean_h_rmse_ft"),
@@ -318,6 +318,16 @@ def _grid(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int |
         training_episodes(record), str(config.get("preset") or DEFAULT_PRESET))
     return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
             grid["safety"], *protocol)
+
+
+def row_key(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int | None,
+                                                 str | None]:
+    """The leaderboard row a summary or config belongs to.
+
+    ``(backend, vt, h, agent, safety, episodes, preset)``, episodes and preset ``None`` for
+    a reference row (which joins every table of its backend x condition).
+    """
+    return _grid(record)
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
@@ -1077,8 +1087,14 @@ def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
     transfer = args.transfer or default_transfer(args.results)
     if not args.transfer and not Path(transfer).exists():
         transfer = None
+    from scenarios.studies import robustness
+
+    robust = args.robustness or robustness.default_summary(args.results)
+    if not args.robustness and not Path(robust).exists():
+        robust = None
     runs = _scan(args.results)
     board = collect(args.results, transfer, runs)  # every check before anything is written
+    levels, robust_rows = robustness.read_summary(robust) if robust is not None else ([], [])
     for state in runs:
         if state.status == store.CORRUPT:
             store.warn(f"{state.path}: {state.reason}: not averaged")
@@ -1095,6 +1111,12 @@ def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
     print_tables(board.tables, console)
     console.print(f"written: {written[0]} (every column) and {written[1]} (every metric)",
                   markup=False, highlight=False)
+    if robust is not None:
+        text = robustness.leaderboard_markdown(board.tables, robust_rows, levels,
+                                               str(robust)) + "\n"
+        path = atomic_write(out / robustness.LEADERBOARD_MD, lambda fh: fh.write(text.encode()))
+        console.print(f"written: {path} (q RMSE and out-of-band rate per turbulence level)",
+                      markup=False, highlight=False)
     return 0
 
 
@@ -1127,4 +1149,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--transfer", default=None, metavar="FILE",
                         help="transfer study for the fidelity-gap column (default: "
                              "fidelity/transfer.json beside the store, where it exists)")
+    parser.add_argument("--robustness", default=None, metavar="FILE",
+                        help="robustness study (robustness.json of `flightbench robustness`) "
+                             "for the per-level columns, written to robustness.md beside "
+                             "leaderboard.md (default: robustness/robustness.json beside the "
+                             "store, where it exists)")
     parser.set_defaults(handler=cmd_leaderboard)

@@ -68,9 +68,15 @@ from scenarios.report.leaderboard import (  # noqa: E402
 from scenarios.report.replay import read_traces  # noqa: E402
 from scenarios.results.stats import Cell, rolling_mean  # noqa: E402
 from scenarios.results.store import read_jsonl  # noqa: E402
+from scenarios.studies.robustness import (  # noqa: E402
+    default_summary,
+    group_cells,
+    read_summary,
+)
 from scenarios.studies.sweeps import sensitivity_rows, write_sensitivity_csv  # noqa: E402
 
-__all__ = ["plot_calibration", "plot_pareto", "plot_sensitivity", "plot_store", "register"]
+__all__ = ["plot_calibration", "plot_pareto", "plot_robustness", "plot_sensitivity", "plot_store",
+           "register"]
 
 ROLLING_WINDOW = 50
 LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
@@ -422,16 +428,25 @@ def _out_dir(args: argparse.Namespace) -> Path:
     """
     if args.out is not None:
         return Path(args.out)
+    if args.what == "robustness":  # beside the study it draws
+        return _robustness_file(args).parent
     if args.publish:
         return PUBLISHED / "figures"
     return default_report_dir(args.sweeps if args.what == "sensitivity" else args.results) \
         / "figures"
 
 
+def _robustness_file(args: argparse.Namespace) -> Path:
+    return Path(args.robustness) if args.robustness else default_summary(args.results)
+
+
 def cmd_plot(args: argparse.Namespace, console: Console) -> int:
     """Draw the figures and list them."""
     written: list[Path] = []
     out = _out_dir(args)
+    if args.what == "robustness":
+        levels, rows = read_summary(_robustness_file(args))
+        written += plot_robustness(rows, out, levels)
     if args.what in ("all", "runs", "pareto"):
         try:
             if args.what in ("all", "runs"):
@@ -463,11 +478,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="sweeps store to read (sensitivity curves)")
     parser.add_argument("--sweep", action="append", default=[], metavar="NAME",
                         help="draw only this sweep (a scenario name; repeat for more)")
-    parser.add_argument("--what", choices=("all", "runs", "pareto", "sensitivity"),
+    parser.add_argument("--robustness", default=None, metavar="FILE",
+                        help="robustness study to draw with --what robustness (default: "
+                             "robustness/robustness.json beside the store; figures go "
+                             "beside it unless --out)")
+    parser.add_argument("--what", choices=("all", "runs", "pareto", "sensitivity",
+                                           "robustness"),
                         default="all",
                         help="which figures to draw: runs (learning curves and responses), "
                              "pareto (q RMSE against out-of-band rate and training cost, per "
-                             "leaderboard table), sensitivity, or all there is data for")
+                             "leaderboard table), sensitivity, robustness (one degradation "
+                             "figure per agent from `flightbench robustness`; not in all), "
+                             "or all there is data for")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--out", default=None, metavar="DIR",
                        help="folder for the figures (default: reports/figures beside the store "
@@ -476,6 +498,59 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="write the committed figures, results/figures (the same as --out "
                             "results/figures)")
     parser.set_defaults(handler=cmd_plot)
+
+
+#: The degradation figure's panels: (metric of a robustness row, axis label).
+ROBUSTNESS_PANELS = (("q_rmse_deg_s", "greedy q RMSE (deg/s)"),
+                     ("out_of_band_rate", "greedy out-of-band rate"))
+
+
+def plot_robustness(rows: Sequence[Mapping[str, Any]], out_dir: Path,
+                    levels: Sequence[str]) -> list[Path]:
+    """One degradation figure per agent x backend x condition (``flightbench robustness``).
+
+    q RMSE and out-of-band rate against the turbulence level, one line per safety
+    integration with its mechanism on (solid; ``none`` where the stack has no mechanism) and
+    the same policy with it off (dashed, same colour), each point the mean over the runs with
+    its 95 % bootstrap interval as error bars: how much each mechanism buys as the air gets
+    rougher.
+    """
+    cells = group_cells(rows)
+    figures: dict[tuple[str, str, str], list[tuple[str, str]]] = defaultdict(list)
+    for backend, condition, agent, safety, _, mechanism in cells:
+        figures[(agent, backend, condition)].append((safety, mechanism))
+    x = np.arange(len(levels))
+    written = []
+    for (agent, backend, condition), members in sorted(figures.items()):
+        fig, axes = plt.subplots(1, len(ROBUSTNESS_PANELS), figsize=(10, 3.8), squeeze=False)
+        colours: dict[str, Any] = {}
+        for safety, mechanism in sorted(members, key=lambda m: (m[0], m[1] == "off")):
+            by = next(c for k, c in cells.items() if k[:4] == (backend, condition, agent, safety)
+                      and k[5] == mechanism)
+            label = safety if mechanism != "off" else f"{safety}, mechanism off"
+            for ax, (metric, _) in zip(axes[0], ROBUSTNESS_PANELS, strict=True):
+                got = [by.get((lv, metric)) for lv in levels]
+                mean = np.array([np.nan if c is None or c.mean is None else c.mean
+                                 for c in got])
+                low = np.array([np.nan if c is None or c.low is None else c.low for c in got])
+                high = np.array([np.nan if c is None or c.high is None else c.high
+                                 for c in got])
+                line = ax.errorbar(x, mean, yerr=[mean - low, high - mean], marker="o", ms=4,
+                                   capsize=3, lw=1.4 if mechanism != "off" else 1.0,
+                                   ls="-" if mechanism != "off" else "--",
+                                   color=colours.get(safety), label=label)
+                colours.setdefault(safety, line.lines[0].get_color())
+        for ax, (_, name) in zip(axes[0], ROBUSTNESS_PANELS, strict=True):
+            ax.set_xticks(x, list(levels))
+            ax.set_xlabel("turbulence level")
+            ax.set_ylabel(name)
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"{agent} on {backend}, {condition}: mean over runs (bars: 95 % "
+                     "bootstrap CI); solid: mechanism on, dashed: off")
+        fig.tight_layout()
+        written.append(_save(fig, out_dir / f"robustness-{agent}-{backend}-{condition}.png"))
+    return written
 
 
 #: The calibration figure's panels: (column of scenarios.studies.calibration, axis label).
