@@ -6,8 +6,9 @@
 #
 # Every stage resumes: runs already complete in the store (results/runs, results/sweeps) are
 # skipped, so an interrupted regeneration picks up where it stopped. The stages that write
-# committed files (calibration, leaderboard, figures, fidelity, gridworld, sensitivity) are
-# the last of their kind, after the runs they read. Wall times are for one 2-core machine.
+# committed files (calibration, leaderboard, figures, fidelity, gridworld, sensitivity,
+# robustness) are the last of their kind, after the runs they read. Wall times are for one
+# 2-core machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -95,6 +96,13 @@ stage_safety() {  # ~40 min: flightbench safety-check on JSBSim, every mechanism
   done
 }
 
+stage_robustness() {  # ~25 min: the filter-500 runs and the 500 ft/s reference rows on JSBSim,
+  # each flown on its eval seeds in none, light, moderate and severe turbulence (resumes)
+  flightbench robustness --results results/runs --out results/robustness \
+    --levels none light moderate severe --workers 2 \
+    --runs 'safety-filter-500__jsbsim__*' 'classical__jsbsim__vt500-h10000__*'
+}
+
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
   flightbench transfer
   flightbench fidelity --transfer-results results/fidelity/transfer.json
@@ -114,7 +122,8 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
-  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 filter safety reports site)
+  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 filter safety
+          robustness reports site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"

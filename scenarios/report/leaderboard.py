@@ -56,6 +56,13 @@ Outputs: ``flightbench leaderboard`` prints compact tables of the headline colum
 ``reports/`` beside the store it read (``<store>/../reports``), or to ``--out DIR``;
 ``--publish`` writes the committed ``results/leaderboard.*``.
 
+Robustness: with a robustness study (``flightbench robustness``'s ``robustness.json``,
+``--robustness FILE`` or ``robustness/robustness.json`` beside the store) the rows' q RMSE
+and out-of-band rate per turbulence level go to ``leaderboard-robustness.md`` beside
+``leaderboard.md`` (:func:`scenarios.studies.robustness.leaderboard_markdown`), not into
+``leaderboard.md``/``.csv``: their columns, their ``--update`` merge and the committed files'
+readers stay as they are.
+
 Updates: ``--update`` (:func:`merge`) replaces only the tables for which the store holds
 learner runs in the leaderboard already in the target folder (:func:`read_leaderboard`), so
 one table regenerated in a fresh store is published without the hours the whole store takes;
@@ -1151,7 +1158,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "fidelity/transfer.json beside the store, where it exists)")
     parser.add_argument("--robustness", default=None, metavar="FILE",
                         help="robustness study (robustness.json of `flightbench robustness`) "
-                             "for the per-level columns, written to robustness.md beside "
-                             "leaderboard.md (default: robustness/robustness.json beside the "
-                             "store, where it exists)")
+                             "for the per-level columns, written to leaderboard-robustness.md "
+                             "beside leaderboard.md (default: robustness/robustness.json "
+                             "beside the store, where it exists)")
     parser.set_defaults(handler=cmd_leaderboard)

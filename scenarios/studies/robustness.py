@@ -280,7 +280,7 @@ def robustness_markdown(rows: Sequence[Mapping[str, Any]], levels: Sequence[str]
 
 
 #: The leaderboard's robustness file: beside ``leaderboard.md``, one table per leaderboard table.
-LEADERBOARD_MD = "robustness.md"
+LEADERBOARD_MD = "leaderboard-robustness.md"
 #: The mechanism modes of the leaderboard's robustness columns: the stack as deployed, then
 #: the policy alone (a stack without a mechanism is the same policy in both).
 BOARD_MODES = (("on", "mechanism on"), ("off", "mechanism off"))

@@ -166,7 +166,7 @@ def test_the_command_writes_summary_figures_and_the_leaderboard_columns(small_st
     board = tmp_path / "board"
     assert main(["leaderboard", "--results", str(small_store), "--out", str(board),
                  "--robustness", str(out / SUMMARY_JSON)]) == 0
-    text = (board / "robustness.md").read_text()
+    text = (board / "leaderboard-robustness.md").read_text()
     header = next(line for line in text.splitlines() if line.startswith("| rank"))
     assert "q RMSE (deg/s) severe, mechanism on" in header
     assert "out-of-band rate severe, mechanism off" in header
