@@ -276,7 +276,33 @@ def robustness_markdown(rows: Sequence[Mapping[str, Any]], levels: Sequence[str]
                          + " | ".join("—" if c is None else c.format() for c in q) + " | "
                          + " | ".join("—" if c is None else c.format() for c in oob) + " |")
         lines.append("")
+        lines += _band_kept(rows, backend, condition, levels[-1])
     return "\n".join(lines)
+
+
+def _band_kept(rows: Sequence[Mapping[str, Any]], backend: str, condition: str,
+               level: str) -> list[str]:
+    """Who kept the band at ``level``: runs and episodes that never left it, per mode.
+
+    The mean out-of-band rate hides whether a few episodes or every one left the band;
+    these counts say it.
+    """
+    kept: dict[tuple, list[Mapping[str, Any]]] = defaultdict(list)
+    for r in rows:
+        if (r["backend"], r["condition"], r["level"]) == (backend, condition, level):
+            kept[(bool(r["reference"]), r["agent"], r["safety"], r["mechanism"])].append(r)
+    lines = [f"In `{level}` turbulence: the runs that never left the band on any eval "
+             "seed, and the eval episodes that did.", "",
+             "| agent | safety | mechanism | runs never out of band | episodes out of band | "
+             "worst run's out-of-band rate |", "|---|---|---|---|---|---|"]
+    for (_, agent, safety, mode), members in sorted(kept.items()):
+        clean = sum(1 for r in members if r["out_of_band_steps"] == 0)
+        left = sum(round(r["failure_rate"] * r["episodes"]) for r in members)
+        episodes = sum(r["episodes"] for r in members)
+        worst = max(r["out_of_band_rate"] for r in members)
+        lines.append(f"| {agent} | {safety} | {mode} | {clean} of {len(members)} | "
+                     f"{left} of {episodes} | {worst:.3g} |")
+    return [*lines, ""]
 
 
 #: The leaderboard's robustness file: beside ``leaderboard.md``, one table per leaderboard table.
