@@ -26,7 +26,16 @@ Outputs, under ``--out`` (default ``reports/robustness`` beside the store):
     mean over the runs (seeds) with the 95 % bootstrap interval of q RMSE and out-of-band
     rate at each level (:func:`robustness_markdown`).
 ``robustness-<agent>-<backend>-<condition>.png``
-    one degradation figure per agent (:func:`scenarios.report.plots.plot_robustness`).
+    one degradation figure per agent (:func:`scenarios.report.plots.plot_robustness`;
+    ``flightbench plot --what robustness`` redraws them from ``robustness.json``).
+
+``flightbench leaderboard`` reads ``robustness.json`` (``--robustness FILE``, or
+``robustness/robustness.json`` beside the store) into ``leaderboard-robustness.md`` beside
+``leaderboard.md``: the leaderboard's rows in rank order with their per-level columns
+(:func:`leaderboard_markdown`), blank where a row has no record.
+
+Agent files the current code refuses (an older format) are skipped with a warning naming the
+run; nothing is written for them.
 """
 
 from __future__ import annotations
