@@ -181,3 +181,24 @@ def test_the_command_writes_summary_figures_and_the_leaderboard_columns(small_st
     # the leaderboard itself is as before: same csv columns, read back as before
     assert (board / "leaderboard.csv").read_text().splitlines()[0] == ",".join(CSV_FIELDS)
     assert read_csv(board / "leaderboard.csv")
+
+
+def test_fewer_eval_seeds_fly_the_record_again_and_each_seed_flies_the_same_air(flown,
+                                                                                small_store,
+                                                                                tmp_path):
+    out, _ = flown
+    shutil.copytree(out / "runs", tmp_path / "runs")
+    console = quiet()
+    robustness_study(small_store, tmp_path, LEVELS, patterns=["*q__filter*"], eval_seeds=2,
+                     console=console)
+    assert console.file.getvalue().strip().endswith("flew none, severe")
+    name = "tiny__lti-thesis__vt500-h10000__q__filter__seed0.json"
+    fewer = store.read_json(tmp_path / "runs" / name)
+    every = store.read_json(out / "runs" / name)
+    assert fewer["eval_seeds"] == SEEDS[:2]
+    for level in LEVELS:
+        by_seed = {(r["shield"], r["seed"]): {k: v for k, v in r.items() if k != "episode"}
+                   for r in every["levels"][level]["episodes"]}
+        assert [{k: v for k, v in r.items() if k != "episode"}
+                for r in fewer["levels"][level]["episodes"]] == [
+            by_seed[(mode, seed)] for mode in ("on", "off") for seed in SEEDS[:2]]
