@@ -1,6 +1,6 @@
 """The nonlinear F-16 of the ``jsbsim`` package, trimmed and flown by elevator alone.
 
-The model comes from the installed wheel (``load_model("f16")``); no XML is copied here.
+The model comes from the installed wheel; no XML of it is stored here (JSBSim systems, below).
 
 Pitch channel
     ``direct`` (default): ``fcs/fbw-override = 1`` bypasses the fly-by-wire law, so the stick
@@ -21,6 +21,22 @@ Lateral hold
     contact before 100 s). A wings-leveller, ``aileron = -k_phi phi - k_p p`` (rad, rad/s) on
     ``fcs/aileron-cmd-norm``, evaluated every integration step, keeps the task longitudinal as
     in the thesis. The throttle is held at its trim value.
+
+    JSBSim runs it (channel "Lateral hold" of :data:`SYSTEMS_FILE`; the gains are the
+    properties ``flightbench/lateral-hold/k-phi`` and ``k-p``, and ``enabled=False`` switches
+    the channel off, leaving the aileron command at zero), so an agent step is a bare loop
+    of ``fdm.run()``. It flies the command computed from the state at the end of the last
+    frame, as the Python loop that set it between frames did: trajectories are
+    bit-identical to that loop's, in both pitch modes and at 60 and 120 Hz.
+
+JSBSim systems
+    :data:`SYSTEMS_FILE` (package data) holds the lateral hold.
+    JSBSim 1.3.3 adds a system to a model only from the aircraft file, so each process
+    writes the wheel's ``f16.xml`` with one ``<system file=...>`` naming it added into a
+    temporary directory, and loads the model from there, with the wheel's engine and
+    F-16 systems directories. Its channels run before the F-16's own, and every channel
+    runs after FGPropagate, on the state that frame integrated. FGTrim trims with the
+    hold switched off.
 
 Validity
     ``step`` checks the state after every agent step and returns a
@@ -96,11 +112,15 @@ Altitude range
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import math
 import os
+import shutil
 import sys
+import tempfile
+import xml.sax.saxutils
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -115,13 +135,20 @@ from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
 __all__ = [
     "ALTITUDE_RANGE_FT", "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode",
-    "STICK_LIMITS",
+    "STICK_LIMITS", "SYSTEMS_FILE",
 ]
 
 #: Elevator travel at full stick: the model's 0.436 rad, in degrees.
 ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
 #: The model's stick clip (+9 g / -4 g): nose-up -1, nose-down +0.44.
 STICK_LIMITS = (-1.0, 0.44)
+#: flightbench's JSBSim systems (the lateral hold), loaded with the F-16.
+SYSTEMS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data",
+                            "f16_flightbench.xml")
+#: The properties that switch flightbench's system channels on (``execute`` in the file).
+_SYSTEM_SWITCHES = ("flightbench/lateral-hold/enabled",)
+#: The installed jsbsim package: its aircraft, engine and systems directories.
+_JSBSIM_ROOT = os.path.dirname(os.path.abspath(jsbsim.__file__))
 #: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
 ALPHA_TABLE_DEG = (-10.0, 45.0)
 #: Altitudes (ft) of JSBSim's standard-atmosphere temperature table, sea level to 278 385 ft
@@ -228,19 +255,60 @@ class _Nodes(NamedTuple):
     gear_force: jsbsim.FGPropertyNode
     fcs_outputs: tuple[jsbsim.FGPropertyNode, ...]
     phi: jsbsim.FGPropertyNode
-    p: jsbsim.FGPropertyNode
-    aileron_cmd: jsbsim.FGPropertyNode
     elevator_cmd: jsbsim.FGPropertyNode
 
 
-def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, _Nodes]:
-    """A new FGFDMExec with the F-16, and the property nodes the hot loop uses."""
+@functools.cache
+def _aircraft_dir() -> str:
+    """A directory with the wheel's ``f16/f16.xml`` plus a ``<system>`` naming :data:`SYSTEMS_FILE`.
+
+    JSBSim 1.3.3 adds systems to a model only from its aircraft file (FGFDMExec::LoadModel
+    reads its ``<system>`` elements; Python has no call that loads one later), so the wheel's
+    file is copied once per process, with one element added, into a temporary directory,
+    removed at exit by the process that made it (a forked child leaves it alone). The model
+    is the installed package's; no copy of it is kept in this repository.
+    """
+    with open(os.path.join(_JSBSIM_ROOT, "aircraft", "f16", "f16.xml"), encoding="utf-8") as f:
+        text = f.read()
+    closing = "</fdm_config>"
+    if text.count(closing) != 1:
+        raise RuntimeError("the jsbsim package's f16.xml does not end in one </fdm_config>")
+    element = f" <system file={xml.sax.saxutils.quoteattr(str(SYSTEMS_FILE))}/>\n"
+    directory = tempfile.mkdtemp(prefix="flightbench-jsbsim-")
+    owner = os.getpid()
+
+    def remove() -> None:
+        if os.getpid() == owner:
+            shutil.rmtree(directory, ignore_errors=True)
+
+    atexit.register(remove)
+    os.mkdir(os.path.join(directory, "f16"))
+    with open(os.path.join(directory, "f16", "f16.xml"), "w", encoding="utf-8") as f:
+        f.write(text.replace(closing, element + closing))
+    return directory
+
+
+def _load_fdm(
+    rate_hz: float, pitch_mode: PitchMode, hold: LateralHold,
+) -> tuple[jsbsim.FGFDMExec, _Nodes]:
+    """A new FGFDMExec with the F-16 and flightbench's systems, and the nodes the hot loop uses."""
     jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
     fdm = jsbsim.FGFDMExec(None)
     fdm.set_debug_level(0)
-    if not fdm.load_model("f16"):
+    # The F-16's own systems (pushback, hook) are found on the systems path, its engine on
+    # the engine path; only the aircraft file comes from _aircraft_dir.
+    if not fdm.load_model_with_paths(
+        "f16", _aircraft_dir(), os.path.join(_JSBSIM_ROOT, "engine"),
+        os.path.join(_JSBSIM_ROOT, "aircraft", "f16", "Systems"),
+    ):
         raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
     fdm.set_dt(1.0 / rate_hz)
+    for name, value in (
+        ("flightbench/lateral-hold/enabled", float(hold.enabled)),
+        ("flightbench/lateral-hold/k-phi", hold.k_phi),
+        ("flightbench/lateral-hold/k-p", hold.k_p),
+    ):
+        fdm[name] = value
     fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
     fdm["propulsion/set-running"] = -1
     # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
@@ -264,8 +332,6 @@ def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, 
         gear_force=node("forces/fbz-gear-lbs"),
         fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),
         phi=node("attitude/phi-rad"),
-        p=node("velocities/p-rad_sec"),
-        aileron_cmd=node("fcs/aileron-cmd-norm"),
         elevator_cmd=node("fcs/elevator-cmd-norm"),
     )
     return fdm, nodes
@@ -319,12 +385,12 @@ class JSBSimF16:
         self._t = 0.0
         self._divergence: Divergence | None = None
         self.elevator_cmd_deg = 0.0
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold)
         self.set_condition(condition)
 
     def _load_model(self) -> None:
         """Replace the FGFDMExec by a newly loaded F-16 (see the module docstring, Reset)."""
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold)
 
     # ------------------------------------------------------------------ trim
     @property
@@ -360,6 +426,10 @@ class JSBSimF16:
         """FGTrim (``simulation/do_simple_trim``): the starting point of the refinement."""
         self._load_model()  # a trim, too, depends only on its condition
         fdm = self.fdm
+        # FGTrim trims the bare model (it levels the wings itself): the trim is the same
+        # whatever the lateral hold, and so is its cache key.
+        for name in _SYSTEM_SWITCHES:
+            fdm[name] = 0.0
         for name, value in (
             ("ic/vt-fps", condition.vt_fps), ("ic/h-sl-ft", condition.h_ft),
             ("ic/gamma-deg", 0.0), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
@@ -572,19 +642,8 @@ class JSBSimF16:
         self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
         self._nodes.elevator_cmd.set_double_value(stick - trim_stick)
         run = self.fdm.run
-        hold = self.lateral_hold
-        if hold.enabled:
-            k_phi, k_p = hold.k_phi, hold.k_p
-            # Bound methods, looked up once: this loop runs 24 times per agent step.
-            bank = self._nodes.phi.get_double_value
-            roll_rate = self._nodes.p.get_double_value
-            set_aileron = self._nodes.aileron_cmd.set_double_value
-            for _ in range(self.substeps):
-                set_aileron(-k_phi * bank() - k_p * roll_rate())
-                run()
-        else:
-            for _ in range(self.substeps):
-                run()
+        for _ in range(self.substeps):  # the lateral hold runs inside JSBSim
+            run()
         self._t += self.dt
         absolute = [read() for read in self._nodes.state_readers]
         self._divergence = self._check(absolute)

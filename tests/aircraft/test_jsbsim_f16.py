@@ -216,6 +216,42 @@ def test_lateral_hold_keeps_wings_level_for_100s():
     assert np.nanmax(bank) > 10.0
 
 
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+def test_lateral_hold_in_jsbsim_flies_as_the_python_loop_did(pitch_mode, rate_hz):
+    """The hold moved from a Python loop into a JSBSim system: the trajectory is bit-identical.
+
+    The reference is that loop: an aircraft without the hold, stepped one integration frame
+    at a time, its aileron set from the state before each frame. The gains are not the
+    defaults, so the test also sees that the system reads the ones it is given.
+    """
+    hold = LateralHold(k_phi=3.0, k_p=0.7)
+    start = np.array([2.0, 0.01, -0.01, 0.005, 30.0])
+
+    def elevator(k):
+        return 0.5 * math.sin(0.3 * k) + 0.3 * math.sin(0.07 * k)
+
+    held = JSBSimF16(NOMINAL, rate_hz=rate_hz, pitch_mode=pitch_mode, lateral_hold=hold)
+    held.reset(start, seed=3)
+    in_jsbsim = [(held.step(elevator(k)).state[0], held.bank_deg) for k in range(150)]
+
+    frames = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz, pitch_mode=pitch_mode,
+                       lateral_hold=LateralHold(enabled=False))
+    frames.reset(start, seed=3)
+    in_python = []
+    for k in range(150):
+        for _ in range(held.substeps):
+            frames.fdm["fcs/aileron-cmd-norm"] = (-hold.k_phi * frames.fdm["attitude/phi-rad"]
+                                                 - hold.k_p * frames.fdm["velocities/p-rad_sec"])
+            state = frames.step(elevator(k)).state[0]
+        in_python.append((state, frames.bank_deg))
+    for (a, bank_a), (b, bank_b) in zip(in_jsbsim, in_python, strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert bank_a == bank_b
+    assert held.fdm["fcs/aileron-cmd-norm"] != 0.0  # the system did command the aileron
+    assert held.fdm["fcs/aileron-cmd-norm"] == held.fdm["flightbench/lateral-hold/aileron-cmd-norm"]
+
+
 def test_same_seed_and_inputs_are_bit_identical():
     def trajectory(plane, seed):
         plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=seed)
