@@ -38,6 +38,13 @@ JSBSim systems
     runs after FGPropagate, on the state that frame integrated. FGTrim trims with the
     hold switched off.
 
+Integration rate
+    The rate is set before the model loads: JSBSim's flight-control components take their
+    time step when they are built and ignore a later ``set_dt``. Set after loading, as it
+    was before, at 60 Hz the elevator moved at half its rate limit, and the PIDs, filters
+    and flap actuators ran at half speed; results at rates other than 120 Hz changed with
+    the fix (120 Hz is the model's default, and unchanged).
+
 Validity
     ``step`` checks the state after every agent step and returns a
     :class:`~aircraft.errors.Divergence` for ground contact (any ground-reaction force, or a
@@ -291,10 +298,16 @@ def _aircraft_dir() -> str:
 def _load_fdm(
     rate_hz: float, pitch_mode: PitchMode, hold: LateralHold,
 ) -> tuple[jsbsim.FGFDMExec, _Nodes]:
-    """A new FGFDMExec with the F-16 and flightbench's systems, and the nodes the hot loop uses."""
+    """A new FGFDMExec with the F-16 and flightbench's systems, and the nodes the hot loop uses.
+
+    The step is set before the model loads: JSBSim's flight-control components (the
+    elevator's rate limit, the PIDs, the lag filters) take their time step when they are
+    built, and ignore a later ``set_dt`` (module docstring, Integration rate).
+    """
     jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
     fdm = jsbsim.FGFDMExec(None)
     fdm.set_debug_level(0)
+    fdm.set_dt(1.0 / rate_hz)
     # The F-16's own systems (pushback, hook) are found on the systems path, its engine on
     # the engine path; only the aircraft file comes from _aircraft_dir.
     if not fdm.load_model_with_paths(
@@ -302,7 +315,6 @@ def _load_fdm(
         os.path.join(_JSBSIM_ROOT, "aircraft", "f16", "Systems"),
     ):
         raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
-    fdm.set_dt(1.0 / rate_hz)
     for name, value in (
         ("flightbench/lateral-hold/enabled", float(hold.enabled)),
         ("flightbench/lateral-hold/k-phi", hold.k_phi),

@@ -252,6 +252,20 @@ def test_lateral_hold_in_jsbsim_flies_as_the_python_loop_did(pitch_mode, rate_hz
     assert held.fdm["fcs/aileron-cmd-norm"] == held.fdm["flightbench/lateral-hold/aileron-cmd-norm"]
 
 
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+def test_flight_controls_run_at_the_integration_rate(rate_hz):
+    """Regression: set after loading, the rate did not reach the flight-control components,
+    and at 60 Hz the elevator moved at half its 166.5 deg/s rate limit (0.3 s, -1 to +1)."""
+    plane = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz)
+    plane.reset()
+    positions = [plane.fdm["fcs/elevator-pos-deg"]]
+    for _ in range(round(0.2 * rate_hz)):
+        plane.step(-10.0)  # one frame a step
+        positions.append(plane.fdm["fcs/elevator-pos-deg"])
+    rates = np.abs(np.diff(positions)) * rate_hz
+    assert rates.max() == pytest.approx(2.0 / 0.3 * ELEVATOR_FULL_SCALE_DEG, rel=1e-6)
+
+
 def test_same_seed_and_inputs_are_bit_identical():
     def trajectory(plane, seed):
         plane.reset(np.array([2.0, 0.01, -0.01, 0.005, 30.0]), seed=seed)
