@@ -15,6 +15,22 @@ Pitch channel
     In both modes the command is clipped to the stick range before it reaches JSBSim, and
     :attr:`JSBSimF16.elevator_cmd_deg` reports what was actually commanded.
 
+Elevator actuator
+    The direct path does not bypass the model's actuator: the override switches the law's
+    output out upstream of it (``fcs/pitch-scheduler-switch``), and the kinematic
+    ``fcs/elevator-position-normalized`` still moves the surface. That actuator is a pure
+    rate limit, -1 to +1 in 0.3 s, i.e. 166.5 deg/s, with no lag: a 10 deg step is flown
+    as a 0.06 s ramp. The F-16's stabilator servo in the NASA simulation study behind the
+    published F-16 models (Nguyen et al. 1979, NASA TP-1538; Stevens & Lewis, *Aircraft
+    Control and Simulation*) is a first-order lag of 20.2 rad/s with a 60 deg/s rate limit
+    and the same +-25 deg travel (:data:`ELEVATOR_ACTUATOR_LAG_RAD_S`,
+    :data:`ELEVATOR_ACTUATOR_RATE_DEG_S`). ``actuator=True`` flies it, as a JSBSim
+    ``<actuator>`` (lag, then rate limit) between the agent's stick deviation and
+    ``fcs/elevator-cmd-norm``; the model's 166.5 deg/s limit behind it then never binds.
+    It is off by default, so results flown without it stay as they were. Only in
+    ``direct``: in ``fbw`` the stick is a demand to the law, which runs after any system
+    can act, and a filter on it would not limit the surface (it moved at 77 deg/s).
+
 Lateral hold
     ``fcs/fbw-override`` bypasses the roll-rate law too. Left alone, the trimmed aircraft
     rolls off into a spiral dive (bank 26 deg at 60 s at 900 ft/s, 20 000 ft, and ground
@@ -30,13 +46,13 @@ Lateral hold
     bit-identical to that loop's, in both pitch modes and at 60 and 120 Hz.
 
 JSBSim systems
-    :data:`SYSTEMS_FILE` (package data) holds the lateral hold.
+    :data:`SYSTEMS_FILE` (package data) holds the lateral hold and the elevator actuator.
     JSBSim 1.3.3 adds a system to a model only from the aircraft file, so each process
     writes the wheel's ``f16.xml`` with one ``<system file=...>`` naming it added into a
     temporary directory, and loads the model from there, with the wheel's engine and
     F-16 systems directories. Its channels run before the F-16's own, and every channel
-    runs after FGPropagate, on the state that frame integrated. FGTrim trims with the
-    hold switched off.
+    runs after FGPropagate, on the state that frame integrated. FGTrim trims with both
+    switched off.
 
 Integration rate
     The rate is set before the model loads: JSBSim's flight-control components take their
@@ -141,19 +157,25 @@ from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
 from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
 __all__ = [
-    "ALTITUDE_RANGE_FT", "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode",
-    "STICK_LIMITS", "SYSTEMS_FILE",
+    "ALTITUDE_RANGE_FT", "ELEVATOR_ACTUATOR_LAG_RAD_S", "ELEVATOR_ACTUATOR_RATE_DEG_S",
+    "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode", "STICK_LIMITS",
+    "SYSTEMS_FILE",
 ]
 
 #: Elevator travel at full stick: the model's 0.436 rad, in degrees.
 ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
 #: The model's stick clip (+9 g / -4 g): nose-up -1, nose-down +0.44.
 STICK_LIMITS = (-1.0, 0.44)
-#: flightbench's JSBSim systems (the lateral hold), loaded with the F-16.
+#: The F-16 stabilator actuator of the NASA simulation study (Nguyen et al. 1979, NASA
+#: TP-1538; Stevens & Lewis, *Aircraft Control and Simulation*): a first-order lag of
+#: 20.2 rad/s and a rate limit of 60 deg/s. Flown with ``actuator=True`` (module docstring).
+ELEVATOR_ACTUATOR_LAG_RAD_S = 20.2
+ELEVATOR_ACTUATOR_RATE_DEG_S = 60.0
+#: flightbench's JSBSim systems (lateral hold, elevator actuator), loaded with the F-16.
 SYSTEMS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data",
                             "f16_flightbench.xml")
 #: The properties that switch flightbench's system channels on (``execute`` in the file).
-_SYSTEM_SWITCHES = ("flightbench/lateral-hold/enabled",)
+_SYSTEM_SWITCHES = ("flightbench/lateral-hold/enabled", "flightbench/elevator-actuator/enabled")
 #: The installed jsbsim package: its aircraft, engine and systems directories.
 _JSBSIM_ROOT = os.path.dirname(os.path.abspath(jsbsim.__file__))
 #: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
@@ -262,7 +284,7 @@ class _Nodes(NamedTuple):
     gear_force: jsbsim.FGPropertyNode
     fcs_outputs: tuple[jsbsim.FGPropertyNode, ...]
     phi: jsbsim.FGPropertyNode
-    elevator_cmd: jsbsim.FGPropertyNode
+    elevator_cmd: jsbsim.FGPropertyNode  # the agent's stick deviation goes here
 
 
 @functools.cache
@@ -296,13 +318,13 @@ def _aircraft_dir() -> str:
 
 
 def _load_fdm(
-    rate_hz: float, pitch_mode: PitchMode, hold: LateralHold,
+    rate_hz: float, pitch_mode: PitchMode, hold: LateralHold, actuator: bool,
 ) -> tuple[jsbsim.FGFDMExec, _Nodes]:
     """A new FGFDMExec with the F-16 and flightbench's systems, and the nodes the hot loop uses.
 
     The step is set before the model loads: JSBSim's flight-control components (the
-    elevator's rate limit, the PIDs, the lag filters) take their time step when they are
-    built, and ignore a later ``set_dt`` (module docstring, Integration rate).
+    elevator's rate limit, the PIDs, the lag filters, this actuator) take their time step
+    when they are built, and ignore a later ``set_dt`` (module docstring, Integration rate).
     """
     jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
     fdm = jsbsim.FGFDMExec(None)
@@ -319,6 +341,10 @@ def _load_fdm(
         ("flightbench/lateral-hold/enabled", float(hold.enabled)),
         ("flightbench/lateral-hold/k-phi", hold.k_phi),
         ("flightbench/lateral-hold/k-p", hold.k_p),
+        ("flightbench/elevator-actuator/enabled", float(actuator)),
+        ("flightbench/elevator-actuator/lag-rad_sec", ELEVATOR_ACTUATOR_LAG_RAD_S),
+        ("flightbench/elevator-actuator/rate-limit-norm_sec",
+         ELEVATOR_ACTUATOR_RATE_DEG_S / ELEVATOR_FULL_SCALE_DEG),
     ):
         fdm[name] = value
     fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
@@ -344,7 +370,8 @@ def _load_fdm(
         gear_force=node("forces/fbz-gear-lbs"),
         fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),
         phi=node("attitude/phi-rad"),
-        elevator_cmd=node("fcs/elevator-cmd-norm"),
+        elevator_cmd=node("flightbench/elevator-actuator/cmd-norm" if actuator
+                          else "fcs/elevator-cmd-norm"),
     )
     return fdm, nodes
 
@@ -358,10 +385,14 @@ class JSBSimF16:
         rate_hz: JSBSim integration rate (default 120 Hz, the model's own).
         pitch_mode: ``"direct"`` (fbw-override) or ``"fbw"`` (the flight-control law).
         lateral_hold: wings-leveller settings.
+        actuator: fly the F-16 stabilator actuator (20.2 rad/s lag, 60 deg/s rate limit) in
+            front of the model's own, which only limits the rate to 166.5 deg/s (module
+            docstring, Elevator actuator). Off by default; ``direct`` pitch mode only.
 
     Raises:
         TrimFailureError: JSBSim cannot trim at ``condition``.
-        ValueError: ``dt`` or ``rate_hz`` is not usable.
+        ValueError: ``dt`` or ``rate_hz`` is not usable, or ``actuator`` is asked for in
+            ``fbw``.
     """
 
     backend = "jsbsim"
@@ -374,6 +405,7 @@ class JSBSimF16:
         rate_hz: float = 120.0,
         pitch_mode: PitchMode = "direct",
         lateral_hold: LateralHold | None = None,
+        actuator: bool = False,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"integration rate rate_hz={rate_hz!r}: expected a value > 0 Hz")
@@ -387,22 +419,31 @@ class JSBSimF16:
             )
         if pitch_mode not in ("direct", "fbw"):
             raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
+        if not isinstance(actuator, bool):
+            raise TypeError(f"actuator={actuator!r}: expected True or False")
+        if actuator and pitch_mode != "direct":
+            raise ValueError(f"actuator=True with pitch_mode={pitch_mode!r}: the elevator "
+                             "actuator is flown only in 'direct' (in 'fbw' the law, not the "
+                             "stick, drives the surface)")
         self.dt = float(dt)
         self.rate_hz = float(rate_hz)
         self.substeps = int(substeps)
         self.pitch_mode: PitchMode = pitch_mode
         self.lateral_hold = lateral_hold or LateralHold()
+        self.actuator = actuator
         self._controls: _TrimControls | None = None
         self._x = np.zeros((1, 5))
         self._t = 0.0
         self._divergence: Divergence | None = None
         self.elevator_cmd_deg = 0.0
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold,
+                                          self.actuator)
         self.set_condition(condition)
 
     def _load_model(self) -> None:
         """Replace the FGFDMExec by a newly loaded F-16 (see the module docstring, Reset)."""
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold,
+                                          self.actuator)
 
     # ------------------------------------------------------------------ trim
     @property
@@ -439,7 +480,7 @@ class JSBSimF16:
         self._load_model()  # a trim, too, depends only on its condition
         fdm = self.fdm
         # FGTrim trims the bare model (it levels the wings itself): the trim is the same
-        # whatever the lateral hold, and so is its cache key.
+        # whatever the lateral hold and the actuator, and so is its cache key.
         for name in _SYSTEM_SWITCHES:
             fdm[name] = 0.0
         for name, value in (

@@ -15,6 +15,12 @@
   <property value="0">flightbench/lateral-hold/k-p</property>
   <property value="0">flightbench/lateral-hold/next-aileron-cmd-norm</property>
 
+  <!-- Elevator actuator in front of the model's own (rate-limited) one, stick units. -->
+  <property value="0">flightbench/elevator-actuator/enabled</property>
+  <property value="0">flightbench/elevator-actuator/cmd-norm</property>
+  <property value="1">flightbench/elevator-actuator/lag-rad_sec</property>
+  <property value="1">flightbench/elevator-actuator/rate-limit-norm_sec</property>
+
   <!--
     The command takes effect one frame late, as it did when Python set it between frames:
     FGPropagate runs first in a frame, so the state read here is this frame's, and the
@@ -41,6 +47,15 @@
       <input>flightbench/lateral-hold/bank-term</input>
       <input>flightbench/lateral-hold/roll-rate-term</input>
     </summer>
+  </channel>
+
+  <channel name="Elevator actuator" execute="flightbench/elevator-actuator/enabled">
+    <actuator name="flightbench/elevator-actuator/pos-norm">
+      <input>flightbench/elevator-actuator/cmd-norm</input>
+      <lag>flightbench/elevator-actuator/lag-rad_sec</lag>
+      <rate_limit>flightbench/elevator-actuator/rate-limit-norm_sec</rate_limit>
+      <output>fcs/elevator-cmd-norm</output>
+    </actuator>
   </channel>
 
 </system>

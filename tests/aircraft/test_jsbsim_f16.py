@@ -15,7 +15,13 @@ from aircraft import (
     jsbsim_f16,
     make_aircraft,
 )
-from aircraft.jsbsim_f16 import ALTITUDE_RANGE_FT, ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
+from aircraft.jsbsim_f16 import (
+    ALTITUDE_RANGE_FT,
+    ELEVATOR_ACTUATOR_LAG_RAD_S,
+    ELEVATOR_ACTUATOR_RATE_DEG_S,
+    ELEVATOR_FULL_SCALE_DEG,
+    STICK_LIMITS,
+)
 
 from ..conftest import NOMINAL, VALIDATION
 
@@ -252,18 +258,50 @@ def test_lateral_hold_in_jsbsim_flies_as_the_python_loop_did(pitch_mode, rate_hz
     assert held.fdm["fcs/aileron-cmd-norm"] == held.fdm["flightbench/lateral-hold/aileron-cmd-norm"]
 
 
+def step_response(actuator, command_deg, rate_hz=120.0, seconds=0.5):
+    """Elevator position (deg) at trim and on every frame after a step of ``command_deg``."""
+    plane = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz, actuator=actuator)
+    plane.reset()
+    positions = [plane.fdm["fcs/elevator-pos-deg"]]
+    for _ in range(round(seconds * rate_hz)):
+        plane.step(command_deg)  # one frame a step
+        positions.append(plane.fdm["fcs/elevator-pos-deg"])
+    return np.array(positions)
+
+
 @pytest.mark.parametrize("rate_hz", [120.0, 60.0])
 def test_flight_controls_run_at_the_integration_rate(rate_hz):
     """Regression: set after loading, the rate did not reach the flight-control components,
     and at 60 Hz the elevator moved at half its 166.5 deg/s rate limit (0.3 s, -1 to +1)."""
-    plane = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz)
-    plane.reset()
-    positions = [plane.fdm["fcs/elevator-pos-deg"]]
-    for _ in range(round(0.2 * rate_hz)):
-        plane.step(-10.0)  # one frame a step
-        positions.append(plane.fdm["fcs/elevator-pos-deg"])
-    rates = np.abs(np.diff(positions)) * rate_hz
+    rates = np.abs(np.diff(step_response(False, -10.0, rate_hz, seconds=0.2))) * rate_hz
     assert rates.max() == pytest.approx(2.0 / 0.3 * ELEVATOR_FULL_SCALE_DEG, rel=1e-6)
+
+
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+def test_actuator_limits_the_surface_rate_to_the_f16s(rate_hz):
+    """A 10 deg step: the F-16's stabilator servo (``actuator=True``) moves the surface at its
+    60 deg/s limit (the model's own moves it at 166.5, tested above) and ends at the command."""
+    positions = step_response(True, -10.0, rate_hz)
+    rates = np.abs(np.diff(positions)) * rate_hz
+    assert rates.max() == pytest.approx(ELEVATOR_ACTUATOR_RATE_DEG_S, rel=1e-6)
+    assert positions[-1] - positions[0] == pytest.approx(-10.0, abs=1e-3)
+
+
+def test_actuator_lags_a_small_step_by_its_time_constant():
+    """Below the rate limit the servo is a first-order lag of 20.2 rad/s: what is left of a
+    0.5 deg step shrinks by exp(-20.2 dt) a frame. Without it the surface follows in a frame."""
+    positions = step_response(True, 0.5)
+    left = 1.0 - (positions - positions[0]) / 0.5
+    np.testing.assert_allclose(left[2:12] / left[1:11],
+                               math.exp(-ELEVATOR_ACTUATOR_LAG_RAD_S / 120.0), rtol=1e-3)
+    direct = step_response(False, 0.5)
+    assert direct[1] - direct[0] == pytest.approx(0.5, rel=1e-9)
+
+
+def test_actuator_is_refused_in_fbw_and_off_by_default():
+    with pytest.raises(ValueError, match="actuator=True with pitch_mode='fbw'"):
+        JSBSimF16(NOMINAL, pitch_mode="fbw", actuator=True)
+    assert JSBSimF16(NOMINAL).actuator is False
 
 
 def test_same_seed_and_inputs_are_bit_identical():
