@@ -23,7 +23,7 @@ from scenarios.results.provenance import machine_description
 
 __all__ = [
     "FULL_STACK", "BenchResult", "machine_description", "run_aircraft_benchmarks",
-    "run_env_benchmarks", "run_safety_benchmarks",
+    "run_env_benchmarks", "run_jsbsim_env_benchmarks", "run_safety_benchmarks",
 ]
 
 #: Every safety wrapper at once, at its defaults, as the heaviest scenario stacks them.
@@ -143,6 +143,70 @@ def run_aircraft_benchmarks(
         results.append(BenchResult(
             f"lti-thesis backend, B={batch}", median_rate(lti_loop, repeats), "aircraft-steps/s"
         ))
+    return results
+
+
+def _bare_jsbsim_env(condition: TrimCondition, rate_hz: float) -> Any:
+    """The jsbsim env as the env benchmark times it: no wrappers and nothing added.
+
+    Whatever the env may add to the aircraft (disturbances such as turbulence, gusts or
+    sensor noise) stays off here, as it is off in the raw loop it is compared with: the
+    ratio is the cost of the env and the backend around JSBSim's own frames, not of a model
+    that differs.
+    """
+    from envs import F16PitchTrackEnv
+
+    return F16PitchTrackEnv("jsbsim", condition.vt_fps, condition.h_ft, rate_hz=rate_hz)
+
+
+def run_jsbsim_env_benchmarks(
+    condition: TrimCondition = NOMINAL,
+    repeats: int = 7,
+    rates_hz: tuple[float, ...] = (120.0, 60.0),
+    episode_steps: int = 500,
+) -> list[BenchResult]:
+    """The bare jsbsim env against JSBSim's raw ``fdm.run()`` loop, at each integration rate.
+
+    Each repeat times, back to back on the env's own freshly reset model, ``episode_steps``
+    env steps (100 s at the default, a fixed pseudo-random action sequence) and the same
+    number of frames as a bare loop of ``fdm.run()`` (``episode_steps * substeps``). The
+    resets are outside the timed loops: they load a new model on both sides alike. The
+    ratio is ``env steps/s * substeps / raw frames/s``: 1.0 means that the env, the backend
+    and the lateral hold cost nothing over JSBSim's own frames.
+    """
+    actions = np.random.default_rng(0).integers(0, 11, size=episode_steps)
+    results: list[BenchResult] = []
+    for rate_hz in rates_hz:
+        env = _bare_jsbsim_env(condition, rate_hz)
+        substeps = env.aircraft.substeps
+        frames = episode_steps * substeps
+
+        def raw_loop(env=env, frames=frames) -> float:
+            env.reset(seed=0)
+            run = env.aircraft.fdm.run  # each reset loads a new model
+            start = time.perf_counter()
+            for _ in range(frames):
+                run()
+            return frames / (time.perf_counter() - start)
+
+        def env_loop(env=env) -> float:
+            env.reset(seed=0)
+            step = env.step
+            start = time.perf_counter()
+            for a in actions:
+                step(a)
+            return len(actions) / (time.perf_counter() - start)
+
+        raw, bare = [], []
+        for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
+            raw.append(raw_loop())
+            bare.append(env_loop())
+        raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
+        raw_name = f"jsbsim raw fdm.run() at {rate_hz:g} Hz (env's model)"
+        results.append(BenchResult(raw_name, raw_rate, "iterations/s"))
+        results.append(BenchResult(
+            f"jsbsim env, bare, {rate_hz:g} Hz ({substeps} frames a step)", bare_rate,
+            "env steps/s", ratio=bare_rate * substeps / raw_rate, reference=raw_name))
     return results
 
 

@@ -50,6 +50,21 @@ def test_bench_measures_every_row_against_raw_jsbsim():
     assert all(r.rate > 0 for r in results)
 
 
+def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate():
+    from scenarios.bench.timing import run_jsbsim_env_benchmarks
+
+    results = run_jsbsim_env_benchmarks(repeats=1, episode_steps=10)
+    assert [r.name for r in results] == [
+        "jsbsim raw fdm.run() at 120 Hz (env's model)",
+        "jsbsim env, bare, 120 Hz (24 frames a step)",
+        "jsbsim raw fdm.run() at 60 Hz (env's model)",
+        "jsbsim env, bare, 60 Hz (12 frames a step)",
+    ]
+    for raw, env, substeps in ((*results[:2], 24), (*results[2:], 12)):
+        assert env.reference == raw.name and env.unit == "env steps/s"
+        assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and 0 < env.ratio < 1.5
+
+
 def test_env_bench_compares_the_full_stack_with_the_bare_env():
     from scenarios.bench.timing import run_env_benchmarks
 
