@@ -397,8 +397,8 @@ def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray,
     """
     deviation = np.ascontiguousarray(deviation, float)
     n = deviation.shape[0]
-    t = np.broadcast_to(np.asarray(t_s, float), (n,))
-    left = np.ascontiguousarray(np.broadcast_to(np.asarray(steps_left, np.int64), (n,)))
+    t = _rows(t_s, n, np.float64)
+    left = _rows(steps_left, n, np.int64)
     q_ref, sin_phase, cos_phase = reference_phase(task, t)
     obs = np.empty((n, 6), np.float32)
     q_err, h_err, rewards, costs = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -406,6 +406,20 @@ def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray,
     fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, left, obs, q_err, h_err,
                         rewards, costs, outside, *task.params)
     return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, outside)
+
+
+def _rows(values: np.ndarray | float | int, n: int, dtype: type) -> np.ndarray:
+    """``values`` as a contiguous ``(n,)`` array of ``dtype``, a scalar or ``(1,)`` repeated.
+
+    Not ``np.broadcast_to``: at 8 us a call, twice a step, it was most of what a single
+    JSBSim env spent around the model's own frames.
+    """
+    array: np.ndarray = np.asarray(values, dtype)
+    if array.shape == (n,):
+        return np.ascontiguousarray(array)
+    rows: np.ndarray = np.empty(n, dtype)
+    rows[...] = array  # broadcasting: a shape that does not fit raises, as broadcast_to did
+    return rows
 
 
 def charge_remaining(task: TaskConfig, q_err_deg_s: float, h_err_ft: float,
