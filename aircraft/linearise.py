@@ -15,7 +15,7 @@ from functools import lru_cache
 import jsbsim
 import numpy as np
 
-from aircraft.jsbsim_f16 import ELEVATOR_FULL_SCALE_DEG, JSBSimF16, PitchMode
+from aircraft.jsbsim_f16 import ELEVATOR_FULL_SCALE_DEG, JSBSimF16, LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import TrimCondition
 
@@ -36,7 +36,10 @@ def linearise(
     Raises:
         TrimFailureError: the condition cannot be trimmed.
     """
-    plane = JSBSimF16(condition, dt=1.0 / rate_hz, rate_hz=rate_hz, pitch_mode=pitch_mode)
+    # The airframe without the lateral hold: it runs inside JSBSim, where FGLinearization
+    # would linearise it too (in fbw it moved B by 9e-6 of 0.47).
+    plane = JSBSimF16(condition, dt=1.0 / rate_hz, rate_hz=rate_hz, pitch_mode=pitch_mode,
+                      lateral_hold=LateralHold(enabled=False))
     lin = jsbsim.FGLinearization(plane.fdm)
     names = list(lin.x_names)
     rows = [names.index(n) for n in LONGITUDINAL_STATES]
