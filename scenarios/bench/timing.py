@@ -149,10 +149,10 @@ def run_aircraft_benchmarks(
 def _bare_jsbsim_env(condition: TrimCondition, rate_hz: float) -> Any:
     """The jsbsim env as the env benchmark times it: no wrappers and nothing added.
 
-    Whatever the env may add to the aircraft (disturbances such as turbulence, gusts or
-    sensor noise) stays off here, as it is off in the raw loop it is compared with: the
-    ratio is the cost of the env and the backend around JSBSim's own frames, not of a model
-    that differs.
+    Its ``turbulence``, ``gust`` and ``sensor_noise`` (and whatever else the env may add
+    later) stay at their defaults, off, as they are in the raw loop it is compared with: the
+    ratio is the cost of the env and the backend around JSBSim's own frames, not of another
+    model.
     """
     from envs import F16PitchTrackEnv
 

@@ -11,7 +11,8 @@ the thesis flight study on one seed grid):
 ``backends``    aircraft backends, each one of :data:`aircraft.BACKENDS`
 ``conditions``  trim conditions, each ``{vt_fps, h_ft}``
 ``task``        overrides of :class:`envs.task.TaskConfig` (reward, timing, bands)
-``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``
+``env``         backend settings: ``pitch_mode``, ``rate_hz``, ``thesis_corrected``, and
+                the disturbances ``turbulence``, ``gust``, ``sensor_noise`` (off by default)
 ``safety``      the potential field, the shaping gains and the shield's parameters
 ``agents``      agents: ``name``, ``kind`` (``tabular`` | ``dqn`` | ``sac`` | ``lqr`` |
                 ``reference`` | ``external`` | ``sb3``), ``params``, ``safety``
@@ -388,6 +389,7 @@ def validate(
     lines += _check_sb3_algorithms(scenario, raw, source, overrides)
     lines += _check_integration_steps(scenario, raw, source, overrides)
     lines += _check_filter_margin(scenario, raw, source, overrides)
+    lines += _check_gust_onset(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
@@ -408,6 +410,22 @@ def _check_integration_steps(
         ("task", "dt"), f"expected a whole number (>= 1) of the backend jsbsim's 1/{rate:g} s "
         f"integration steps (env.rate_hz={rate:g}; dt x rate_hz = {substeps:.6g})",
         {"task": {"dt": dt}}, source, overrides)]
+
+
+def _check_gust_onset(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """A gust starts on an agent step (where JSBSim starts it): onset_s a whole number of dt."""
+    gust = scenario.env.gust
+    if gust is None:
+        return []
+    dt = scenario.task_config().dt
+    steps = gust.onset_s / dt
+    if abs(steps - round(steps)) <= 1e-9 * max(1.0, steps):
+        return []
+    return [problem_line(
+        ("env", "gust", "onset_s"), f"expected a whole number of task.dt={dt:g} s agent steps",
+        raw, source, overrides)]
 
 
 def _unshared(value: Any) -> Any:
@@ -473,7 +491,8 @@ def _check_sb3_algorithms(
                       else f"is no argument of {agent.algo}")
             lines.append(problem_line(
                 ("agents", i, "params", key), f"{key} {reason}; expected one of "
-                f"{', '.join(sorted(names))} (or obs_scale)", raw, source, overrides))
+                f"{', '.join(sorted(names))} (or the agent's "
+                f"{', '.join(algos.AGENT_ARGUMENTS)})", raw, source, overrides))
         kinds = algos.action_kinds(cls)
         if agent.actions != "auto" and agent.actions not in kinds:
             lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
@@ -482,12 +501,26 @@ def _check_sb3_algorithms(
         continuous = sb3_continuous(agent)
         bad_keys = bool(algos.unknown_arguments(cls, agent.params))
         if not bad_keys and agent.actions in (*kinds, "auto"):
-            problem = algos.construction_problem(
-                cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            try:
+                problem = algos.construction_problem(
+                    cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
+            except ValueError as exc:  # a value of the agent's own arguments (obs_scale)
+                problem = str(exc)
             if problem is not None:
                 lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
                                           f"values {agent.algo} accepts", raw, source,
                                           overrides))
+        for name, settings in agent.mechanisms.items():
+            why = algos.mechanism_problem(name, cls)
+            if why is None:
+                try:
+                    algos.MECHANISMS[name].resolved(settings)
+                except ValueError as exc:
+                    why = str(exc)
+            if why is not None:
+                lines.append(problem_line(("agents", i, "mechanisms", name), f"{why}; expected "
+                                          "a mechanism the algorithm fits, with its settings",
+                                          raw, source, overrides))
         for j, safety in enumerate(agent.safety):
             why = algos.unsupported_mechanism(safety, cls)
             if why is None and continuous and safety in ("backtracking", "shield"):

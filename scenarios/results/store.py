@@ -6,7 +6,7 @@ Layout (``ROOT`` is ``results/runs`` unless ``flightbench run --results ROOT``):
         config.json         the resolved config of the run (written first)
         episodes.jsonl      one JSON object per training episode, in episode order
         eval.jsonl          one JSON object per evaluation episode
-        agent.npz|agent.zip the trained agent (TabularAgent.save / DQNAgent.save); an
+        agent.npz|agent.zip the trained agent (TabularAgent.save / SB3AlgorithmAgent.save); an
         agent.external      external agent's own save writes agent.external
         telemetry.mcap      per-step telemetry (scenarios.report.telemetry), when logged
         summary.json        aggregates + provenance; written last: its presence with
@@ -41,7 +41,8 @@ incomplete ones; the leaderboard averages complete runs only and lists the other
     ``h_ft``, ``agent``, ``kind`` = ``tabular`` | ``dqn``, ``safety``, ``seed``), ``task``
     (every :class:`~envs.task.TaskConfig` field), ``env`` (``pitch_mode``, ``rate_hz``,
     ``thesis_corrected``; ``continuous: true`` where the agent commands the elevator
-    continuously), ``safety`` (the scenario's safety section), ``agent`` (``name``,
+    continuously; ``turbulence``, ``gust``, ``sensor_noise`` only where switched on),
+    ``safety`` (the scenario's safety section), ``agent`` (``name``,
     ``kind``, ``params``: the agent config actually used, after the integration set
     ``policy``/``qpf`` or ``integration``), ``wrappers`` (the env stack, bottom to top),
     ``schedule`` (:class:`~agents.schedule.Schedule` fields), ``eval_seeds``,

@@ -26,7 +26,8 @@ from scenarios.config.schema import RunSpec, Scenario, sb3_continuous
 from scenarios.results import store
 from scenarios.run.episodes import EpisodeStats
 
-__all__ = ["build_agent", "build_env", "episodes_of", "holds_config", "load_agent", "resolve"]
+__all__ = ["build_agent", "build_env", "disturbance_kwargs", "episodes_of", "holds_config",
+           "load_agent", "resolve"]
 
 
 def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
@@ -66,6 +67,12 @@ def resolve(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     }
 
 
+def disturbance_kwargs(env_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The env's disturbance arguments of a config's ``env`` section (absent while off)."""
+    return {name: env_cfg[name] for name in ("turbulence", "gust", "sensor_noise")
+            if name in env_cfg}
+
+
 def build_env(
     config: Mapping[str, Any], telemetry: Callable[[gym.Env], gym.Env] | None = None
 ) -> EpisodeStats:
@@ -81,7 +88,7 @@ def build_env(
         backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
         task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
         rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
-        continuous=bool(env_cfg.get("continuous", False)),
+        continuous=bool(env_cfg.get("continuous", False)), **disturbance_kwargs(env_cfg),
     )
     env = WrapperStack.from_layers(config["wrappers"]).wrap(env)
     if telemetry is not None:
@@ -123,10 +130,13 @@ def build_agent(config: Mapping[str, Any]) -> Any:
 
         return make_external(agent["params"]["entry_point"], agent["params"]["params"],
                              int(config["grid"]["seed"]), agent["name"])
-    if agent["kind"] == "sb3":
+    if agent["kind"] in ("sb3", "dqn", "sac"):
+        # The one SB3 agent (torch and SB3, only for such a run); dqn and sac are its presets.
         from agents.sb3_generic import SB3AlgorithmAgent, SB3AlgorithmConfig
 
-        return SB3AlgorithmAgent(SB3AlgorithmConfig.from_dict(agent["params"]))
+        if agent["kind"] == "sb3":
+            return SB3AlgorithmAgent(SB3AlgorithmConfig.from_dict(agent["params"]))
+        return SB3AlgorithmAgent(_config_class(agent["kind"]).from_dict(agent["params"]))
     if agent["kind"] == "tabular":
         from agents.tabular import TabularAgent
 
@@ -139,13 +149,7 @@ def build_agent(config: Mapping[str, Any]) -> Any:
         from agents.reference import ReferenceAgent
 
         return ReferenceAgent(_config_class("reference").from_dict(agent["params"]))
-    if agent["kind"] == "sac":
-        from agents.sac.agent import SACAgent  # torch and SB3, only for a SAC run
-
-        return SACAgent(_config_class("sac").from_dict(agent["params"]))
-    from agents.dqn.agent import DQNAgent  # torch and SB3, only for a DQN run
-
-    return DQNAgent(_config_class("dqn").from_dict(agent["params"]))
+    raise ValueError(f"agent kind {agent['kind']!r}: expected one of {AGENT_KINDS}")
 
 
 def load_agent(config: Mapping[str, Any], path: str | os.PathLike[str]) -> Any:
