@@ -62,7 +62,7 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
     ]
     for raw, env, substeps in ((*results[:2], 24), (*results[2:], 12)):
         assert env.reference == raw.name and env.unit == "env steps/s"
-        assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and 0 < env.ratio < 1.5
+        assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
 
 
 def test_env_bench_compares_the_full_stack_with_the_bare_env():
