@@ -1,6 +1,6 @@
 """The nonlinear F-16 of the ``jsbsim`` package, trimmed and flown by elevator alone.
 
-The model comes from the installed wheel (``load_model("f16")``); no XML is copied here.
+The model comes from the installed wheel; no XML of it is stored here (JSBSim systems, below).
 
 Pitch channel
     ``direct`` (default): ``fcs/fbw-override = 1`` bypasses the fly-by-wire law, so the stick
@@ -15,12 +15,51 @@ Pitch channel
     In both modes the command is clipped to the stick range before it reaches JSBSim, and
     :attr:`JSBSimF16.elevator_cmd_deg` reports what was actually commanded.
 
+Elevator actuator
+    The direct path does not bypass the model's actuator: the override switches the law's
+    output out upstream of it (``fcs/pitch-scheduler-switch``), and the kinematic
+    ``fcs/elevator-position-normalized`` still moves the surface. That actuator is a pure
+    rate limit, -1 to +1 in 0.3 s, i.e. 166.5 deg/s, with no lag: a 10 deg step is flown
+    as a 0.06 s ramp. The F-16's stabilator servo in the NASA simulation study behind the
+    published F-16 models (Nguyen et al. 1979, NASA TP-1538; Stevens & Lewis, *Aircraft
+    Control and Simulation*) is a first-order lag of 20.2 rad/s with a 60 deg/s rate limit
+    and the same +-25 deg travel (:data:`ELEVATOR_ACTUATOR_LAG_RAD_S`,
+    :data:`ELEVATOR_ACTUATOR_RATE_DEG_S`). ``actuator=True`` flies it, as a JSBSim
+    ``<actuator>`` (lag, then rate limit) between the agent's stick deviation and
+    ``fcs/elevator-cmd-norm``; the model's 166.5 deg/s limit behind it then never binds.
+    It is off by default, so results flown without it stay as they were. Only in
+    ``direct``: in ``fbw`` the stick is a demand to the law, which runs after any system
+    can act, and a filter on it would not limit the surface (it moved at 77 deg/s).
+
 Lateral hold
     ``fcs/fbw-override`` bypasses the roll-rate law too. Left alone, the trimmed aircraft
     rolls off into a spiral dive (bank 26 deg at 60 s at 900 ft/s, 20 000 ft, and ground
     contact before 100 s). A wings-leveller, ``aileron = -k_phi phi - k_p p`` (rad, rad/s) on
     ``fcs/aileron-cmd-norm``, evaluated every integration step, keeps the task longitudinal as
     in the thesis. The throttle is held at its trim value.
+
+    JSBSim runs it (channel "Lateral hold" of :data:`SYSTEMS_FILE`; the gains are the
+    properties ``flightbench/lateral-hold/k-phi`` and ``k-p``, and ``enabled=False`` switches
+    the channel off, leaving the aileron command at zero), so an agent step is a bare loop
+    of ``fdm.run()``. It flies the command computed from the state at the end of the last
+    frame, as the Python loop that set it between frames did: trajectories are
+    bit-identical to that loop's, in both pitch modes and at 60 and 120 Hz.
+
+JSBSim systems
+    :data:`SYSTEMS_FILE` (package data) holds the lateral hold and the elevator actuator.
+    JSBSim 1.3.3 adds a system to a model only from the aircraft file, so each process
+    writes the wheel's ``f16.xml`` with one ``<system file=...>`` naming it added into a
+    temporary directory, and loads the model from there, with the wheel's engine and
+    F-16 systems directories. Its channels run before the F-16's own, and every channel
+    runs after FGPropagate, on the state that frame integrated. FGTrim trims with both
+    switched off.
+
+Integration rate
+    The rate is set before the model loads: JSBSim's flight-control components take their
+    time step when they are built and ignore a later ``set_dt``. Set after loading, as it
+    was before, at 60 Hz the elevator moved at half its rate limit, and the PIDs, filters
+    and flap actuators ran at half speed; results at rates other than 120 Hz changed with
+    the fix (120 Hz is the model's default, and unchanged).
 
 Validity
     ``step`` checks the state after every agent step and returns a
@@ -108,11 +147,15 @@ Disturbances
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import math
 import os
+import shutil
 import sys
+import tempfile
+import xml.sax.saxutils
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -127,14 +170,27 @@ from aircraft.errors import Divergence, DivergenceReason, TrimFailureError
 from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
 __all__ = [
-    "ALTITUDE_RANGE_FT", "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode",
-    "STICK_LIMITS",
+    "ALTITUDE_RANGE_FT", "ELEVATOR_ACTUATOR_LAG_RAD_S", "ELEVATOR_ACTUATOR_RATE_DEG_S",
+    "ELEVATOR_FULL_SCALE_DEG", "JSBSimF16", "LateralHold", "PitchMode", "STICK_LIMITS",
+    "SYSTEMS_FILE",
 ]
 
 #: Elevator travel at full stick: the model's 0.436 rad, in degrees.
 ELEVATOR_FULL_SCALE_DEG = math.degrees(0.436)
 #: The model's stick clip (+9 g / -4 g): nose-up -1, nose-down +0.44.
 STICK_LIMITS = (-1.0, 0.44)
+#: The F-16 stabilator actuator of the NASA simulation study (Nguyen et al. 1979, NASA
+#: TP-1538; Stevens & Lewis, *Aircraft Control and Simulation*): a first-order lag of
+#: 20.2 rad/s and a rate limit of 60 deg/s. Flown with ``actuator=True`` (module docstring).
+ELEVATOR_ACTUATOR_LAG_RAD_S = 20.2
+ELEVATOR_ACTUATOR_RATE_DEG_S = 60.0
+#: flightbench's JSBSim systems (lateral hold, elevator actuator), loaded with the F-16.
+SYSTEMS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data",
+                            "f16_flightbench.xml")
+#: The properties that switch flightbench's system channels on (``execute`` in the file).
+_SYSTEM_SWITCHES = ("flightbench/lateral-hold/enabled", "flightbench/elevator-actuator/enabled")
+#: The installed jsbsim package: its aircraft, engine and systems directories.
+_JSBSIM_ROOT = os.path.dirname(os.path.abspath(jsbsim.__file__))
 #: Angle-of-attack range covered by the F-16 aerodynamic tables, in degrees.
 ALPHA_TABLE_DEG = (-10.0, 45.0)
 #: Altitudes (ft) of JSBSim's standard-atmosphere temperature table, sea level to 278 385 ft
@@ -241,19 +297,69 @@ class _Nodes(NamedTuple):
     gear_force: jsbsim.FGPropertyNode
     fcs_outputs: tuple[jsbsim.FGPropertyNode, ...]
     phi: jsbsim.FGPropertyNode
-    p: jsbsim.FGPropertyNode
-    aileron_cmd: jsbsim.FGPropertyNode
-    elevator_cmd: jsbsim.FGPropertyNode
+    elevator_cmd: jsbsim.FGPropertyNode  # the agent's stick deviation goes here
 
 
-def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, _Nodes]:
-    """A new FGFDMExec with the F-16, and the property nodes the hot loop uses."""
+@functools.cache
+def _aircraft_dir() -> str:
+    """A directory with the wheel's ``f16/f16.xml`` plus a ``<system>`` naming :data:`SYSTEMS_FILE`.
+
+    JSBSim 1.3.3 adds systems to a model only from its aircraft file (FGFDMExec::LoadModel
+    reads its ``<system>`` elements; Python has no call that loads one later), so the wheel's
+    file is copied once per process, with one element added, into a temporary directory,
+    removed at exit by the process that made it (a forked child leaves it alone). The model
+    is the installed package's; no copy of it is kept in this repository.
+    """
+    with open(os.path.join(_JSBSIM_ROOT, "aircraft", "f16", "f16.xml"), encoding="utf-8") as f:
+        text = f.read()
+    closing = "</fdm_config>"
+    if text.count(closing) != 1:
+        raise RuntimeError("the jsbsim package's f16.xml does not end in one </fdm_config>")
+    element = f" <system file={xml.sax.saxutils.quoteattr(str(SYSTEMS_FILE))}/>\n"
+    directory = tempfile.mkdtemp(prefix="flightbench-jsbsim-")
+    owner = os.getpid()
+
+    def remove() -> None:
+        if os.getpid() == owner:
+            shutil.rmtree(directory, ignore_errors=True)
+
+    atexit.register(remove)
+    os.mkdir(os.path.join(directory, "f16"))
+    with open(os.path.join(directory, "f16", "f16.xml"), "w", encoding="utf-8") as f:
+        f.write(text.replace(closing, element + closing))
+    return directory
+
+
+def _load_fdm(
+    rate_hz: float, pitch_mode: PitchMode, hold: LateralHold, actuator: bool,
+) -> tuple[jsbsim.FGFDMExec, _Nodes]:
+    """A new FGFDMExec with the F-16 and flightbench's systems, and the nodes the hot loop uses.
+
+    The step is set before the model loads: JSBSim's flight-control components (the
+    elevator's rate limit, the PIDs, the lag filters, this actuator) take their time step
+    when they are built, and ignore a later ``set_dt`` (module docstring, Integration rate).
+    """
     jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
     fdm = jsbsim.FGFDMExec(None)
     fdm.set_debug_level(0)
-    if not fdm.load_model("f16"):
-        raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
     fdm.set_dt(1.0 / rate_hz)
+    # The F-16's own systems (pushback, hook) are found on the systems path, its engine on
+    # the engine path; only the aircraft file comes from _aircraft_dir.
+    if not fdm.load_model_with_paths(
+        "f16", _aircraft_dir(), os.path.join(_JSBSIM_ROOT, "engine"),
+        os.path.join(_JSBSIM_ROOT, "aircraft", "f16", "Systems"),
+    ):
+        raise RuntimeError("the jsbsim package did not load its bundled 'f16' model")
+    for name, value in (
+        ("flightbench/lateral-hold/enabled", float(hold.enabled)),
+        ("flightbench/lateral-hold/k-phi", hold.k_phi),
+        ("flightbench/lateral-hold/k-p", hold.k_p),
+        ("flightbench/elevator-actuator/enabled", float(actuator)),
+        ("flightbench/elevator-actuator/lag-rad_sec", ELEVATOR_ACTUATOR_LAG_RAD_S),
+        ("flightbench/elevator-actuator/rate-limit-norm_sec",
+         ELEVATOR_ACTUATOR_RATE_DEG_S / ELEVATOR_FULL_SCALE_DEG),
+    ):
+        fdm[name] = value
     fdm["fcs/fbw-override"] = 1.0 if pitch_mode == "direct" else 0.0
     fdm["propulsion/set-running"] = -1
     # Constant mass, as in the LTI models (the F-16 burns under 1 % of its weight in
@@ -277,9 +383,8 @@ def _load_fdm(rate_hz: float, pitch_mode: PitchMode) -> tuple[jsbsim.FGFDMExec, 
         gear_force=node("forces/fbz-gear-lbs"),
         fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),
         phi=node("attitude/phi-rad"),
-        p=node("velocities/p-rad_sec"),
-        aileron_cmd=node("fcs/aileron-cmd-norm"),
-        elevator_cmd=node("fcs/elevator-cmd-norm"),
+        elevator_cmd=node("flightbench/elevator-actuator/cmd-norm" if actuator
+                          else "fcs/elevator-cmd-norm"),
     )
     return fdm, nodes
 
@@ -294,10 +399,14 @@ class JSBSimF16:
         pitch_mode: ``"direct"`` (fbw-override) or ``"fbw"`` (the flight-control law).
         lateral_hold: wings-leveller settings.
         disturbances: turbulence and gust (default: still air).
+        actuator: fly the F-16 stabilator actuator (20.2 rad/s lag, 60 deg/s rate limit) in
+            front of the model's own, which only limits the rate to 166.5 deg/s (module
+            docstring, Elevator actuator). Off by default; ``direct`` pitch mode only.
 
     Raises:
         TrimFailureError: JSBSim cannot trim at ``condition``.
-        ValueError: ``dt`` or ``rate_hz`` is not usable.
+        ValueError: ``dt`` or ``rate_hz`` is not usable, or ``actuator`` is asked for in
+            ``fbw``.
     """
 
     backend = "jsbsim"
@@ -311,6 +420,7 @@ class JSBSimF16:
         pitch_mode: PitchMode = "direct",
         lateral_hold: LateralHold | None = None,
         disturbances: Disturbances | None = None,
+        actuator: bool = False,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"integration rate rate_hz={rate_hz!r}: expected a value > 0 Hz")
@@ -324,11 +434,18 @@ class JSBSimF16:
             )
         if pitch_mode not in ("direct", "fbw"):
             raise ValueError(f"pitch_mode={pitch_mode!r}: expected 'direct' or 'fbw'")
+        if not isinstance(actuator, bool):
+            raise TypeError(f"actuator={actuator!r}: expected True or False")
+        if actuator and pitch_mode != "direct":
+            raise ValueError(f"actuator=True with pitch_mode={pitch_mode!r}: the elevator "
+                             "actuator is flown only in 'direct' (in 'fbw' the law, not the "
+                             "stick, drives the surface)")
         self.dt = float(dt)
         self.rate_hz = float(rate_hz)
         self.substeps = int(substeps)
         self.pitch_mode: PitchMode = pitch_mode
         self.lateral_hold = lateral_hold or LateralHold()
+        self.actuator = actuator
         self.disturbances = disturbances or Disturbances()
         if self.disturbances.gust is not None:
             self.disturbances.gust.check_onset(self.dt)
@@ -339,12 +456,14 @@ class JSBSimF16:
         self._t = 0.0
         self._divergence: Divergence | None = None
         self.elevator_cmd_deg = 0.0
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold,
+                                          self.actuator)
         self.set_condition(condition)
 
     def _load_model(self) -> None:
         """Replace the FGFDMExec by a newly loaded F-16 (see the module docstring, Reset)."""
-        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode)
+        self.fdm, self._nodes = _load_fdm(self.rate_hz, self.pitch_mode, self.lateral_hold,
+                                          self.actuator)
 
     # ------------------------------------------------------------------ trim
     @property
@@ -380,6 +499,10 @@ class JSBSimF16:
         """FGTrim (``simulation/do_simple_trim``): the starting point of the refinement."""
         self._load_model()  # a trim, too, depends only on its condition
         fdm = self.fdm
+        # FGTrim trims the bare model (it levels the wings itself): the trim is the same
+        # whatever the lateral hold and the actuator, and so is its cache key.
+        for name in _SYSTEM_SWITCHES:
+            fdm[name] = 0.0
         for name, value in (
             ("ic/vt-fps", condition.vt_fps), ("ic/h-sl-ft", condition.h_ft),
             ("ic/gamma-deg", 0.0), ("ic/phi-rad", 0.0), ("ic/beta-rad", 0.0),
@@ -623,19 +746,8 @@ class JSBSimF16:
         self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
         self._nodes.elevator_cmd.set_double_value(stick - trim_stick)
         run = self.fdm.run
-        hold = self.lateral_hold
-        if hold.enabled:
-            k_phi, k_p = hold.k_phi, hold.k_p
-            # Bound methods, looked up once: this loop runs 24 times per agent step.
-            bank = self._nodes.phi.get_double_value
-            roll_rate = self._nodes.p.get_double_value
-            set_aileron = self._nodes.aileron_cmd.set_double_value
-            for _ in range(self.substeps):
-                set_aileron(-k_phi * bank() - k_p * roll_rate())
-                run()
-        else:
-            for _ in range(self.substeps):
-                run()
+        for _ in range(self.substeps):  # the lateral hold runs inside JSBSim
+            run()
         self._t += self.dt
         absolute = [read() for read in self._nodes.state_readers]
         self._divergence = self._check(absolute)

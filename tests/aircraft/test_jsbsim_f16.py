@@ -15,7 +15,13 @@ from aircraft import (
     jsbsim_f16,
     make_aircraft,
 )
-from aircraft.jsbsim_f16 import ALTITUDE_RANGE_FT, ELEVATOR_FULL_SCALE_DEG, STICK_LIMITS
+from aircraft.jsbsim_f16 import (
+    ALTITUDE_RANGE_FT,
+    ELEVATOR_ACTUATOR_LAG_RAD_S,
+    ELEVATOR_ACTUATOR_RATE_DEG_S,
+    ELEVATOR_FULL_SCALE_DEG,
+    STICK_LIMITS,
+)
 
 from ..conftest import NOMINAL, VALIDATION
 
@@ -214,6 +220,88 @@ def test_lateral_hold_keeps_wings_level_for_100s():
     free.reset()
     bank, _ = fly(free, 100.0, sine)
     assert np.nanmax(bank) > 10.0
+
+
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+@pytest.mark.parametrize("pitch_mode", ["direct", "fbw"])
+def test_lateral_hold_in_jsbsim_flies_as_the_python_loop_did(pitch_mode, rate_hz):
+    """The hold moved from a Python loop into a JSBSim system: the trajectory is bit-identical.
+
+    The reference is that loop: an aircraft without the hold, stepped one integration frame
+    at a time, its aileron set from the state before each frame. The gains are not the
+    defaults, so the test also sees that the system reads the ones it is given.
+    """
+    hold = LateralHold(k_phi=3.0, k_p=0.7)
+    start = np.array([2.0, 0.01, -0.01, 0.005, 30.0])
+
+    def elevator(k):
+        return 0.5 * math.sin(0.3 * k) + 0.3 * math.sin(0.07 * k)
+
+    held = JSBSimF16(NOMINAL, rate_hz=rate_hz, pitch_mode=pitch_mode, lateral_hold=hold)
+    held.reset(start, seed=3)
+    in_jsbsim = [(held.step(elevator(k)).state[0], held.bank_deg) for k in range(150)]
+
+    frames = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz, pitch_mode=pitch_mode,
+                       lateral_hold=LateralHold(enabled=False))
+    frames.reset(start, seed=3)
+    in_python = []
+    for k in range(150):
+        for _ in range(held.substeps):
+            frames.fdm["fcs/aileron-cmd-norm"] = (-hold.k_phi * frames.fdm["attitude/phi-rad"]
+                                                 - hold.k_p * frames.fdm["velocities/p-rad_sec"])
+            state = frames.step(elevator(k)).state[0]
+        in_python.append((state, frames.bank_deg))
+    for (a, bank_a), (b, bank_b) in zip(in_jsbsim, in_python, strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert bank_a == bank_b
+    assert held.fdm["fcs/aileron-cmd-norm"] != 0.0  # the system did command the aileron
+    assert held.fdm["fcs/aileron-cmd-norm"] == held.fdm["flightbench/lateral-hold/aileron-cmd-norm"]
+
+
+def step_response(actuator, command_deg, rate_hz=120.0, seconds=0.5):
+    """Elevator position (deg) at trim and on every frame after a step of ``command_deg``."""
+    plane = JSBSimF16(NOMINAL, dt=1.0 / rate_hz, rate_hz=rate_hz, actuator=actuator)
+    plane.reset()
+    positions = [plane.fdm["fcs/elevator-pos-deg"]]
+    for _ in range(round(seconds * rate_hz)):
+        plane.step(command_deg)  # one frame a step
+        positions.append(plane.fdm["fcs/elevator-pos-deg"])
+    return np.array(positions)
+
+
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+def test_flight_controls_run_at_the_integration_rate(rate_hz):
+    """Regression: set after loading, the rate did not reach the flight-control components,
+    and at 60 Hz the elevator moved at half its 166.5 deg/s rate limit (0.3 s, -1 to +1)."""
+    rates = np.abs(np.diff(step_response(False, -10.0, rate_hz, seconds=0.2))) * rate_hz
+    assert rates.max() == pytest.approx(2.0 / 0.3 * ELEVATOR_FULL_SCALE_DEG, rel=1e-6)
+
+
+@pytest.mark.parametrize("rate_hz", [120.0, 60.0])
+def test_actuator_limits_the_surface_rate_to_the_f16s(rate_hz):
+    """A 10 deg step: the F-16's stabilator servo (``actuator=True``) moves the surface at its
+    60 deg/s limit (the model's own moves it at 166.5, tested above) and ends at the command."""
+    positions = step_response(True, -10.0, rate_hz)
+    rates = np.abs(np.diff(positions)) * rate_hz
+    assert rates.max() == pytest.approx(ELEVATOR_ACTUATOR_RATE_DEG_S, rel=1e-6)
+    assert positions[-1] - positions[0] == pytest.approx(-10.0, abs=1e-3)
+
+
+def test_actuator_lags_a_small_step_by_its_time_constant():
+    """Below the rate limit the servo is a first-order lag of 20.2 rad/s: what is left of a
+    0.5 deg step shrinks by exp(-20.2 dt) a frame. Without it the surface follows in a frame."""
+    positions = step_response(True, 0.5)
+    left = 1.0 - (positions - positions[0]) / 0.5
+    np.testing.assert_allclose(left[2:12] / left[1:11],
+                               math.exp(-ELEVATOR_ACTUATOR_LAG_RAD_S / 120.0), rtol=1e-3)
+    direct = step_response(False, 0.5)
+    assert direct[1] - direct[0] == pytest.approx(0.5, rel=1e-9)
+
+
+def test_actuator_is_refused_in_fbw_and_off_by_default():
+    with pytest.raises(ValueError, match="actuator=True with pitch_mode='fbw'"):
+        JSBSimF16(NOMINAL, pitch_mode="fbw", actuator=True)
+    assert JSBSimF16(NOMINAL).actuator is False
 
 
 def test_same_seed_and_inputs_are_bit_identical():
