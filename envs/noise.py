@@ -85,12 +85,10 @@ class SensorNoise:
                              "mapping of channel to sigma")
         self.value = value
         self.sigma = np.array([float(sigmas.get(name, 0.0)) for name in NOISE_CHANNELS])
+        #: Whether any channel is noisy: fixed at construction, read on every step.
+        self.active = bool(np.any(self.sigma > 0))
+        self._high = OBS_HIGH.astype(float)
         self._rng: np.random.Generator | None = None
-
-    @property
-    def active(self) -> bool:
-        """Whether any channel is noisy."""
-        return bool(np.any(self.sigma > 0))
 
     def reset(self, backend_seed: int) -> None:
         """A new episode: its generator, from the episode's backend seed."""
@@ -104,5 +102,4 @@ class SensorNoise:
         assert self._rng is not None, "SensorNoise.reset() first"
         noisy = obs.astype(float)
         noisy[: len(NOISE_CHANNELS)] += self.sigma * self._rng.standard_normal(self.sigma.size)
-        high = OBS_HIGH.astype(float)
-        return np.clip(noisy, -high, high).astype(np.float32)
+        return np.clip(noisy, -self._high, self._high).astype(np.float32)
