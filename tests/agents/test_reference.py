@@ -11,6 +11,7 @@ from agents.base import Agent, StoredFileError
 from agents.reference import ReferenceAgent, ReferenceConfig
 from agents.schedule import Schedule
 from envs import F16PitchTrackEnv
+from scenarios.config.schema import validate
 from scenarios.run.episodes import EpisodeStats, evaluate
 
 CONDITIONS = [(900.0, 20000.0), (500.0, 10000.0)]
@@ -76,6 +77,27 @@ def test_on_a_linear_backend_the_oracle_flies_exactly_its_bound(model_based):
     assert notes["oracle"]["bound_q_rmse_deg_s"] == pytest.approx(flown, abs=1e-9)
     assert notes["oracle"]["bound_out_of_band_steps"] == [0] * len(SEEDS)
     assert notes["oracle"]["model"].startswith("thesis")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["lti-thesis", "lti-jsbsim"])
+@pytest.mark.parametrize("vt,h", CONDITIONS, ids=lambda v: f"{v:g}")
+def test_mpc_and_oracle_hold_the_band_on_every_eval_seed_of_their_own_model(backend, vt, h):
+    # The leaderboard's reference rows are flown on the protocol's evaluation seeds; on a
+    # linear backend the plant is the model the controllers plan on (the thesis LTI, or
+    # JSBSim's linearisation for lti-jsbsim), so not one of those episodes may leave the band
+    # and the oracle, optimal over the whole episode, may not track worse than the MPC.
+    seeds = validate({}).protocol.eval_seeds
+    rows = {}
+    for controller in ("mpc", "oracle"):
+        agent, env = designed(controller, vt=vt, h=h, backend=backend, train=False)
+        rows[controller] = scored(agent, env, seeds)
+        assert [r["seed"] for r in rows[controller]] == seeds
+        assert [r["cost"] for r in rows[controller]] == [0.0] * len(seeds), controller
+        assert [r["termination"] for r in rows[controller]] == ["time"] * len(seeds)
+        assert all(r["max_abs_h_err_ft"] <= 500.0 for r in rows[controller])
+    for oracle, mpc in zip(rows["oracle"], rows["mpc"], strict=True):
+        assert oracle["q_rmse_deg_s"] <= mpc["q_rmse_deg_s"] + 1e-6
 
 
 @pytest.mark.parametrize("controller", ["hold-trim", "random"])
