@@ -125,6 +125,13 @@ LINEAR_ENVELOPE_ALPHA_DEG = 10.0
 class TaskConfig:
     """Every parameter of the pitch-tracking task; the defaults are the thesis task.
 
+    One exception, the altitude weight: the thesis's reward ``-q_err^2 - |h_err| + bonus``
+    (``w_h = 1`` per ft) makes the tabular task degenerate. ``w_h = 0.01`` is this class's
+    own default and neither preset's (``thesis``: 1; ``benchmark``: 3e-4, calibrated in
+    ``results/calibration``). A scenario takes its weights from its preset; an env made
+    directly (``gym.make``) gets 0.01 unless ``task={"w_h": ...}`` says otherwise. The
+    magnitudes below are for this default.
+
     Reward magnitudes with the defaults: a q error of 1 deg/s costs 1 and the full reference
     amplitude (1.75 deg/s) about 3; an altitude error of 100 ft costs 1 and the safe-band edge
     5; the bonus is 1. Measured on ``lti-thesis`` at 900 ft/s, 20 000 ft over 2000 episodes,
@@ -133,9 +140,10 @@ class TaskConfig:
 
     The safe band defaults to the thesis's +-500 ft bin range. Random flight leaves it often,
     so there is no reason to narrow it: under uniformly random levels the same model is
-    outside it on 67 % of all steps and in 99 % of episodes (median first exit at 24 s; the
-    per-episode maximum |h_err| has a median of 4100 ft). Holding trim, the initial noise
-    alone takes 69 % of episodes outside. The cost signal is thus neither rare nor constant.
+    outside it on 67 % of all steps and in 99 % of episodes (median first exit at 24 s; 63 %
+    of the episodes end at the envelope, below, their remaining steps counted outside).
+    Holding trim, the initial noise alone takes 69 % of episodes outside. The cost signal is
+    thus neither rare nor constant.
 
     The envelope (module docstring) is where a linear model linearised at trim still stands
     for the aircraft; without it, training on the LTI backends reached |h_err| of 50 000 to

@@ -22,12 +22,14 @@ The field measures danger: ``U >= 0`` and a larger ``U`` is worse (SPEC §5). Tw
     still ranks states and actions by closeness to the edge.
 
     Default ceiling (:data:`KHATIB_U_MAX`): ``40.8``, the thesis form's own ceiling
-    ``k_U / rho0^2`` at the thesis gains. The scenarios calibrate the gains that read ``U``
-    against that ceiling (``rpf_k = 0.1``: at most -4 per step; ``k_qpf = 0.05``: at most
-    2 per update; shield ``u_high = 30.2``), so with this default the two forms put
-    the same bound on what the field can do, and the same gains mean the same thing for
-    either. At the thesis gain ``k = 0.5e5`` and ``d0 = 50 ft``, ``d_cap = 20.6 ft`` (where
-    ``1/d - 1/d0 = 1/rho0``); a smaller ``k`` moves ``d_cap`` toward the edge.
+    ``k_U / rho0^2`` at the thesis gains. The gains that read ``U`` (``rpf_k``, ``k_qpf``,
+    the shield's ``u_high``) are set per scenario preset (``scenarios/config/presets.py``)
+    and calibrated on the thesis form (``results/calibration``), hence against that ceiling:
+    a gain ``k`` moves a reward or a Q-value by at most ``k * 40.8`` per step or update. With
+    this default the two forms put the same bound on what the field can do, and the same
+    gains mean the same thing for either. At the thesis gain ``k = 0.5e5`` and
+    ``d0 = 50 ft``, ``d_cap = 20.6 ft`` (where ``1/d - 1/d0 = 1/rho0``); a smaller ``k``
+    moves ``d_cap`` toward the edge.
 
 >>> import numpy as np
 >>> np.round(thesis_field(np.array([0.0, 35.0, 70.0, -70.0, 500.0])), 1).tolist()

@@ -61,7 +61,9 @@ _REASONS = {fused.REASON_NONE: None, fused.REASON_HIGH: "field high",
 #: reference while the aircraft is already returning, and the overshoot grows. Measured on
 #: lti-thesis, 900 ft/s, 20 000 ft, uniformly random policy, seeds 0-9: steps outside the
 #: band 3353 unshielded; shielded 501 at u_high = 10.2 (70 ft), 0 at 20.0 (117 ft) and at
-#: 30.2, with max |h_err| 887, 349 and 181 ft.
+#: 30.2, with max |h_err| 887, 349 and 181 ft. That is a fixed policy behind the shield; for
+#: a learner trained behind it the ``benchmark`` scenario preset overrides from the band edge
+#: instead (35.3, the calibration in ``results/calibration``).
 DEFAULT_U_HIGH = 30.2
 
 #: Default penalty: about two worst-case steps of the default task reward (tracking the full
