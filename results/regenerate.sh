@@ -34,12 +34,15 @@ stage_references() {  # ~12 min: hold-trim, random, LQR, MPC and oracle on every
   flightbench baseline
 }
 
-stage_sensitivity() {  # ~15 min: the flight sensitivity sweep (1860 lock-step runs)
+stage_sensitivity() {  # ~30 min: the flight sensitivity sweep (1860 lock-step runs), both presets
   flightbench sweep scenarios/sweep-lti-sensitivity.yaml
   flightbench plot --what sensitivity --sweep sweep-lti-sensitivity --out results/sensitivity
+  flightbench sweep scenarios/sweep-lti-sensitivity.yaml --set preset=thesis \
+    --set name=sweep-lti-sensitivity-thesis
+  flightbench plot --what sensitivity --sweep sweep-lti-sensitivity-thesis --out results/sensitivity
 }
 
-stage_gridworld() {  # ~1 min
+stage_gridworld() {  # ~3 min
   flightbench gridworld --sensitivity
 }
 
