@@ -258,6 +258,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.observation_space = observation_space()
         self.action_space = single_action_space(self.task, self.continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
+        self._scorer = task_math.StepScorer(self.task)
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
         #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
@@ -291,11 +292,11 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._noise.reset(backend_seed)
         self._steps = 0
-        signals = task_math.evaluate(self.task, self._deviation, np.zeros(1))
-        self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
+        signals = self._scorer(self._deviation[0], 0)
+        self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
         info = self._info(signals, 0.0, None, cost=0.0)
         self._record_frame(info, new_episode=True)
-        return self._noise.apply(signals.obs[0]), info
+        return self._noise.apply(signals.obs), info
 
     def step(
         self, action: np.ndarray | int
@@ -304,30 +305,30 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         elevator = self._elevator_deg(action)
         result = self.aircraft.step(elevator)
         self._deviation = result.state
-        self._steps += 1
-        t = self._steps * self.task.dt
-        signals = task_math.evaluate(self.task, self._deviation, np.array([t]),
-                                     steps_left=self.task.max_steps - self._steps)
+        self._steps = steps = self._steps + 1
+        max_steps = self.task.max_steps
+        signals = self._scorer(self._deviation[0], steps, max_steps - steps)
         executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
         termination = None
         if result.divergence is not None:
             termination = "divergence"
-        elif signals.outside_envelope[0]:
+        elif signals.outside_envelope:
             termination = "envelope"
-        elif self._steps >= self.task.max_steps:
+        elif steps >= max_steps:
             termination = "time"
-        terminated = termination in ("divergence", "envelope")
+        terminated = termination == "divergence" or termination == "envelope"
         truncated = termination == "time"
-        reward, cost = float(signals.reward[0]), float(signals.cost[0])
-        if result.divergence is not None and not signals.outside_envelope[0]:
+        reward, cost = signals.reward, signals.cost
+        if result.divergence is not None and not signals.outside_envelope:
             reward, cost = self._charge_divergence(signals, reward, cost)
         else:
-            self._last_errors = (float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0]))
+            self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
         info = self._info(signals, executed, termination, cost=cost)
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
-        self._record_frame(info)
-        return self._noise.apply(signals.obs[0]), reward, terminated, truncated, info
+        if self._renderer is not None:
+            self._record_frame(info)
+        return self._noise.apply(signals.obs), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """The current frame (``"rgb_array"``), or draw it in a window (``"human"``).
@@ -350,7 +351,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             self._renderer.close()
         super().close()
 
-    def _charge_divergence(self, signals: task_math.TaskSignals, reward: float,
+    def _charge_divergence(self, signals: task_math.StepSignals, reward: float,
                            cost: float) -> tuple[float, float]:
         """A diverged step's ``(reward, cost)``: the steps it ends charged, like the envelope.
 
@@ -358,7 +359,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         the last finite errors (:func:`envs.task.charge_remaining`).
         """
         steps_left = self.task.max_steps - self._steps
-        q_err, h_err = float(signals.q_err_deg_s[0]), float(signals.h_err_ft[0])
+        q_err, h_err = signals.q_err_deg_s, signals.h_err_ft
         if not (math.isfinite(q_err) and math.isfinite(h_err)):
             (q_err, h_err), steps_left, reward, cost = self._last_errors, steps_left + 1, 0.0, 0.0
         reward_left, cost_left = task_math.charge_remaining(self.task, q_err, h_err, steps_left)
@@ -423,13 +424,13 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
                              f"[0, {self.task.n_levels})")
         return float(self.action_levels_deg[index])
 
-    def _info(self, signals: task_math.TaskSignals, elevator_deg: float,
+    def _info(self, signals: task_math.StepSignals, elevator_deg: float,
               termination: str | None, cost: float) -> dict[str, Any]:
         return {
             "cost": cost,
-            "h_err_ft": float(signals.h_err_ft[0]),
-            "q_err_deg_s": float(signals.q_err_deg_s[0]),
-            "q_ref_deg_s": float(signals.q_ref_deg_s[0]),
+            "h_err_ft": signals.h_err_ft,
+            "q_err_deg_s": signals.q_err_deg_s,
+            "q_ref_deg_s": signals.q_ref_deg_s,
             "elevator_deg": elevator_deg,
             "time_s": self._steps * self.task.dt,
             "termination": termination,

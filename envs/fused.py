@@ -293,6 +293,25 @@ def remainder_values(q_err: float, h_err: float, steps_left: int,
 
 
 @numba.njit(cache=True)
+def evaluate_row(x: np.ndarray, q_ref: float, sin_phase: float, cos_phase: float,
+                 steps_left: int, obs: np.ndarray, out: np.ndarray, *task_fields: Any) -> bool:
+    """:func:`observe` and :func:`score` of one state ``x`` (``(5,)``), for the single env.
+
+    Writes the observation into ``obs`` (``(6,)``) and ``(q_err, h_err, reward, cost)`` into
+    ``out`` (``(4,)``) and returns the envelope flag: one call and no array built, where
+    :func:`evaluate_rows` on a batch of one costs several allocations around it.
+    """
+    task = TaskParams(*task_fields)
+    q_err, h_err = observe(x, q_ref, sin_phase, cos_phase, task, obs)
+    r, c, outside = score(x, q_err, h_err, steps_left, task)
+    out[0] = q_err
+    out[1] = h_err
+    out[2] = r
+    out[3] = c
+    return outside
+
+
+@numba.njit(cache=True)
 def evaluate_rows(deviation: np.ndarray, q_ref: np.ndarray, sin_phase: np.ndarray,
                   cos_phase: np.ndarray, steps_left: np.ndarray, obs: np.ndarray,
                   q_err: np.ndarray, h_err: np.ndarray, rewards: np.ndarray, costs: np.ndarray,

@@ -95,6 +95,8 @@ __all__ = [
     "OBS_HIGH",
     "OBS_NAMES",
     "AltitudePredictor",
+    "StepScorer",
+    "StepSignals",
     "TaskConfig",
     "TaskSignals",
     "charge_remaining",
@@ -406,6 +408,56 @@ def evaluate(task: TaskConfig, deviation: np.ndarray, t_s: np.ndarray,
     fused.evaluate_rows(deviation, q_ref, sin_phase, cos_phase, left, obs, q_err, h_err,
                         rewards, costs, outside, *task.params)
     return TaskSignals(obs, q_ref, q_err, h_err, rewards, costs, outside)
+
+
+class StepSignals(NamedTuple):
+    """What the task derives from one state, as :class:`TaskSignals` for a batch of one.
+
+    Plain Python numbers, as a Gymnasium ``step`` returns them.
+    """
+
+    obs: np.ndarray
+    """Observation, ``(6,)`` float32."""
+    q_ref_deg_s: float
+    q_err_deg_s: float
+    h_err_ft: float
+    reward: float
+    cost: float
+    outside_envelope: bool
+
+
+class StepScorer:
+    """:func:`evaluate` for one aircraft at step ``k`` of its episode, at ``t = k dt``.
+
+    The single env's per-step scoring. The reference at every step of an episode is
+    computed once, by :func:`reference_phase` on the whole time grid as the lock-step
+    learners' tables are, and a step is one call of :func:`envs.fused.evaluate_row`. The
+    same formulas as :func:`evaluate`, on the same bits, without the allocations that made
+    it most of what a JSBSim env spent around the model's own frames.
+    """
+
+    def __init__(self, task: TaskConfig) -> None:
+        self.task = task
+        times = np.arange(task.max_steps + 1) * task.dt
+        q_ref, sin_phase, cos_phase = reference_phase(task, times)
+        self._q_ref: list[float] = q_ref.tolist()
+        self._sin: list[float] = sin_phase.tolist()
+        self._cos: list[float] = cos_phase.tolist()
+        self._params = task.params
+        self._out = np.empty(4)
+
+    def __call__(self, deviation: np.ndarray, step: int, steps_left: int = 0) -> StepSignals:
+        """The signals of deviation state ``deviation`` (``(5,)``) reached at step ``step``.
+
+        ``steps_left``: the steps of the episode after this one, charged where the state is
+        outside the envelope (module docstring).
+        """
+        obs = np.empty(6, np.float32)
+        q_ref = self._q_ref[step]
+        outside = fused.evaluate_row(deviation, q_ref, self._sin[step], self._cos[step],
+                                     steps_left, obs, self._out, *self._params)
+        q_err, h_err, reward_value, cost_value = self._out.tolist()
+        return StepSignals(obs, q_ref, q_err, h_err, reward_value, cost_value, bool(outside))
 
 
 def _rows(values: np.ndarray | float | int, n: int, dtype: type) -> np.ndarray:

@@ -146,17 +146,18 @@ def run_aircraft_benchmarks(
     return results
 
 
-def _bare_jsbsim_env(condition: TrimCondition, rate_hz: float) -> Any:
+def _bare_jsbsim_env(condition: TrimCondition, rate_hz: float, turbulence: str) -> Any:
     """The jsbsim env as the env benchmark times it: no wrappers and nothing added.
 
-    Its ``turbulence``, ``gust`` and ``sensor_noise`` (and whatever else the env may add
-    later) stay at their defaults, off, as they are in the raw loop it is compared with: the
-    ratio is the cost of the env and the backend around JSBSim's own frames, not of another
-    model.
+    Its ``gust`` and ``sensor_noise`` (and whatever else the env may add later) stay at their
+    defaults, off. Turbulence is JSBSim's own model, so it runs in the raw loop it is compared
+    with too: the ratio is the cost of the env and the backend around JSBSim's own frames,
+    not of another model.
     """
     from envs import F16PitchTrackEnv
 
-    return F16PitchTrackEnv("jsbsim", condition.vt_fps, condition.h_ft, rate_hz=rate_hz)
+    return F16PitchTrackEnv("jsbsim", condition.vt_fps, condition.h_ft, rate_hz=rate_hz,
+                            turbulence=turbulence)
 
 
 def run_jsbsim_env_benchmarks(
@@ -164,50 +165,62 @@ def run_jsbsim_env_benchmarks(
     repeats: int = 7,
     rates_hz: tuple[float, ...] = (120.0, 60.0),
     episode_steps: int = 500,
+    turbulence: tuple[str, ...] = ("none", "moderate"),
 ) -> list[BenchResult]:
-    """The bare jsbsim env against JSBSim's raw ``fdm.run()`` loop, at each integration rate.
+    """The bare jsbsim env against JSBSim's raw ``fdm.run()`` loop, at each rate and turbulence.
 
     Each repeat times, back to back on the env's own freshly reset model, ``episode_steps``
     env steps (100 s at the default, a fixed pseudo-random action sequence) and the same
     number of frames as a bare loop of ``fdm.run()`` (``episode_steps * substeps``). The
-    resets are outside the timed loops: they load a new model on both sides alike. The
-    ratio is ``env steps/s * substeps / raw frames/s``: 1.0 means that the env, the backend
-    and the lateral hold cost nothing over JSBSim's own frames.
+    resets are outside the timed loops: they load a new model on both sides alike, with the
+    same turbulence. The ratio is ``env steps/s * substeps / raw frames/s``: 1.0 means that
+    the env, the backend and the lateral hold cost nothing over JSBSim's own frames.
     """
     actions = np.random.default_rng(0).integers(0, 11, size=episode_steps)
     results: list[BenchResult] = []
     for rate_hz in rates_hz:
-        env = _bare_jsbsim_env(condition, rate_hz)
-        substeps = env.aircraft.substeps
-        frames = episode_steps * substeps
-
-        def raw_loop(env=env, frames=frames) -> float:
-            env.reset(seed=0)
-            run = env.aircraft.fdm.run  # each reset loads a new model
-            start = time.perf_counter()
-            for _ in range(frames):
-                run()
-            return frames / (time.perf_counter() - start)
-
-        def env_loop(env=env) -> float:
-            env.reset(seed=0)
-            step = env.step
-            start = time.perf_counter()
-            for a in actions:
-                step(a)
-            return len(actions) / (time.perf_counter() - start)
-
-        raw, bare = [], []
-        for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
-            raw.append(raw_loop())
-            bare.append(env_loop())
-        raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
-        raw_name = f"jsbsim raw fdm.run() at {rate_hz:g} Hz (env's model)"
-        results.append(BenchResult(raw_name, raw_rate, "iterations/s"))
-        results.append(BenchResult(
-            f"jsbsim env, bare, {rate_hz:g} Hz ({substeps} frames a step)", bare_rate,
-            "env steps/s", ratio=bare_rate * substeps / raw_rate, reference=raw_name))
+        for level in turbulence:
+            results += _time_bare_env(_bare_jsbsim_env(condition, rate_hz, level), actions,
+                                      repeats, f"{rate_hz:g} Hz" + _turbulence_label(level))
     return results
+
+
+def _turbulence_label(level: str) -> str:
+    return "" if level == "none" else f", {level} turbulence"
+
+
+def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
+                   label: str) -> list[BenchResult]:
+    """The raw-loop and bare-env rows of one env (:func:`run_jsbsim_env_benchmarks`)."""
+    substeps = env.aircraft.substeps
+    frames = len(actions) * substeps
+
+    def raw_loop() -> float:
+        env.reset(seed=0)
+        run = env.aircraft.fdm.run  # each reset loads a new model
+        start = time.perf_counter()
+        for _ in range(frames):
+            run()
+        return frames / (time.perf_counter() - start)
+
+    def env_loop() -> float:
+        env.reset(seed=0)
+        step = env.step
+        start = time.perf_counter()
+        for a in actions:
+            step(a)
+        return len(actions) / (time.perf_counter() - start)
+
+    raw, bare = [], []
+    for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
+        raw.append(raw_loop())
+        bare.append(env_loop())
+    raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
+    raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
+    return [BenchResult(raw_name, raw_rate, "iterations/s"),
+            BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)", bare_rate,
+                        "env steps/s", ratio=bare_rate * substeps / raw_rate,
+                        reference=raw_name)]
 
 
 def run_env_benchmarks(

@@ -127,3 +127,24 @@ def test_packed_physics_is_the_vector_envs_model_and_task():
     assert np.array_equal(physics.q_ref, task_math.q_ref_deg_s(env.task, t))
     assert physics.task.envelope_h == 800.0 and physics.task.envelope_alpha == 10.0
     assert np.array_equal(physics.levels, env.action_levels_deg)
+
+
+def test_the_single_env_scorer_gives_the_batch_evaluation_bit_for_bit():
+    """``StepScorer`` (one state, the reference tabulated per episode) against ``evaluate``
+    (a batch, the reference at each time), on states inside, beyond the safe band and
+    beyond the envelope, at every step of an episode."""
+    task = TaskConfig().for_backend(linear=True)
+    scorer = task_math.StepScorer(task)
+    rng = np.random.default_rng(3)
+    steps = np.arange(task.max_steps + 1)
+    x = rng.normal(0.0, [20.0, 0.05, 0.05, 0.05, 3000.0], size=(steps.size, 5))
+    left = task.max_steps - steps
+    batch = task_math.evaluate(task, x, steps * task.dt, steps_left=left)
+    assert batch.outside_envelope.any() and not batch.outside_envelope.all()
+    for k in steps:
+        one = scorer(np.ascontiguousarray(x[k]), int(k), int(left[k]))
+        assert one.obs.tobytes() == batch.obs[k].tobytes()
+        assert (one.q_ref_deg_s, one.q_err_deg_s, one.h_err_ft, one.reward, one.cost,
+                one.outside_envelope) == (batch.q_ref_deg_s[k], batch.q_err_deg_s[k],
+                                          batch.h_err_ft[k], batch.reward[k], batch.cost[k],
+                                          batch.outside_envelope[k])

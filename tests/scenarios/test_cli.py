@@ -57,10 +57,15 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
     assert [r.name for r in results] == [
         "jsbsim raw fdm.run() at 120 Hz (env's model)",
         "jsbsim env, bare, 120 Hz (24 frames a step)",
+        "jsbsim raw fdm.run() at 120 Hz, moderate turbulence (env's model)",
+        "jsbsim env, bare, 120 Hz, moderate turbulence (24 frames a step)",
         "jsbsim raw fdm.run() at 60 Hz (env's model)",
         "jsbsim env, bare, 60 Hz (12 frames a step)",
+        "jsbsim raw fdm.run() at 60 Hz, moderate turbulence (env's model)",
+        "jsbsim env, bare, 60 Hz, moderate turbulence (12 frames a step)",
     ]
-    for raw, env, substeps in ((*results[:2], 24), (*results[2:], 12)):
+    for pair, substeps in zip(range(0, 8, 2), (24, 24, 12, 12), strict=True):
+        raw, env = results[pair:pair + 2]
         assert env.reference == raw.name and env.unit == "env steps/s"
         assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
 
