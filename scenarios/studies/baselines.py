@@ -71,17 +71,22 @@ _SOURCE = "the scenario of its arguments"
 def baseline_scenario(
     backends: Sequence[str], condition: TrimCondition, seeds: Sequence[int],
     design_on: str = "env", references: Sequence[str] = REFERENCES,
+    rate_hz: float | None = None,
 ) -> Scenario:
     """The reference rows of one condition as a scenario: ``references`` on each of ``backends``.
 
     Everything not named here (task, band, env settings) is the scenario default, so the
-    rows are scored exactly as a learner's run of the default task. Raises
+    rows are scored exactly as a learner's run of the default task. ``rate_hz``: JSBSim's
+    integration rate where it is not the default, for the rows of a table whose learners
+    flew at another rate (the linear backends have none). Raises
     :class:`~scenarios.config.problems.ScenarioError` for a value the schema refuses.
     """
+    env = {} if rate_hz is None else {"env": {"rate_hz": rate_hz}}
     return validate({
         "name": "classical",
         "backends": list(backends),
         "conditions": [{"vt_fps": condition.vt_fps, "h_ft": condition.h_ft}],
+        **env,
         "agents": [_reference_agent(name, design_on) for name in references],
         "protocol": {"episodes": 1, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
                      "train_seeds": [0], "eval_seeds": list(seeds), "checkpoint_every": 0},
@@ -127,6 +132,9 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
     unknown = [name for name in args.references if name not in REFERENCES]
     if unknown:
         raise UserError(f"--references {unknown[0]!r}: expected some of {', '.join(REFERENCES)}")
+    if args.rate_hz is not None and not 0 < args.rate_hz <= 10_000:
+        raise UserError(f"--rate-hz {args.rate_hz:g}: expected an integration rate in (0, "
+                        "10000] Hz")
     references = list(dict.fromkeys(args.references))
     root = Path(args.results)
     planned: list[tuple[TrimCondition, Scenario]] = []
@@ -136,7 +144,8 @@ def cmd_baseline(args: argparse.Namespace, console: Console) -> int:
                     if b != "lti-thesis" or _has_thesis_model(condition)]
         if backends:  # the thesis has no model at every condition
             planned.append((condition, baseline_scenario(backends, condition, args.seeds,
-                                                         args.design_on, references)))
+                                                         args.design_on, references,
+                                                         args.rate_hz)))
     scenarios = [scenario for _, scenario in planned]
     check_runs([(_SOURCE, scenario) for scenario in scenarios], root, 1)
     _replace_other_rows(scenarios, root)
@@ -319,6 +328,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="model the LQR gains are designed on: the backend's own linear model "
                       "(env), or the thesis LTI where the thesis has one (thesis: the "
                       "committed rows)")
+    base.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
+                      help="JSBSim integration rate of the jsbsim rows (default: the scenario "
+                      "default, 120 Hz), for a table whose learners flew at another rate")
     base.set_defaults(handler=cmd_baseline)
 
     tr = subparsers.add_parser("transfer", help="score stored agents on the other model")

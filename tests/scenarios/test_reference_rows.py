@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -185,3 +186,24 @@ def test_an_unknown_agent_kind_lists_the_reference_kind(tmp_path):
     proc = cli("run", str(path), "--results", str(tmp_path / "runs"), cwd=tmp_path)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "'reference'" in proc.stderr and "agents[0].kind" in proc.stderr
+
+
+def test_flightbench_baseline_flies_jsbsim_rows_at_the_rate_asked(tmp_path):
+    """The reference rows of a table whose learners flew JSBSim at 60 Hz fly at 60 Hz too."""
+    runs = tmp_path / "runs"
+    proc = cli("baseline", "--results", str(runs), "--backends", "jsbsim", "--vt", "500",
+               "--h", "10000", "--seeds", "3", "--references", "hold-trim", "--rate-hz", "60",
+               cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    (run_dir,) = runs.iterdir()
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["env"]["rate_hz"] == 60.0 and store.inspect_run(run_dir).complete
+
+
+@pytest.mark.parametrize("rate", ["0", "-3", "20000"])
+def test_flightbench_baseline_refuses_a_rate_out_of_range_in_one_line(tmp_path, rate):
+    proc = cli("baseline", "--results", str(tmp_path / "runs"), "--rate-hz", rate,
+               cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--rate-hz" in proc.stderr
+    assert not (tmp_path / "runs").exists()
