@@ -26,6 +26,7 @@ def make_aircraft(
     lateral_hold: LateralHold | None = None,
     thesis_corrected: bool = False,
     disturbances: Disturbances | None = None,
+    actuator: bool = False,
 ) -> Aircraft:
     """Build an aircraft backend.
 
@@ -40,12 +41,17 @@ def make_aircraft(
         lateral_hold: JSBSim wings-leveller settings.
         thesis_corrected: ``lti-thesis`` at 500 ft/s uses the altitude-row-corrected variant.
         disturbances: turbulence and gust (:mod:`aircraft.disturbances`; default still air).
+        actuator: JSBSim flies the F-16 stabilator actuator (:class:`JSBSimF16`). The linear
+            models hold the commanded elevator over the whole step and have none: refused.
 
     >>> make_aircraft("lti-thesis", (900, 20000), batch_size=4).batch_size
     4
     """
     if not isinstance(condition, TrimCondition):
         condition = TrimCondition(*map(float, condition))
+    if actuator and backend != "jsbsim":
+        raise ValueError(f"actuator=True with backend {backend!r}: only 'jsbsim' models the "
+                         "elevator actuator; the linear models hold the command for the step")
     if backend == "lti-thesis":
         return LTIAircraft(thesis_model_for(condition, thesis_corrected), dt, batch_size, backend,
                            disturbances)
@@ -60,6 +66,7 @@ def make_aircraft(
                 f"batch_size={batch_size!r} with backend 'jsbsim': a JSBSim aircraft flies one "
                 "airframe; use a vector env for many"
             )
-        return JSBSimF16(condition, dt, rate_hz, pitch_mode, lateral_hold, disturbances)
+        return JSBSimF16(condition, dt, rate_hz, pitch_mode, lateral_hold, disturbances,
+                         actuator)
     raise UnknownBackendError(f"unknown aircraft backend {backend!r}: expected one of "
                               f"{', '.join(BACKENDS)}")

@@ -153,6 +153,9 @@ class PitchTrackArgs:
             mapping of its fields; ``None`` (default) is none.
         sensor_noise: ``"none"`` (default), a level of :data:`envs.noise.NOISE_LEVELS`, or
             a mapping of observation channel to sigma (:mod:`envs.noise`).
+        actuator: fly the F-16 stabilator actuator (20.2 rad/s lag, 60 deg/s rate limit) in
+            front of the model's own rate limit; ``jsbsim`` in ``direct`` pitch mode only,
+            off by default (:mod:`aircraft.jsbsim_f16`, "Elevator actuator").
     """
 
     backend: str = "jsbsim"
@@ -168,6 +171,7 @@ class PitchTrackArgs:
     turbulence: str = "none"
     gust: Gust | dict[str, Any] | None = None
     sensor_noise: str | dict[str, Any] = "none"
+    actuator: bool = False
 
     def __post_init__(self) -> None:
         check_backend(self.backend)
@@ -179,6 +183,11 @@ class PitchTrackArgs:
         if not isinstance(self.continuous, bool):
             raise ValueError(f"continuous={self.continuous!r}: expected True or False")
         _check_flag("thesis_corrected", self.thesis_corrected)
+        _check_flag("actuator", self.actuator)
+        if self.actuator and (self.backend != "jsbsim" or self.pitch_mode != "direct"):
+            raise ValueError(f"actuator=True with backend {self.backend!r} and pitch_mode "
+                             f"{self.pitch_mode!r}: expected backend 'jsbsim' in 'direct' "
+                             "pitch mode, the only one that models the elevator actuator")
         if self.pitch_mode not in ("direct", "fbw"):
             raise ValueError(f"pitch_mode={self.pitch_mode!r}: expected 'direct' or 'fbw'")
         if self.lateral_hold is not None and not isinstance(self.lateral_hold, LateralHold):
@@ -217,7 +226,7 @@ class PitchTrackArgs:
             self.backend, TrimCondition(float(self.vt_fps), float(self.h_ft)), dt=dt,
             batch_size=batch_size, pitch_mode=self.pitch_mode, rate_hz=self.rate_hz,
             lateral_hold=self.lateral_hold, thesis_corrected=self.thesis_corrected,
-            disturbances=self.disturbances(),
+            disturbances=self.disturbances(), actuator=self.actuator,
         )
 
 

@@ -102,3 +102,30 @@ def test_malformed_disturbances_are_refused_by_name(kwargs, match):
 def test_batched_vector_env_refuses_disturbances():
     with pytest.raises(ValueError, match="still air"):
         BatchedLTIVectorEnv(2, turbulence="light")
+
+
+def test_the_actuator_option_slows_the_surface_and_passes_the_checker():
+    """``actuator=True`` reaches JSBSim: after a full-down command the surface has moved less
+    in the first step than without the servo, and the same seed flies the same again."""
+    def first_steps(actuator: bool) -> np.ndarray:
+        env = F16PitchTrackEnv("jsbsim", task=SHORT, actuator=actuator)
+        env.reset(seed=5)
+        return np.array([env.step(0)[4]["state"] for _ in range(3)])
+
+    with_servo, without = first_steps(True), first_steps(False)
+    np.testing.assert_array_equal(with_servo, first_steps(True))
+    q = 3  # pitch rate: the servo's lag delays the pitch-up of a full negative command
+    assert abs(with_servo[0, q]) < abs(without[0, q])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(F16PitchTrackEnv("jsbsim", task=SHORT, actuator=True), skip_render_check=True)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"backend": "lti-thesis", "actuator": True}, "expected backend 'jsbsim'"),
+    ({"backend": "jsbsim", "pitch_mode": "fbw", "actuator": True}, "in 'direct' pitch mode"),
+    ({"backend": "jsbsim", "actuator": "yes"}, "actuator="),
+])
+def test_the_actuator_option_is_refused_where_it_is_not_modelled(kwargs, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        F16PitchTrackEnv(task=SHORT, **kwargs)
