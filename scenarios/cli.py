@@ -41,6 +41,7 @@ COMMAND_MODULES = (
     "scenarios.studies.calibration",
     "scenarios.studies.safety_check",
     "scenarios.studies.robustness",
+    "scenarios.studies.trim_modes",
 )
 
 
