@@ -1,18 +1,30 @@
-# Trim-condition sweep across the F-16 envelope on nonlinear JSBSim: 3 airspeeds x 2
-# altitudes, tabular Q-learning pure and with QPF + backtracking, 5 seeds (60 runs).
+# The reduced trim-condition grid on nonlinear JSBSim: 3 airspeeds x 3 altitudes, tabular
+# Q-learning pure and with QPF + backtracking, 5 seeds: 9 x 2 x 5 = 90 runs of 1000 episodes.
+# JSBSim flies at 60 Hz: the fidelity report's replay error at 60 Hz is under 1 ft of altitude
+# over 100 s (results/fidelity/*/report.md, section 5), at half the cost of 120 Hz.
+# The modes of each point (M_alpha > 0 and a short period split into two real roots at
+# 700 ft/s, for instance): flightbench modes --rate-hz 60 --out DIR (results/trim-grid).
+# Cost: about 4 CPU-minutes a run on a 2-core machine, some 3 hours with --workers 2.
+#   flightbench run scenarios/jsbsim-trim-sweep.yaml --results STORE --workers 2
 name: jsbsim-trim-sweep
 description: >-
   How the tabular agent and the backtracking shield fare away from the thesis conditions:
-  500, 700 and 900 ft/s at 10 000 and 20 000 ft on JSBSim.
+  500, 700 and 900 ft/s at 10 000, 15 000 and 20 000 ft on JSBSim at 60 Hz.
 preset: benchmark         # reward weights and field gains: scenarios/config/presets.py
 backends: [jsbsim]
 conditions:
   - {vt_fps: 500.0, h_ft: 10000.0}
   - {vt_fps: 700.0, h_ft: 10000.0}
   - {vt_fps: 900.0, h_ft: 10000.0}
+  - {vt_fps: 500.0, h_ft: 15000.0}
+  - {vt_fps: 700.0, h_ft: 15000.0}
+  - {vt_fps: 900.0, h_ft: 15000.0}
   - {vt_fps: 500.0, h_ft: 20000.0}
   - {vt_fps: 700.0, h_ft: 20000.0}
   - {vt_fps: 900.0, h_ft: 20000.0}
+env:
+  pitch_mode: direct
+  rate_hz: 60.0
 safety:
   field: {form: thesis, k: 50000.0, rho0: 35.0}
   shield: {override: random}
