@@ -5,11 +5,13 @@ No torch import: scenario files are validated with these before any agent is bui
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from typing import Any
 
 __all__ = ["check_choice", "check_int", "check_real", "int_tuple", "is_int", "is_real",
+           "plain_config",
            "scale_tuple"]
 
 
@@ -70,3 +72,13 @@ def is_int(value: object) -> bool:
     """An integer that is not a bool."""
     # bool is an int subclass; True as a batch size is a bug, not 1.
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def plain_config(config: Any) -> dict[str, Any]:
+    """A config dataclass as plain JSON-able values, its tuples as lists.
+
+    What a run stores beside its results: read back by the config's ``from_dict``, it gives
+    the same config (the tuple fields accept lists).
+    """
+    return {name: list(value) if isinstance(value, tuple) else value
+            for name, value in dataclasses.asdict(config).items()}

@@ -13,7 +13,6 @@ ValueError: unknown DQN config keys ['gama']; expected some of [...]
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from agents.params import check_choice as _check_choice
 from agents.params import check_int as _check_int
 from agents.params import check_real as _check_real
 from agents.params import int_tuple as _int_tuple
+from agents.params import plain_config
 from agents.params import scale_tuple as _scale_tuple
 
 if TYPE_CHECKING:
@@ -138,10 +138,7 @@ class DQNConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (tuples as lists), for saving next to results."""
-        out = dataclasses.asdict(self)
-        out["net_arch"] = list(self.net_arch)
-        out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
-        return out
+        return plain_config(self)
 
     def to_sb3(self) -> SB3AlgorithmConfig:
         """The ``kind: sb3`` config this preset is: SB3's DQN with the benchmark's mechanisms.

@@ -13,7 +13,6 @@ ValueError: unknown SAC config keys ['taus']; expected some of [...]
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -21,7 +20,15 @@ from typing import TYPE_CHECKING, Any
 
 from agents.base import config_from_dict
 from agents.dqn.config import F16_OBS_SCALE
-from agents.params import check_choice, check_int, check_real, int_tuple, is_real, scale_tuple
+from agents.params import (
+    check_choice,
+    check_int,
+    check_real,
+    int_tuple,
+    is_real,
+    plain_config,
+    scale_tuple,
+)
 
 if TYPE_CHECKING:
     from agents.sb3_algorithms import SB3AlgorithmConfig
@@ -121,10 +128,7 @@ class SACConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (tuples as lists), for saving next to results."""
-        out = dataclasses.asdict(self)
-        out["net_arch"] = list(self.net_arch)
-        out["obs_scale"] = None if self.obs_scale is None else list(self.obs_scale)
-        return out
+        return plain_config(self)
 
     def to_sb3(self) -> SB3AlgorithmConfig:
         """The ``kind: sb3`` config this preset is: SB3's SAC replaying the executed action.
