@@ -40,7 +40,7 @@ stage_sensitivity() {  # ~15 min: the flight sensitivity sweep (1860 lock-step r
 }
 
 stage_gridworld() {  # ~1 min
-  flightbench gridworld --sensitivity
+  flightbench gridworld --sensitivity --out results/gridworld
 }
 
 stage_dqn() {  # ~12 min: DQN on the thesis model, the 60-episode protocol
@@ -104,11 +104,12 @@ stage_robustness() {  # ~25 min: the filter-500 runs and the 500 ft/s reference 
 }
 
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
-  flightbench transfer
-  flightbench fidelity --transfer-results results/fidelity/transfer.json
+  flightbench transfer --out results/fidelity
+  flightbench fidelity --out results/fidelity \
+    --transfer-results results/fidelity/transfer.json
   # the whole store is the whole leaderboard here; one table regenerated in a fresh store
   # is merged into the published one with --update instead (results/README.md)
-  flightbench leaderboard --publish --replace-all
+  flightbench leaderboard --publish --replace-all --transfer results/fidelity/transfer.json
   flightbench plot --what runs --out results/figures
   flightbench plot --what pareto --out results/figures
 }

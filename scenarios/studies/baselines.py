@@ -26,10 +26,11 @@
     Takes every agent x safety that was trained on a linear backend *and* on ``jsbsim`` at
     the same condition under the same protocol (number of episodes), evaluates each stored
     agent greedily on the other model with its own wrapper stack and evaluation seeds, and
-    writes ``results/fidelity/transfer.json`` and
-    ``transfer.md``: pitch-rate RMSE, cost per episode and failure rate in each direction,
-    next to the same agent scored on the model it was trained on. This is the gap a user
-    needs before trusting a policy learned on the linear model.
+    writes ``transfer.json`` and ``transfer.md`` to ``reports/fidelity`` beside the store it
+    read (``--out results/fidelity``: the committed study): pitch-rate RMSE, cost per
+    episode and failure rate in each direction, next to the same agent scored on the model
+    it was trained on. This is the gap a user needs before trusting a policy learned on the
+    linear model.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.config.preflight import check_runs
 from scenarios.config.schema import Scenario, expand, validate
 from scenarios.errors import UserError
+from scenarios.report.leaderboard import default_report_dir
 from scenarios.results import store
 from scenarios.run.configs import build_env, holds_config, resolve
 from scenarios.run.episodes import EpisodeRow, evaluate
@@ -286,12 +288,14 @@ def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
     if not rows:
         raise UserError(f"no agent x safety in {str(root)!r} was trained on both {args.lti} "
                         "and jsbsim at the same condition: nothing to transfer")
-    out = Path(args.out)
+    out = Path(args.out) if args.out else default_report_dir(root) / "fidelity"
     out.mkdir(parents=True, exist_ok=True)
     body = transfer_markdown(rows)
+    where = f" --out {args.out}" if args.out else ""
     text = (f"# Policy transfer: {args.lti} ↔ jsbsim\n\nRegenerate with `flightbench "
-            f"transfer --results {args.results} --lti {args.lti}`. Greedy evaluation, shield "
-            "off, each agent's own evaluation seeds; home = the model it was trained on.\n\n"
+            f"transfer --results {args.results} --lti {args.lti}{where}`. Greedy evaluation, "
+            "shield off, each agent's own evaluation seeds; home = the model it was trained "
+            "on.\n\n"
             + body + "\n")
     store.write_json(out / "transfer.json", {"rows": rows})
 
@@ -326,5 +330,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--lti", default="lti-thesis", choices=LTI_BACKENDS)
     tr.add_argument("--seeds", nargs="+", type=int, default=None,
                     help="evaluation seeds (default: each run's own)")
-    tr.add_argument("--out", default="results/fidelity", help="folder for transfer.md/.json")
+    tr.add_argument("--out", default=None,
+                    help="folder for transfer.md/.json (default: reports/fidelity beside the "
+                    "store, e.g. results/reports/fidelity; the committed study: --out "
+                    "results/fidelity)")
     tr.set_defaults(handler=cmd_transfer)

@@ -4,8 +4,9 @@ The calibration sweeps (``scenarios/calibration-*.yaml``, run with ``flightbench
 one value of the preset at a time: the altitude weight ``w_h``, the QPF gain ``k_qpf``, the
 RPF gain ``rpf_k`` and the shield threshold ``u_high``. The claims scenarios
 (``scenarios/claims-*.yaml``, run with ``flightbench run``) fly every tabular integration
-under each preset. This command reads both stores and writes, under ``--out``
-(``results/calibration``):
+under each preset. This command reads both stores and writes, under ``--out`` (by default
+``reports/calibration`` beside the runs store; the committed report is ``--out
+results/calibration``):
 
 ``calibration.csv``
     One row per sweep x backend x condition x integration x parameter x value, and one
@@ -48,6 +49,7 @@ from rich.table import Table
 from agents.base import atomic_write
 from scenarios.config.names import condition_slug
 from scenarios.errors import UserError
+from scenarios.report.leaderboard import default_report_dir
 from scenarios.results import store
 from scenarios.results.stats import bootstrap_ci
 
@@ -62,7 +64,6 @@ __all__ = [
 
 DEFAULT_SWEEPS = Path("results/sweeps")
 DEFAULT_RUNS = Path("results/runs")
-DEFAULT_OUT = Path("results/calibration")
 #: Scenario-name prefixes of the calibration sweeps and of the preset-claims runs.
 SWEEP_PREFIX, CLAIMS_PREFIX = "calibration-", "claims-"
 #: Seeds of the hold-trim episodes (the scenarios' evaluation seeds and on).
@@ -402,8 +403,9 @@ def write_report(sweeps_root: Path, runs_root: Path, out: Path) -> list[Path]:
 
 def cmd_calibration(args: argparse.Namespace, console: Console) -> int:
     """Write the calibration report and print where it went."""
-    written = write_report(Path(args.sweeps), Path(args.runs), Path(args.out))
-    table = Table(title=f"calibration report in {args.out}")
+    out = Path(args.out) if args.out else default_report_dir(args.runs) / "calibration"
+    written = write_report(Path(args.sweeps), Path(args.runs), out)
+    table = Table(title=f"calibration report in {out}")
     table.add_column("file")
     for path in written:
         table.add_row(str(path))
@@ -423,6 +425,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"sweeps store root (default: {DEFAULT_SWEEPS})")
     p.add_argument("--runs", default=str(DEFAULT_RUNS),
                    help=f"runs store root of the claims runs (default: {DEFAULT_RUNS})")
-    p.add_argument("--out", default=str(DEFAULT_OUT),
-                   help=f"output directory (default: {DEFAULT_OUT})")
+    p.add_argument("--out", default=None,
+                   help="output directory (default: reports/calibration beside the runs "
+                   "store, e.g. results/reports/calibration; the committed report: --out "
+                   "results/calibration)")
     p.set_defaults(handler=cmd_calibration)

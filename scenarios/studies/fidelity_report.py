@@ -30,6 +30,8 @@ from aircraft import (
 from aircraft.linearise import linearise
 from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
+from scenarios.report.leaderboard import default_report_dir
+from scenarios.results import store
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect
 from scenarios.studies.ablation import SCENARIOS, ablation_from_scenario, scenario_task_and_seeds
@@ -492,8 +494,9 @@ def _command_line(args: argparse.Namespace, condition: TrimCondition) -> str:
     return shlex.join(parts)
 
 
-#: Where reports go by default, one folder per condition.
-DEFAULT_OUT = "results/fidelity"
+#: Where reports go by default, one folder per condition: beside the default store's other
+#: reports (``results/reports``, not committed); the committed study is ``--out results/fidelity``.
+DEFAULT_OUT = str(default_report_dir(store.DEFAULT_ROOT) / "fidelity")
 
 
 def cmd_fidelity(args: argparse.Namespace, console: Console) -> int:
@@ -566,7 +569,8 @@ def register(subparsers: Any) -> None:
                    "conditions)")
     p.add_argument("--h", type=float, help="altitude, ft (with --vt)")
     p.add_argument("--out", default=DEFAULT_OUT,
-                   help="output folder; each condition writes to OUT/<condition slug>/")
+                   help="output folder; each condition writes to OUT/<condition slug>/ "
+                   f"(default: {DEFAULT_OUT}; the committed study: --out results/fidelity)")
     p.add_argument("--duration", type=float, default=StudyOptions.duration_s,
                    help="length of the doublet and LQR runs, s")
     p.add_argument("--doublet-deg", type=float, default=StudyOptions.doublet_deg,

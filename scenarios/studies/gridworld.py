@@ -41,6 +41,8 @@ from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
 from envs.wrappers.stack import WrapperStack
 from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
 from scenarios.config.preflight import check_names, check_results_root
+from scenarios.report.leaderboard import default_report_dir
+from scenarios.results import store
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect as provenance
 from scenarios.results.stats import bootstrap_ci, rolling_mean
@@ -52,7 +54,9 @@ __all__ = [
     "run_study",
 ]
 
-DEFAULT_OUT = Path("results/gridworld")
+#: Beside the default store's other reports (not committed); the committed study is
+#: ``--out results/gridworld``.
+DEFAULT_OUT = default_report_dir(store.DEFAULT_ROOT) / "gridworld"
 ROLLING = 10
 
 # ----------------------------------------------------------------------------- running
@@ -400,7 +404,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "gridworld", help="run the thesis gridworld study (comparisons, sensitivity sweep)")
     p.add_argument("configs", nargs="*", metavar="CONFIG.yaml",
                    help="study files (default: every scenarios/gridworld/*.yaml)")
-    p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder")
+    p.add_argument("--out", default=str(DEFAULT_OUT),
+                   help=f"output folder (default: {DEFAULT_OUT}; the committed study: --out "
+                   "results/gridworld)")
     p.add_argument("--sensitivity", action="store_true",
                    help="also run sensitivity studies (3 x 99 points x algorithms x seeds)")
     p.set_defaults(handler=cmd_gridworld)

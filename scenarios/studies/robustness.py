@@ -60,6 +60,7 @@ from scenarios.errors import UserError
 from scenarios.report.leaderboard import (
     REFERENCE_KINDS,
     LeaderboardTable,
+    default_report_dir,
     out_of_band_rate,
     row_key,
 )
@@ -90,7 +91,7 @@ CSV_FIELDS = ("run_id", "backend", "vt_fps", "h_ft", "condition", "agent", "kind
 
 def default_out(root: str | Path) -> Path:
     """Where the study of a store goes unless ``--out``: ``<store>/../reports/robustness``."""
-    return Path(root).parent / "reports" / "robustness"
+    return default_report_dir(root) / "robustness"
 
 
 def _condition(grid: Mapping[str, Any]) -> str:

@@ -95,3 +95,32 @@ def test_bench_rejects_a_repeat_count_below_one(capsys):
         main(["bench", "--repeats", "0"])
     assert exit_info.value.code == 2
     assert "--repeats: '0': expected an integer >= 1" in capsys.readouterr().err
+
+
+def _out_defaults():
+    """(command, --out default) of every sub-command that has an --out option."""
+    import argparse
+
+    from scenarios.cli import build_parser
+
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for name, command in sub.choices.items():
+        for action in command._actions:
+            if "--out" in action.option_strings:
+                yield name, action.default
+
+
+@pytest.mark.parametrize("command, default", list(_out_defaults()))
+def test_no_command_writes_into_the_committed_results_by_default(command, default):
+    """Without --out or --publish every report goes beside its store (results/reports).
+
+    ``None``: the command puts it beside the store it read (``reports/`` there); a fixed
+    default must be under ``results/reports`` (git-ignored), never a committed folder.
+    """
+    from pathlib import Path
+
+    if command == "site":  # --out is required: there is no default to go astray
+        assert default is None
+        return
+    assert default is None or Path(default).is_relative_to("results/reports"), default

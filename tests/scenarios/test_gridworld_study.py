@@ -95,3 +95,15 @@ def test_cli_runs_a_small_sensitivity_sweep_only_when_asked(tmp_path):
     # softmax does not read epsilon: the same seeds give the same runs at every value
     assert len(set(entry["reward_per_run"])) == 1
     assert (out / "sens" / "sensitivity_reward.png").exists()
+
+
+def test_without_out_the_study_goes_to_the_reports_folder_not_the_committed_one(
+        tmp_path, monkeypatch):
+    path = write(tmp_path, {"name": "tiny", "seeds": 2, "schedule": {"n_episodes": 20,
+                                                                     "greedy_last": 5},
+                            "algorithms": ["pure"]})
+    (tmp_path / "results").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert main(["gridworld", str(path)]) == 0
+    assert [p.name for p in (tmp_path / "results").iterdir()] == ["reports"]
+    assert (tmp_path / "results" / "reports" / "gridworld" / "tiny" / "results.json").is_file()
