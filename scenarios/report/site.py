@@ -64,6 +64,8 @@ DEFAULT_RESULTS = Path("results")
 _TABLE_KEYS = ("backend", "vt_fps", "h_ft")
 _ROW_KEYS = ("agent", "safety")
 _COPIED = (".png", ".csv")
+#: Folders of the results folder that hold no published report (:func:`_report_sources`).
+_NOT_REPORTS = ("runs", "sweeps", "figures", leaderboard.REPORTS)
 _URL = re.compile(r"\b(https?):/{2}", re.IGNORECASE)
 
 
@@ -396,15 +398,16 @@ def _render_report(source: Path, results_dir: Path) -> str:
 def _report_sources(results_dir: Path) -> list[Path]:
     """The results folder's reports and the files beside them that ``reports/`` carries.
 
-    Left out: the store (``runs/``), ``figures/`` (the site's own ``figures/``), the
-    leaderboard csv (the site's own), hidden files, and an earlier site written inside the
-    folder (it would be copied into itself).
+    Left out: the stores (``runs/``, ``sweeps/``), ``figures/`` (the site's own
+    ``figures/``), ``reports/`` (what commands wrote beside the store without ``--publish``:
+    local, not the published results), the leaderboard csv (the site's own), hidden files,
+    and an earlier site written inside the folder (it would be copied into itself).
     """
     sites = {marker.parent for marker in results_dir.rglob(MARKER)}
     found = []
     for path in sorted(results_dir.rglob("*")):
         relative = path.relative_to(results_dir)
-        if relative.parts[0] in ("runs", "figures") or relative == Path("leaderboard.csv") or (
+        if relative.parts[0] in _NOT_REPORTS or relative == Path("leaderboard.csv") or (
                 any(p.startswith(".") for p in relative.parts)) or sites & set(path.parents):
             continue
         if path.is_file() and path.suffix in (".md", *_COPIED):

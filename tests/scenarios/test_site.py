@@ -258,3 +258,15 @@ def test_a_malformed_leaderboard_csv_exits_2_naming_it(tmp_path, capsys, text, e
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "leaderboard.csv" in err[0] and expected in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # nothing written
+
+
+def test_local_reports_and_stores_beside_the_results_are_not_published(tmp_path):
+    """``results/reports`` (written without --publish) and the stores are no site report."""
+    results = tmp_path / "results"
+    for folder in ("fidelity", "reports/fidelity", "sweeps/s", "runs/r"):
+        (results / folder).mkdir(parents=True)
+        (results / folder / "README.md").write_text(f"# {folder}\n")
+    build_site(tmp_path / "site", tmp_path / "none", results)
+    reports = sorted(p.relative_to(tmp_path / "site" / "reports").as_posix()
+                     for p in (tmp_path / "site" / "reports").rglob("*.html"))
+    assert reports == ["fidelity/README.html"]
