@@ -13,7 +13,7 @@ For every backend x trim condition in the store it writes, under ``--out DIR`` (
     The last logged greedy episode of every run: the mean altitude error with the safe band
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
     Runs without telemetry are left out of this figure. Each run's potential field is dotted
-    on the right axis in its colour; the legend is under the axes, clear of the curves.
+    in its colour on a panel of its own; the legend is under the axes, clear of the curves.
 ``pareto-<backend>-<condition>-<N>ep.png`` and ``.csv``
     One per leaderboard table (:func:`scenarios.report.leaderboard.leaderboard_tables`):
     greedy q RMSE against the greedy out-of-band rate and against the training cost, one
@@ -63,6 +63,7 @@ from scenarios.report.leaderboard import (  # noqa: E402
     default_report_dir,
     leaderboard_tables,
     load_runs,
+    row_key,
     training_episodes,
 )
 from scenarios.report.replay import read_traces  # noqa: E402
@@ -159,9 +160,10 @@ def plot_responses(
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run.
 
-    The potential field of a run is dotted on the right axis in that run's colour; the
-    legend sits under the figure, and the altitude axis always shows the whole safe band
-    with some room beyond it.
+    The potential field of a run is dotted in that run's colour on a panel of its own
+    (between altitude and pitch rate), so no field line shares axes with the altitude
+    curves; the legend sits under the figure, and the altitude axis always shows the whole
+    safe band with some room beyond it.
     """
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
@@ -175,16 +177,21 @@ def plot_responses(
             safe_band = (summary.get("config") or {}).get("task", {}).get("safe_band_ft")
     if not by_label:
         return None
-    fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    ax_u = None  # the field's axis, only where a run has a field
+    fields = {label: apf for label, traces in by_label.items()
+              if np.isfinite(apf := _stack([tr.apf for tr in traces])).any()}
+    # the field gets a panel of its own: on the altitude axes its lines would cross the
+    # altitude curves of the same colour
+    if fields:
+        fig, (ax_h, ax_u, ax_q) = plt.subplots(3, 1, figsize=(8, 9), sharex=True,
+                                               height_ratios=(3, 1.5, 3))
+    else:
+        fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for label, traces in sorted(by_label.items()):
         t = _stack([tr.t_s for tr in traces])[0]
         colour = _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
         _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label, colour)
-        apf = _stack([tr.apf for tr in traces])
-        if np.isfinite(apf).any():
-            ax_u = ax_h.twinx() if ax_u is None else ax_u
-            ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1.2, color=colour)
+        if label in fields:
+            ax_u.plot(t, np.nanmean(fields[label], axis=0), ls=":", lw=1.4, color=colour)
     reference = next(iter(by_label.values()))[0]
     ax_q.plot(reference.t_s, reference.q_ref_deg_s, "k--", lw=1, label="q_ref")
     extra = []
@@ -195,10 +202,11 @@ def plot_responses(
         room = 0.15 * safe_band
         ax_h.set_ylim(min(low, -safe_band - room), max(high, safe_band + room))
         extra.append(Line2D([], [], color="red", lw=0.8, ls="--", label="safe band"))
-    if ax_u is not None:
-        ax_u.set_ylabel("potential field U (dotted)")
-        extra.append(Line2D([], [], color="0.3", lw=1.2, ls=":",
-                            label="potential field U (right axis, the run's colour)"))
+    if fields:
+        ax_u.set_ylabel("potential field U")
+        ax_u.grid(alpha=0.3)
+        extra.append(Line2D([], [], color="0.3", lw=1.4, ls=":",
+                            label="potential field U (middle panel, the run's colour)"))
     ax_h.set_ylabel("h_err (ft)")
     ax_q.set_ylabel("q (deg/s)")
     ax_q.set_xlabel("time (s)")
@@ -215,14 +223,15 @@ def figure_groups(
     """The trained runs by backend x condition x protocol length (one figure each).
 
     Curves of different lengths cannot be averaged episode by episode, and a short protocol
-    would cut a long one down to its length; runs that train nothing (the LQR rows) have
-    no curve and are left out.
+    would cut a long one down to its length. The reference rows (``flightbench baseline``:
+    hold-trim, random, LQR, MPC, oracle) train nothing, and their one scored episode is no
+    learning curve: they are left out.
     """
     groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
         defaultdict(list))
     for run_dir, summary in runs:
         grid, episodes = summary["grid"], training_episodes(summary)
-        if episodes:
+        if episodes and row_key(summary)[5] is not None:  # None: a reference row
             groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), episodes)].append(
                 (run_dir, summary))
     return dict(groups)

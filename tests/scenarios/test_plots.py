@@ -106,7 +106,8 @@ def test_the_response_figure_keeps_the_band_in_view_and_colours_each_field_as_it
     runs = [r for r in _runs(small_store) if r[1]["config"]["agent"]["kind"] == "tabular"]
     plots.plot_responses("t", runs, tmp_path / "response.png")
     (fig,) = figures
-    ax_h, ax_q, ax_u = fig.axes
+    ax_h, ax_u, ax_q = fig.axes  # the field on a panel of its own, between h and q
+    assert ax_h.get_position().y0 > ax_u.get_position().y0 > ax_q.get_position().y0
     band = runs[0][1]["config"]["task"]["safe_band_ft"]
     low, high = ax_h.get_ylim()
     assert low <= -1.1 * band and high >= 1.1 * band  # room beyond both band lines
@@ -119,3 +120,11 @@ def test_the_response_figure_keeps_the_band_in_view_and_colours_each_field_as_it
     labels = [text.get_text() for text in legend.get_texts()]
     assert {"q / pure", "q / qpf", "q_ref", "safe band"} <= set(labels)
     assert any(label.startswith("potential field U") for label in labels)
+
+
+def test_the_reference_rows_get_no_learning_figure(small_store, tmp_path):
+    """hold-trim and the oracle score one episode each: no curve, no empty figure."""
+    assert sorted(figure_groups(_runs(small_store))) == [("lti-thesis", 900.0, 20000.0, 4)]
+    written = plot_store(small_store, tmp_path / "figures")
+    assert sorted(p.name for p in written) == ["learning-lti-thesis-vt900-h20000-4ep.png",
+                                               "response-lti-thesis-vt900-h20000-4ep.png"]
