@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -282,13 +283,18 @@ def _frame_rate(samples: list[FlightSample]) -> float:
 
 # ----------------------------------------------------------------------- CLI
 def summary_table(summaries: list[EpisodeSummary], title: str) -> Table:
-    """The replay table, one row per episode."""
-    table = Table(title=title)
-    columns = ("episode", "greedy", "safety", "steps", "time (s)", "return", "cost steps",
-               "max |h_err| (ft)", "q RMSE (deg/s)", "shield overrides", "termination")
+    """The replay table, one row per episode.
+
+    Every cell whole on one line (the headers take two): the table fits 120 columns where
+    rich would otherwise cut numbers short ("-1680.…").
+    """
+    table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False,
+                  show_edge=False, padding=(0, 1), collapse_padding=True)
+    columns = ("episode", "greedy", "safety", "steps", "time\n(s)", "return", "cost\nsteps",
+               "max |h_err|\n(ft)", "q RMSE\n(deg/s)", "shield\noverrides", "termination")
     for column in columns:
         text = column in ("termination", "safety")
-        table.add_column(column, justify="left" if text else "right", no_wrap=text)
+        table.add_column(column, justify="left" if text else "right", no_wrap=True)
     for s in summaries:
         termination = s.termination or ("cut short" if not s.complete else "-")
         table.add_row(

@@ -56,6 +56,14 @@ def test_replay_lists_the_episodes_by_safety(switched, capsys):
     assert "safety field, shield off: episode(s) 1" in out
 
 
+def test_the_replay_table_fits_120_columns_with_every_cell_whole(switched, capsys):
+    assert main(["replay", str(switched)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert max(len(line) for line in lines) <= 120
+    assert not any("…" in line for line in lines)  # no number or header cut short
+    assert any("field, shield off" in line and "time" in line for line in lines)
+
+
 def test_replay_video_renders_one_frame_per_sample(switched, tmp_path, capsys):
     import imageio_ffmpeg
 
