@@ -117,3 +117,47 @@ def test_rl_zoo_convention_render_mode_through_gym_make():
     frame = env.render()
     assert isinstance(frame, np.ndarray) and frame.shape[2] == 3
     env.close()
+
+
+def _zoo_vec_env(render_mode: str, n_envs: int = 1):
+    """The VecEnv rl-zoo3's ``create_test_env`` builds: ``make_vec_env`` of the registered
+    spec's ``make(**env_kwargs)``, ``render_mode`` among the kwargs (enjoy: "human" unless
+    --no-render; record_video: "rgb_array")."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    spec = gym.spec("flightbench/F16PitchTrack-v0")
+    return make_vec_env(lambda **kwargs: spec.make(**kwargs), n_envs=n_envs, seed=0,
+                        env_kwargs={"backend": "lti-thesis", "task": SHORT,
+                                    "render_mode": render_mode})
+
+
+def test_rl_zoo_record_video_path_writes_a_video_through_sb3_s_recorder(tmp_path):
+    """record_video.py: rgb_array, SB3's VecVideoRecorder, ``env.render()`` every step."""
+    pytest.importorskip("moviepy", reason="VecVideoRecorder's video backend (the test extra)")
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    length = 8
+    env = VecVideoRecorder(_zoo_vec_env("rgb_array"), str(tmp_path / "videos"),
+                           record_video_trigger=lambda step: step == 0, video_length=length,
+                           name_prefix="flightbench")
+    assert env.frames_per_sec == pytest.approx(1.0 / 0.2)  # the env's render_fps
+    env.reset()
+    for _ in range(length + 1):
+        env.render()
+        env.step(np.array([env.action_space.sample()]))
+    env.close()
+    (video,) = (tmp_path / "videos").glob("flightbench-step-0-*.mp4")
+    assert video.stat().st_size > 0
+
+
+def test_rl_zoo_enjoy_path_renders_in_human_mode_without_a_warning():
+    """enjoy.py without --no-render: render_mode "human", ``env.render("human")``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = _zoo_vec_env("human")
+        env.reset()
+        env.step(np.array([5]))
+        env.render("human")  # under Agg: the figure is drawn, no window
+        env.close()
+    assert env.render_mode == "human"
+    assert not [w for w in caught if "render" in str(w.message).lower()]

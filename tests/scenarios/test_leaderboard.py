@@ -525,3 +525,29 @@ def test_an_update_whose_references_differ_from_the_kept_tables_says_so(
         "warning: lti-thesis × 900 ft/s @ 20000 ft: the store's oracle/none q RMSE is 0.35 "
         "[0.35, 0.35], the kept tables show 0.3 [0.3, 0.3] (only the replaced tables show the "
         "store's)"]
+
+
+def test_learner_steps_and_env_steps_are_separate_columns_each_for_its_trainer(tmp_path):
+    """The batched trainer's learner steps/s never share a column with env steps/s."""
+    from scenarios.config.schema import validate
+    from scenarios.report.leaderboard import ENV_RATE, LEARNER_RATE
+    from scenarios.run.runner import run_scenarios
+
+    def tiny(name, trainer):
+        return validate({
+            "name": name, "backends": ["lti-thesis"], "task": {"duration_s": 2.0},
+            "agents": [{"name": f"q-{trainer}", "kind": "tabular", "safety": ["pure"]}],
+            "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                         "train_seeds": [0], "eval_seeds": [7], "trainer": trainer},
+            "log": {"telemetry": "none"}})
+
+    root = tmp_path / "runs"
+    quiet = Console(file=io.StringIO(), width=120)
+    assert run_scenarios([tiny("a", "auto"), tiny("b", "gymnasium")], root, 1, quiet)[0] == 0
+    (table,) = leaderboard_tables(root)
+    assert table.columns.index(LEARNER_RATE) != table.columns.index(ENV_RATE)
+    rates = {row.agent: (row.cells[LEARNER_RATE].mean, row.cells[ENV_RATE].mean)
+             for row in table.rows}
+    lockstep, gymnasium = rates["q-auto"], rates["q-gymnasium"]
+    assert lockstep[0] > 0 and lockstep[1] is None  # the lock-step batched trainer
+    assert gymnasium[0] is None and gymnasium[1] > 0  # the Gymnasium trainer
