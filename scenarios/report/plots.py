@@ -55,6 +55,7 @@ from scenarios.config.names import condition_slug  # noqa: E402
 from scenarios.config.presets import DEFAULT_PRESET  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
 from scenarios.report.leaderboard import (  # noqa: E402
+    BOUND_METRIC,
     OOB,
     PUBLISHED,
     Q_RMSE,
@@ -282,7 +283,9 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
     Left: greedy q RMSE against the greedy out-of-band rate; right: against the training
     cost. One point per agent x safety, with its 95 % bootstrap intervals on both axes; the
     reference rows are marked by kind (:data:`REFERENCE_MARKERS`) and, having no training
-    cost, drawn on the right as horizontal lines at their q RMSE.
+    cost, drawn on the right as horizontal lines at their q RMSE. On ``jsbsim`` the oracle's
+    point is its plan flown open loop on JSBSim; its bound (the q RMSE of its plans on the
+    linearisation, the leaderboard's ``q RMSE / oracle`` denominator there) is a dotted line.
     """
     fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(12, 5), sharey=True)
     points: list[dict[str, Any]] = []
@@ -303,12 +306,19 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
                 continue
             marker, colour, size = REFERENCE_MARKERS.get(row.agent, ("^", "0.3", 8))
             label = f"{row.agent} (reference)"
+            # the oracle over the MPC, which often sits on the same point
+            z = 4 if row.agent == "oracle" else 3
             if x.mean is not None:
                 ax.errorbar([x.mean], [y.mean], xerr=_errors(x), yerr=_errors(y), fmt=marker,
-                            ms=size, capsize=3, color=colour, label=label)
+                            ms=size, capsize=3, color=colour, label=label, zorder=z)
             else:  # no training: its q RMSE as a level line
                 ax.axhline(y.mean, color=colour, ls="--", lw=1,
                            label=label if ax is axes[0] else None)
+            bound = row.cells.get(BOUND_METRIC)
+            if bound is not None and bound.mean is not None:  # jsbsim: the ratio's denominator
+                ax.axhline(bound.mean, color=colour, ls=":", lw=1.2,
+                           label="oracle bound (its q RMSE on the linearisation it planned "
+                           "on)" if ax is axes[0] else None)
         ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
     axes[1].set_xscale("symlog", linthresh=1.0)
@@ -319,7 +329,8 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
                  "right: the references' q RMSE (they do not train)")
     _legend_below(fig, axes)
     for row in table.rows:
-        for name in (PARETO_PANELS[0][0], PARETO_PANELS[1][0], Q_RMSE):
+        for name in (PARETO_PANELS[0][0], PARETO_PANELS[1][0], Q_RMSE,
+                     *([BOUND_METRIC] if BOUND_METRIC in row.cells else [])):
             cell = row.cells[name]
             points.append({"backend": table.backend, "vt_fps": table.vt_fps,
                            "h_ft": table.h_ft, "table_episodes": table.episodes,

@@ -128,3 +128,40 @@ def test_the_reference_rows_get_no_learning_figure(small_store, tmp_path):
     written = plot_store(small_store, tmp_path / "figures")
     assert sorted(p.name for p in written) == ["learning-lti-thesis-vt900-h20000-4ep.png",
                                                "response-lti-thesis-vt900-h20000-4ep.png"]
+
+
+def test_on_jsbsim_the_oracle_s_bound_is_drawn_beside_its_flown_plan(tmp_path, monkeypatch):
+    """The ratio's denominator on jsbsim is the bound, not the plan flown: both are shown."""
+    from scenarios.report import plots
+    from scenarios.report.leaderboard import (
+        BOUND_METRIC,
+        OOB,
+        Q_RMSE,
+        TRAIN_COST,
+        LeaderboardRow,
+        LeaderboardTable,
+    )
+    from scenarios.results.stats import Cell
+
+    def row(rank, agent, q, bound=None, reference=True):
+        cells = {OOB: Cell(0.0), TRAIN_COST: Cell(None if reference else 5.0), Q_RMSE: Cell(q)}
+        if bound is not None:
+            cells[BOUND_METRIC] = Cell(bound)
+        return LeaderboardRow(rank, agent, "none", reference, None if reference else 20, 1,
+                              cells, {})
+
+    table = LeaderboardTable("jsbsim", 500.0, 10000.0, 20, "benchmark", False, "t", "", (),
+                             (row(1, "mpc", 0.14), row(2, "oracle", 0.154, bound=0.133),
+                              row(3, "q", 1.1, reference=False)), ())
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or path)
+    _, points = plots.plot_pareto_table(table, tmp_path / "pareto.png")
+    (fig,) = figures
+    for ax in fig.axes:
+        dotted = [line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == ":"]
+        assert dotted == [0.133]
+    labels = [text.get_text() for text in fig.legends[0].get_texts()]
+    assert sum(label.startswith("oracle bound") for label in labels) == 1
+    with points.open() as fh:
+        assert any(r["metric"] == BOUND_METRIC and r["mean"] == "0.133"
+                   for r in csv.DictReader(fh))
