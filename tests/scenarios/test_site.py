@@ -127,6 +127,11 @@ def test_the_site_holds_the_pages_and_nothing_from_outside(site):
 def test_the_committed_results_make_a_self_contained_site(tmp_path):
     counts = build_site(tmp_path / "site", tmp_path / "no-store", REPO / "results")
     assert counts["tables"] > 0 and counts["reports"] > 0 and counts["runs"] == 0
+    reports = tmp_path / "site" / "reports"
+    for report in ("fidelity/transfer.html", "fidelity/vt900-h20000/report.html",
+                   "gridworld/README.html", "sensitivity/README.html",
+                   "calibration/README.html"):  # every study's report is on the site
+        assert (reports / report).is_file(), report
     assert_self_contained(tmp_path / "site")
 
 
