@@ -5,10 +5,11 @@ For every backend x trim condition in the store it writes, under ``--out DIR`` (
 ``results/runs``; ``--publish``: the committed ``results/figures``):
 
 ``learning-<backend>-<condition>-<N>ep.png``
-    50-episode rolling means of the return, the pitch-rate RMSE and the altitude RMSE per
-    training episode, one line per agent x safety integration (mean over seeds, shaded from
-    the lowest to the highest seed), as in the thesis's learning figures. One figure per
-    protocol length ``N``: as in the leaderboard, only like protocols share a figure.
+    50-episode rolling means (over a fifth of a shorter protocol) of the return, the
+    pitch-rate RMSE and the altitude RMSE per training episode, one line per agent x safety
+    integration (mean over seeds, shaded from the lowest to the highest seed), as in the
+    thesis's learning figures. One figure per protocol length ``N``: as in the
+    leaderboard, only like protocols share a figure.
 ``response-<backend>-<condition>-<N>ep.png``
     The last logged greedy episode of every run: the mean altitude error with the safe band
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
@@ -81,6 +82,14 @@ __all__ = ["plot_calibration", "plot_pareto", "plot_robustness", "plot_sensitivi
            "register"]
 
 ROLLING_WINDOW = 50
+#: A short protocol's window: a fifth of its episodes (50 over 20 would be a running mean
+#: from the first episode, whatever the title said).
+ROLLING_SHARE = 5
+
+
+def rolling_window(episodes: int) -> int:
+    """Episodes of the learning curves' rolling mean: 50, or a fifth of a shorter protocol."""
+    return max(1, min(ROLLING_WINDOW, episodes // ROLLING_SHARE))
 LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
                     ("h_rmse_ft", "altitude RMSE (ft)"))
 
@@ -127,15 +136,16 @@ def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Pat
         if rows:
             by_label[_label(summary["grid"])].append(rows)
     fig, axes = plt.subplots(len(LEARNING_METRICS), 1, figsize=(8, 8), sharex=True)
+    window = rolling_window(max((len(rows) for seeds in by_label.values() for rows in seeds),
+                                default=ROLLING_WINDOW))
     for label, seeds in sorted(by_label.items()):
         for ax, (key, _) in zip(axes, LEARNING_METRICS, strict=True):
-            curves = _stack([rolling_mean([r[key] for r in rows], ROLLING_WINDOW)
-                             for rows in seeds])
+            curves = _stack([rolling_mean([r[key] for r in rows], window) for rows in seeds])
             _band(ax, np.arange(curves.shape[1]), curves, label)
     for ax, (_, name) in zip(axes, LEARNING_METRICS, strict=True):
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"{title}: {ROLLING_WINDOW}-episode rolling mean, band = seed range")
+    axes[0].set_title(f"{title}: {window}-episode rolling mean, band = seed range")
     _legend_below(fig, axes[:1])
     axes[-1].set_xlabel("training episode")
     return _save(fig, path)

@@ -165,3 +165,9 @@ def test_on_jsbsim_the_oracle_s_bound_is_drawn_beside_its_flown_plan(tmp_path, m
     with points.open() as fh:
         assert any(r["metric"] == BOUND_METRIC and r["mean"] == "0.133"
                    for r in csv.DictReader(fh))
+
+
+def test_a_short_protocol_s_learning_curve_is_a_rolling_mean_over_a_fifth_of_it():
+    from scenarios.report.plots import rolling_window
+
+    assert [rolling_window(n) for n in (3000, 250, 100, 20, 4)] == [50, 50, 20, 4, 1]
