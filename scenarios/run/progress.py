@@ -195,8 +195,11 @@ def run_jobs(
     """Run jobs on ``executor`` under a progress bar; returns (exit status, failure lines).
 
     Ctrl-C or SIGTERM stops the executor (status 130): finished jobs are stored, the others
-    resume when the same command runs again, on this executor or another.
+    resume when the same command runs again, on this executor or another. With nothing to
+    run there is no progress to show (the caller has said what is complete already).
     """
+    if not jobs:
+        return 0, []
     failures: list[str] = []
     total = skipped + len(jobs)
     received: list[str] = []  # what stopped the command: Ray re-raises a plain Ctrl-C
