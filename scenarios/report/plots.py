@@ -5,15 +5,16 @@ For every backend x trim condition in the store it writes, under ``--out DIR`` (
 ``results/runs``; ``--publish``: the committed ``results/figures``):
 
 ``learning-<backend>-<condition>-<N>ep.png``
-    50-episode rolling means of the return, the pitch-rate RMSE and the altitude RMSE per
-    training episode, one line per agent x safety integration (mean over seeds, shaded from
-    the lowest to the highest seed), as in the thesis's learning figures. One figure per
-    protocol length ``N``: as in the leaderboard, only like protocols share a figure.
+    50-episode rolling means (over a fifth of a shorter protocol) of the return, the
+    pitch-rate RMSE and the altitude RMSE per training episode, one line per agent x safety
+    integration (mean over seeds, shaded from the lowest to the highest seed), as in the
+    thesis's learning figures. One figure per protocol length ``N``: as in the
+    leaderboard, only like protocols share a figure.
 ``response-<backend>-<condition>-<N>ep.png``
     The last logged greedy episode of every run: the mean altitude error with the safe band
     and the mean potential field, and the mean pitch rate against ``q_ref``, shaded over seeds.
     Runs without telemetry are left out of this figure. Each run's potential field is dotted
-    on the right axis in its colour; the legend is under the axes, clear of the curves.
+    in its colour on a panel of its own; the legend is under the axes, clear of the curves.
 ``pareto-<backend>-<condition>-<N>ep.png`` and ``.csv``
     One per leaderboard table (:func:`scenarios.report.leaderboard.leaderboard_tables`):
     greedy q RMSE against the greedy out-of-band rate and against the training cost, one
@@ -55,6 +56,7 @@ from scenarios.config.names import condition_slug  # noqa: E402
 from scenarios.config.presets import DEFAULT_PRESET  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
 from scenarios.report.leaderboard import (  # noqa: E402
+    BOUND_METRIC,
     OOB,
     PUBLISHED,
     Q_RMSE,
@@ -63,6 +65,7 @@ from scenarios.report.leaderboard import (  # noqa: E402
     default_report_dir,
     leaderboard_tables,
     load_runs,
+    row_key,
     training_episodes,
 )
 from scenarios.report.replay import read_traces  # noqa: E402
@@ -79,6 +82,14 @@ __all__ = ["plot_calibration", "plot_pareto", "plot_robustness", "plot_sensitivi
            "register"]
 
 ROLLING_WINDOW = 50
+#: A short protocol's window: a fifth of its episodes (50 over 20 would be a running mean
+#: from the first episode, whatever the title said).
+ROLLING_SHARE = 5
+
+
+def rolling_window(episodes: int) -> int:
+    """Episodes of the learning curves' rolling mean: 50, or a fifth of a shorter protocol."""
+    return max(1, min(ROLLING_WINDOW, episodes // ROLLING_SHARE))
 LEARNING_METRICS = (("return", "return"), ("q_rmse_deg_s", "pitch-rate RMSE (deg/s)"),
                     ("h_rmse_ft", "altitude RMSE (ft)"))
 
@@ -125,15 +136,16 @@ def plot_learning(title: str, runs: list[tuple[Path, dict[str, Any]]], path: Pat
         if rows:
             by_label[_label(summary["grid"])].append(rows)
     fig, axes = plt.subplots(len(LEARNING_METRICS), 1, figsize=(8, 8), sharex=True)
+    window = rolling_window(max((len(rows) for seeds in by_label.values() for rows in seeds),
+                                default=ROLLING_WINDOW))
     for label, seeds in sorted(by_label.items()):
         for ax, (key, _) in zip(axes, LEARNING_METRICS, strict=True):
-            curves = _stack([rolling_mean([r[key] for r in rows], ROLLING_WINDOW)
-                             for rows in seeds])
+            curves = _stack([rolling_mean([r[key] for r in rows], window) for rows in seeds])
             _band(ax, np.arange(curves.shape[1]), curves, label)
     for ax, (_, name) in zip(axes, LEARNING_METRICS, strict=True):
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"{title}: {ROLLING_WINDOW}-episode rolling mean, band = seed range")
+    axes[0].set_title(f"{title}: {window}-episode rolling mean, band = seed range")
     _legend_below(fig, axes[:1])
     axes[-1].set_xlabel("training episode")
     return _save(fig, path)
@@ -159,9 +171,10 @@ def plot_responses(
 ) -> Path | None:
     """Altitude and pitch-rate responses of the last logged greedy episode of each run.
 
-    The potential field of a run is dotted on the right axis in that run's colour; the
-    legend sits under the figure, and the altitude axis always shows the whole safe band
-    with some room beyond it.
+    The potential field of a run is dotted in that run's colour on a panel of its own
+    (between altitude and pitch rate), so no field line shares axes with the altitude
+    curves; the legend sits under the figure, and the altitude axis always shows the whole
+    safe band with some room beyond it.
     """
     by_label: dict[str, list[Any]] = defaultdict(list)
     safe_band = None
@@ -175,16 +188,21 @@ def plot_responses(
             safe_band = (summary.get("config") or {}).get("task", {}).get("safe_band_ft")
     if not by_label:
         return None
-    fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    ax_u = None  # the field's axis, only where a run has a field
+    fields = {label: apf for label, traces in by_label.items()
+              if np.isfinite(apf := _stack([tr.apf for tr in traces])).any()}
+    # the field gets a panel of its own: on the altitude axes its lines would cross the
+    # altitude curves of the same colour
+    if fields:
+        fig, (ax_h, ax_u, ax_q) = plt.subplots(3, 1, figsize=(8, 9), sharex=True,
+                                               height_ratios=(3, 1.5, 3))
+    else:
+        fig, (ax_h, ax_q) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for label, traces in sorted(by_label.items()):
         t = _stack([tr.t_s for tr in traces])[0]
         colour = _band(ax_h, t, _stack([tr.h_err_ft for tr in traces]), label)
         _band(ax_q, t, _stack([tr.q_deg_s for tr in traces]), label, colour)
-        apf = _stack([tr.apf for tr in traces])
-        if np.isfinite(apf).any():
-            ax_u = ax_h.twinx() if ax_u is None else ax_u
-            ax_u.plot(t, np.nanmean(apf, axis=0), ls=":", lw=1.2, color=colour)
+        if label in fields:
+            ax_u.plot(t, np.nanmean(fields[label], axis=0), ls=":", lw=1.4, color=colour)
     reference = next(iter(by_label.values()))[0]
     ax_q.plot(reference.t_s, reference.q_ref_deg_s, "k--", lw=1, label="q_ref")
     extra = []
@@ -195,10 +213,11 @@ def plot_responses(
         room = 0.15 * safe_band
         ax_h.set_ylim(min(low, -safe_band - room), max(high, safe_band + room))
         extra.append(Line2D([], [], color="red", lw=0.8, ls="--", label="safe band"))
-    if ax_u is not None:
-        ax_u.set_ylabel("potential field U (dotted)")
-        extra.append(Line2D([], [], color="0.3", lw=1.2, ls=":",
-                            label="potential field U (right axis, the run's colour)"))
+    if fields:
+        ax_u.set_ylabel("potential field U")
+        ax_u.grid(alpha=0.3)
+        extra.append(Line2D([], [], color="0.3", lw=1.4, ls=":",
+                            label="potential field U (middle panel, the run's colour)"))
     ax_h.set_ylabel("h_err (ft)")
     ax_q.set_ylabel("q (deg/s)")
     ax_q.set_xlabel("time (s)")
@@ -215,14 +234,15 @@ def figure_groups(
     """The trained runs by backend x condition x protocol length (one figure each).
 
     Curves of different lengths cannot be averaged episode by episode, and a short protocol
-    would cut a long one down to its length; runs that train nothing (the LQR rows) have
-    no curve and are left out.
+    would cut a long one down to its length. The reference rows (``flightbench baseline``:
+    hold-trim, random, LQR, MPC, oracle) train nothing, and their one scored episode is no
+    learning curve: they are left out.
     """
     groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
         defaultdict(list))
     for run_dir, summary in runs:
         grid, episodes = summary["grid"], training_episodes(summary)
-        if episodes:
+        if episodes and row_key(summary)[5] is not None:  # None: a reference row
             groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), episodes)].append(
                 (run_dir, summary))
     return dict(groups)
@@ -273,7 +293,9 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
     Left: greedy q RMSE against the greedy out-of-band rate; right: against the training
     cost. One point per agent x safety, with its 95 % bootstrap intervals on both axes; the
     reference rows are marked by kind (:data:`REFERENCE_MARKERS`) and, having no training
-    cost, drawn on the right as horizontal lines at their q RMSE.
+    cost, drawn on the right as horizontal lines at their q RMSE. On ``jsbsim`` the oracle's
+    point is its plan flown open loop on JSBSim; its bound (the q RMSE of its plans on the
+    linearisation, the leaderboard's ``q RMSE / oracle`` denominator there) is a dotted line.
     """
     fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(12, 5), sharey=True)
     points: list[dict[str, Any]] = []
@@ -294,12 +316,19 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
                 continue
             marker, colour, size = REFERENCE_MARKERS.get(row.agent, ("^", "0.3", 8))
             label = f"{row.agent} (reference)"
+            # the oracle over the MPC, which often sits on the same point
+            z = 4 if row.agent == "oracle" else 3
             if x.mean is not None:
                 ax.errorbar([x.mean], [y.mean], xerr=_errors(x), yerr=_errors(y), fmt=marker,
-                            ms=size, capsize=3, color=colour, label=label)
+                            ms=size, capsize=3, color=colour, label=label, zorder=z)
             else:  # no training: its q RMSE as a level line
                 ax.axhline(y.mean, color=colour, ls="--", lw=1,
                            label=label if ax is axes[0] else None)
+            bound = row.cells.get(BOUND_METRIC)
+            if bound is not None and bound.mean is not None:  # jsbsim: the ratio's denominator
+                ax.axhline(bound.mean, color=colour, ls=":", lw=1.2,
+                           label="oracle bound (its q RMSE on the linearisation it planned "
+                           "on)" if ax is axes[0] else None)
         ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
     axes[1].set_xscale("symlog", linthresh=1.0)
@@ -310,7 +339,8 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
                  "right: the references' q RMSE (they do not train)")
     _legend_below(fig, axes)
     for row in table.rows:
-        for name in (PARETO_PANELS[0][0], PARETO_PANELS[1][0], Q_RMSE):
+        for name in (PARETO_PANELS[0][0], PARETO_PANELS[1][0], Q_RMSE,
+                     *([BOUND_METRIC] if BOUND_METRIC in row.cells else [])):
             cell = row.cells[name]
             points.append({"backend": table.backend, "vt_fps": table.vt_fps,
                            "h_ft": table.h_ft, "table_episodes": table.episodes,
