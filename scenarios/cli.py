@@ -31,7 +31,7 @@ COMMAND_MODULES = (
     "scenarios.run.runner",
     "scenarios.run.evaluation",
     "scenarios.report.replay",
-    "scenarios.report.leaderboard",
+    "scenarios.report.leaderboard.command",
     "scenarios.report.plots",
     "scenarios.report.site",
     "scenarios.studies.fidelity_report",

@@ -15,10 +15,11 @@ For every backend x trim condition in the store it writes, under ``--out DIR`` (
     Runs without telemetry are left out of this figure. Each run's potential field is dotted
     on the right axis in its colour; the legend is under the axes, clear of the curves.
 ``pareto-<backend>-<condition>-<N>ep.png`` and ``.csv``
-    One per leaderboard table (:func:`scenarios.report.leaderboard.leaderboard_tables`):
-    greedy q RMSE against the greedy out-of-band rate and against the training cost, one
-    point per agent x safety with its 95 % bootstrap intervals, the oracle, MPC and LQR (and
-    hold-trim, random) marked by kind; the csv holds the points.
+    One per leaderboard table
+    (:func:`scenarios.report.leaderboard.aggregate.leaderboard_tables`): greedy q RMSE
+    against the greedy out-of-band rate and against the training cost, one point per agent
+    x safety with its 95 % bootstrap intervals, the oracle, MPC and LQR (and hold-trim,
+    random) marked by kind; the csv holds the points.
 
 ``sensitivity-<sweep>-<backend>-<condition>.png`` and ``sensitivity-<sweep>.csv``
     For every sweep under ``--sweeps`` (``results/sweeps``; :mod:`scenarios.studies.sweeps`): the
@@ -54,15 +55,13 @@ from agents.base import atomic_write  # noqa: E402
 from scenarios.config.names import condition_slug  # noqa: E402
 from scenarios.config.presets import DEFAULT_PRESET  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
-from scenarios.report.leaderboard import (  # noqa: E402
+from scenarios.report.leaderboard.aggregate import leaderboard_tables, load_runs  # noqa: E402
+from scenarios.report.leaderboard.command import PUBLISHED, default_report_dir  # noqa: E402
+from scenarios.report.leaderboard.model import (  # noqa: E402
     OOB,
-    PUBLISHED,
     Q_RMSE,
     TRAIN_COST,
     LeaderboardTable,
-    default_report_dir,
-    leaderboard_tables,
-    load_runs,
     training_episodes,
 )
 from scenarios.report.replay import read_traces  # noqa: E402

@@ -20,8 +20,8 @@ PNG files are copied without their text chunks (matplotlib writes its home page 
 Where the leaderboard comes from
     The store's complete runs, aggregated by :mod:`scenarios.report.leaderboard`; when the
     store holds none (a fresh clone: ``results/runs`` is not committed), the results
-    folder's committed ``leaderboard.csv``. :func:`leaderboard_rows` is the one place that
-    reads it.
+    folder's committed ``leaderboard.csv``. :func:`leaderboard_csv` is the one place that
+    reads it, through the leaderboard's own strict reader.
 
 The folder is built beside ``DIR`` and moved onto it when complete; an existing ``DIR`` is
 only replaced when it is a site this command made (it holds :data:`MARKER`).
@@ -30,7 +30,6 @@ only replaced when it is a site this command made (it holds :data:`MARKER`).
 from __future__ import annotations
 
 import argparse
-import csv
 import html
 import json
 import math
@@ -42,7 +41,7 @@ import struct
 import tempfile
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,129 +50,81 @@ from rich.console import Console
 
 from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
-from scenarios.report import leaderboard
+from scenarios.report.leaderboard.aggregate import load_runs
+from scenarios.report.leaderboard.csvfile import CsvRow, read_csv
+from scenarios.report.leaderboard.model import (
+    CSV_FIELDS,
+    RANKING_RULE,
+    TableKey,
+    training_episodes,
+)
+from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.results.jsonio import read_jsonl
+from scenarios.results.stats import Cell
 
-__all__ = ["MARKER", "build_site", "leaderboard_rows", "register"]
+__all__ = ["MARKER", "build_site", "leaderboard_csv", "register"]
 
 #: The file that marks a folder as a site this command wrote (and may replace).
 MARKER = ".flightbench-site"
 DEFAULT_RESULTS = Path("results")
-#: Columns of a leaderboard row that name its table and its row; the rest are metrics.
-_TABLE_KEYS = ("backend", "vt_fps", "h_ft")
-_ROW_KEYS = ("agent", "safety")
 _COPIED = (".png", ".csv")
 _URL = re.compile(r"\b(https?):/{2}", re.IGNORECASE)
 
 
 # ------------------------------------------------------------- leaderboard
-def leaderboard_rows(store_root: Path, results_dir: Path) -> tuple[list[dict[str, str]], str]:
-    """The leaderboard's long-format rows (``leaderboard.csv``'s columns) and their source.
+def leaderboard_csv(store_root: Path, results_dir: Path,
+                    tmp: Path) -> tuple[dict[TableKey, list[CsvRow]], str, str]:
+    """The leaderboard's tables as ``leaderboard.csv`` holds them, its text, and its source.
 
     The one adapter between the site and :mod:`scenarios.report.leaderboard`: the store's
-    complete runs aggregated through its public ``build_leaderboard``, or the committed
-    csv when the store holds no complete run. Returns ``([], why)`` when there is neither.
+    complete runs aggregated by its ``build_leaderboard`` (into ``tmp``), or the committed
+    csv when the store holds no complete run, both read by the leaderboard's own strict
+    :func:`~scenarios.report.leaderboard.csvfile.read_csv` (a malformed file is a
+    :class:`~scenarios.errors.UserError` naming the file, the line and the field). Returns
+    no tables and the bare header when there is neither.
     """
-    complete = leaderboard.load_runs(store_root)[0] if store_root.is_dir() else []
+    complete = load_runs(store_root)[0] if store_root.is_dir() else []
     if complete:
-        with tempfile.TemporaryDirectory() as tmp:
-            leaderboard.build_leaderboard(store_root, tmp)
-            text = (Path(tmp) / "leaderboard.csv").read_text()
-        return list(csv.DictReader(text.splitlines())), f"the results store {store_root}"
-    committed = results_dir / "leaderboard.csv"
-    if committed.is_file():
-        return (_read_leaderboard_csv(committed),
-                f"the committed {committed} (the store {store_root} holds no complete run)")
-    return [], f"nothing: {store_root} holds no complete run and {committed} does not exist"
-
-
-#: The columns of ``leaderboard.csv`` the site reads.
-CSV_COLUMNS = ("backend", "vt_fps", "h_ft", "agent", "safety", "episodes", "rank", "metric",
-               "mean", "ci_low", "ci_high", "seeds")
-
-
-def _read_leaderboard_csv(path: Path) -> list[dict[str, str]]:
-    """The rows of a leaderboard csv; ``UserError`` naming the file for a malformed one."""
-    try:
-        rows = list(csv.DictReader(path.read_text(encoding="utf-8").splitlines()))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise UserError(f"{path}: not a readable leaderboard csv ({exc})") from exc
-    for line, row in enumerate(rows, start=2):
-        missing = [c for c in CSV_COLUMNS if not isinstance(row.get(c), str)]
-        # a reference row (no training) has no episodes
-        bad = [c for c in ("vt_fps", "h_ft", "episodes") if c not in missing
-               and _number(row[c]) is None and (c != "episodes" or row[c])]
-        if missing or bad:
-            raise UserError(f"{path}: line {line}: "
-                            + (f"missing column(s) {', '.join(missing)}" if missing else
-                               f"{bad[0]}={row[bad[0]]!r}: expected a number")
-                            + f"; expected the columns {', '.join(CSV_COLUMNS)}")
-    return rows
+        build_leaderboard(store_root, tmp)
+        path, source = tmp / "leaderboard.csv", f"the results store {store_root}"
+    else:
+        path = results_dir / "leaderboard.csv"
+        source = f"the committed {path} (the store {store_root} holds no complete run)"
+        if not path.is_file():
+            return ({}, ",".join(CSV_FIELDS) + "\n",
+                    f"nothing: {store_root} holds no complete run and {path} does not exist")
+    tables = read_csv(path)
+    return tables, path.read_text(encoding="utf-8"), source
 
 
 @dataclass
 class _Table:
-    """One leaderboard table: rows of (agent, safety) with a cell per metric."""
+    """One leaderboard table: its rows (ranked) and the metrics any of them has, in order."""
 
-    key: tuple[str, ...]
-    metrics: list[str] = field(default_factory=list)
-    rows: dict[tuple[str, ...], dict[str, Any]] = field(default_factory=dict)
+    key: TableKey
+    rows: list[CsvRow]
+
+    @property
+    def metrics(self) -> list[str]:
+        """The metric columns, in the csv's order."""
+        return list(dict.fromkeys(metric for row in self.rows for metric in row.cells))
 
     @property
     def title(self) -> str:
         backend, vt, h, episodes, preset = self.key
-        count = _number(episodes)
-        protocol = f"{count:g} training episodes" if count else "no training"
+        protocol = f"{episodes:g} training episodes" if episodes else "no training"
         if preset and preset != DEFAULT_PRESET:
             protocol += f", {preset} preset"
-        return f"{backend} — {float(vt):g} ft/s @ {float(h):g} ft — {protocol}"
+        return f"{backend} — {vt:g} ft/s @ {h:g} ft — {protocol}"
 
 
-def _table_key(row: Mapping[str, str]) -> tuple[str, ...]:
-    """backend, condition and protocol of the table a csv line belongs to.
-
-    The leaderboard's csv names each line's table (``table_episodes``, ``preset``): a
-    reference row stands in every table of its backend x condition. A csv written before
-    those columns has one table per row protocol (``episodes``) and no preset.
-    """
-    episodes = row.get("table_episodes", row["episodes"])
-    return (*(row[k] for k in _TABLE_KEYS), episodes, row.get("preset") or "")
-
-
-def _tables(rows: Iterable[Mapping[str, str]]) -> list[_Table]:
-    """The csv's tables in its own order (the leaderboard's: canonical protocol first)."""
-    tables: dict[tuple[str, ...], _Table] = {}
-    for row in rows:
-        key = _table_key(row)
-        table = tables.setdefault(key, _Table(key))
-        if row["metric"] not in table.metrics:
-            table.metrics.append(row["metric"])
-        entry = table.rows.setdefault(tuple(row[k] for k in _ROW_KEYS),
-                                      {"rank": row["rank"], "seeds": 0,
-                                       "episodes": row["episodes"]})
-        entry[row["metric"]] = (row["mean"], row["ci_low"], row["ci_high"])
-        # a metric's seeds are those where it applies: the row's, the most of any metric
-        entry["seeds"] = max(entry["seeds"], int(_number(row["seeds"]) or 0))
-    return list(tables.values())
-
-
-def _number(text: str) -> float | None:
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        return None
-    return value if math.isfinite(value) else None
-
-
-def _cell(mean: str, low: str, high: str) -> str:
-    value = _number(mean)
-    if value is None:
+def _cell(cell: Cell) -> str:
+    if cell.mean is None:
         return '<td data-value="">—</td>'
-    lo, hi = _number(low), _number(high)
-    ci = f' <span class="ci">[{lo:.3g}, {hi:.3g}]</span>' if lo is not None and hi is not None \
-        else ""
-    return f'<td data-value="{value!r}">{value:.4g}{ci}</td>'
+    ci = (f' <span class="ci">[{cell.low:.3g}, {cell.high:.3g}]</span>'
+          if cell.low is not None and cell.high is not None else "")
+    return f'<td data-value="{cell.mean!r}">{cell.mean:.4g}{ci}</td>'
 
 
 # ------------------------------------------------------------------- pages
@@ -251,15 +202,16 @@ def _leaderboard_html(tables: Sequence[_Table], run_links: Mapping[tuple, list[s
     for table in tables:
         headers = ["rank", "agent", "safety", "seeds", *table.metrics, "runs"]
         rows = []
-        for (agent, safety), entry in table.rows.items():
-            links = run_links.get((*table.key[:3], agent, safety, entry["episodes"]), [])
+        for row in table.rows:
+            links = run_links.get((*table.key[:3], row.agent, row.safety, row.episodes), [])
             runs = " ".join(links) or "—"
-            cells = "".join(_cell(*entry[m]) if m in entry else '<td data-value="">—</td>'
-                            for m in table.metrics)
-            rank = html.escape(entry["rank"])
-            rows.append(f'<tr><td data-value="{rank}">{rank}</td>'
-                        f"<td>{html.escape(agent)}</td><td>{html.escape(safety)}</td>"
-                        f'<td data-value="{entry["seeds"]}">{entry["seeds"]}</td>{cells}'
+            cells = "".join(_cell(row.cells[m]) if m in row.cells
+                            else '<td data-value="">—</td>' for m in table.metrics)
+            # a metric's seeds are those where it applies: the row's, the most of any metric
+            seeds = max(cell.n for cell in row.cells.values())
+            rows.append(f'<tr><td data-value="{row.rank}">{row.rank}</td>'
+                        f"<td>{html.escape(row.agent)}</td><td>{html.escape(row.safety)}</td>"
+                        f'<td data-value="{seeds}">{seeds}</td>{cells}'
                         f"<td>{runs}</td></tr>")
         parts.append(f'<section class="filterable" data-key="{html.escape(table.title)}">'
                      f"<h2>{html.escape(table.title)}</h2>{_table_html(headers, rows)}"
@@ -271,11 +223,11 @@ def _run_file(run_id: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", run_id) + ".html"
 
 
-def _grid_key(record: Mapping[str, Any]) -> tuple[str, str, str, str, str, str]:
-    """A run's leaderboard table and row, spelled as the csv spells them."""
+def _grid_key(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int]:
+    """A run's leaderboard table and row, as :class:`CsvRow` and its table key hold them."""
     grid = record["grid"]
-    return (grid["backend"], repr(float(grid["vt_fps"])), repr(float(grid["h_ft"])),
-            grid["agent"], grid["safety"], str(leaderboard.training_episodes(record)))
+    return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
+            grid["safety"], training_episodes(record))
 
 
 def _learning_curve_svg(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -470,13 +422,10 @@ def build_site(out: str | os.PathLike[str], store_root: str | os.PathLike[str] =
 
 
 def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
-    rows, source = leaderboard_rows(root, results)
-    tables = _tables(rows)
-    with (site / "leaderboard.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else CSV_COLUMNS,
-                                lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
+    with tempfile.TemporaryDirectory() as tmp:
+        read, text, source = leaderboard_csv(root, results, Path(tmp))
+    tables = [_Table(key, rows) for key, rows in read.items()]
+    (site / "leaderboard.csv").write_text(text, encoding="utf-8")
 
     runs = store.scan_runs(root)
     (site / "runs").mkdir()
@@ -522,7 +471,7 @@ def _write_site(site: Path, root: Path, results: Path) -> dict[str, int]:
     report_list = "".join(f'<li><a href="reports/{html.escape(p.as_posix())}">'
                           f"{html.escape(str(p.with_suffix('.md')))}</a></li>" for p in reports)
     body = (f'<p class="note">Leaderboard from {html.escape(source)}. '
-            f"{html.escape(leaderboard.RANKING_RULE)} Click a column header to sort; "
+            f"{html.escape(RANKING_RULE)} Click a column header to sort; "
             "type in the box to keep the rows (and tables) whose text holds every word.</p>"
             '<input id="filter" type="search" placeholder="filter: e.g. jsbsim qpf" '
             'aria-label="filter the tables">'

@@ -43,7 +43,8 @@ from scenarios.config.schema import (
     load_scenario,
 )
 from scenarios.errors import UserError
-from scenarios.report.leaderboard import leaderboard_tables, print_tables
+from scenarios.report.leaderboard.aggregate import leaderboard_tables
+from scenarios.report.leaderboard.render import print_tables
 from scenarios.results import store
 from scenarios.results.provenance import collect
 from scenarios.run.configs import build_env, episodes_of, holds_config, resolve

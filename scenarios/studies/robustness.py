@@ -20,7 +20,7 @@ Outputs, under ``--out`` (default ``reports/robustness`` beside the store):
     an interrupted study resumes.
 ``robustness.json`` / ``robustness.csv``
     one row per run x level x mechanism mode (:data:`CSV_FIELDS`); the out-of-band rate is
-    the leaderboard's (:func:`scenarios.report.leaderboard.out_of_band_rate`).
+    the leaderboard's (:func:`scenarios.report.leaderboard.model.out_of_band_rate`).
 ``robustness.md``
     the table per backend x condition: per agent x safety integration and mechanism mode,
     mean over the runs (seeds) with the 95 % bootstrap interval of q RMSE and out-of-band
@@ -57,7 +57,7 @@ from rich.console import Console
 from agents.base import atomic_write
 from aircraft.disturbances import TURBULENCE_NAMES
 from scenarios.errors import UserError
-from scenarios.report.leaderboard import (
+from scenarios.report.leaderboard.model import (
     REFERENCE_KINDS,
     LeaderboardTable,
     out_of_band_rate,

@@ -15,7 +15,8 @@ import yaml
 from agents.base import missing_methods
 from scenarios.cli import main
 from scenarios.config.schema import ScenarioError, validate
-from scenarios.report.leaderboard import Q_RMSE, TRAIN_COST, leaderboard_tables
+from scenarios.report.leaderboard.aggregate import leaderboard_tables
+from scenarios.report.leaderboard.model import Q_RMSE, TRAIN_COST
 from tests.external_agent_example import NoSave, ProportionalAgent
 
 pytest.importorskip("stable_baselines3")

@@ -14,7 +14,8 @@ from rich.console import Console
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from scenarios.config.presets import PRESETS
 from scenarios.config.schema import validate
-from scenarios.report.leaderboard import TABLE_COLUMNS, TRAINING_COLUMNS, build_leaderboard
+from scenarios.report.leaderboard.model import TABLE_COLUMNS, TRAINING_COLUMNS
+from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
 from scenarios.studies.baselines import baseline_scenario, transfer_study

@@ -117,7 +117,7 @@ def test_the_replay_buffer_holds_the_filter_s_executed_actions(tmp_path, agent):
 
 
 def test_the_transfer_study_and_the_leaderboard_take_filtered_runs(tmp_path):
-    from scenarios.report.leaderboard import build_leaderboard
+    from scenarios.report.leaderboard.render import build_leaderboard
     from scenarios.studies.baselines import transfer_study
 
     scenario = validate({

@@ -10,15 +10,9 @@ import pytest
 from rich.console import Console
 
 from scenarios.cli import main
-from scenarios.report.leaderboard import (
-    GAP_COLUMN,
-    Q_RMSE,
-    RANKING_RULE,
-    TABLE_COLUMNS,
-    build_leaderboard,
-    leaderboard_tables,
-    print_tables,
-)
+from scenarios.report.leaderboard.aggregate import leaderboard_tables
+from scenarios.report.leaderboard.model import GAP_COLUMN, Q_RMSE, RANKING_RULE, TABLE_COLUMNS
+from scenarios.report.leaderboard.render import build_leaderboard, print_tables
 from scenarios.results.stats import Cell, bootstrap_ci
 
 REPO = Path(__file__).resolve().parents[2]
@@ -492,7 +486,8 @@ def test_the_regeneration_script_publishes_with_the_flag_it_needs():
 
 def test_the_committed_leaderboard_reads_back_into_the_same_two_files(tmp_path):
     """What an update of the committed leaderboard starts from: both files, byte for byte."""
-    from scenarios.report.leaderboard import read_leaderboard, write
+    from scenarios.report.leaderboard.render import write
+    from scenarios.report.leaderboard.update import read_leaderboard
 
     results = REPO / "results"
     board = read_leaderboard(results / "leaderboard.csv", results / "leaderboard.md")
@@ -502,7 +497,8 @@ def test_the_committed_leaderboard_reads_back_into_the_same_two_files(tmp_path):
 
 
 def test_a_published_leaderboard_reads_back_into_the_same_two_files(published, tmp_path):
-    from scenarios.report.leaderboard import read_leaderboard, write
+    from scenarios.report.leaderboard.render import write
+    from scenarios.report.leaderboard.update import read_leaderboard
 
     out, _ = published
     board = read_leaderboard(out / "leaderboard.csv", out / "leaderboard.md")

@@ -12,15 +12,9 @@ import yaml
 from rich.console import Console
 
 from scenarios.config.schema import validate
-from scenarios.report.leaderboard import (
-    BOUND_METRIC,
-    OOB,
-    Q_RMSE,
-    RATIO_COLUMN,
-    TRAIN_COST,
-    build_leaderboard,
-    leaderboard_tables,
-)
+from scenarios.report.leaderboard.aggregate import leaderboard_tables
+from scenarios.report.leaderboard.model import BOUND_METRIC, OOB, Q_RMSE, RATIO_COLUMN, TRAIN_COST
+from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
 

@@ -11,7 +11,8 @@ from rich.console import Console
 from aircraft import TrimCondition
 from scenarios.cli import main
 from scenarios.config.schema import validate
-from scenarios.report.leaderboard import CSV_FIELDS, read_csv
+from scenarios.report.leaderboard.csvfile import read_csv
+from scenarios.report.leaderboard.model import CSV_FIELDS
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
 from scenarios.studies.baselines import baseline_scenario

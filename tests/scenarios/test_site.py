@@ -17,6 +17,7 @@ from rich.console import Console
 
 from scenarios.cli import main
 from scenarios.config.schema import validate
+from scenarios.report.leaderboard.model import CSV_FIELDS
 from scenarios.report.site import MARKER, build_site
 from scenarios.run.runner import run_scenarios
 
@@ -244,9 +245,10 @@ def test_a_site_inside_the_results_folder_is_not_copied_into_the_next(tmp_path):
 
 
 @pytest.mark.parametrize("text, expected", [
-    ("backend,agent\njsbsim,q\n", "missing column(s) vt_fps"),
-    ("backend,vt_fps,h_ft,agent,safety,episodes,rank,metric,mean,ci_low,ci_high,seeds\n"
-     "jsbsim,fast,20000,q,pure,100,1,m,1,0,2,5\n", "line 2: vt_fps='fast'"),
+    ("backend,agent\njsbsim,q\n", "line 1: header backend, agent"),
+    (",".join(CSV_FIELDS) + "\n"
+     "jsbsim,fast,20000,100,benchmark,q,pure,False,100,1,m,1,0,2,5\n",
+     "line 2: vt_fps='fast': expected a number"),
 ])
 def test_a_malformed_leaderboard_csv_exits_2_naming_it(tmp_path, capsys, text, expected):
     results = tmp_path / "results"

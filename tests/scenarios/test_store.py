@@ -15,7 +15,7 @@ import yaml
 from rich.console import Console
 
 from scenarios.config.schema import expand, validate
-from scenarios.report.leaderboard import build_leaderboard
+from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.run.configs import resolve
 from scenarios.run.runner import execute_run, run_scenarios
