@@ -35,8 +35,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from scenarios.config.agent_specs import default_agents
 from scenarios.config.problems import Overrides, ScenarioError, problem_line
-from scenarios.config.sections import _default_agents
 
 __all__ = ["DEFAULT_PRESET", "PRESETS", "Preset", "apply_preset"]
 
@@ -108,7 +108,7 @@ def apply_preset(raw: dict[str, Any], source: str, overrides: Overrides = ()) ->
     preset = PRESETS[name]
     _fill(raw, {"task": preset.task, "safety": preset.safety})
     if "agents" not in raw:  # the default learner takes the preset too
-        raw["agents"] = [{"name": a.name, "kind": a.kind} for a in _default_agents()]
+        raw["agents"] = [{"name": a.name, "kind": a.kind} for a in default_agents()]
     agents = raw["agents"]
     for agent in agents if isinstance(agents, list) else ():
         if isinstance(agent, dict) and agent.get("kind") == "tabular":

@@ -67,6 +67,8 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from agents.schedule import Schedule
 from aircraft import BACKENDS
 from envs.task import TaskConfig
+from scenarios.config.agent_specs import SAFETY_BY_KIND, AgentSpec, default_agents
+from scenarios.config.generated import TaskSection, section_model
 from scenarios.config.limits import MAX_EPISODES, MAX_RUNS, SLUG, STRICT
 from scenarios.config.names import EXECUTORS, THESIS_CONDITIONS, condition_slug
 from scenarios.config.presets import DEFAULT_PRESET, PRESETS, apply_preset
@@ -79,19 +81,8 @@ from scenarios.config.problems import (
     parse_path,
     problem_line,
 )
-from scenarios.config.sections import (
-    SAFETY_BY_KIND,
-    AgentSpec,
-    Condition,
-    EnvSection,
-    LogSection,
-    Protocol,
-    SafetySection,
-    SweepSection,
-    TaskSection,
-    _default_agents,
-    section_model,
-)
+from scenarios.config.sections import Condition, EnvSection, LogSection, Protocol, SafetySection
+from scenarios.config.sweep_sections import SweepSection
 from scenarios.config.yamlio import parse_yaml, read_yaml_file, yaml_problem
 
 __all__ = [
@@ -139,7 +130,7 @@ class Scenario(BaseModel):
         default_factory=SafetySection, description="Parameters of the safety integrations."
     )
     agents: list[AgentSpec] = Field(
-        default_factory=_default_agents, min_length=1, description="The learners."
+        default_factory=default_agents, min_length=1, description="The learners."
     )
     protocol: Protocol = Field(default_factory=Protocol, description="Training and evaluation.")
     log: LogSection = Field(default_factory=LogSection, description="What to record.")

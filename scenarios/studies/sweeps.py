@@ -93,6 +93,7 @@ from rich.table import Table
 
 from agents.base import atomic_write
 from envs.wrappers import WrapperStack
+from scenarios.config.agent_specs import TabularAgentSpec
 from scenarios.config.limits import MAX_BATCH
 from scenarios.config.names import LOCKSTEP_BACKENDS, condition_slug
 from scenarios.config.preflight import check_results_root, check_sweeps
@@ -103,13 +104,8 @@ from scenarios.config.schema import (
     load_scenario,
     sweep_points,
 )
-from scenarios.config.sections import (
-    SafetySection,
-    SweepSection,
-    TabularAgentSpec,
-    safety_update,
-    sweep_section,
-)
+from scenarios.config.sections import SafetySection
+from scenarios.config.sweep_sections import SweepSection, safety_update, sweep_section
 from scenarios.errors import UserError
 from scenarios.results import store
 from scenarios.results.provenance import collect
