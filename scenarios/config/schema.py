@@ -450,6 +450,10 @@ def _check_sb3_algorithms(
     Imports stable-baselines3 only when the scenario has such an agent.
     """
     lines: list[str] = []
+
+    def problem(path: tuple[str | int, ...], text: str) -> None:
+        lines.append(problem_line(path, text, raw, source, overrides))
+
     for i, agent in enumerate(scenario.agents):
         if agent.kind != "sb3":
             continue
@@ -457,13 +461,11 @@ def _check_sb3_algorithms(
             from agents import sb3_algorithms as algos
             cls = algos.algorithm_class(agent.algo)
         except ImportError as exc:
-            lines.append(problem_line(("agents", i, "kind"), f"expected an agent kind whose "
-                                      f"package is installed (stable-baselines3: {exc})", raw,
-                                      source, overrides))
+            problem(("agents", i, "kind"), "expected an agent kind whose package is installed "
+                    f"(stable-baselines3: {exc})")
             continue
         except ValueError as exc:
-            lines.append(problem_line(("agents", i, "algo"), str(exc).partition(": ")[2], raw,
-                                      source, overrides))
+            problem(("agents", i, "algo"), str(exc).partition(": ")[2])
             continue
         if agent.params_file is not None:
             file = Path(agent.params_file)
@@ -473,34 +475,30 @@ def _check_sb3_algorithms(
                 agent.params = {**algos.read_zoo_params(file, agent.params_entry),
                                 **agent.params}
             except ValueError as exc:
-                lines.append(problem_line(("agents", i, "params_file"), f"{file} {exc}", raw,
-                                          source, overrides))
+                problem(("agents", i, "params_file"), f"{file} {exc}")
                 continue
         names, _ = algos.constructor_arguments(cls)
         for key in algos.unknown_arguments(cls, agent.params):
             reason = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
                       else f"is no argument of {agent.algo}")
-            lines.append(problem_line(
-                ("agents", i, "params", key), f"{key} {reason}; expected one of "
-                f"{', '.join(sorted(names))} (or the agent's "
-                f"{', '.join(algos.AGENT_ARGUMENTS)})", raw, source, overrides))
+            problem(("agents", i, "params", key), f"{key} {reason}; expected one of "
+                    f"{', '.join(sorted(names))} (or the agent's "
+                    f"{', '.join(algos.AGENT_ARGUMENTS)})")
         kinds = algos.action_kinds(cls)
         if agent.actions != "auto" and agent.actions not in kinds:
-            lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
-                                      f"{' and '.join(kinds)} actions only", raw, source,
-                                      overrides))
+            problem(("agents", i, "actions"),
+                    f"{agent.algo} takes {' and '.join(kinds)} actions only")
         continuous = sb3_continuous(agent)
         bad_keys = bool(algos.unknown_arguments(cls, agent.params))
         if not bad_keys and agent.actions in (*kinds, "auto"):
             try:
-                problem = algos.construction_problem(
+                construction = algos.construction_problem(
                     cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
             except ValueError as exc:  # a value of the agent's own arguments (obs_scale)
-                problem = str(exc)
-            if problem is not None:
-                lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
-                                          f"values {agent.algo} accepts", raw, source,
-                                          overrides))
+                construction = str(exc)
+            if construction is not None:
+                problem(("agents", i, "params"),
+                        f"{construction}; expected values {agent.algo} accepts")
         for name, settings in agent.mechanisms.items():
             why = algos.mechanism_problem(name, cls)
             if why is None:
@@ -509,17 +507,15 @@ def _check_sb3_algorithms(
                 except ValueError as exc:
                     why = str(exc)
             if why is not None:
-                lines.append(problem_line(("agents", i, "mechanisms", name), f"{why}; expected "
-                                          "a mechanism the algorithm fits, with its settings",
-                                          raw, source, overrides))
+                problem(("agents", i, "mechanisms", name),
+                        f"{why}; expected a mechanism the algorithm fits, with its settings")
         for j, safety in enumerate(agent.safety):
             why = algos.unsupported_mechanism(safety, cls)
             if why is None and continuous and safety in ("backtracking", "shield"):
                 why = (f"{agent.algo} flies continuous actions here, and the backtracking "
                        "shield picks among discrete levels")
             if why is not None:
-                lines.append(problem_line(("agents", i, "safety", j), f"{why}; expected "
-                                          "another integration", raw, source, overrides))
+                problem(("agents", i, "safety", j), f"{why}; expected another integration")
     return lines
 
 
