@@ -14,7 +14,8 @@ from aircraft.errors import (
     UnknownBackendError,
     UnknownConditionError,
 )
-from aircraft.jsbsim_f16 import JSBSimF16, LateralHold
+from aircraft.jsbsim_f16 import JSBSimF16
+from aircraft.jsbsim_model import LateralHold
 from aircraft.lti import LTIAircraft, LTIModel, discretise_zoh, thesis_model, thesis_model_for
 from aircraft.registry import BACKENDS, make_aircraft
 from aircraft.state import STATE_NAMES, STATE_UNITS, StateIndex, TrimCondition, TrimPoint

@@ -4,7 +4,7 @@ JSBSim linearises the full 12-state airframe (Vt, alpha, theta, q, beta, phi, p,
 latitude, longitude, altitude) about the current trim, with inputs (throttle, aileron,
 elevator, rudder) in normalised commands. This module keeps the rows and columns
 ``[Vt, alpha, theta, q, altitude]`` and the elevator column, rescaled from per unit stick to
-per degree of surface (divided by :data:`~aircraft.jsbsim_f16.ELEVATOR_FULL_SCALE_DEG`), so
+per degree of surface (divided by :data:`~aircraft.jsbsim_model.ELEVATOR_FULL_SCALE_DEG`), so
 the result has exactly the units of the thesis models.
 """
 
@@ -15,7 +15,8 @@ from functools import lru_cache
 import jsbsim
 import numpy as np
 
-from aircraft.jsbsim_f16 import ELEVATOR_FULL_SCALE_DEG, JSBSimF16, LateralHold, PitchMode
+from aircraft.jsbsim_f16 import JSBSimF16
+from aircraft.jsbsim_model import ELEVATOR_FULL_SCALE_DEG, LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import TrimCondition
 

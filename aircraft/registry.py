@@ -5,7 +5,8 @@ from __future__ import annotations
 from aircraft.base import Aircraft
 from aircraft.disturbances import Disturbances
 from aircraft.errors import UnknownBackendError
-from aircraft.jsbsim_f16 import JSBSimF16, LateralHold, PitchMode
+from aircraft.jsbsim_f16 import JSBSimF16
+from aircraft.jsbsim_model import LateralHold, PitchMode
 from aircraft.lti import LTIAircraft, thesis_model_for
 from aircraft.state import TrimCondition
 

@@ -54,7 +54,7 @@ import numpy as np
 
 from aircraft import BACKENDS, LTIAircraft, make_aircraft
 from aircraft.disturbances import Disturbances, Gust
-from aircraft.jsbsim_f16 import LateralHold, PitchMode
+from aircraft.jsbsim_model import LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math

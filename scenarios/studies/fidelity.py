@@ -46,7 +46,7 @@ from aircraft import (
     thesis_model_for,
 )
 from aircraft.control import LQRController, PitchReference, design_lqr
-from aircraft.jsbsim_f16 import PitchMode
+from aircraft.jsbsim_model import PitchMode
 from aircraft.linearise import linearise
 from scenarios.errors import UserError
 

@@ -12,10 +12,10 @@ from aircraft import (
     TrimCondition,
     TrimFailureError,
     UnknownBackendError,
-    jsbsim_f16,
+    jsbsim_trim,
     make_aircraft,
 )
-from aircraft.jsbsim_f16 import (
+from aircraft.jsbsim_model import (
     ALTITUDE_RANGE_FT,
     ELEVATOR_ACTUATOR_LAG_RAD_S,
     ELEVATOR_ACTUATOR_RATE_DEG_S,
@@ -126,8 +126,8 @@ def test_level_flight_holds_pitch_and_altitude_over_the_round_earth(condition):
 
 
 def test_a_trim_that_does_not_refine_names_the_condition_and_the_residual(monkeypatch):
-    monkeypatch.setattr(jsbsim_f16, "_SOLVED_TRIMS", {})  # trim again, even if solved before
-    monkeypatch.setattr(jsbsim_f16, "_TRIM_TOLERANCE", 0.0)
+    monkeypatch.setattr(jsbsim_trim, "_SOLVED_TRIMS", {})  # trim again, even if solved before
+    monkeypatch.setattr(jsbsim_trim, "_TRIM_TOLERANCE", 0.0)
     with pytest.raises(TrimFailureError,
                        match=r"700 ft/s @ 15000 ft \(direct.*accelerations/[\w-]+=.*below 0"):
         JSBSimF16(TrimCondition(700.0, 15000.0))
