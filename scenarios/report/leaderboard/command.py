@@ -1,7 +1,8 @@
 """``flightbench leaderboard``: build, check, write and print the leaderboard of a store.
 
-The command's arguments and where it writes (:data:`PUBLISHED`, :func:`default_report_dir`);
-what it writes is the package's (:mod:`scenarios.report.leaderboard`).
+The sub-command's arguments, the order of its checks (every one before anything is
+written) and where it writes (:data:`PUBLISHED`, :func:`default_report_dir`); what goes
+into the files is decided by the other modules of :mod:`scenarios.report.leaderboard`.
 """
 
 from __future__ import annotations
