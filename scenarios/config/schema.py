@@ -67,6 +67,8 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from agents.schedule import Schedule
 from aircraft import BACKENDS
 from envs.task import TaskConfig
+from scenarios.config.agent_specs import SAFETY_BY_KIND, AgentSpec, default_agents
+from scenarios.config.generated import TaskSection, section_model
 from scenarios.config.limits import MAX_EPISODES, MAX_RUNS, SLUG, STRICT
 from scenarios.config.names import EXECUTORS, THESIS_CONDITIONS, condition_slug
 from scenarios.config.presets import DEFAULT_PRESET, PRESETS, apply_preset
@@ -79,19 +81,8 @@ from scenarios.config.problems import (
     parse_path,
     problem_line,
 )
-from scenarios.config.sections import (
-    SAFETY_BY_KIND,
-    AgentSpec,
-    Condition,
-    EnvSection,
-    LogSection,
-    Protocol,
-    SafetySection,
-    SweepSection,
-    TaskSection,
-    _default_agents,
-    section_model,
-)
+from scenarios.config.sections import Condition, EnvSection, LogSection, Protocol, SafetySection
+from scenarios.config.sweep_sections import SweepSection
 from scenarios.config.yamlio import parse_yaml, read_yaml_file, yaml_problem
 
 __all__ = [
@@ -139,7 +130,7 @@ class Scenario(BaseModel):
         default_factory=SafetySection, description="Parameters of the safety integrations."
     )
     agents: list[AgentSpec] = Field(
-        default_factory=_default_agents, min_length=1, description="The learners."
+        default_factory=default_agents, min_length=1, description="The learners."
     )
     protocol: Protocol = Field(default_factory=Protocol, description="Training and evaluation.")
     log: LogSection = Field(default_factory=LogSection, description="What to record.")
@@ -459,6 +450,10 @@ def _check_sb3_algorithms(
     Imports stable-baselines3 only when the scenario has such an agent.
     """
     lines: list[str] = []
+
+    def problem(path: tuple[str | int, ...], text: str) -> None:
+        lines.append(problem_line(path, text, raw, source, overrides))
+
     for i, agent in enumerate(scenario.agents):
         if agent.kind != "sb3":
             continue
@@ -466,13 +461,11 @@ def _check_sb3_algorithms(
             from agents import sb3_algorithms as algos
             cls = algos.algorithm_class(agent.algo)
         except ImportError as exc:
-            lines.append(problem_line(("agents", i, "kind"), f"expected an agent kind whose "
-                                      f"package is installed (stable-baselines3: {exc})", raw,
-                                      source, overrides))
+            problem(("agents", i, "kind"), "expected an agent kind whose package is installed "
+                    f"(stable-baselines3: {exc})")
             continue
         except ValueError as exc:
-            lines.append(problem_line(("agents", i, "algo"), str(exc).partition(": ")[2], raw,
-                                      source, overrides))
+            problem(("agents", i, "algo"), str(exc).partition(": ")[2])
             continue
         if agent.params_file is not None:
             file = Path(agent.params_file)
@@ -482,34 +475,30 @@ def _check_sb3_algorithms(
                 agent.params = {**algos.read_zoo_params(file, agent.params_entry),
                                 **agent.params}
             except ValueError as exc:
-                lines.append(problem_line(("agents", i, "params_file"), f"{file} {exc}", raw,
-                                          source, overrides))
+                problem(("agents", i, "params_file"), f"{file} {exc}")
                 continue
         names, _ = algos.constructor_arguments(cls)
         for key in algos.unknown_arguments(cls, agent.params):
             reason = ("is set by the runner" if key in algos.RESERVED_ARGUMENTS
                       else f"is no argument of {agent.algo}")
-            lines.append(problem_line(
-                ("agents", i, "params", key), f"{key} {reason}; expected one of "
-                f"{', '.join(sorted(names))} (or the agent's "
-                f"{', '.join(algos.AGENT_ARGUMENTS)})", raw, source, overrides))
+            problem(("agents", i, "params", key), f"{key} {reason}; expected one of "
+                    f"{', '.join(sorted(names))} (or the agent's "
+                    f"{', '.join(algos.AGENT_ARGUMENTS)})")
         kinds = algos.action_kinds(cls)
         if agent.actions != "auto" and agent.actions not in kinds:
-            lines.append(problem_line(("agents", i, "actions"), f"{agent.algo} takes "
-                                      f"{' and '.join(kinds)} actions only", raw, source,
-                                      overrides))
+            problem(("agents", i, "actions"),
+                    f"{agent.algo} takes {' and '.join(kinds)} actions only")
         continuous = sb3_continuous(agent)
         bad_keys = bool(algos.unknown_arguments(cls, agent.params))
         if not bad_keys and agent.actions in (*kinds, "auto"):
             try:
-                problem = algos.construction_problem(
+                construction = algos.construction_problem(
                     cls, algos.SB3AlgorithmConfig(agent.algo, agent.params), continuous)
             except ValueError as exc:  # a value of the agent's own arguments (obs_scale)
-                problem = str(exc)
-            if problem is not None:
-                lines.append(problem_line(("agents", i, "params"), f"{problem}; expected "
-                                          f"values {agent.algo} accepts", raw, source,
-                                          overrides))
+                construction = str(exc)
+            if construction is not None:
+                problem(("agents", i, "params"),
+                        f"{construction}; expected values {agent.algo} accepts")
         for name, settings in agent.mechanisms.items():
             why = algos.mechanism_problem(name, cls)
             if why is None:
@@ -518,17 +507,15 @@ def _check_sb3_algorithms(
                 except ValueError as exc:
                     why = str(exc)
             if why is not None:
-                lines.append(problem_line(("agents", i, "mechanisms", name), f"{why}; expected "
-                                          "a mechanism the algorithm fits, with its settings",
-                                          raw, source, overrides))
+                problem(("agents", i, "mechanisms", name),
+                        f"{why}; expected a mechanism the algorithm fits, with its settings")
         for j, safety in enumerate(agent.safety):
             why = algos.unsupported_mechanism(safety, cls)
             if why is None and continuous and safety in ("backtracking", "shield"):
                 why = (f"{agent.algo} flies continuous actions here, and the backtracking "
                        "shield picks among discrete levels")
             if why is not None:
-                lines.append(problem_line(("agents", i, "safety", j), f"{why}; expected "
-                                          "another integration", raw, source, overrides))
+                problem(("agents", i, "safety", j), f"{why}; expected another integration")
     return lines
 
 

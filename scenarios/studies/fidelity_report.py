@@ -30,7 +30,7 @@ from aircraft import (
 from aircraft.linearise import linearise
 from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
-from scenarios.report.leaderboard import default_report_dir
+from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.results import store
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect

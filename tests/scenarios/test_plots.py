@@ -133,7 +133,7 @@ def test_the_reference_rows_get_no_learning_figure(small_store, tmp_path):
 def test_on_jsbsim_the_oracle_s_bound_is_drawn_beside_its_flown_plan(tmp_path, monkeypatch):
     """The ratio's denominator on jsbsim is the bound, not the plan flown: both are shown."""
     from scenarios.report import plots
-    from scenarios.report.leaderboard import (
+    from scenarios.report.leaderboard.model import (
         BOUND_METRIC,
         OOB,
         Q_RMSE,
