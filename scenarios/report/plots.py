@@ -57,7 +57,7 @@ from scenarios.config.names import condition_slug  # noqa: E402
 from scenarios.config.presets import DEFAULT_PRESET  # noqa: E402
 from scenarios.errors import UserError  # noqa: E402
 from scenarios.report.leaderboard.aggregate import leaderboard_tables, load_runs  # noqa: E402
-from scenarios.report.leaderboard.command import PUBLISHED, default_report_dir  # noqa: E402
+from scenarios.report.leaderboard.command import PUBLISHED  # noqa: E402
 from scenarios.report.leaderboard.model import (  # noqa: E402
     BOUND_METRIC,
     OOB,
@@ -69,7 +69,10 @@ from scenarios.report.leaderboard.model import (  # noqa: E402
 )
 from scenarios.report.replay import read_traces  # noqa: E402
 from scenarios.results.stats import Cell, rolling_mean  # noqa: E402
-from scenarios.results.store import read_jsonl  # noqa: E402
+from scenarios.results.store import (
+    default_report_dir,  # noqa: E402
+    read_jsonl,  # noqa: E402
+)
 from scenarios.studies.robustness import (  # noqa: E402
     default_summary,
     group_cells,

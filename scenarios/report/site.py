@@ -51,7 +51,6 @@ from rich.console import Console
 from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
 from scenarios.report.leaderboard.aggregate import load_runs
-from scenarios.report.leaderboard.command import REPORTS
 from scenarios.report.leaderboard.csvfile import CsvRow, read_csv
 from scenarios.report.leaderboard.model import (
     CSV_FIELDS,
@@ -63,6 +62,7 @@ from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.results.jsonio import read_jsonl
 from scenarios.results.stats import Cell
+from scenarios.results.store import REPORTS
 
 __all__ = ["MARKER", "build_site", "leaderboard_csv", "register"]
 

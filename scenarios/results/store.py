@@ -105,6 +105,7 @@ __all__ = [
     "EVAL",
     "INCOMPLETE",
     "LOCK",
+    "REPORTS",
     "SUMMARY",
     "SUMMARY_FORMAT",
     "TELEMETRY",
@@ -113,6 +114,7 @@ __all__ = [
     "aggregate",
     "checksums",
     "clear_run",
+    "default_report_dir",
     "describe_damage",
     "inspect_run",
     "is_complete",
@@ -403,3 +405,16 @@ def aggregate(rows: Sequence[Mapping[str, Any]], safe_band_ft: float) -> dict[st
         "interventions_per_episode": interventions / n if n else None,
         "terminations": dict(Counter(str(r["termination"]) for r in rows)),
     }
+
+
+#: The folder beside a store where commands run without ``--out`` put their reports.
+REPORTS = "reports"
+
+
+def default_report_dir(root: str | Path) -> Path:
+    """Where reports of the store ``root`` go without ``--out``: ``<store>/../reports``.
+
+    Never the committed ``results/`` folders: those change only through an explicit
+    ``--out results/...`` or ``--publish``.
+    """
+    return Path(root).parent / REPORTS

@@ -54,8 +54,8 @@ from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.config.preflight import check_runs
 from scenarios.config.schema import Scenario, expand, validate
 from scenarios.errors import UserError
-from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.results import store
+from scenarios.results.store import default_report_dir
 from scenarios.run.configs import build_env, holds_config, resolve
 from scenarios.run.episodes import EpisodeRow, evaluate
 from scenarios.run.runner import run_scenarios

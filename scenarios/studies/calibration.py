@@ -49,9 +49,9 @@ from rich.table import Table
 from agents.base import atomic_write
 from scenarios.config.names import condition_slug
 from scenarios.errors import UserError
-from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.results import store
 from scenarios.results.stats import bootstrap_ci
+from scenarios.results.store import default_report_dir
 
 __all__ = [
     "CALIBRATION_COLUMNS",

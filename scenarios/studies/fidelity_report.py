@@ -30,10 +30,10 @@ from aircraft import (
 from aircraft.linearise import linearise
 from scenarios.config.names import THESIS_CONDITIONS
 from scenarios.errors import UserError
-from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.results import store
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect
+from scenarios.results.store import default_report_dir
 from scenarios.studies.ablation import SCENARIOS, ablation_from_scenario, scenario_task_and_seeds
 from scenarios.studies.conflict import conflict_numbers
 from scenarios.studies.fidelity import (

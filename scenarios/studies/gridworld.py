@@ -41,11 +41,11 @@ from envs.gridworld import TERMINATIONS, GridMap, GridworldEnv, load_map
 from envs.wrappers.stack import WrapperStack
 from scenarios.config.gridworld import STUDIES, Algorithm, StudyConfig, load_study
 from scenarios.config.preflight import check_names, check_results_root
-from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.results import store
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import collect as provenance
 from scenarios.results.stats import bootstrap_ci, rolling_mean
+from scenarios.results.store import default_report_dir
 
 __all__ = [
     "register",

@@ -57,7 +57,6 @@ from rich.console import Console
 from agents.base import atomic_write
 from aircraft.disturbances import TURBULENCE_NAMES
 from scenarios.errors import UserError
-from scenarios.report.leaderboard.command import default_report_dir
 from scenarios.report.leaderboard.model import (
     REFERENCE_KINDS,
     LeaderboardTable,
@@ -66,6 +65,7 @@ from scenarios.report.leaderboard.model import (
 )
 from scenarios.results import store
 from scenarios.results.stats import Cell, bootstrap_ci
+from scenarios.results.store import default_report_dir
 
 __all__ = [
     "CSV_FIELDS", "RECORD_FORMAT", "SUMMARY_CSV", "SUMMARY_JSON", "default_out",

@@ -24,18 +24,11 @@ from scenarios.report.leaderboard.csvfile import read_csv
 from scenarios.report.leaderboard.render import print_tables, write
 from scenarios.report.leaderboard.update import check_drops, merge, read_leaderboard
 from scenarios.results import store
+from scenarios.results.store import REPORTS, default_report_dir
 
 #: Where ``--publish`` writes: the committed leaderboard.
 PUBLISHED = Path("results")
 #: The folder beside a store that its reports go to unless ``--out`` says otherwise.
-REPORTS = "reports"
-
-
-def default_report_dir(root: str | Path) -> Path:
-    """Where reports of the store ``root`` go without ``--out``: ``<store>/../reports``."""
-    return Path(root).parent / REPORTS
-
-
 def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
     """Build, write and print the leaderboard; one warning line per corrupt run."""
     transfer = args.transfer or default_transfer(args.results)
