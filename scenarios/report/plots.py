@@ -64,8 +64,10 @@ from scenarios.report.leaderboard.model import (  # noqa: E402
     Q_RMSE,
     TRAIN_COST,
     LeaderboardTable,
+    TableKey,
     row_key,
-    training_episodes,
+    table_key,
+    table_order,
 )
 from scenarios.report.replay import read_traces  # noqa: E402
 from scenarios.results.stats import Cell, rolling_mean  # noqa: E402
@@ -232,22 +234,32 @@ def plot_responses(
 
 def figure_groups(
     runs: Sequence[tuple[Path, dict[str, Any]]],
-) -> dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]]:
-    """The trained runs by backend x condition x protocol length (one figure each).
+) -> dict[TableKey, list[tuple[Path, dict[str, Any]]]]:
+    """The trained runs by leaderboard table: backend x condition x protocol (one figure each).
 
-    Curves of different lengths cannot be averaged episode by episode, and a short protocol
-    would cut a long one down to its length. The reference rows (``flightbench baseline``:
-    hold-trim, random, LQR, MPC, oracle) train nothing, and their one scored episode is no
-    learning curve: they are left out.
+    Curves of different lengths cannot be averaged episode by episode, a short protocol would
+    cut a long one down to its length, and runs of another preset or JSBSim rate are another
+    protocol. The reference rows (``flightbench baseline``: hold-trim, random, LQR, MPC,
+    oracle) train nothing, and their one scored episode is no learning curve: they are left
+    out.
     """
-    groups: dict[tuple[str, float, float, int], list[tuple[Path, dict[str, Any]]]] = (
-        defaultdict(list))
+    groups: dict[TableKey, list[tuple[Path, dict[str, Any]]]] = defaultdict(list)
     for run_dir, summary in runs:
-        grid, episodes = summary["grid"], training_episodes(summary)
-        if episodes and row_key(summary)[5] is not None:  # None: a reference row
-            groups[(grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), episodes)].append(
-                (run_dir, summary))
+        backend, vt, h, _, _, episodes, preset, rate = row_key(summary)
+        if episodes:  # None: a reference row; 0: evaluated only
+            groups[(backend, vt, h, episodes, preset, rate)].append((run_dir, summary))
     return dict(groups)
+
+
+def table_slug(key: TableKey) -> str:
+    """The file-name part of a table's figures: backend, condition, protocol."""
+    backend, vt, h, episodes, preset, rate = key
+    slug = f"{backend}-{condition_slug(vt, h)}"
+    if episodes is not None:
+        slug += f"-{episodes}ep"
+        if preset != DEFAULT_PRESET:
+            slug += f"-{preset}"
+    return slug + ("" if rate is None else f"-{rate:g}hz")
 
 
 def plot_store(root: str | Path, out_dir: str | Path) -> list[Path]:
@@ -256,9 +268,12 @@ def plot_store(root: str | Path, out_dir: str | Path) -> list[Path]:
     if not runs:
         raise UserError(f"results store {str(root)!r} holds no complete runs to plot")
     written = []
-    for (backend, vt, h, episodes), members in sorted(figure_groups(runs).items()):
-        slug = f"{backend}-vt{vt:g}-h{h:g}-{episodes}ep"
-        title = f"{backend}, {vt:g} ft/s @ {h:g} ft, {episodes} episodes"
+    for key, members in sorted(figure_groups(runs).items(), key=lambda g: table_order(g[0])):
+        backend, vt, h, episodes, preset, rate = key
+        slug = table_slug(key)
+        title = (f"{backend}, {vt:g} ft/s @ {h:g} ft, {episodes} episodes"
+                 + ("" if preset == DEFAULT_PRESET else f", preset {preset}")
+                 + ("" if rate is None else f", {rate:g} Hz"))
         out = Path(out_dir)
         written.append(plot_learning(title, members, out / f"learning-{slug}.png"))
         response = plot_responses(title, members, out / f"response-{slug}.png")
@@ -278,7 +293,7 @@ LEARNER_COLOURS = ("tab:blue", "tab:orange", "tab:red", "tab:brown", "tab:pink",
 PARETO_PANELS = ((OOB, "greedy out-of-band rate (share of steps, shield off)"),
                  (TRAIN_COST, "training cost (out-of-band steps per training episode)"))
 PARETO_FIELDS = ("backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
-                 "reference", "metric", "mean", "ci_low", "ci_high", "seeds")
+                 "reference", "metric", "mean", "ci_low", "ci_high", "seeds", "table_rate_hz")
 
 
 def _errors(cell: Cell) -> list[list[float]]:
@@ -348,7 +363,8 @@ def plot_pareto_table(table: LeaderboardTable, path: Path) -> tuple[Path, Path]:
                            "h_ft": table.h_ft, "table_episodes": table.episodes,
                            "preset": table.preset, "agent": row.agent, "safety": row.safety,
                            "reference": row.reference, "metric": name, "mean": cell.mean,
-                           "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n})
+                           "ci_low": cell.low, "ci_high": cell.high, "seeds": cell.n,
+                           "table_rate_hz": table.rate_hz})
     figure = _save(fig, path)
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=PARETO_FIELDS, lineterminator="\n")
@@ -365,12 +381,8 @@ def plot_pareto(root: str | Path, out_dir: str | Path) -> list[Path]:
     for table in leaderboard_tables(root):
         if not any(r.cells[Q_RMSE].mean is not None for r in table.rows):
             continue
-        slug = f"{table.backend}-{condition_slug(table.vt_fps, table.h_ft)}"
-        if table.episodes is not None:
-            slug += f"-{table.episodes}ep"
-            if table.preset != DEFAULT_PRESET:
-                slug += f"-{table.preset}"
-        written += plot_pareto_table(table, Path(out_dir) / f"pareto-{slug}.png")
+        written += plot_pareto_table(table,
+                                     Path(out_dir) / f"pareto-{table_slug(table_key(table))}.png")
     return written
 
 

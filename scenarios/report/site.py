@@ -48,7 +48,6 @@ from typing import Any
 import markdown
 from rich.console import Console
 
-from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
 from scenarios.report.leaderboard.aggregate import load_runs
 from scenarios.report.leaderboard.csvfile import CsvRow, read_csv
@@ -56,6 +55,7 @@ from scenarios.report.leaderboard.model import (
     CSV_FIELDS,
     RANKING_RULE,
     TableKey,
+    table_title,
     training_episodes,
 )
 from scenarios.report.leaderboard.render import build_leaderboard
@@ -115,11 +115,7 @@ class _Table:
 
     @property
     def title(self) -> str:
-        backend, vt, h, episodes, preset = self.key
-        protocol = f"{episodes:g} training episodes" if episodes else "no training"
-        if preset and preset != DEFAULT_PRESET:
-            protocol += f", {preset} preset"
-        return f"{backend} — {vt:g} ft/s @ {h:g} ft — {protocol}"
+        return table_title(self.key)  # the leaderboard's own title, "(canonical)" included
 
 
 def _cell(cell: Cell) -> str:

@@ -193,7 +193,7 @@ def summary_rows(records: Sequence[Mapping[str, Any]],
             flown = rec["levels"].get(level)
             if flown is None:
                 continue
-            *_, episodes, preset = row_key(flown["config"])  # None, None: a reference
+            *_, episodes, preset, _rate = row_key(flown["config"])  # None, None: a reference
             for mode, agg in flown["modes"].items():
                 rows.append({
                     "run_id": rec["run_id"], "backend": rec["backend"],

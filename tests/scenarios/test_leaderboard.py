@@ -11,8 +11,10 @@ from rich.console import Console
 
 from scenarios.cli import main
 from scenarios.report.leaderboard.aggregate import leaderboard_tables
+from scenarios.report.leaderboard.csvfile import read_csv
 from scenarios.report.leaderboard.model import GAP_COLUMN, Q_RMSE, RANKING_RULE, TABLE_COLUMNS
-from scenarios.report.leaderboard.render import build_leaderboard, print_tables
+from scenarios.report.leaderboard.render import build_leaderboard, print_tables, write
+from scenarios.report.leaderboard.update import read_leaderboard
 from scenarios.results.stats import Cell, bootstrap_ci
 
 REPO = Path(__file__).resolve().parents[2]
@@ -21,16 +23,18 @@ STEPS = 500
 
 
 def write_run(root, backend, safety, seed, cost, q_rmse, complete=True, episodes=100,
-              eval_cost=0.0, agent="q-learning", kind="tabular", h_rmse=40.0, controller=None):
+              eval_cost=0.0, agent="q-learning", kind="tabular", h_rmse=40.0, controller=None,
+              rate_hz=120.0):
     """A run directory as the runner writes it, with the fields the leaderboard reads."""
     grid = {"backend": backend, "vt_fps": 900.0, "h_ft": 20000.0, "agent": agent,
             "kind": kind, "safety": safety, "seed": seed}
-    run = root / f"t{episodes}__{backend}__{agent}__{safety}__seed{seed}"
+    rate = "" if rate_hz == 120.0 else f"{rate_hz:g}hz"
+    run = root / f"{rate}t{episodes}__{backend}__{agent}__{safety}__seed{seed}"
     run.mkdir(parents=True)
     params = {} if controller is None else {"controller": controller}
     config = {"run_id": run.name, "grid": grid, "schedule": {"n_episodes": episodes},
               "preset": "benchmark", "agent": {"kind": kind, "params": params},
-              "task": {"duration_s": 100.0, "dt": 0.2}}
+              "task": {"duration_s": 100.0, "dt": 0.2}, "env": {"rate_hz": rate_hz}}
     (run / "config.json").write_text(json.dumps(config))
     if not complete:
         return
@@ -547,3 +551,59 @@ def test_learner_steps_and_env_steps_are_separate_columns_each_for_its_trainer(t
     lockstep, gymnasium = rates["q-auto"], rates["q-gymnasium"]
     assert lockstep[0] > 0 and lockstep[1] is None  # the lock-step batched trainer
     assert gymnasium[0] is None and gymnasium[1] > 0  # the Gymnasium trainer
+
+
+def two_rates(root):
+    """jsbsim at 120 and at 60 Hz: the same agent, and an oracle at each rate."""
+    for seed in range(2):
+        write_run(root, "jsbsim", "qpf", seed, 15.0, 0.9)
+        write_run(root, "jsbsim", "qpf", seed, 11.0, 0.8, rate_hz=60.0)
+    write_run(root, "jsbsim", "none", 0, 0.0, 0.3, episodes=1, agent="oracle",
+              kind="reference", controller="oracle")
+    write_run(root, "jsbsim", "none", 0, 0.0, 0.2, episodes=1, agent="oracle",
+              kind="reference", controller="oracle", rate_hz=60.0)
+
+
+def test_a_jsbsim_rate_other_than_120_hz_is_a_protocol_of_its_own(tmp_path):
+    """Runs at 60 Hz are never averaged with 120 Hz ones, and rank beside the reference rows
+    flown at their rate, in a table whose title names the rate."""
+    root = tmp_path / "runs"
+    two_rates(root)
+    out = tmp_path / "out"
+    assert publish(root, out) == 0
+    markdown = (out / "leaderboard.md").read_text()
+    default, slow = sections(markdown, "jsbsim")[:2]
+    assert default.startswith("900 ft/s @ 20000 ft — 100-episode protocol (canonical)\n")
+    assert slow.startswith("900 ft/s @ 20000 ft — 100-episode protocol, JSBSim at 60 Hz\n")
+    rows = {title: [line.split(" | ")[1:3] for line in section.splitlines()
+                    if line.startswith("| ") and line[2].isdigit()]
+            for title, section in (("120", default), ("60", slow))}
+    assert rows == {"120": [["oracle", "none"], ["q-learning", "qpf"]],
+                    "60": [["oracle", "none"], ["q-learning", "qpf"]]}
+    # each table's ratio is to the oracle of its own rate: 0.9 / 0.3 and 0.8 / 0.2
+    assert "| 3.00 |" in default and "| 4.00 |" in slow
+    table = read_csv(out / "leaderboard.csv")
+    assert {key[5] for key in table} == {None, 60.0}
+    board = read_leaderboard(out / "leaderboard.csv", out / "leaderboard.md")
+    write(board, tmp_path / "again")
+    assert files(tmp_path / "again") == files(out)
+
+
+def test_a_leaderboard_csv_from_before_the_rate_column_reads_as_the_default_rate(published,
+                                                                                 tmp_path):
+    out, _ = published
+    lines = (out / "leaderboard.csv").read_text().splitlines()
+    earlier = tmp_path / "earlier.csv"
+    earlier.write_text("\n".join(line.rsplit(",", 1)[0] for line in lines) + "\n")
+    assert lines[0].endswith(",table_rate_hz")
+    old, new = read_csv(earlier), read_csv(out / "leaderboard.csv")
+    assert old == new
+    assert all(key[5] is None for key in old)
+
+
+def test_updating_the_same_tables_again_leaves_one_provenance_line_for_them(published):
+    out, second = published
+    assert publish(second, out, "--update") == 0
+    assert publish(second, out, "--update") == 0
+    head = (out / "leaderboard.md").read_text().split("`q RMSE / oracle`: greedy")[0]
+    assert head.count("Updated from ") == 1 and head.count("Aggregated from ") == 1

@@ -29,7 +29,8 @@ def test_protocols_of_different_length_get_separate_figures(tmp_path):
     scenarios = [validate(tiny("short", 4)), validate(tiny("long", 6))]
     assert run_scenarios(scenarios, root, 1, quiet)[0] == 0
     groups = figure_groups(_runs(root))
-    assert sorted(groups) == [("lti-thesis", 900.0, 20000.0, 4), ("lti-thesis", 900.0, 20000.0, 6)]
+    assert sorted(groups) == [("lti-thesis", 900.0, 20000.0, 4, "benchmark", None),
+                              ("lti-thesis", 900.0, 20000.0, 6, "benchmark", None)]
     assert all(len(members) == 4 for members in groups.values())  # 2 integrations x 2 seeds
     written = plot_store(root, tmp_path / "figures")
     assert sorted(p.name for p in written) == [
@@ -124,7 +125,8 @@ def test_the_response_figure_keeps_the_band_in_view_and_colours_each_field_as_it
 
 def test_the_reference_rows_get_no_learning_figure(small_store, tmp_path):
     """hold-trim and the oracle score one episode each: no curve, no empty figure."""
-    assert sorted(figure_groups(_runs(small_store))) == [("lti-thesis", 900.0, 20000.0, 4)]
+    assert sorted(figure_groups(_runs(small_store))) == [
+        ("lti-thesis", 900.0, 20000.0, 4, "benchmark", None)]
     written = plot_store(small_store, tmp_path / "figures")
     assert sorted(p.name for p in written) == ["learning-lti-thesis-vt900-h20000-4ep.png",
                                                "response-lti-thesis-vt900-h20000-4ep.png"]

@@ -252,7 +252,7 @@ def test_a_site_inside_the_results_folder_is_not_copied_into_the_next(tmp_path):
 @pytest.mark.parametrize("text, expected", [
     ("backend,agent\njsbsim,q\n", "line 1: header backend, agent"),
     (",".join(CSV_FIELDS) + "\n"
-     "jsbsim,fast,20000,100,benchmark,q,pure,False,100,1,m,1,0,2,5\n",
+     "jsbsim,fast,20000,100,benchmark,q,pure,False,100,1,m,1,0,2,5,\n",
      "line 2: vt_fps='fast': expected a number"),
 ])
 def test_a_malformed_leaderboard_csv_exits_2_naming_it(tmp_path, capsys, text, expected):

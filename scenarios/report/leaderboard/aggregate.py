@@ -34,6 +34,7 @@ from scenarios.report.leaderboard.model import (
     Leaderboard,
     LeaderboardRow,
     LeaderboardTable,
+    RowKey,
     derived_text,
     is_canonical,
     protocol_order,
@@ -58,8 +59,14 @@ class _Group:
     safety: str
     episodes: int | None  # None: a reference row
     preset: str | None
+    rate_hz: float | None  # JSBSim's rate where not the default (model.jsbsim_rate)
     summaries: list[Mapping[str, Any]]
     cells: dict[str, Cell] = field(default_factory=dict)
+
+    @property
+    def condition(self) -> tuple[str, float, float, float | None]:
+        """Backend x trim condition x JSBSim rate: the tables its reference rows join."""
+        return (self.backend, self.vt_fps, self.h_ft, self.rate_hz)
 
     @property
     def reference(self) -> bool:
@@ -83,12 +90,11 @@ def scan_store(root: str | Path) -> list[store.RunState]:
 
 
 def _groups(summaries: Iterable[Mapping[str, Any]]) -> list[_Group]:
-    by_key: dict[tuple[str, float, float, str, str, int | None, str | None],
-                 list[Mapping[str, Any]]] = defaultdict(list)
+    by_key: dict[RowKey, list[Mapping[str, Any]]] = defaultdict(list)
     for summary in summaries:
         by_key[row_key(summary)].append(summary)
-    groups = [_Group(backend, vt, h, agent, safety, episodes, preset, runs)
-              for (backend, vt, h, agent, safety, episodes, preset), runs in
+    groups = [_Group(backend, vt, h, agent, safety, episodes, preset, rate, runs)
+              for (backend, vt, h, agent, safety, episodes, preset, rate), runs in
               sorted(by_key.items(), key=lambda item: _sortable(item[0]))]
     for group in groups:
         group.cells = {name: Cell(None) if group.reference and name in TRAINING_COLUMNS
@@ -198,8 +204,8 @@ def _transfer_gaps(rows: Sequence[Mapping[str, Any]]) -> dict[tuple, list[tuple[
 
 
 def _gap(group: _Group, gaps: Mapping[tuple, list[tuple[float, str]]]) -> tuple[Cell, str]:
-    if group.reference or group.preset != DEFAULT_PRESET:
-        return Cell(None), ""
+    if group.reference or group.preset != DEFAULT_PRESET or group.rate_hz is not None:
+        return Cell(None), ""  # the transfer study flies the default preset and rate
     found = gaps.get((group.backend, group.vt_fps, group.h_ft, group.agent, group.safety,
                       group.episodes), [])
     if not found:
@@ -241,11 +247,11 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
     gaps = _transfer_gaps(read_transfer(transfer)) if transfer is not None else {}
     complete = [r.summary for r in runs if r.summary is not None]
     groups = _groups(complete)
-    by_condition: dict[tuple[str, float, float], list[_Group]] = defaultdict(list)
-    protocols: dict[tuple[str, float, float], set[tuple[int | None, str | None]]] = (
-        defaultdict(set))
+    Condition = tuple[str, float, float, float | None]  # backend, vt, h, JSBSim rate
+    by_condition: dict[Condition, list[_Group]] = defaultdict(list)
+    protocols: dict[Condition, set[tuple[int | None, str | None]]] = defaultdict(set)
     for group in groups:
-        condition = (group.backend, group.vt_fps, group.h_ft)
+        condition = group.condition
         by_condition[condition].append(group)
         if not group.reference:
             protocols[condition].add((group.episodes, group.preset))
@@ -257,21 +263,22 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
             continue
         table = None
         if run.config is not None:
-            backend, vt, h, _, _, episodes, preset = row_key(run.config)
-            by_condition.setdefault((backend, vt, h), [])
+            backend, vt, h, _, _, episodes, preset, rate = row_key(run.config)
+            by_condition.setdefault((backend, vt, h, rate), [])
             if episodes is not None:
-                protocols[(backend, vt, h)].add((episodes, preset))
-            table = (backend, vt, h, episodes, preset)
+                protocols[(backend, vt, h, rate)].add((episodes, preset))
+            table = (backend, vt, h, episodes, preset, rate)
         (corrupt if run.status == store.CORRUPT else pending)[table].append(
             f"`{run.run_id}`" + (f" ({run.reason})" if run.status == store.CORRUPT else ""))
     tables = []
-    for condition in sorted(by_condition):
-        backend, vt, h = condition
+    # the default rate's tables first, as table_order puts them
+    for condition in sorted(by_condition, key=lambda c: (*c[:3], c[3] is not None, c[3] or 0)):
+        backend, vt, h, rate = condition
         members = by_condition[condition]
         oracle = _oracle([g for g in members if g.reference])
         linear = backend in LTI_BACKENDS
         ordered = sorted(protocols[condition] or {(None, None)},
-                         key=lambda p: protocol_order(backend, p))
+                         key=lambda p: protocol_order(backend, p, rate))
         for position, (episodes, preset) in enumerate(ordered):
             rows = sorted((g for g in members if g.reference or
                            (g.episodes, g.preset) == (episodes, preset)),
@@ -280,19 +287,20 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
             if oracle is not None and not linear and any(g is oracle for g in rows):
                 notes.append(_bound_line(oracle))
             # runs of a reference row not averaged: under the backend x condition's first table
-            keys = [(*condition, episodes, preset)] + (
-                [(*condition, None, None)] if position == 0 and episodes is not None else [])
+            keys = [(backend, vt, h, episodes, preset, rate)] + (
+                [(backend, vt, h, None, None, rate)]
+                if position == 0 and episodes is not None else [])
             notes += _not_averaged([x for k in keys for x in pending[k]],
                                    [x for k in keys for x in corrupt[k]])
-            canonical = is_canonical(backend, (episodes, preset))
+            canonical = is_canonical(backend, (episodes, preset), rate)
             tables.append(LeaderboardTable(
                 backend, vt, h, episodes, preset, canonical,
-                protocol_title(backend, vt, h, episodes, preset, canonical), RANKING_RULE,
+                protocol_title(backend, vt, h, episodes, preset, canonical, rate), RANKING_RULE,
                 TABLE_COLUMNS,
                 tuple(_row(rank, g, _ratio(g, oracle, linear), _gap(g, gaps),
                            {BOUND_METRIC: _bound(g)} if g is oracle and not linear else {})
                       for rank, g in enumerate(rows, start=1)),
-                tuple(notes)))
+                tuple(notes), rate))
     return Leaderboard(
         str(root), None if transfer is None else str(transfer), tuple(tables), len(complete),
         sum(1 for r in runs if r.status == store.INCOMPLETE),

@@ -19,6 +19,7 @@ from scenarios.report.leaderboard.model import (
     BOUND_METRIC,
     COLUMNS,
     CSV_FIELDS,
+    EARLIER_CSV_FIELDS,
     GAP_COLUMN,
     RATIO_COLUMN,
     TableKey,
@@ -82,8 +83,11 @@ def _csv_line(fields: Mapping[str, str | None]) -> tuple[TableKey, tuple, str, C
     reference = get("reference")
     if reference not in ("True", "False"):
         raise ValueError(f"reference={reference!r}: expected True or False")
-    key: TableKey = (str(text("backend")), number("vt_fps", float), number("h_ft", float),
-                     number("table_episodes", int, empty=True), text("preset", empty=True))
+    table = (str(text("backend")), number("vt_fps", float), number("h_ft", float),
+             number("table_episodes", int, empty=True), text("preset", empty=True))
+    # a file written before the rate named tables has no such column: the default rate
+    key: TableKey = (*table, number("table_rate_hz", float, empty=True)
+                     if "table_rate_hz" in fields else None)
     if (key[3] is None) != (key[4] is None):
         raise ValueError("table_episodes and preset: expected both or neither")
     row = (number("rank", int), text("agent"), text("safety"), reference == "True",
@@ -106,7 +110,7 @@ def read_csv(path: str | Path) -> dict[TableKey, list[CsvRow]]:
         with source.open(encoding="utf-8", newline="") as fh:
             reader = csv.DictReader(fh)
             header = tuple(reader.fieldnames or ())
-            if header != CSV_FIELDS:
+            if header not in (CSV_FIELDS, EARLIER_CSV_FIELDS):
                 raise UserError(f"{source}: line 1: header {', '.join(header) or '(none)'}: "
                                 f"{_NOT_A_LEADERBOARD}")
             lines = [(reader.line_num, fields) for fields in reader]

@@ -23,6 +23,9 @@ from envs.task import TaskConfig
 from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.results.stats import Cell
 
+#: JSBSim's default integration rate. A jsbsim run at another rate is a protocol of its own:
+#: its rows, and the reference rows flown at its rate, never share a table with 120 Hz ones.
+DEFAULT_RATE_HZ = 120.0
 #: The canonical protocol (training episodes, default preset) of each backend: shown first.
 CANONICAL_EPISODES = {"lti-thesis": 3000, "lti-jsbsim": 3000, "jsbsim": 100}
 #: Agent kinds of the reference rows: they do not train.
@@ -60,7 +63,11 @@ ID_COLUMNS = ("rank", "agent", "safety", "episodes", "seeds")
 EVALUATED = " (evaluated only)"
 #: The columns of ``leaderboard.csv``, in order: one line per row x metric.
 CSV_FIELDS = ("backend", "vt_fps", "h_ft", "table_episodes", "preset", "agent", "safety",
-              "reference", "episodes", "rank", "metric", "mean", "ci_low", "ci_high", "seeds")
+              "reference", "episodes", "rank", "metric", "mean", "ci_low", "ci_high", "seeds",
+              "table_rate_hz")
+#: The columns of a ``leaderboard.csv`` written before the JSBSim rate named its tables: read
+#: as tables at the default rate.
+EARLIER_CSV_FIELDS = CSV_FIELDS[:-1]
 
 
 def _eval(summary: Mapping[str, Any], shield: str) -> Mapping[str, Any]:
@@ -161,6 +168,7 @@ class LeaderboardTable:
     columns: tuple[str, ...]
     rows: tuple[LeaderboardRow, ...]
     notes: tuple[str, ...]
+    rate_hz: float | None = None  # JSBSim's rate where not DEFAULT_RATE_HZ (jsbsim_rate)
 
 
 @dataclass(frozen=True)
@@ -193,47 +201,69 @@ def _is_reference(record: Mapping[str, Any]) -> bool:
     return kind in REFERENCE_KINDS or not training_episodes(record)
 
 
-def row_key(record: Mapping[str, Any]) -> tuple[str, float, float, str, str, int | None,
-                                                 str | None]:
+def jsbsim_rate(record: Mapping[str, Any]) -> float | None:
+    """A jsbsim run's integration rate where it is not :data:`DEFAULT_RATE_HZ`, else ``None``.
+
+    ``None`` too on the linear backends, which have no integration rate.
+    """
+    config = record.get("config", record)
+    if (config.get("grid") or {}).get("backend") != "jsbsim":
+        return None
+    rate = (config.get("env") or {}).get("rate_hz")
+    return None if rate is None or float(rate) == DEFAULT_RATE_HZ else float(rate)
+
+
+RowKey = tuple[str, float, float, str, str, int | None, str | None, float | None]
+
+
+def row_key(record: Mapping[str, Any]) -> RowKey:
     """The leaderboard row a summary or config belongs to.
 
-    ``(backend, vt, h, agent, safety, episodes, preset)``, episodes and preset ``None`` for
-    a reference row (which joins every table of its backend x condition).
+    ``(backend, vt, h, agent, safety, episodes, preset, rate_hz)``: episodes and preset
+    ``None`` for a reference row (which joins every table of its backend x condition at its
+    rate), ``rate_hz`` as :func:`jsbsim_rate` gives it.
     """
     config = record.get("config", record)
     grid = config["grid"]
     protocol: tuple[int | None, str | None] = (None, None) if _is_reference(record) else (
         training_episodes(record), str(config.get("preset") or DEFAULT_PRESET))
     return (grid["backend"], float(grid["vt_fps"]), float(grid["h_ft"]), grid["agent"],
-            grid["safety"], *protocol)
+            grid["safety"], *protocol, jsbsim_rate(record))
 
 
 def protocol_title(backend: str, vt: float, h: float, episodes: int | None,
-                   preset: str | None, canonical: bool) -> str:
-    """A table's title: backend, condition and protocol (training episodes, preset)."""
+                   preset: str | None, canonical: bool, rate_hz: float | None = None) -> str:
+    """A table's title: backend, condition and protocol (episodes, preset, JSBSim's rate)."""
     if episodes is None:
         protocol = "reference rows only"
     else:
         protocol = f"{episodes}-episode protocol"
         if preset != DEFAULT_PRESET:
             protocol += f", preset {preset}"
-        if canonical:
-            protocol += " (canonical)"
+    if rate_hz is not None:
+        protocol += f", JSBSim at {rate_hz:g} Hz"
+    if canonical:
+        protocol += " (canonical)"
     return f"{backend} — {vt:g} ft/s @ {h:g} ft — {protocol}"
 
 
-def is_canonical(backend: str, protocol: tuple[int | None, str | None]) -> bool:
-    """Whether a protocol is the backend's canonical one (:data:`CANONICAL_EPISODES`)."""
+def is_canonical(backend: str, protocol: tuple[int | None, str | None],
+                 rate_hz: float | None = None) -> bool:
+    """Whether a protocol is the backend's canonical one (:data:`CANONICAL_EPISODES`).
+
+    Only at the default JSBSim rate: the canonical tables are the ones every backend has.
+    """
     episodes, preset = protocol
-    return (episodes is not None and preset == DEFAULT_PRESET
+    return (episodes is not None and preset == DEFAULT_PRESET and rate_hz is None
             and episodes == CANONICAL_EPISODES.get(backend))
 
 
-def protocol_order(backend: str, protocol: tuple[int | None, str | None]) -> tuple:
-    """The canonical protocol first, then the default preset's, longest first."""
+def protocol_order(backend: str, protocol: tuple[int | None, str | None],
+                   rate_hz: float | None = None) -> tuple:
+    """The canonical protocol first, then the default rate's and preset's, longest first."""
     episodes, preset = protocol
-    return (not is_canonical(backend, protocol), preset != DEFAULT_PRESET, str(preset),
-            -(episodes or 0))
+    return (not is_canonical(backend, protocol, rate_hz), rate_hz is not None, rate_hz or 0.0,
+            preset != DEFAULT_PRESET, str(preset), -(episodes or 0))
 
 
 def derived_text(rank: int, safety: str, episodes: int | None,
@@ -251,27 +281,33 @@ def derived_text(rank: int, safety: str, episodes: int | None,
             RATIO_COLUMN: "" if ratio.mean is None else f"{ratio.mean:.2f}"}
 
 
-#: (backend, vt_fps, h_ft, table_episodes, preset): what names a table, in the csv as in
-#: :class:`LeaderboardTable`.
-TableKey = tuple[str, float, float, int | None, str | None]
+#: (backend, vt_fps, h_ft, table_episodes, preset, table_rate_hz): what names a table, in
+#: the csv as in :class:`LeaderboardTable`.
+TableKey = tuple[str, float, float, int | None, str | None, float | None]
 
 
 def table_key(table: LeaderboardTable) -> TableKey:
     """The key that names ``table`` in ``leaderboard.csv``."""
-    return (table.backend, table.vt_fps, table.h_ft, table.episodes, table.preset)
+    return (table.backend, table.vt_fps, table.h_ft, table.episodes, table.preset,
+            table.rate_hz)
+
+
+def condition_of(key: TableKey) -> tuple[str, float, float, float | None]:
+    """The backend x condition x JSBSim rate of a table: what its reference rows share."""
+    return (key[0], key[1], key[2], key[5])
 
 
 def table_title(key: TableKey) -> str:
     """The title of the table ``key`` names, as :func:`protocol_title` gives it."""
-    backend, vt, h, episodes, preset = key
+    backend, vt, h, episodes, preset, rate = key
     return protocol_title(backend, vt, h, episodes, preset,
-                          is_canonical(backend, (episodes, preset)))
+                          is_canonical(backend, (episodes, preset), rate), rate)
 
 
 def table_order(key: TableKey) -> tuple:
     """A table's place in a leaderboard: the order :func:`collect` gives it."""
-    backend, vt, h, episodes, preset = key
-    return (backend, vt, h, protocol_order(backend, (episodes, preset)))
+    backend, vt, h, episodes, preset, rate = key
+    return (backend, vt, h, protocol_order(backend, (episodes, preset), rate))
 
 
 #: The markdown section of the runs without a readable config: not a table.

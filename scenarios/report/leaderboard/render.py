@@ -73,7 +73,7 @@ def _csv(board: Leaderboard) -> str:
                     "agent": row.agent, "safety": row.safety, "reference": row.reference,
                     "episodes": row.episodes, "rank": row.rank, "metric": name,
                     "mean": cell.mean, "ci_low": cell.low, "ci_high": cell.high,
-                    "seeds": cell.n,
+                    "seeds": cell.n, "table_rate_hz": table.rate_hz,
                 })
     return buffer.getvalue()
 

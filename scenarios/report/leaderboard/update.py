@@ -25,6 +25,7 @@ from scenarios.report.leaderboard.model import (
     LeaderboardRow,
     LeaderboardTable,
     TableKey,
+    condition_of,
     derived_text,
     is_canonical,
     table_key,
@@ -84,25 +85,26 @@ def _kept_table(key: TableKey, rows: Sequence[CsvRow], section: list[str] | None
                             "(--replace-all)")
         ranked.append(LeaderboardRow(row.rank, row.agent, row.safety, row.reference,
                                      row.episodes, row.cells[RATIO_COLUMN].n, row.cells, text))
-    backend, vt, h, episodes, preset = key
+    backend, vt, h, episodes, preset, rate = key
     return LeaderboardTable(backend, vt, h, episodes, preset,
-                            is_canonical(backend, (episodes, preset)), title, RANKING_RULE,
-                            TABLE_COLUMNS, tuple(ranked),
-                            tuple(x for x in body if not x.startswith("| ")))
+                            is_canonical(backend, (episodes, preset), rate), title,
+                            RANKING_RULE, TABLE_COLUMNS, tuple(ranked),
+                            tuple(x for x in body if not x.startswith("| ")), rate)
 
 
 def _condition(key: TableKey) -> str:
-    return f"{key[0]} × {key[1]:g} ft/s @ {key[2]:g} ft"
+    rate = "" if key[5] is None else f" at {key[5]:g} Hz"
+    return f"{key[0]}{rate} × {key[1]:g} ft/s @ {key[2]:g} ft"
 
 
 def check_drops(board: Leaderboard, earlier: dict[TableKey, list[CsvRow]],
                 csv_path: Path) -> None:
     """Refuse to publish ``board`` over a leaderboard that has tables the board lacks."""
     have = {table_key(t) for t in board.tables}
-    conditions = {k[:3] for k in have}
+    conditions = {condition_of(k) for k in have}
     dropped = [k for k in earlier if k not in have
                # a table of reference rows only gives way to the store's learner tables
-               and not (k[3] is None and k[:3] in conditions)]
+               and not (k[3] is None and condition_of(k) in conditions)]
     if dropped:
         raise UserError(
             f"{csv_path}: publishing {board.root} would drop {len(dropped)} of its tables ("
@@ -150,12 +152,12 @@ def _warn_references_differ(replaced: Sequence[LeaderboardTable],
     the oracle) while a replaced one takes the store's: where the two differ, the tables of
     one condition no longer show the same reference, which the reader should be told.
     """
-    shown = {(*table_key(t)[:3], r.agent, r.safety): r.cells[Q_RMSE] for t in earlier.tables
-             for r in t.rows if r.reference}
+    shown = {(*condition_of(table_key(t)), r.agent, r.safety): r.cells[Q_RMSE]
+             for t in earlier.tables for r in t.rows if r.reference}
     seen = set()
     for table in replaced:
         for row in (r for r in table.rows if r.reference):
-            key = (*table_key(table)[:3], row.agent, row.safety)
+            key = (*condition_of(table_key(table)), row.agent, row.safety)
             before = shown.get(key)
             if key in seen or before is None or before == row.cells[Q_RMSE]:
                 continue
@@ -171,9 +173,10 @@ def merge(board: Leaderboard, earlier: Leaderboard) -> Leaderboard:
     The regeneration of one table in a fresh store: every table of ``earlier``
     (:func:`read_leaderboard`) that ``board`` has no learner rows for is kept as it was. A
     replaced table takes its reference rows from ``board``: every reference ``earlier`` has
-    for its backend x condition must be in the store (the oracle of the ratio column above
-    all), or nothing is merged. The order is the one :func:`collect` gives a store with all
-    the tables.
+    for its backend x condition (at any JSBSim rate) must be in the store (the oracle of the
+    ratio column above all), or nothing is merged. The order is the one :func:`collect` gives
+    a store with all the tables. An earlier update line whose tables this one replaces all
+    again gives way to this one's.
     """
     replaced = [t for t in board.tables if any(not r.reference for r in t.rows)]
     if not replaced:
@@ -196,17 +199,34 @@ def merge(board: Leaderboard, earlier: Leaderboard) -> Leaderboard:
                         + " (run them into the store: `flightbench baseline`)")
     _warn_references_differ(replaced, earlier)
     new = {table_key(t) for t in replaced}
-    conditions = {k[:3] for k in new}
+    conditions = {condition_of(k) for k in new}
     kept = [t for t in earlier.tables if table_key(t) not in new
             # a table of reference rows only gives way to learner tables, as in collect
-            and not (t.episodes is None and table_key(t)[:3] in conditions)]
+            and not (t.episodes is None and condition_of(table_key(t)) in conditions)]
     source = f"flightbench leaderboard --results {board.root}" + (
         "" if board.transfer is None else f" --transfer {board.transfer}") + " --update"
-    history = (*earlier.history,
+    titles = [t.title for t in replaced]
+    history = (*dict.fromkeys(line for line in earlier.history if not _covered(line, titles)),
                f"Updated from `{board.root}` by `{source}`: {board.complete} complete runs, "
                f"{board.incomplete} incomplete, {board.corrupt} corrupt, in place of its "
-               "tables (" + "; ".join(t.title for t in replaced) + "); every other table "
+               f"{_TABLES_OPEN}" + "; ".join(titles) + f"{_TABLES_CLOSE} every other table "
                "as it was.")
     return Leaderboard(board.root, board.transfer,
                        tuple(sorted([*kept, *replaced], key=lambda t: table_order(table_key(t)))),
                        board.complete, board.incomplete, board.corrupt, board.unplaced, history)
+
+
+#: How an update's history line brackets the titles of the tables it replaced.
+_TABLES_OPEN, _TABLES_CLOSE = "tables (", ");"
+
+
+def _covered(line: str, titles: Sequence[str]) -> bool:
+    """Whether an earlier update line replaced only tables among ``titles``.
+
+    Its tables are shown as this update made them, so the line no longer says where any
+    table comes from.
+    """
+    if not line.startswith("Updated from ") or _TABLES_OPEN not in line:
+        return False
+    inside = line.split(_TABLES_OPEN, 1)[1].split(_TABLES_CLOSE, 1)[0]
+    return set(inside.split("; ")) <= set(titles)
