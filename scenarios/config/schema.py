@@ -381,6 +381,7 @@ def validate(
     lines += _check_integration_steps(scenario, raw, source, overrides)
     lines += _check_filter_margin(scenario, raw, source, overrides)
     lines += _check_gust_onset(scenario, raw, source, overrides)
+    lines += _check_actuator(scenario, raw, source, overrides)
     if lines:
         raise ScenarioError("\n".join(lines))
     return scenario
@@ -417,6 +418,22 @@ def _check_gust_onset(
     return [problem_line(
         ("env", "gust", "onset_s"), f"expected a whole number of task.dt={dt:g} s agent steps",
         raw, source, overrides)]
+
+
+def _check_actuator(
+    scenario: Scenario, raw: Any, source: str, overrides: Overrides,
+) -> list[str]:
+    """Only JSBSim in the direct pitch mode models the elevator actuator."""
+    env = scenario.env
+    if not env.actuator:
+        return []
+    other = [b for b in scenario.backends if b != "jsbsim"]
+    if not other and env.pitch_mode == "direct":
+        return []
+    where = (f"backends {other}" if other else f"env.pitch_mode={env.pitch_mode!r}")
+    return [problem_line(("env", "actuator"), f"expected only backend jsbsim in the direct "
+                         f"pitch mode, which alone models the actuator (here {where})",
+                         {"env": {"actuator": True}}, source, overrides)]
 
 
 def _unshared(value: Any) -> Any:

@@ -58,8 +58,9 @@ class GustSection(BaseModel):
 class EnvSection(BaseModel):
     """Settings of the aircraft backend shared by every run.
 
-    The disturbances (``turbulence``, ``gust``, ``sensor_noise``) are off by default and left
-    out of a run's stored config while off, so every config written before them is unchanged.
+    The disturbances (``turbulence``, ``gust``, ``sensor_noise``) and the elevator
+    ``actuator`` are off by default and left out of a run's stored config while off, so every
+    config written before them is unchanged.
     A run with any of them on trains on the Gymnasium env (the lock-step kernels fly still
     air without noise).
     """
@@ -86,6 +87,12 @@ class EnvSection(BaseModel):
         "none", exclude_if=lambda value: value == "none",
         description="Gaussian noise on the observation (envs.noise): none, low, high, or a "
         "mapping of channel (alpha_dev_deg, theta_dev_deg, q_err_deg_s, h_err_ft) to sigma."
+    )
+
+    actuator: bool = Field(
+        False, exclude_if=lambda value: value is False,
+        description="jsbsim flies the F-16 stabilator actuator (20.2 rad/s lag, 60 deg/s rate "
+        "limit) in front of the model's own rate limit; direct pitch mode only."
     )
 
     @field_validator("sensor_noise")

@@ -88,7 +88,8 @@ def build_env(
         backend=grid["backend"], vt_fps=grid["vt_fps"], h_ft=grid["h_ft"],
         task=dict(config["task"]), pitch_mode=env_cfg["pitch_mode"],
         rate_hz=env_cfg["rate_hz"], thesis_corrected=env_cfg["thesis_corrected"],
-        continuous=bool(env_cfg.get("continuous", False)), **disturbance_kwargs(env_cfg),
+        continuous=bool(env_cfg.get("continuous", False)),
+        actuator=bool(env_cfg.get("actuator", False)), **disturbance_kwargs(env_cfg),
     )
     env = WrapperStack.from_layers(config["wrappers"]).wrap(env)
     if telemetry is not None:

@@ -62,3 +62,11 @@ def test_disturbed_runs_record_the_air_and_repeat_exactly(tmp_path):
     for run in sorted((tmp_path / "calm").iterdir()):
         still = without_wall(store.read_jsonl(run / "eval.jsonl"))
         assert still != rows["first"][run.name]
+
+
+def test_the_actuator_key_reaches_the_jsbsim_env_and_is_recorded():
+    scenario = validate({**TINY, "backends": ["jsbsim"], "env": {"actuator": True}})
+    (spec,) = expand(scenario)
+    config = resolve(scenario, spec)
+    assert config["env"]["actuator"] is True
+    assert build_env(config).unwrapped.settings.actuator is True

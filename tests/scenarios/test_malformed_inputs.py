@@ -147,6 +147,12 @@ CASES: dict[str, Case] = {
     "sensor noise negative sigma": Case(
         variant(RUN, env={"sensor_noise": {"h_err_ft": -1.0}}),
         ("env.sensor_noise", "h_err_ft", "sigma >= 0")),
+    "actuator on a linear backend": Case(variant(RUN, env={"actuator": True}),
+                                         ("env.actuator", "backend jsbsim", "lti-thesis")),
+    "actuator in fbw": Case(variant(JSBSIM, env={"actuator": True, "pitch_mode": "fbw"}),
+                            ("env.actuator", "direct pitch mode", "'fbw'")),
+    "actuator not a bool": Case(variant(JSBSIM, env={"actuator": "yes"}),
+                                ("env.actuator", "yes", "bool")),
     "tabular alpha nan": Case(variant(RUN, agents__0__params={"alpha": math.nan}),
                               ("agents[0].params.alpha", "nan", "finite number")),
     "tabular q_init -inf": Case(variant(RUN, agents__0__params={"q_init": -math.inf}),
