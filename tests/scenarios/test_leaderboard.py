@@ -607,3 +607,23 @@ def test_updating_the_same_tables_again_leaves_one_provenance_line_for_them(publ
     assert publish(second, out, "--update") == 0
     head = (out / "leaderboard.md").read_text().split("`q RMSE / oracle`: greedy")[0]
     assert head.count("Updated from ") == 1 and head.count("Aggregated from ") == 1
+
+
+def test_the_gap_column_takes_the_stores_own_transfer_study_before_the_committed_one(
+        store, tmp_path):
+    """`flightbench transfer` writes reports/fidelity/ beside the store: the leaderboard of
+    that store reads it there first."""
+    def gap_of():
+        out = tmp_path / "out"
+        assert publish(store, out) == 0
+        rows = table_rows((out / "leaderboard.md").read_text(), "lti-thesis")
+        return {r[2]: r[-1].rstrip(" |") for r in rows}["qpf"]
+
+    row = {"vt_fps": 900.0, "h_ft": 20000.0, "agent": "q-learning", "safety": "qpf",
+           "episodes": 100, "trained_on": "lti-thesis", "scored_on": "jsbsim", "seeds": 3,
+           "q_rmse_home_deg_s": 0.7, "q_rmse_away_deg_s": 1.0}
+    write_transfer(tmp_path / "fidelity" / "transfer.json", [row])
+    assert gap_of() == "+0.3"
+    write_transfer(tmp_path / "reports" / "fidelity" / "transfer.json",
+                   [{**row, "q_rmse_away_deg_s": 1.2}])
+    assert gap_of() == "+0.5"

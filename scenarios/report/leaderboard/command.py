@@ -8,6 +8,7 @@ into the files is decided by the other modules of :mod:`scenarios.report.leaderb
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 from rich.console import Console
@@ -28,17 +29,30 @@ from scenarios.results.store import REPORTS, default_report_dir
 
 #: Where ``--publish`` writes: the committed leaderboard.
 PUBLISHED = Path("results")
-#: The folder beside a store that its reports go to unless ``--out`` says otherwise.
+def _study_beside(root: str, committed: Callable[[str | Path], Path],
+                  publish: bool) -> Path | None:
+    """A study the leaderboard reads without its flag: the store's own, else the committed one.
+
+    ``committed(root)`` is where the study lies in the results folder beside the store; the
+    same path under ``reports/`` beside the store (where the study command writes without
+    ``--out``) comes first, unless the leaderboard is published, which reads the committed
+    study only. ``None`` where neither exists.
+    """
+    published = committed(root)
+    local = default_report_dir(root) / published.relative_to(Path(root).parent)
+    for path in ([] if publish else [local]) + [published]:
+        if path.exists():
+            return path
+    return None
+
+
 def cmd_leaderboard(args: argparse.Namespace, console: Console) -> int:
     """Build, write and print the leaderboard; one warning line per corrupt run."""
-    transfer = args.transfer or default_transfer(args.results)
-    if not args.transfer and not Path(transfer).exists():
-        transfer = None
     from scenarios.studies import robustness
 
-    robust = args.robustness or robustness.default_summary(args.results)
-    if not args.robustness and not Path(robust).exists():
-        robust = None
+    transfer = args.transfer or _study_beside(args.results, default_transfer, args.publish)
+    robust = args.robustness or _study_beside(args.results, robustness.default_summary,
+                                              args.publish)
     runs = scan_store(args.results)
     board = collect(args.results, transfer, runs)  # every check before anything is written
     levels, robust_rows = robustness.read_summary(robust) if robust is not None else ([], [])
@@ -95,10 +109,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "(refused without it)")
     parser.add_argument("--transfer", default=None, metavar="FILE",
                         help="transfer study for the fidelity-gap column (default: "
-                             "fidelity/transfer.json beside the store, where it exists)")
+                             "reports/fidelity/transfer.json beside the store, else "
+                             "fidelity/transfer.json beside it; with --publish only the "
+                             "latter)")
     parser.add_argument("--robustness", default=None, metavar="FILE",
                         help="robustness study (robustness.json of `flightbench robustness`) "
                              "for the per-level columns, written to leaderboard-robustness.md "
-                             "beside leaderboard.md (default: robustness/robustness.json "
-                             "beside the store, where it exists)")
+                             "beside leaderboard.md (default: found as --transfer is, under "
+                             "robustness/robustness.json)")
     parser.set_defaults(handler=cmd_leaderboard)
