@@ -117,6 +117,10 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the commi
   flightbench plot --what pareto --out results/figures
 }
 
+stage_modes() {  # ~15 s: the longitudinal modes of JSBSim's F-16 on the reduced trim grid
+  flightbench modes --rate-hz 60 --out results/trim-grid
+}
+
 stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debian's chromium)
   site=$(mktemp -d)/site
   flightbench site --out "$site"
@@ -127,7 +131,7 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
   stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 filter safety
-          robustness reports site)
+          robustness reports modes site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"
