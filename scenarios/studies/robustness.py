@@ -86,7 +86,10 @@ CSV_FIELDS = ("run_id", "backend", "vt_fps", "h_ft", "condition", "agent", "kind
               "reference", "train_episodes", "preset", "train_seed", "level", "mechanism",
               "episodes", "steps",
               "q_rmse_deg_s", "h_rmse_ft", "out_of_band_steps", "out_of_band_rate",
-              "failure_rate", "interventions", "seeds", "git_commit")
+              "failure_rate", "interventions", "seeds", "git_commit", "rate_hz")
+#: Fields a summary written before them may lack: read as their default (``None``, the
+#: default JSBSim rate).
+_LATER_FIELDS = ("rate_hz",)
 
 
 def default_out(root: str | Path) -> Path:
@@ -193,7 +196,7 @@ def summary_rows(records: Sequence[Mapping[str, Any]],
             flown = rec["levels"].get(level)
             if flown is None:
                 continue
-            *_, episodes, preset, _rate = row_key(flown["config"])  # None, None: a reference
+            *_, episodes, preset, rate = row_key(flown["config"])  # None, None: a reference
             for mode, agg in flown["modes"].items():
                 rows.append({
                     "run_id": rec["run_id"], "backend": rec["backend"],
@@ -212,6 +215,7 @@ def summary_rows(records: Sequence[Mapping[str, Any]],
                     "interventions": agg["interventions"],
                     "seeds": " ".join(str(s) for s in rec["eval_seeds"]),
                     "git_commit": flown["provenance"].get("git_commit"),
+                    "rate_hz": rate,
                 })
     return rows
 
@@ -231,9 +235,11 @@ def read_summary(path: str | Path) -> tuple[list[str], list[dict[str, Any]]]:
         data = store.read_json(path)
         levels, rows = list(data["levels"]), list(data["rows"])
         for row in rows:
-            missing = [k for k in CSV_FIELDS if k not in row]
+            missing = [k for k in CSV_FIELDS if k not in row and k not in _LATER_FIELDS]
             if missing:
                 raise KeyError(missing[0])
+            for name in _LATER_FIELDS:
+                row.setdefault(name, None)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"{path}: unreadable robustness study ({type(exc).__name__}: {exc}); "
                         "expected the robustness.json that `flightbench robustness` "
@@ -345,7 +351,7 @@ def leaderboard_markdown(tables: Sequence[LeaderboardTable], rows: Sequence[Mapp
     cells: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
         key = (r["backend"], float(r["vt_fps"]), float(r["h_ft"]), r["agent"], r["safety"],
-               r["train_episodes"], r["preset"])
+               r["train_episodes"], r["preset"], r["rate_hz"])
         modes = [m for m, _ in BOARD_MODES] if r["mechanism"] == "none" else [r["mechanism"]]
         for mode in modes:
             label = dict(BOARD_MODES)[mode]
@@ -364,7 +370,7 @@ def leaderboard_markdown(tables: Sequence[LeaderboardTable], rows: Sequence[Mapp
         for row in table.rows:
             key = (table.backend, float(table.vt_fps), float(table.h_ft), row.agent, row.safety,
                    None if row.reference else row.episodes,
-                   None if row.reference else table.preset)
+                   None if row.reference else table.preset, table.rate_hz)
             got = cells.get(key, {})
             lines.append(f"| {row.rank} | {row.text.get('agent', row.agent)} | {row.safety} | "
                          + " | ".join(bootstrap_ci(got[c]).format() if c in got else ""

@@ -203,3 +203,25 @@ def test_fewer_eval_seeds_fly_the_record_again_and_each_seed_flies_the_same_air(
         assert [{k: v for k, v in r.items() if k != "episode"}
                 for r in fewer["levels"][level]["episodes"]] == [
             by_seed[(mode, seed)] for mode in ("on", "off") for seed in SEEDS[:2]]
+
+
+def test_a_table_at_another_jsbsim_rate_takes_only_the_records_flown_at_its_rate():
+    """The oracle of a 60 Hz table is not shown with the robustness of the 120 Hz oracle."""
+    from scenarios.report.leaderboard.model import LeaderboardRow, LeaderboardTable
+    from scenarios.studies.robustness import leaderboard_markdown
+
+    def table(rate):
+        row = LeaderboardRow(1, "oracle", "none", True, None, 1, {}, {"agent": "oracle"})
+        return LeaderboardTable("jsbsim", 900.0, 20000.0, 60, "benchmark", False,
+                                f"table at {rate}", "rule", (), (row,), (), rate)
+
+    record = {"backend": "jsbsim", "vt_fps": 900.0, "h_ft": 20000.0, "agent": "oracle",
+              "safety": "none", "train_episodes": None, "preset": None, "rate_hz": None,
+              "mechanism": "none", "level": "severe", "q_rmse_deg_s": 1.5,
+              "out_of_band_rate": 0.25}
+    text = leaderboard_markdown([table(None), table(60.0)], [record], ["severe"], "study")
+    default, slow = (section.splitlines() for section in text.split("## table at ")[1:])
+    oracle_default = next(line for line in default if line.startswith("| 1 |"))
+    oracle_slow = next(line for line in slow if line.startswith("| 1 |"))
+    assert "1.5" in oracle_default and "0.25" in oracle_default
+    assert oracle_slow.replace(" ", "") == "|1|oracle|none|||||"
