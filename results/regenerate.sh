@@ -79,6 +79,21 @@ stage_jsbsim() {  # ~15 min: the short protocol on JSBSim and its like-for-like 
   done
 }
 
+stage_jsbsim60() {  # ~45 min (DQN) + many hours (tabular): JSBSim at 60 Hz, the linear protocols
+  # 60 Hz: the fidelity report's replay error is under 1 ft of altitude over 100 s (section 5).
+  flightbench baseline --backends jsbsim --vt 900 500 --h 20000 10000 --rate-hz 60
+  for case in nominal validation; do
+    flightbench run "scenarios/thesis-$case-dqn.yaml" --set "name=thesis-$case-dqn-short-60hz" \
+      --set 'backends=[jsbsim]' --set env.rate_hz=60 --set protocol.episodes=60 \
+      --set protocol.greedy_every=20 --set protocol.greedy_last=10 \
+      --set protocol.checkpoint_every=0
+  done
+  for case in nominal validation; do  # 25 runs of 3000 episodes each (resumable)
+    flightbench run "scenarios/thesis-$case-tabular.yaml" --set "name=thesis-$case-tabular-60hz" \
+      --set 'backends=[jsbsim]' --set env.rate_hz=60
+  done
+}
+
 stage_filter() {  # ~40 min (lti-thesis) + ~60 min (jsbsim): none, backtracking and the filter
   flightbench run scenarios/safety-filter-900.yaml scenarios/safety-filter-500.yaml
 }
@@ -130,7 +145,7 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
-  stages=(calibration lti references sensitivity gridworld jsbsim dqn dqn200 filter safety
+  stages=(calibration lti references sensitivity gridworld jsbsim jsbsim60 dqn dqn200 filter safety
           robustness reports modes site)
 fi
 for stage in "${stages[@]}"; do

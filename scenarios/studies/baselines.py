@@ -80,12 +80,15 @@ def baseline_scenario(
     Everything not named here (task, band, env settings) is the scenario default, so the
     rows are scored exactly as a learner's run of the default task. ``rate_hz``: JSBSim's
     integration rate where it is not the default, for the rows of a table whose learners
-    flew at another rate (the linear backends have none). Raises
+    flew at another rate (the linear backends have none); its runs are named
+    ``classical-<rate>hz`` so they do not replace the default rate's. Raises
     :class:`~scenarios.config.problems.ScenarioError` for a value the schema refuses.
     """
     env = {} if rate_hz is None else {"env": {"rate_hz": rate_hz}}
+    # the rate in the run ids too, so that one store holds the rows at both rates
+    name = "classical" if rate_hz is None else f"classical-{rate_hz:g}hz"
     return validate({
-        "name": "classical",
+        "name": name,
         "backends": list(backends),
         "conditions": [{"vt_fps": condition.vt_fps, "h_ft": condition.h_ft}],
         **env,

@@ -192,6 +192,12 @@ def test_flightbench_baseline_flies_jsbsim_rows_at_the_rate_asked(tmp_path):
     (run_dir,) = runs.iterdir()
     config = json.loads((run_dir / "config.json").read_text())
     assert config["env"]["rate_hz"] == 60.0 and store.inspect_run(run_dir).complete
+    assert run_dir.name == "classical-60hz__jsbsim__vt500-h10000__hold-trim__none__seed0"
+    # the default rate's row goes beside it, not in its place
+    proc = cli("baseline", "--results", str(runs), "--backends", "jsbsim", "--vt", "500",
+               "--h", "10000", "--seeds", "3", "--references", "hold-trim", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len([d for d in runs.iterdir() if store.inspect_run(d).complete]) == 2
 
 
 @pytest.mark.parametrize("rate", ["0", "-3", "20000"])
