@@ -85,6 +85,7 @@ from aircraft.jsbsim_model import (
     ModelSettings,
     PitchMode,
     TrimControls,
+    elevator_command_property,
 )
 from aircraft.jsbsim_trim import trimmed
 from aircraft.state import StateIndex, TrimCondition, TrimPoint
@@ -278,6 +279,11 @@ class JSBSimF16:
         if self._divergence is None:
             self._x = self._deviation(absolute)
         return StepResult(self._x.copy(), self._divergence)
+
+    @property
+    def elevator_command_property(self) -> str:
+        """The JSBSim property :meth:`step` commands the elevator through (full scale 1)."""
+        return elevator_command_property(self.actuator)
 
     @property
     def bank_deg(self) -> float:

@@ -89,7 +89,7 @@ __all__ = [
     "ALPHA_TABLE_DEG", "ALTITUDE_RANGE_FT", "ELEVATOR_ACTUATOR_LAG_RAD_S",
     "ELEVATOR_ACTUATOR_RATE_DEG_S", "ELEVATOR_FULL_SCALE_DEG", "STICK_LIMITS", "SYSTEMS_FILE",
     "SYSTEM_SWITCHES", "LateralHold", "ModelSettings", "Nodes", "PitchMode", "TrimControls",
-    "load_fdm",
+    "elevator_command_property", "load_fdm",
 ]
 
 #: Elevator travel at full stick: the model's 0.436 rad, in degrees.
@@ -272,10 +272,17 @@ def load_fdm(
         gear_force=node("forces/fbz-gear-lbs"),
         fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),
         phi=node("attitude/phi-rad"),
-        elevator_cmd=node("flightbench/elevator-actuator/cmd-norm" if actuator
-                          else "fcs/elevator-cmd-norm"),
+        elevator_cmd=node(elevator_command_property(actuator)),
     )
     return fdm, nodes
+
+
+def elevator_command_property(actuator: bool) -> str:
+    """The property an elevator deflection is commanded through (normalised, about trim).
+
+    The stabilator servo's input where it is flown, the model's own command otherwise.
+    """
+    return "flightbench/elevator-actuator/cmd-norm" if actuator else "fcs/elevator-cmd-norm"
 
 
 @dataclass(frozen=True)

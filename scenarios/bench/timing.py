@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from aircraft import JSBSimF16, TrimCondition, make_aircraft
+from aircraft.jsbsim_model import ELEVATOR_FULL_SCALE_DEG
 from envs.wrappers import THESIS_TABLE1, PotentialField, WrapperStack
 from scenarios.config.names import BACKENDS, NOMINAL
 from scenarios.results.provenance import machine_description
@@ -191,9 +192,15 @@ def _turbulence_label(level: str) -> str:
 
 def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
                    label: str) -> list[BenchResult]:
-    """The raw-loop and bare-env rows of one env (:func:`run_jsbsim_env_benchmarks`)."""
+    """The raw-loop and bare-env rows of one env (:func:`run_jsbsim_env_benchmarks`).
+
+    A third row times the raw loop that also sets the elevator command before each step's
+    frames, as the env does: what JSBSim itself spends on a moving elevator (its actuator,
+    its flight-control components), which no env can save, apart from the env's Python.
+    """
     substeps = env.aircraft.substeps
     frames = len(actions) * substeps
+    commands = [float(v) / ELEVATOR_FULL_SCALE_DEG for v in env.action_levels_deg[actions]]
 
     def raw_loop() -> float:
         env.reset(seed=0)
@@ -201,6 +208,18 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
         start = time.perf_counter()
         for _ in range(frames):
             run()
+        return frames / (time.perf_counter() - start)
+
+    def commanded_loop() -> float:
+        env.reset(seed=0)
+        run = env.aircraft.fdm.run
+        command = env.aircraft.fdm.get_property_manager().get_node(
+            env.aircraft.elevator_command_property).set_double_value
+        start = time.perf_counter()
+        for value in commands:
+            command(value)
+            for _ in range(substeps):
+                run()
         return frames / (time.perf_counter() - start)
 
     def env_loop() -> float:
@@ -211,13 +230,18 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
             step(a)
         return len(actions) / (time.perf_counter() - start)
 
-    raw, bare = [], []
-    for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
+    raw, commanded, bare = [], [], []
+    for _ in range(repeats):  # interleaved, so drifts in machine load hit all alike
         raw.append(raw_loop())
+        commanded.append(commanded_loop())
         bare.append(env_loop())
     raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
+    commanded_rate = statistics.median(commanded)
     raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
     return [BenchResult(raw_name, raw_rate, "iterations/s"),
+            BenchResult(f"jsbsim raw fdm.run() at {label}, elevator command set each step",
+                        commanded_rate, "iterations/s", ratio=commanded_rate / raw_rate,
+                        reference=raw_name),
             BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)", bare_rate,
                         "env steps/s", ratio=bare_rate * substeps / raw_rate,
                         reference=raw_name)]

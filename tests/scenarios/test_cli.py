@@ -54,18 +54,15 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
     from scenarios.bench.timing import run_jsbsim_env_benchmarks
 
     results = run_jsbsim_env_benchmarks(repeats=1, episode_steps=10)
-    assert [r.name for r in results] == [
-        "jsbsim raw fdm.run() at 120 Hz (env's model)",
-        "jsbsim env, bare, 120 Hz (24 frames a step)",
-        "jsbsim raw fdm.run() at 120 Hz, moderate turbulence (env's model)",
-        "jsbsim env, bare, 120 Hz, moderate turbulence (24 frames a step)",
-        "jsbsim raw fdm.run() at 60 Hz (env's model)",
-        "jsbsim env, bare, 60 Hz (12 frames a step)",
-        "jsbsim raw fdm.run() at 60 Hz, moderate turbulence (env's model)",
-        "jsbsim env, bare, 60 Hz, moderate turbulence (12 frames a step)",
-    ]
-    for pair, substeps in zip(range(0, 8, 2), (24, 24, 12, 12), strict=True):
-        raw, env = results[pair:pair + 2]
+    labels = ["120 Hz", "120 Hz, moderate turbulence", "60 Hz", "60 Hz, moderate turbulence"]
+    assert [r.name for r in results] == [name for label, substeps in zip(
+        labels, (24, 24, 12, 12), strict=True) for name in (
+            f"jsbsim raw fdm.run() at {label} (env's model)",
+            f"jsbsim raw fdm.run() at {label}, elevator command set each step",
+            f"jsbsim env, bare, {label} ({substeps} frames a step)")]
+    for first, substeps in zip(range(0, 12, 3), (24, 24, 12, 12), strict=True):
+        raw, commanded, env = results[first:first + 3]
+        assert commanded.reference == raw.name and commanded.unit == "iterations/s"
         assert env.reference == raw.name and env.unit == "env steps/s"
         assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
 
