@@ -268,6 +268,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.action_space = single_action_space(self.task, self.continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
         self._scorer = task_math.StepScorer(self.task)
+        self._max_steps = self.task.max_steps  # read every step
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
         #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
@@ -315,7 +316,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         result = self.aircraft.step(elevator)
         self._deviation = result.state
         self._steps = steps = self._steps + 1
-        max_steps = self.task.max_steps
+        max_steps = self._max_steps
         signals = self._scorer(self._deviation[0], steps, max_steps - steps)
         executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
         termination = None
