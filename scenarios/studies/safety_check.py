@@ -8,9 +8,11 @@ its 500 steps; its skipped steps are not counted).
 
 Mechanisms (:data:`MECHANISMS`)
     ``none``: the policy acts alone; ``backtracking``: the thesis's shield
-    (:class:`~envs.wrappers.BacktrackingShield` over the potential field, at its defaults;
-    Discrete actions only); ``filter``: the predictive safety filter
-    (:class:`~envs.wrappers.PredictiveSafetyFilter`, band imposed ``--margin`` ft inside).
+    (:class:`~envs.wrappers.BacktrackingShield` over the potential field; its override
+    threshold ``--u-high`` defaults to the wrapper's own, 30.2, where the ``benchmark``
+    preset trains learners behind 35.3; Discrete actions only); ``filter``: the predictive
+    safety filter (:class:`~envs.wrappers.PredictiveSafetyFilter`, band imposed ``--margin``
+    ft inside).
 
 Policies (:data:`POLICIES`), all driven by one generator seeded with ``--seed``
     ``random``: a uniformly random level (Discrete) or elevator (Box) at every step;
@@ -38,6 +40,7 @@ from aircraft import BACKENDS, TrimCondition
 from envs import F16PitchTrackEnv
 from envs.wrappers import BacktrackingShield, PotentialFieldWrapper, PredictiveSafetyFilter
 from envs.wrappers.filter import DEFAULT_FILTER_MARGIN_FT, REASON_NO_ADMISSIBLE
+from envs.wrappers.shield import DEFAULT_U_HIGH
 from scenarios.errors import UserError
 
 __all__ = ["ADVERSARY_HORIZON_S", "MECHANISMS", "POLICIES", "SafetyCheck", "make_policy",
@@ -82,7 +85,8 @@ class SafetyCheck:
 
 def protected_env(backend: str, vt_fps: float, h_ft: float, mechanism: str,
                   continuous: bool = False,
-                  margin_ft: float = DEFAULT_FILTER_MARGIN_FT) -> gym.Env:
+                  margin_ft: float = DEFAULT_FILTER_MARGIN_FT,
+                  u_high: float = DEFAULT_U_HIGH) -> gym.Env:
     """The pitch-tracking env at a condition behind ``mechanism`` (module docstring)."""
     if mechanism not in MECHANISMS:
         raise UserError(f"mechanism={mechanism!r}: expected one of {', '.join(MECHANISMS)}")
@@ -91,7 +95,10 @@ def protected_env(backend: str, vt_fps: float, h_ft: float, mechanism: str,
                         "shield needs Discrete actions")
     env: gym.Env = F16PitchTrackEnv(backend, vt_fps, h_ft, continuous=continuous)
     if mechanism == "backtracking":
-        return BacktrackingShield(PotentialFieldWrapper(env))
+        try:
+            return BacktrackingShield(PotentialFieldWrapper(env), u_high=u_high)
+        except ValueError as exc:
+            raise UserError(f"--u-high {u_high!r}: {exc}") from exc
     if mechanism == "filter":
         try:
             return PredictiveSafetyFilter(env, margin_ft=margin_ft)
@@ -138,11 +145,12 @@ def make_policy(name: str, env: F16PitchTrackEnv, rng: np.random.Generator) -> C
 
 def safety_check(backend: str, vt_fps: float, h_ft: float, mechanism: str, policy: str,
                  episodes: int, seed: int = 0, continuous: bool = False,
-                 margin_ft: float = DEFAULT_FILTER_MARGIN_FT) -> SafetyCheck:
+                 margin_ft: float = DEFAULT_FILTER_MARGIN_FT,
+                 u_high: float = DEFAULT_U_HIGH) -> SafetyCheck:
     """Fly ``episodes`` episodes and count the steps outside the band (module docstring)."""
     if episodes < 1:
         raise UserError(f"episodes={episodes!r}: expected an integer >= 1")
-    env = protected_env(backend, vt_fps, h_ft, mechanism, continuous, margin_ft)
+    env = protected_env(backend, vt_fps, h_ft, mechanism, continuous, margin_ft, u_high)
     base = env.unwrapped
     assert isinstance(base, F16PitchTrackEnv)
     new_episode = make_policy(policy, base, np.random.default_rng(seed))
@@ -175,9 +183,16 @@ def cmd_safety_check(args: argparse.Namespace, console: Console) -> int:
         raise UserError(str(exc)) from exc
     if not args.margin >= 0:
         raise UserError(f"--margin {args.margin!r}: expected a number of ft >= 0")
+    if args.u_high is not None and args.mechanism != "backtracking":
+        raise UserError(f"--u-high {args.u_high!r} with --mechanism {args.mechanism}: only the "
+                        "backtracking shield has an override threshold")
+    u_high = DEFAULT_U_HIGH if args.u_high is None else args.u_high
     result = safety_check(args.backend, args.vt, args.h, args.mechanism, args.policy,
-                          args.episodes, args.seed, args.actions == "continuous", args.margin)
-    table = Table(title=f"safety check: {args.policy} behind {args.mechanism}, {args.backend} "
+                          args.episodes, args.seed, args.actions == "continuous", args.margin,
+                          u_high)
+    behind = (f"backtracking (u_high {u_high:g})" if args.mechanism == "backtracking"
+              else args.mechanism)
+    table = Table(title=f"safety check: {args.policy} behind {behind}, {args.backend} "
                   f"at {args.vt:g} ft/s @ {args.h:g} ft, {args.actions} actions")
     for column in ("episodes", "steps", "out of band", "interventions / episode",
                    "no admissible action", "max |h_err| (ft)"):
@@ -217,4 +232,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--actions", choices=("discrete", "continuous"), default="discrete")
     p.add_argument("--margin", type=float, default=DEFAULT_FILTER_MARGIN_FT,
                    help="filter: how far inside the band edge it holds the band, ft")
+    p.add_argument("--u-high", type=float, default=None,
+                   help=f"backtracking: the field strength above which the shield overrides "
+                   f"whatever the trend (default {DEFAULT_U_HIGH:g}, the wrapper's; the "
+                   "benchmark preset trains behind 35.3)")
     p.set_defaults(handler=cmd_safety_check)

@@ -44,6 +44,20 @@ def test_the_adversary_beats_the_backtracking_shield():
     assert shielded.out_of_band_steps > 0 and shielded.interventions > 0
 
 
+def test_u_high_sets_the_shields_override_threshold(capsys):
+    # a higher threshold lets the adversary drive the altitude further before the override:
+    # measured 284 ft at 30.2 (|h_err| 250 ft) and 532 ft at 35.3 (the band edge), 3 episodes
+    args = ("lti-thesis", 900.0, 20000.0, "backtracking", "adversary", 3, 0)
+    low, high = safety_check(*args, u_high=30.2), safety_check(*args, u_high=35.3)
+    assert low == safety_check(*args)  # the wrapper's default
+    assert low.max_abs_h_err_ft < 300.0 < 500.0 < high.max_abs_h_err_ft
+    assert main(["safety-check", "--mechanism", "backtracking", "--policy", "adversary",
+                 "--episodes", "3", "--u-high", "35.3"]) == 0
+    out = capsys.readouterr().out
+    assert "u_high 35.3" in out
+    assert out.strip().splitlines()[-1] == high.last_line
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", POLICIES)
 @pytest.mark.parametrize(("backend", "vt", "h"), CASES)
@@ -59,6 +73,8 @@ def test_filter_zero_out_of_band_over_100_seeds(backend, vt, h, policy):
     (["--vt", "-5"], "vt_fps=-5.0"),
     (["--margin", "600"], "margin_ft=600.0"),
     (["--margin", "-1"], "--margin -1.0"),
+    (["--mechanism", "backtracking", "--u-high", "0"], "--u-high 0.0"),
+    (["--mechanism", "filter", "--u-high", "35.3"], "--u-high 35.3 with --mechanism filter"),
 ])
 def test_bad_input_is_one_line_and_exit_status_2(args, named):
     proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "safety-check", "--episodes",
