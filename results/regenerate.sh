@@ -98,7 +98,7 @@ stage_filter() {  # ~40 min (lti-thesis) + ~60 min (jsbsim): none, backtracking 
   flightbench run scenarios/safety-filter-900.yaml scenarios/safety-filter-500.yaml
 }
 
-stage_safety() {  # ~40 min: flightbench safety-check on JSBSim, every mechanism x policy x condition
+stage_safety() {  # ~45 min: flightbench safety-check on JSBSim, every mechanism x policy x condition
   # The filter over 100 episodes each, none and backtracking over 20; one file per case.
   mkdir -p results/safety
   for vt_h in "900 20000" "500 10000"; do
@@ -110,6 +110,10 @@ stage_safety() {  # ~40 min: flightbench safety-check on JSBSim, every mechanism
           --policy "$policy" --episodes "$episodes" --seed 0 \
           > "results/safety/jsbsim-vt$1-$mechanism-$policy.txt"
       done
+      # the shield at the benchmark preset's threshold, the band edge
+      flightbench safety-check --backend jsbsim --vt "$1" --h "$2" --mechanism backtracking \
+        --u-high 35.3 --policy "$policy" --episodes 20 --seed 0 \
+        > "results/safety/jsbsim-vt$1-backtracking-u35.3-$policy.txt"
     done
   done
 }
