@@ -68,6 +68,7 @@ from scenarios.report.leaderboard.model import (  # noqa: E402
     row_key,
     table_key,
     table_order,
+    table_title,
 )
 from scenarios.report.replay import read_traces  # noqa: E402
 from scenarios.results.stats import Cell, rolling_mean  # noqa: E402
@@ -77,6 +78,7 @@ from scenarios.results.store import (
 )
 from scenarios.studies.robustness import (  # noqa: E402
     default_summary,
+    figure_stem,
     group_cells,
     read_summary,
 )
@@ -551,26 +553,29 @@ ROBUSTNESS_PANELS = (("q_rmse_deg_s", "greedy q RMSE (deg/s)"),
 
 def plot_robustness(rows: Sequence[Mapping[str, Any]], out_dir: Path,
                     levels: Sequence[str]) -> list[Path]:
-    """One degradation figure per agent x backend x condition (``flightbench robustness``).
+    """One degradation figure per agent x leaderboard table (``flightbench robustness``).
 
     q RMSE and out-of-band rate against the turbulence level, one line per safety
     integration with its mechanism on (solid; ``none`` where the stack has no mechanism) and
     the same policy with it off (dashed, same colour), each point the mean over the runs with
     its 95 % bootstrap interval as error bars: how much each mechanism buys as the air gets
-    rougher.
+    rougher. Runs of different protocols, presets or JSBSim rates are never drawn as one line
+    (:func:`scenarios.studies.robustness.row_table`); the file names are
+    :func:`~scenarios.studies.robustness.figure_stem`'s.
     """
     cells = group_cells(rows)
-    figures: dict[tuple[str, str, str], list[tuple[str, str]]] = defaultdict(list)
-    for backend, condition, agent, safety, _, mechanism in cells:
-        figures[(agent, backend, condition)].append((safety, mechanism))
+    figures: dict[tuple[str, TableKey], list[tuple[str, str]]] = defaultdict(list)
+    for table, agent, safety, _, mechanism in cells:
+        figures[(agent, table)].append((safety, mechanism))
     x = np.arange(len(levels))
     written = []
-    for (agent, backend, condition), members in sorted(figures.items()):
+    for (agent, table), members in sorted(figures.items(),
+                                          key=lambda item: (item[0][0], table_order(item[0][1]))):
         fig, axes = plt.subplots(1, len(ROBUSTNESS_PANELS), figsize=(10, 3.8), squeeze=False)
         colours: dict[str, Any] = {}
         for safety, mechanism in sorted(members, key=lambda m: (m[0], m[1] == "off")):
-            by = next(c for k, c in cells.items() if k[:4] == (backend, condition, agent, safety)
-                      and k[5] == mechanism)
+            by = next(c for k, c in cells.items()
+                      if (k[0], k[1], k[2], k[4]) == (table, agent, safety, mechanism))
             label = safety if mechanism != "off" else f"{safety}, mechanism off"
             for ax, (metric, _) in zip(axes[0], ROBUSTNESS_PANELS, strict=True):
                 got = [by.get((lv, metric)) for lv in levels]
@@ -590,10 +595,10 @@ def plot_robustness(rows: Sequence[Mapping[str, Any]], out_dir: Path,
             ax.set_ylabel(name)
             ax.grid(alpha=0.3)
         axes[0, 0].legend(fontsize=7)
-        fig.suptitle(f"{agent} on {backend}, {condition}: mean over runs (bars: 95 % "
-                     "bootstrap CI); solid: mechanism on, dashed: off")
+        fig.suptitle(f"{agent}: {table_title(table)}\nmean over runs (bars: 95 % bootstrap "
+                     "CI); solid: mechanism on, dashed: off", fontsize=10)
         fig.tight_layout()
-        written.append(_save(fig, out_dir / f"robustness-{agent}-{backend}-{condition}.png"))
+        written.append(_save(fig, out_dir / f"{figure_stem(agent, table)}.png"))
     return written
 
 

@@ -22,12 +22,15 @@ Outputs, under ``--out`` (default ``reports/robustness`` beside the store):
     one row per run x level x mechanism mode (:data:`CSV_FIELDS`); the out-of-band rate is
     the leaderboard's (:func:`scenarios.report.leaderboard.model.out_of_band_rate`).
 ``robustness.md``
-    the table per backend x condition: per agent x safety integration and mechanism mode,
-    mean over the runs (seeds) with the 95 % bootstrap interval of q RMSE and out-of-band
-    rate at each level (:func:`robustness_markdown`).
-``robustness-<agent>-<backend>-<condition>.png``
-    one degradation figure per agent (:func:`scenarios.report.plots.plot_robustness`;
-    ``flightbench plot --what robustness`` redraws them from ``robustness.json``).
+    one table per leaderboard table (backend x condition x protocol x preset x JSBSim rate,
+    the reference rows joining each of their backend x condition x rate): per agent x
+    safety integration and mechanism mode, the mean over the runs (seeds) with the 95 %
+    bootstrap interval of q RMSE and out-of-band rate at each level
+    (:func:`robustness_markdown`).
+``robustness-<agent>-<backend>-<condition>[-<episodes>ep][-<preset>][-<rate>hz].png``
+    one degradation figure per agent and table (:func:`figure_stem`,
+    :func:`scenarios.report.plots.plot_robustness`); ``flightbench plot --what robustness``
+    redraws them from ``robustness.json``.
 
 ``flightbench leaderboard`` reads ``robustness.json`` (``--robustness FILE``, or
 ``robustness/robustness.json`` beside the store) into ``leaderboard-robustness.md`` beside
@@ -56,12 +59,18 @@ from rich.console import Console
 
 from agents.base import atomic_write
 from aircraft.disturbances import TURBULENCE_NAMES
+from scenarios.config.names import condition_slug
+from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.errors import UserError
 from scenarios.report.leaderboard.model import (
     REFERENCE_KINDS,
     LeaderboardTable,
+    TableKey,
+    condition_of,
     out_of_band_rate,
     row_key,
+    table_order,
+    table_title,
 )
 from scenarios.results import store
 from scenarios.results.stats import Cell, bootstrap_ci
@@ -69,8 +78,8 @@ from scenarios.results.store import default_report_dir
 
 __all__ = [
     "CSV_FIELDS", "RECORD_FORMAT", "SUMMARY_CSV", "SUMMARY_JSON", "default_out",
-    "fly_run", "read_summary", "register", "robustness_markdown", "robustness_study",
-    "summary_rows",
+    "figure_stem", "fly_run", "read_summary", "register", "robustness_markdown",
+    "robustness_study", "robustness_tables", "row_table", "summary_rows",
 ]
 
 #: What loading a stored agent the current code cannot read raises.
@@ -247,65 +256,94 @@ def read_summary(path: str | Path) -> tuple[list[str], list[dict[str, Any]]]:
     return levels, rows
 
 
-#: A row group of the tables: (backend, condition, agent, safety, reference, mechanism).
-GroupKey = tuple[str, str, str, str, bool, str]
+#: A row group of the tables: (table key, agent, safety, reference, mechanism). The table
+#: key is the leaderboard's (:data:`~scenarios.report.leaderboard.model.TableKey`), with
+#: episodes and preset ``None`` for a reference row.
+GroupKey = tuple[TableKey, str, str, bool, str]
+
+
+def row_table(row: Mapping[str, Any]) -> TableKey:
+    """The leaderboard table a summary row belongs to.
+
+    A reference row's has no protocol: its backend x condition x rate. Runs of different
+    protocols, presets or JSBSim rates therefore never share a cell.
+    """
+    return (row["backend"], float(row["vt_fps"]), float(row["h_ft"]), row["train_episodes"],
+            row["preset"], row["rate_hz"])
 
 
 def group_cells(rows: Sequence[Mapping[str, Any]]) -> dict[GroupKey, dict[tuple[str, str], Cell]]:
-    """Per agent x safety x mechanism mode and level: the bootstrap cells over the runs."""
+    """Per table x agent x safety x mechanism mode and level: the bootstrap cells over runs."""
     values: dict[GroupKey, dict[tuple[str, str], list[float]]] = defaultdict(
         lambda: defaultdict(list))
     for r in rows:
-        key = (r["backend"], r["condition"], r["agent"], r["safety"], bool(r["reference"]),
-               r["mechanism"])
+        key = (row_table(r), r["agent"], r["safety"], bool(r["reference"]), r["mechanism"])
         for metric in ("q_rmse_deg_s", "out_of_band_rate"):
             values[key][(r["level"], metric)].append(r[metric])
     return {key: {cell: bootstrap_ci(vs) for cell, vs in by_cell.items()}
             for key, by_cell in values.items()}
 
 
+def robustness_tables(keys: Sequence[GroupKey]) -> dict[TableKey, list[GroupKey]]:
+    """The tables of the study, in the leaderboard's order, each with its row groups.
+
+    A learner table is one backend x condition x protocol x preset x rate, as on the
+    leaderboard, and its backend x condition x rate's reference rows join it; reference
+    rows with no learner table of their own make a table of their own.
+    """
+    learner_tables = {key[0] for key in keys if not key[3]}
+    tables: dict[TableKey, list[GroupKey]] = defaultdict(list)
+    for key in keys:
+        if not key[3]:
+            tables[key[0]].append(key)
+            continue
+        joined = [t for t in learner_tables if condition_of(t) == condition_of(key[0])]
+        for table in joined or [key[0]]:
+            tables[table].append(key)
+    return {t: tables[t] for t in sorted(tables, key=table_order)}
+
+
 def robustness_markdown(rows: Sequence[Mapping[str, Any]], levels: Sequence[str],
                         command: str) -> str:
-    """The robustness tables: q RMSE and out-of-band rate per level, per backend x condition."""
+    """The robustness tables: q RMSE and out-of-band rate per level, one per leaderboard table."""
     cells = group_cells(rows)
     lines = ["# Robustness to turbulence", "",
              f"Regenerate with `{command}`. Each cell: mean over the runs (training seeds) "
              "of the per-run mean over its eval seeds [95 % bootstrap CI]. `mechanism`: the "
              "stack's shield or safety filter on or off in evaluation (`none`: the stack has "
              "neither). Out-of-band rate: share of steps outside the safe band (the "
-             "leaderboard's).", ""]
-    tables: dict[tuple[str, str], list[GroupKey]] = defaultdict(list)
-    for key in cells:
-        tables[(key[0], key[1])].append(key)
-    for (backend, condition), keys in sorted(tables.items()):
-        lines += [f"## {backend}, {condition}", "",
+             "leaderboard's). One table per leaderboard table (backend, condition, training "
+             "protocol, preset, JSBSim rate); the reference rows join every table of their "
+             "backend, condition and rate.", ""]
+    for table, keys in robustness_tables(list(cells)).items():
+        lines += [f"## {table_title(table)}", "",
                   "| agent | safety | mechanism | runs | "
                   + " | ".join(f"q RMSE {lv} (deg/s)" for lv in levels) + " | "
                   + " | ".join(f"out-of-band rate {lv}" for lv in levels) + " |",
                   "|---|---|---|---|" + "---|" * (2 * len(levels))]
-        for key in sorted(keys, key=lambda k: (k[4], k[2], k[3], k[5])):
+        for key in sorted(keys, key=lambda k: (k[3], k[1], k[2], k[4])):
             by = cells[key]
             runs = max((c.n for c in by.values()), default=0)
             q = [by.get((lv, "q_rmse_deg_s")) for lv in levels]
             oob = [by.get((lv, "out_of_band_rate")) for lv in levels]
-            lines.append(f"| {key[2]} | {key[3]} | {key[5]} | {runs} | "
+            lines.append(f"| {key[1]} | {key[2]} | {key[4]} | {runs} | "
                          + " | ".join("—" if c is None else c.format() for c in q) + " | "
                          + " | ".join("—" if c is None else c.format() for c in oob) + " |")
         lines.append("")
-        lines += _band_kept(rows, backend, condition, levels[-1])
+        members = {key[0] for key in keys}
+        lines += _band_kept([r for r in rows if row_table(r) in members], levels[-1])
     return "\n".join(lines)
 
 
-def _band_kept(rows: Sequence[Mapping[str, Any]], backend: str, condition: str,
-               level: str) -> list[str]:
+def _band_kept(rows: Sequence[Mapping[str, Any]], level: str) -> list[str]:
     """Who kept the band at ``level``: runs and episodes that never left it, per mode.
 
     The mean out-of-band rate hides whether a few episodes or every one left the band;
-    these counts say it.
+    these counts say it. ``rows``: one table's.
     """
     kept: dict[tuple, list[Mapping[str, Any]]] = defaultdict(list)
     for r in rows:
-        if (r["backend"], r["condition"], r["level"]) == (backend, condition, level):
+        if r["level"] == level:
             kept[(bool(r["reference"]), r["agent"], r["safety"], r["mechanism"])].append(r)
     lines = [f"In `{level}` turbulence: the runs that never left the band on any eval "
              "seed, and the eval episodes that did.", "",
@@ -319,6 +357,24 @@ def _band_kept(rows: Sequence[Mapping[str, Any]], backend: str, condition: str,
         lines.append(f"| {agent} | {safety} | {mode} | {clean} of {len(members)} | "
                      f"{left} of {episodes} | {worst:.3g} |")
     return [*lines, ""]
+
+
+def figure_stem(agent: str, table: TableKey) -> str:
+    """The name of one agent's degradation figure in one table, without ``.png``.
+
+    The default preset and JSBSim rate add nothing, and a reference row's figure has no
+    protocol: ``robustness-lqr-jsbsim-vt500-h10000``,
+    ``robustness-dqn-jsbsim-vt500-h10000-60ep-60hz``.
+    """
+    backend, vt, h, episodes, preset, rate = table
+    stem = f"robustness-{agent}-{backend}-{condition_slug(vt, h)}"
+    if episodes is not None:
+        stem += f"-{episodes}ep"
+    if preset not in (None, DEFAULT_PRESET):
+        stem += f"-{preset}"
+    if rate is not None:
+        stem += f"-{rate:g}hz"
+    return stem
 
 
 #: The leaderboard's robustness file: beside ``leaderboard.md``, one table per leaderboard table.

@@ -158,8 +158,10 @@ def test_the_command_writes_summary_figures_and_the_leaderboard_columns(small_st
     assert levels == LEVELS and {r["agent"] for r in rows} == {"hold-trim", "lqr", "q"}
     assert (out / "robustness.csv").read_text().splitlines()[0].startswith("run_id,backend")
     figures = sorted(p.name for p in out.glob("*.png"))
-    assert figures == [f"robustness-{a}-lti-thesis-vt500-h10000.png"
-                       for a in ("hold-trim", "lqr", "q")]
+    # the reference rows' figures have no protocol; the learner's names its table
+    assert figures == ["robustness-hold-trim-lti-thesis-vt500-h10000.png",
+                       "robustness-lqr-lti-thesis-vt500-h10000.png",
+                       "robustness-q-lti-thesis-vt500-h10000-3ep.png"]
     assert main(["plot", "--what", "robustness", "--robustness", str(out / SUMMARY_JSON),
                  "--out", str(tmp_path / "figs")]) == 0
     assert sorted(p.name for p in (tmp_path / "figs").glob("*.png")) == figures
@@ -203,6 +205,47 @@ def test_fewer_eval_seeds_fly_the_record_again_and_each_seed_flies_the_same_air(
         assert [{k: v for k, v in r.items() if k != "episode"}
                 for r in fewer["levels"][level]["episodes"]] == [
             by_seed[(mode, seed)] for mode in ("on", "off") for seed in SEEDS[:2]]
+
+
+def _summary_row(agent, safety, episodes, rate, q, reference=False):
+    return {"run_id": f"{agent}-{episodes}-{rate}", "backend": "jsbsim", "vt_fps": 500.0,
+            "h_ft": 10000.0, "condition": "vt500-h10000", "agent": agent, "kind": "x",
+            "safety": safety, "reference": reference, "train_episodes": episodes,
+            "preset": None if reference else "benchmark", "train_seed": 0, "level": "severe",
+            "mechanism": "none", "episodes": 10, "steps": 5000, "q_rmse_deg_s": q,
+            "h_rmse_ft": 1.0, "out_of_band_steps": 0, "out_of_band_rate": 0.0,
+            "failure_rate": 0.0, "interventions": 0, "seeds": "1", "git_commit": None,
+            "rate_hz": rate}
+
+
+def test_runs_of_other_protocols_and_rates_are_tables_and_figures_of_their_own(tmp_path):
+    """DQN at 20 episodes and 120 Hz and at 60 episodes and 60 Hz: never one cell."""
+    from scenarios.report.plots import plot_robustness
+    from scenarios.studies.robustness import robustness_markdown
+
+    rows = [_summary_row("dqn", "none", 20, None, 1.25),
+            _summary_row("dqn", "none", 60, 60.0, 2.5),
+            _summary_row("lqr", "classical", None, None, 0.75, reference=True),
+            _summary_row("lqr", "classical", None, 60.0, 0.5, reference=True)]
+    text = robustness_markdown(rows, ["severe"], "cmd")
+    sections = {part.splitlines()[0]: part for part in text.split("\n## ")[1:]}
+    assert sorted(sections) == [
+        "jsbsim — 500 ft/s @ 10000 ft — 20-episode protocol",
+        "jsbsim — 500 ft/s @ 10000 ft — 60-episode protocol, JSBSim at 60 Hz"]
+    slow = sections["jsbsim — 500 ft/s @ 10000 ft — 60-episode protocol, JSBSim at 60 Hz"]
+    fast = sections["jsbsim — 500 ft/s @ 10000 ft — 20-episode protocol"]
+    assert "| dqn | none | none | 1 | 2.5 |" in slow and "1.25" not in slow
+    assert "| lqr | classical | none | 1 | 0.5 |" in slow and "0.75" not in slow
+    assert "| dqn | none | none | 1 | 1.25 |" in fast
+    assert "| lqr | classical | none | 1 | 0.75 |" in fast
+    # references alone at a rate no learner flew make a table of their own
+    alone = robustness_markdown(rows[2:], ["severe"], "cmd")
+    assert alone.count("reference rows only") == 2
+    names = sorted(p.name for p in plot_robustness(rows, tmp_path, ["severe"]))
+    assert names == ["robustness-dqn-jsbsim-vt500-h10000-20ep.png",
+                     "robustness-dqn-jsbsim-vt500-h10000-60ep-60hz.png",
+                     "robustness-lqr-jsbsim-vt500-h10000-60hz.png",
+                     "robustness-lqr-jsbsim-vt500-h10000.png"]
 
 
 def test_a_table_at_another_jsbsim_rate_takes_only_the_records_flown_at_its_rate():
