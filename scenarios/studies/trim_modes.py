@@ -12,6 +12,12 @@ without that, so each point's modes are computed once, from JSBSim's own lineari
 Outputs (``--out DIR``): ``modes.json`` (format ``flightbench.modes/1``: the arguments, one
 record per point with its trim, ``M_alpha``, every root and its label, and provenance) and
 ``modes.md`` (one table row per point).
+
+With ``--results STORE`` (the store of ``scenarios/jsbsim-trim-sweep.yaml``), each point also
+gets the leaderboard's rows of that store at that point and rate (:func:`learner_rows`): the
+agent, its safety integration, its rank in its table and the cells of
+:data:`LEARNER_COLUMNS` as the leaderboard prints them, so that a learner's result is read
+beside the aircraft it flew. ``modes.md`` then has a second table, one line per point and row.
 """
 
 from __future__ import annotations
@@ -31,17 +37,30 @@ from aircraft.jsbsim_f16 import PitchMode
 from aircraft.linearise import linearise
 from aircraft.state import StateIndex, TrimCondition
 from scenarios.errors import UserError
+from scenarios.report.leaderboard.model import (
+    DEFAULT_RATE_HZ,
+    OOB,
+    Q_RMSE,
+    RATIO_COLUMN,
+    TRAIN_COST,
+    LeaderboardTable,
+)
 from scenarios.results import provenance
 from scenarios.results.jsonio import write_json
 from scenarios.studies.fidelity import classify_modes
 
-__all__ = ["point_modes", "register"]
+__all__ = ["LEARNER_COLUMNS", "learner_rows", "point_modes", "register"]
 
 FORMAT = "flightbench.modes/1"
 #: The reduced grid of the trim-condition study: the two thesis conditions' airspeeds and
 #: 700 ft/s, each at 10 000, 15 000 and 20 000 ft.
 DEFAULT_VT = (500.0, 700.0, 900.0)
 DEFAULT_H = (10_000.0, 15_000.0, 20_000.0)
+#: The leaderboard columns the learner table of ``modes.md`` shows, as the leaderboard
+#: prints them: how well each row tracks, how often it leaves the band with its mechanism
+#: off and on, and what training cost.
+LEARNER_COLUMNS = (Q_RMSE, RATIO_COLUMN, OOB, "greedy out-of-band rate, shield on", TRAIN_COST,
+                   "training failure rate")
 
 
 def point_modes(condition: TrimCondition, pitch_mode: PitchMode = "direct",
@@ -63,6 +82,27 @@ def point_modes(condition: TrimCondition, pitch_mode: PitchMode = "direct",
         "character": character(modes),
         "model": model.source,
     }
+
+
+def learner_rows(tables: Sequence[LeaderboardTable], vt_fps: float, h_ft: float,
+                 rate_hz: float) -> list[dict[str, Any]]:
+    """The leaderboard's rows on ``jsbsim`` at one point and rate, table by table.
+
+    Each row: the table's title, the row's rank, agent, safety and seeds, and the displayed
+    text of every :data:`LEARNER_COLUMNS` column. The reference rows come with their table,
+    as on the leaderboard.
+    """
+    rate = None if rate_hz == DEFAULT_RATE_HZ else float(rate_hz)
+    rows = []
+    for table in tables:
+        if (table.backend, table.vt_fps, table.h_ft, table.rate_hz) != ("jsbsim", vt_fps, h_ft,
+                                                                        rate):
+            continue
+        for row in table.rows:
+            rows.append({"table": table.title, "rank": row.rank, "agent": row.agent,
+                         "safety": row.safety, "reference": row.reference, "seeds": row.seeds,
+                         "cells": {c: row.text.get(c, "") for c in LEARNER_COLUMNS}})
+    return rows
 
 
 def character(modes: Sequence[Mapping[str, Any]]) -> str:
@@ -115,7 +155,32 @@ def modes_markdown(study: Mapping[str, Any]) -> str:
             f"{_roots_of(p['modes'], ('short period', 'short period (real)', 'oscillatory'))} | "
             f"{_roots_of(p['modes'], ('phugoid',))} | "
             f"{_roots_of(p['modes'], ('slow real', 'integrator'))} | {p['character']} |")
+    if "results" in study:
+        lines += _learners_markdown(study)
     return "\n".join(lines) + "\n"
+
+
+def _learners_markdown(study: Mapping[str, Any]) -> list[str]:
+    """The second table of ``modes.md``: the leaderboard's rows at each point."""
+    lines = ["", "## The leaderboard's rows at each point", "",
+             f"From the store `{study['results']}`, as `flightbench leaderboard` ranks and "
+             "prints them: each point's tables on `jsbsim` at this rate (one per training "
+             "protocol), their rows in rank order, the reference rows among them. Cells: mean "
+             "over the training seeds [95 % bootstrap CI].", "",
+             "| vt (ft/s) | h (ft) | character | table | rank | agent | safety | seeds | "
+             + " | ".join(LEARNER_COLUMNS) + " |",
+             "|---|---|---|---|---|---|---|---|" + "---|" * len(LEARNER_COLUMNS)]
+    for p in study["points"]:
+        if not p["learners"]:
+            lines.append(f"| {p['vt_fps']:g} | {p['h_ft']:g} | {p['character']} | no runs | "
+                         + " | " * (3 + len(LEARNER_COLUMNS)) + " |")
+            continue
+        for r in p["learners"]:
+            protocol = r["table"].split(" — ")[-1]
+            lines.append(f"| {p['vt_fps']:g} | {p['h_ft']:g} | {p['character']} | {protocol} | "
+                         f"{r['rank']} | {r['agent']} | {r['safety']} | {r['seeds']} | "
+                         + " | ".join(r["cells"][c] for c in LEARNER_COLUMNS) + " |")
+    return lines
 
 
 def cmd_modes(args: argparse.Namespace, console: Console) -> int:
@@ -127,6 +192,14 @@ def cmd_modes(args: argparse.Namespace, console: Console) -> int:
     if not 0 < args.rate_hz <= 10_000:
         raise UserError(f"--rate-hz {args.rate_hz:g}: expected an integration rate in (0, "
                         "10000] Hz")
+    tables = None
+    if args.results is not None:
+        if not Path(args.results).is_dir():
+            raise UserError(f"--results {args.results}: no such directory; expected the "
+                            "results store of the trim grid's runs")
+        from scenarios.report.leaderboard.aggregate import leaderboard_tables
+
+        tables = leaderboard_tables(args.results)
     try:
         points = [point_modes(TrimCondition(vt, h), args.pitch_mode, args.rate_hz)
                   for h, vt in itertools.product(args.h, args.vt)]
@@ -134,9 +207,16 @@ def cmd_modes(args: argparse.Namespace, console: Console) -> int:
         raise UserError(str(exc).splitlines()[0]) from exc
     command = ("flightbench modes --vt " + " ".join(f"{v:g}" for v in args.vt) + " --h "
                + " ".join(f"{h:g}" for h in args.h) + f" --rate-hz {args.rate_hz:g} "
-               f"--pitch-mode {args.pitch_mode} --out {args.out}")
-    study = {"format": FORMAT, "command": command, "pitch_mode": args.pitch_mode,
-             "rate_hz": args.rate_hz, "points": points, "provenance": provenance.collect()}
+               f"--pitch-mode {args.pitch_mode}"
+               + ("" if args.results is None else f" --results {args.results}")
+               + f" --out {args.out}")
+    study: dict[str, Any] = {"format": FORMAT, "command": command,
+                             "pitch_mode": args.pitch_mode, "rate_hz": args.rate_hz,
+                             "points": points, "provenance": provenance.collect()}
+    if tables is not None:
+        study["results"] = str(args.results)
+        for p in points:
+            p["learners"] = learner_rows(tables, p["vt_fps"], p["h_ft"], args.rate_hz)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "modes.json", study)
@@ -162,5 +242,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="trim altitudes, ft")
     p.add_argument("--rate-hz", type=float, default=120.0, help="JSBSim integration rate")
     p.add_argument("--pitch-mode", default="direct", choices=("direct", "fbw"))
+    p.add_argument("--results", metavar="STORE", default=None,
+                   help="a results store (the trim grid's runs): add the leaderboard's rows "
+                   "at each point and rate")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for modes.json/.md")
     p.set_defaults(handler=cmd_modes)

@@ -60,7 +60,49 @@ def test_flightbench_modes_writes_the_table_and_the_json(tmp_path):
     assert table.count("\n| 500 | 10000 |") == 1 and table.count("\n| 700 | 10000 |") == 1
 
 
-@pytest.mark.parametrize("args", [["--vt", "-500"], ["--h", "nan"], ["--rate-hz", "0"]])
+def test_with_a_store_each_point_gets_the_leaderboards_rows_at_its_rate(tmp_path):
+    """A tiny JSBSim run at one point of two: its row beside that point's modes, as the
+    leaderboard prints it; a run at another rate is not the point's."""
+    from rich.console import Console
+
+    from scenarios.config.schema import validate
+    from scenarios.report.leaderboard.aggregate import leaderboard_tables
+    from scenarios.run.runner import run_scenarios
+
+    def tiny(name, rate):
+        return validate({
+            "name": name, "backends": ["jsbsim"], "conditions": [{"vt_fps": 700.0,
+                                                                  "h_ft": 10000.0}],
+            "task": {"duration_s": 4.0}, "env": {"rate_hz": rate},
+            "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]}],
+            "protocol": {"episodes": 2, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                         "train_seeds": [0], "eval_seeds": [7], "checkpoint_every": 0},
+            "log": {"telemetry": "none"}})
+
+    root = tmp_path / "runs"
+    status, _ = run_scenarios([tiny("grid", 60.0), tiny("grid-120", 120.0)], root, 1,
+                              Console(file=None, quiet=True))
+    assert status == 0
+    out = tmp_path / "modes"
+    proc = cli("modes", "--vt", "500", "700", "--h", "10000", "--rate-hz", "60", "--results",
+               str(root), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    study = json.loads((out / "modes.json").read_text())
+    by_point = {(p["vt_fps"], p["h_ft"]): p["learners"] for p in study["points"]}
+    assert by_point[(500.0, 10000.0)] == []
+    (row,) = by_point[(700.0, 10000.0)]
+    table = next(t for t in leaderboard_tables(root) if t.rate_hz == 60.0)
+    (expected,) = table.rows
+    assert (row["agent"], row["safety"], row["rank"], row["seeds"]) == ("q", "pure", 1, 1)
+    assert row["cells"]["greedy q RMSE (deg/s)"] == expected.text["greedy q RMSE (deg/s)"]
+    assert row["table"] == table.title and "JSBSim at 60 Hz" in row["table"]
+    text = (out / "modes.md").read_text()
+    assert f"--results {root}" in text and "| 500 | 10000 | " in text and "no runs" in text
+    assert text.count("| q | pure | 1 |") == 1  # the 120 Hz run is not this grid's
+
+
+@pytest.mark.parametrize("args", [["--vt", "-500"], ["--h", "nan"], ["--rate-hz", "0"],
+                                  ["--results", "no-such-store"]])
 def test_flightbench_modes_refuses_bad_input_in_one_line_and_writes_nothing(tmp_path, args):
     proc = cli("modes", *args, "--out", str(tmp_path / "modes"), cwd=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
