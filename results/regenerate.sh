@@ -118,11 +118,14 @@ stage_safety() {  # ~45 min: flightbench safety-check on JSBSim, every mechanism
   done
 }
 
-stage_robustness() {  # ~25 min: the filter-500 runs and the 500 ft/s reference rows on JSBSim,
-  # each flown on its eval seeds in none, light, moderate and severe turbulence (resumes)
+stage_robustness() {  # ~25 min + ~90 min: each stored policy flown on its eval seeds in none,
+  # light, moderate and severe turbulence (resumes): the filter-500 runs and the 500 ft/s
+  # reference rows on JSBSim; the JSBSim 60 Hz DQN runs and the 60 Hz reference rows
   flightbench robustness --results results/runs --out results/robustness \
     --levels none light moderate severe --workers 2 \
-    --runs 'safety-filter-500__jsbsim__*' 'classical__jsbsim__vt500-h10000__*'
+    --runs 'safety-filter-500__jsbsim__*' 'classical__jsbsim__vt500-h10000__*' \
+    'thesis-*-dqn-short-60hz__jsbsim__*' 'classical-60hz__jsbsim__vt900-h20000__*' \
+    'classical-60hz__jsbsim__vt500-h10000__*'
 }
 
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
@@ -136,8 +139,16 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the commi
   flightbench plot --what pareto --out results/figures
 }
 
-stage_modes() {  # ~15 s: the longitudinal modes of JSBSim's F-16 on the reduced trim grid
-  flightbench modes --rate-hz 60 --out results/trim-grid
+stage_trimgrid() {  # ~3 h: the reduced trim grid's learners (90 runs) and reference rows, 60 Hz
+  flightbench run scenarios/jsbsim-trim-sweep.yaml
+  flightbench baseline --backends jsbsim --rate-hz 60 \
+    --vt 500 700 900 500 700 900 500 700 900 \
+    --h 10000 10000 10000 15000 15000 15000 20000 20000 20000
+}
+
+stage_modes() {  # ~1 min: the longitudinal modes of JSBSim's F-16 on the reduced trim grid,
+  # beside the leaderboard's rows at each point at 60 Hz (the trimgrid and jsbsim60 stages)
+  flightbench modes --rate-hz 60 --results results/runs --out results/trim-grid
 }
 
 stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debian's chromium)
@@ -150,7 +161,7 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
   stages=(calibration lti references sensitivity gridworld jsbsim jsbsim60 dqn dqn200 filter safety
-          robustness reports modes site)
+          robustness reports trimgrid modes site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"
