@@ -333,8 +333,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       "all)")
     base.add_argument("--design-on", default="env", choices=DESIGN_MODELS,
                       help="model the LQR gains are designed on: the backend's own linear model "
-                      "(env), or the thesis LTI where the thesis has one (thesis: the "
-                      "committed rows)")
+                      "(env, the committed rows), or the thesis LTI where the thesis has one "
+                      "(thesis)")
     base.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
                       help="JSBSim integration rate of the jsbsim rows (default: the scenario "
                       "default, 120 Hz), for a table whose learners flew at another rate")
