@@ -295,7 +295,8 @@ class JSBSimF16:
 
     def _deviation(self, absolute: list[float]) -> np.ndarray:
         assert self._controls is not None
-        return (np.array(absolute) - self._controls.trim_state)[None, :]
+        return np.array([[value - trim for value, trim in zip(
+            absolute, self._controls.trim_readings, strict=True)]])
 
     def _check(self, absolute: list[float]) -> Divergence | None:
         """Plain-float checks: this runs every agent step.

@@ -177,6 +177,16 @@ class TrimControls:
         state[StateIndex.Q] = self.level_pitch_rate
         return state
 
+    @functools.cached_property
+    def trim_readings(self) -> tuple[float, ...]:
+        """:attr:`trim_state` as plain floats: the agent step subtracts them without numpy.
+
+        Each numpy call between two steps' frames costs more than its own time, because
+        JSBSim's next frames then run slower (``flightbench bench``, the backend step alone
+        against the raw loop); float subtraction gives the same bits as the array's.
+        """
+        return tuple(float(v) for v in self.trim_state)
+
 
 class Nodes(NamedTuple):
     """The property nodes of one loaded FGFDMExec that the hot loop reads and writes."""

@@ -194,9 +194,12 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
                    label: str) -> list[BenchResult]:
     """The raw-loop and bare-env rows of one env (:func:`run_jsbsim_env_benchmarks`).
 
-    A third row times the raw loop that also sets the elevator command before each step's
-    frames, as the env does: what JSBSim itself spends on a moving elevator (its actuator,
-    its flight-control components), which no env can save, apart from the env's Python.
+    Between the raw loop and the env, two rows split the difference. The raw loop that also
+    sets the elevator command before each step's frames, as the env does: what JSBSim itself
+    spends on a moving elevator (its actuator, its flight-control components), which no env
+    can save. And the backend's ``step`` alone (command, frames, state read and divergence
+    checks, no task): where it costs more than the commanded loop by more than its few
+    lines of Python, JSBSim's frames run slower after Python has run between them.
     """
     substeps = env.aircraft.substeps
     frames = len(actions) * substeps
@@ -222,6 +225,16 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
                 run()
         return frames / (time.perf_counter() - start)
 
+    elevators_deg = [float(v) for v in env.action_levels_deg[actions]]
+
+    def backend_loop() -> float:
+        env.reset(seed=0)
+        step = env.aircraft.step
+        start = time.perf_counter()
+        for value in elevators_deg:
+            step(value)
+        return frames / (time.perf_counter() - start)
+
     def env_loop() -> float:
         env.reset(seed=0)
         step = env.step
@@ -230,18 +243,21 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
             step(a)
         return len(actions) / (time.perf_counter() - start)
 
-    raw, commanded, bare = [], [], []
+    raw, commanded, backend, bare = [], [], [], []
     for _ in range(repeats):  # interleaved, so drifts in machine load hit all alike
         raw.append(raw_loop())
         commanded.append(commanded_loop())
+        backend.append(backend_loop())
         bare.append(env_loop())
     raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
-    commanded_rate = statistics.median(commanded)
+    commanded_rate, backend_rate = statistics.median(commanded), statistics.median(backend)
     raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
     return [BenchResult(raw_name, raw_rate, "iterations/s"),
             BenchResult(f"jsbsim raw fdm.run() at {label}, elevator command set each step",
                         commanded_rate, "iterations/s", ratio=commanded_rate / raw_rate,
                         reference=raw_name),
+            BenchResult(f"jsbsim backend step alone at {label}", backend_rate, "iterations/s",
+                        ratio=backend_rate / raw_rate, reference=raw_name),
             BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)", bare_rate,
                         "env steps/s", ratio=bare_rate * substeps / raw_rate,
                         reference=raw_name)]

@@ -59,10 +59,13 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
         labels, (24, 24, 12, 12), strict=True) for name in (
             f"jsbsim raw fdm.run() at {label} (env's model)",
             f"jsbsim raw fdm.run() at {label}, elevator command set each step",
+            f"jsbsim backend step alone at {label}",
             f"jsbsim env, bare, {label} ({substeps} frames a step)")]
-    for first, substeps in zip(range(0, 12, 3), (24, 24, 12, 12), strict=True):
-        raw, commanded, env = results[first:first + 3]
+    for first, substeps in zip(range(0, 16, 4), (24, 24, 12, 12), strict=True):
+        raw, commanded, backend, env = results[first:first + 4]
         assert commanded.reference == raw.name and commanded.unit == "iterations/s"
+        assert backend.reference == raw.name and backend.unit == "iterations/s"
+        assert backend.ratio == pytest.approx(backend.rate / raw.rate)
         assert env.reference == raw.name and env.unit == "env steps/s"
         assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
 
