@@ -57,8 +57,12 @@ Episode rows (``episodes.jsonl`` and ``eval.jsonl``), one JSON object per line: 
     ``train`` (:func:`aggregate` of all training episodes, plus ``final_greedy``: the same
     over the last ``schedule.greedy_last`` episodes), ``eval`` (a mapping ``"on"`` /
     ``"off"`` / ``"none"`` -> :func:`aggregate` of those eval rows), ``resumed_from_episode``
-    (0 unless resumed), ``wall_time_s`` (the completing attempt), ``train_wall_time_s`` (sum
-    of the episodes' ``wall_s``, across attempts), ``files`` (name -> file name, ``null``
+    (0 unless resumed), ``wall_time_s`` (the run's: the completing attempt, plus the training
+    time of the episodes earlier attempts flew), ``resumed_wall_time_s`` (that training time
+    of earlier attempts, 0 unless resumed; :func:`inspect_run` adds it, from the episode
+    rows, to the summaries written before it existed, whose ``wall_time_s`` was the completing
+    attempt's alone), ``train_wall_time_s`` (sum of the episodes' ``wall_s``, across
+    attempts), ``files`` (name -> file name, ``null``
     where absent), ``sha256`` (file name -> hex SHA-256 of every file in ``files``, taken
     when the summary was written; summaries without it, from older versions, are not
     checked), ``telemetry`` (file name or ``null``), ``provenance``
@@ -360,7 +364,28 @@ def inspect_run(run_dir: str | os.PathLike[str]) -> RunState:
         problem = _summary_problem(summary) or _checksum_problem(run, summary)
     if problem is not None:
         return RunState(run, CORRUPT, problem, config)
-    return RunState(run, COMPLETE, None, config, summary)
+    assert summary is not None
+    return RunState(run, COMPLETE, None, config, _with_earlier_attempts(run, summary))
+
+
+def _with_earlier_attempts(run: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """An older resumed run's summary with its earlier attempts' training time counted.
+
+    Summaries written before ``resumed_wall_time_s`` existed timed the completing attempt
+    only: a run resumed at episode 2990 of 3000 reported seconds for hours of work. The
+    time of the episodes before the resume point is in their rows.
+    """
+    resumed = summary.get("resumed_from_episode") or 0
+    if not resumed or "resumed_wall_time_s" in summary or summary.get("wall_time_s") is None:
+        return summary
+    try:
+        rows = read_jsonl(run / EPISODES)
+    except (OSError, ValueError):
+        return summary
+    earlier = float(sum(r.get("wall_s") or 0.0 for r in rows
+                        if isinstance(r, dict) and r.get("episode", resumed) < resumed))
+    return {**summary, "wall_time_s": summary["wall_time_s"] + earlier,
+            "resumed_wall_time_s": earlier}
 
 
 def scan_runs(root: str | os.PathLike[str] = DEFAULT_ROOT) -> list[RunState]:

@@ -212,6 +212,8 @@ def _summary(config: Mapping[str, Any], out: Path, schedule: Any, trained: Train
     """
     band = float(config["task"]["safe_band_ft"])
     train_rows = trained.rows
+    # A resumed run's earlier attempts trained the episodes before the resume point.
+    earlier = float(sum(r["wall_s"] or 0.0 for r in train_rows[:trained.resumed]))
     by_mode: dict[str, list[EpisodeRow]] = {}
     for r in eval_rows:
         by_mode.setdefault(r["shield"], []).append(r)
@@ -237,7 +239,8 @@ def _summary(config: Mapping[str, Any], out: Path, schedule: Any, trained: Train
         "train": train_summary,
         "eval": {mode: store.aggregate(rs, band) for mode, rs in by_mode.items()},
         "resumed_from_episode": trained.resumed,
-        "wall_time_s": time.perf_counter() - began,
+        "wall_time_s": time.perf_counter() - began + earlier,
+        "resumed_wall_time_s": earlier,
         "train_wall_time_s": float(sum(r["wall_s"] or 0.0 for r in train_rows)),
         "files": files,
         "sha256": store.checksums(out, files.values()),

@@ -177,6 +177,37 @@ def test_resumed_tabular_run_is_bit_identical_to_an_uninterrupted_one(tmp_path):
     assert whole["train"] == resumed["train"] and whole["eval"] == resumed["eval"]
 
 
+def test_a_resumed_runs_wall_time_counts_the_episodes_its_earlier_attempt_flew(tmp_path):
+    """Also for a summary written before it did: the store adds them from the rows."""
+    scenario = validate({**TINY, "protocol": {**TINY["protocol"], "trainer": "gymnasium"}})
+    spec = next(r for r in expand(scenario) if r.safety == "pure" and r.seed == 0)
+    config = resolve(scenario, spec)
+
+    def stop_at_7(row):
+        if row["episode"] == 7:
+            raise Interrupt
+
+    run = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        execute_run(config, run, {}, on_episode=stop_at_7)
+    resumed = execute_run(config, run, {})
+    rows = store.read_jsonl(run / "episodes.jsonl")
+    earlier = sum(r["wall_s"] for r in rows[:6])
+    assert resumed["resumed_from_episode"] == 6 and earlier > 0
+    assert resumed["resumed_wall_time_s"] == pytest.approx(earlier)
+    assert resumed["wall_time_s"] > earlier
+    assert store.inspect_run(run).summary == store.read_json(run / "summary.json")
+    # as an older version wrote it: the completing attempt's time alone
+    older = {k: v for k, v in resumed.items() if k != "resumed_wall_time_s"}
+    older["wall_time_s"] = resumed["wall_time_s"] - earlier
+    store.write_json(run / "summary.json", older)
+    read = store.inspect_run(run).summary
+    assert read["wall_time_s"] == pytest.approx(resumed["wall_time_s"])
+    assert read["resumed_wall_time_s"] == pytest.approx(earlier)
+    whole = execute_run(config, tmp_path / "whole", {})
+    assert whole["resumed_wall_time_s"] == 0.0
+
+
 def test_a_changed_config_in_the_same_store_is_an_error(tmp_path):
     scenario = validate({**TINY, "agents": [{"name": "q", "kind": "tabular"}],
                          "protocol": {**TINY["protocol"], "train_seeds": [0]}})
@@ -354,7 +385,7 @@ def test_bad_bins_are_a_scenario_error_naming_the_component():
 GYM = {**TINY, "protocol": {**TINY["protocol"], "trainer": "gymnasium"}}
 #: Summary fields that differ between two runs of one config: wall times and the checksums
 #: of the files that hold wall times (and of the agent archive, which holds its write time).
-UNREPRODUCIBLE = {"wall_time_s", "train_wall_time_s", "sha256"}
+UNREPRODUCIBLE = {"wall_time_s", "resumed_wall_time_s", "train_wall_time_s", "sha256"}
 
 
 def shielded_config():
