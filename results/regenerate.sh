@@ -118,14 +118,16 @@ stage_safety() {  # ~45 min: flightbench safety-check on JSBSim, every mechanism
   done
 }
 
-stage_robustness() {  # ~25 min + ~90 min: each stored policy flown on its eval seeds in none,
+stage_robustness() {  # ~25 min + ~2 h: each stored policy flown on its eval seeds in none,
   # light, moderate and severe turbulence (resumes): the filter-500 runs and the 500 ft/s
-  # reference rows on JSBSim; the JSBSim 60 Hz DQN runs and the 60 Hz reference rows
+  # reference rows on JSBSim; the JSBSim 60 Hz DQN and tabular runs and the 60 Hz reference
+  # rows; the tabular thesis protocol on both linear backends and their reference rows
   flightbench robustness --results results/runs --out results/robustness \
     --levels none light moderate severe --workers 2 \
     --runs 'safety-filter-500__jsbsim__*' 'classical__jsbsim__vt500-h10000__*' \
-    'thesis-*-dqn-short-60hz__jsbsim__*' 'classical-60hz__jsbsim__vt900-h20000__*' \
-    'classical-60hz__jsbsim__vt500-h10000__*'
+    'thesis-*-dqn-short-60hz__jsbsim__*' 'thesis-*-tabular-60hz__jsbsim__*' \
+    'classical-60hz__jsbsim__vt900-h20000__*' 'classical-60hz__jsbsim__vt500-h10000__*' \
+    'thesis-*-tabular__lti-*' 'classical__lti-*'
 }
 
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
