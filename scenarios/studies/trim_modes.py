@@ -38,12 +38,12 @@ from aircraft.linearise import linearise
 from aircraft.state import StateIndex, TrimCondition
 from scenarios.errors import UserError
 from scenarios.report.leaderboard.model import (
-    DEFAULT_RATE_HZ,
     OOB,
     Q_RMSE,
     RATIO_COLUMN,
     TRAIN_COST,
     LeaderboardTable,
+    table_rate,
 )
 from scenarios.results import provenance
 from scenarios.results.jsonio import write_json
@@ -92,7 +92,7 @@ def learner_rows(tables: Sequence[LeaderboardTable], vt_fps: float, h_ft: float,
     text of every :data:`LEARNER_COLUMNS` column. The reference rows come with their table,
     as on the leaderboard.
     """
-    rate = None if rate_hz == DEFAULT_RATE_HZ else float(rate_hz)
+    rate = table_rate(rate_hz)
     rows = []
     for table in tables:
         if (table.backend, table.vt_fps, table.h_ft, table.rate_hz) != ("jsbsim", vt_fps, h_ft,

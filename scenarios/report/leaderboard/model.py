@@ -209,8 +209,12 @@ def jsbsim_rate(record: Mapping[str, Any]) -> float | None:
     config = record.get("config", record)
     if (config.get("grid") or {}).get("backend") != "jsbsim":
         return None
-    rate = (config.get("env") or {}).get("rate_hz")
-    return None if rate is None or float(rate) == DEFAULT_RATE_HZ else float(rate)
+    return table_rate((config.get("env") or {}).get("rate_hz"))
+
+
+def table_rate(rate_hz: float | None) -> float | None:
+    """A JSBSim rate as tables name it: ``None`` for :data:`DEFAULT_RATE_HZ` (or no rate)."""
+    return None if rate_hz is None or float(rate_hz) == DEFAULT_RATE_HZ else float(rate_hz)
 
 
 RowKey = tuple[str, float, float, str, str, int | None, str | None, float | None]
