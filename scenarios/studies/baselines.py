@@ -52,8 +52,10 @@ from agents.reference import CONTROLLERS
 from aircraft import TrimCondition, UnknownConditionError, thesis_model_for
 from scenarios.config.names import BACKENDS, LTI_BACKENDS
 from scenarios.config.preflight import check_runs
+from scenarios.config.presets import DEFAULT_PRESET
 from scenarios.config.schema import Scenario, expand, validate
 from scenarios.errors import UserError
+from scenarios.report.leaderboard.model import jsbsim_rate
 from scenarios.results import store
 from scenarios.results.store import default_report_dir
 from scenarios.run.configs import build_env, holds_config, resolve
@@ -186,10 +188,15 @@ def _result_line(backend: str, condition: TrimCondition, agent: str,
 
 # ------------------------------------------------------------------------------ transfer
 def _evaluate_stored(run_dir: Path, config: Mapping[str, Any], backend: str,
-                     seeds: Sequence[int]) -> list[EpisodeRow]:
-    """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off)."""
+                     rate_hz: float, seeds: Sequence[int]) -> list[EpisodeRow]:
+    """The stored agent of ``run_dir`` scored greedily on ``backend`` (shield off).
+
+    ``rate_hz`` is JSBSim's rate there: on ``jsbsim`` the rate of the runs trained on it,
+    on an LTI backend the LTI runs' own (it sets ``lti-jsbsim``'s linearisation).
+    """
     agent = _load_agent(run_dir, config)
-    moved = {**config, "grid": {**config["grid"], "backend": backend}}
+    moved = {**config, "grid": {**config["grid"], "backend": backend},
+             "env": {**config["env"], "rate_hz": rate_hz}}
     # Shield off: the policy alone, as trained.
     return evaluate(build_env(moved), lambda obs, info: agent.act(obs, True, info), seeds,
                     shield_modes=("off",))
@@ -240,11 +247,32 @@ def _score(rows: Sequence[Mapping[str, Any]], where: str) -> dict[str, float]:
             f"failure_rate_{where}": float(np.mean([r["cost"] > 0 for r in rows]))}
 
 
+#: What names a transfer row: its policies, where they were trained and scored, and the
+#: JSBSim rate of the comparison (``None``: the default rate, as the leaderboard names it).
+TRANSFER_IDENTITY = ("vt_fps", "h_ft", "agent", "safety", "episodes", "preset", "rate_hz",
+                     "trained_on", "scored_on")
+
+
+def transfer_identity(row: Mapping[str, Any]) -> tuple:
+    """A transfer row's identity (:data:`TRANSFER_IDENTITY`).
+
+    A row of an older study (no preset, no rate) reads as the default preset at the default
+    rate, which is what those studies flew.
+    """
+    defaults = {"preset": DEFAULT_PRESET, "rate_hz": None}
+    return tuple(row.get(name, defaults.get(name)) for name in TRANSFER_IDENTITY)
+
+
 def transfer_study(root: Path, lti: str = "lti-thesis",
                    seeds: Sequence[int] | None = None) -> list[dict[str, Any]]:
-    """One row per (condition, agent, safety, direction), means over seeds and eval seeds."""
-    runs: dict[tuple, dict[str, list[tuple[Path, dict[str, Any]]]]] = defaultdict(
-        lambda: defaultdict(list))
+    """One row per (condition, agent, safety, protocol, JSBSim rate, direction).
+
+    Means over seeds and eval seeds. Only like protocols are paired: the same episodes and
+    preset; the runs trained on JSBSim at each rate make their own rows, and the LTI
+    policies are flown on JSBSim at that rate.
+    """
+    by_protocol: dict[tuple, dict[tuple[str, float | None], list[tuple[Path, dict[str, Any]]]]]
+    by_protocol = defaultdict(lambda: defaultdict(list))
     for run in store.scan_runs(root):
         if run.status == store.CORRUPT:
             store.warn(f"{run.path}: {run.reason}: skipped")
@@ -256,24 +284,69 @@ def transfer_study(root: Path, lti: str = "lti-thesis",
             continue
         if not _loadable(run):
             continue
-        episodes = int(config["schedule"]["n_episodes"])  # only like protocols compare
-        key = (grid["vt_fps"], grid["h_ft"], grid["agent"], grid["safety"], episodes)
-        runs[key][grid["backend"]].append((run_dir, config))
+        episodes = int(config["schedule"]["n_episodes"])
+        key = (grid["vt_fps"], grid["h_ft"], grid["agent"], grid["safety"], episodes,
+               str(config.get("preset") or DEFAULT_PRESET))
+        by_protocol[key][(grid["backend"], jsbsim_rate(config))].append((run_dir, config))
+    flown: dict[tuple[Path, str, float], list[EpisodeRow]] = {}
+
+    def fly(run_dir: Path, config: dict[str, Any], backend: str,
+            rate_hz: float) -> list[EpisodeRow]:
+        eval_seeds = seeds or config["eval_seeds"]
+        if (run_dir, backend, rate_hz) not in flown:  # an LTI run pairs with every rate
+            flown[run_dir, backend, rate_hz] = _evaluate_stored(run_dir, config, backend,
+                                                                rate_hz, eval_seeds)
+        return flown[run_dir, backend, rate_hz]
+
     rows = []
-    for (vt, h, agent, safety, episodes), by_backend in sorted(runs.items()):
-        if lti not in by_backend or "jsbsim" not in by_backend:
+    for (vt, h, agent, safety, episodes, preset), groups in sorted(by_protocol.items()):
+        linear = groups.get((lti, None))
+        if not linear:
             continue
-        for trained, scored in ((lti, "jsbsim"), ("jsbsim", lti)):
-            home, away = [], []
-            for run_dir, config in by_backend[trained]:
-                eval_seeds = seeds or config["eval_seeds"]
-                home += _evaluate_stored(run_dir, config, trained, eval_seeds)
-                away += _evaluate_stored(run_dir, config, scored, eval_seeds)
-            rows.append({"vt_fps": vt, "h_ft": h, "agent": agent, "safety": safety,
-                         "episodes": episodes, "trained_on": trained, "scored_on": scored,
-                         "seeds": len(by_backend[trained]),
-                         **_score(home, "home"), **_score(away, "away")})
+        lti_rate = float(linear[0][1]["env"]["rate_hz"])
+        jsbsim_groups = sorted(((rate, runs) for (backend, rate), runs in groups.items()
+                                if backend == "jsbsim"), key=lambda item: item[0] or 0.0)
+        for rate, nonlinear in jsbsim_groups:
+            jsbsim_hz = float(nonlinear[0][1]["env"]["rate_hz"])
+            for trained, scored, runs in ((lti, "jsbsim", linear),
+                                          ("jsbsim", lti, nonlinear)):
+                rate_of = {lti: lti_rate, "jsbsim": jsbsim_hz}
+                home = [r for d, c in runs for r in fly(d, c, trained, rate_of[trained])]
+                away = [r for d, c in runs for r in fly(d, c, scored, rate_of[scored])]
+                rows.append({"vt_fps": vt, "h_ft": h, "agent": agent, "safety": safety,
+                             "episodes": episodes, "preset": preset, "rate_hz": rate,
+                             "trained_on": trained, "scored_on": scored, "seeds": len(runs),
+                             **_score(home, "home"), **_score(away, "away")})
     return rows
+
+
+def merge_transfer(earlier: Sequence[Mapping[str, Any]],
+                   rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """``earlier`` rows with those of the same identity replaced by ``rows``, in order."""
+    def named(row: Mapping[str, Any]) -> dict[str, Any]:  # preset and rate written out
+        identity = transfer_identity(row)
+        return {**row, "preset": identity[5], "rate_hz": identity[6]}
+
+    replaced = {transfer_identity(row) for row in rows}
+    kept = [row for row in earlier if transfer_identity(row) not in replaced]
+    return sorted(map(named, [*kept, *rows]), key=_transfer_order)
+
+
+def _transfer_order(row: Mapping[str, Any]) -> tuple:
+    """The order :func:`transfer_study` writes rows in.
+
+    Condition, agent, protocol, rate, then trained on the linear model before trained on
+    JSBSim.
+    """
+    vt, h, agent, safety, episodes, preset, rate, trained_on, _ = transfer_identity(row)
+    return (vt, h, agent, safety, episodes, preset, rate or 0.0, trained_on == "jsbsim")
+
+
+def _protocol(row: Mapping[str, Any]) -> str:
+    """A transfer row's protocol as the leaderboard titles it: episodes, preset, JSBSim rate."""
+    _, _, _, _, episodes, preset, rate, _, _ = transfer_identity(row)
+    return (f"{episodes}" + ("" if preset == DEFAULT_PRESET else f", preset {preset}")
+            + ("" if rate is None else f", JSBSim at {rate:g} Hz"))
 
 
 def transfer_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -284,32 +357,68 @@ def transfer_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     for r in rows:
         lines.append(
             f"| {r['vt_fps']:g} ft/s @ {r['h_ft']:g} ft | {r['agent']} | {r['safety']} | "
-            f"{r['episodes']} | {r['trained_on']} → {r['scored_on']} | {r['seeds']} | "
+            f"{_protocol(r)} | {r['trained_on']} → {r['scored_on']} | {r['seeds']} | "
             f"{r['q_rmse_home_deg_s']:.3f} → {r['q_rmse_away_deg_s']:.3f} | "
             f"{r['cost_home_per_episode']:.1f} → {r['cost_away_per_episode']:.1f} | "
             f"{r['failure_rate_home']:.2f} → {r['failure_rate_away']:.2f} |")
     return "\n".join(lines)
 
 
+#: The numbers of a transfer row beyond those the leaderboard checks (:func:`read_transfer`).
+_REPORTED = ("seeds", "h_rmse_home_ft", "h_rmse_away_ft", "cost_home_per_episode",
+             "cost_away_per_episode", "failure_rate_home", "failure_rate_away")
+
+
 def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
-    """Run the transfer study over the store and write its report."""
+    """Run the transfer study over the store and write its report.
+
+    ``--update`` keeps the rows of the study already in ``--out`` that this store does not
+    make again, so that a store holding only new runs adds their rows; the commands that
+    wrote the study are kept with it.
+    """
+    from scenarios.report.leaderboard.aggregate import read_transfer
+
     root = Path(args.results)
     if not root.is_dir():
         raise UserError(f"results store {str(root)!r} does not exist: run scenarios first")
+    out = Path(args.out) if args.out else default_report_dir(root) / "fidelity"
+    earlier: list[dict[str, Any]] = []
+    commands: list[str] = []
+    if args.update:
+        if not (out / "transfer.json").is_file():
+            raise UserError(f"--update: {str(out / 'transfer.json')!r} does not exist: "
+                            "expected the study to add rows to (run without --update first)")
+        earlier = read_transfer(out / "transfer.json")
+        for i, row in enumerate(earlier):  # what the report prints, beyond what the
+            for key in _REPORTED:              # leaderboard reads
+                value = row.get(key)
+                if not isinstance(value, int | float) or isinstance(value, bool):
+                    raise UserError(f"{str(out / 'transfer.json')!r}: rows[{i}].{key} is "
+                                    f"{value!r}, expected a number")
+        other = {name for row in earlier for name in (row["trained_on"], row["scored_on"])
+                 } - {args.lti, "jsbsim"}
+        if other:
+            raise UserError(f"--update: {str(out / 'transfer.json')!r} pairs jsbsim with "
+                            f"{', '.join(sorted(other))}, expected --lti {args.lti}'s study")
+        commands = list(store.read_json(out / "transfer.json").get("commands") or [])
     rows = transfer_study(root, args.lti, args.seeds)
     if not rows:
         raise UserError(f"no agent x safety in {str(root)!r} was trained on both {args.lti} "
                         "and jsbsim at the same condition: nothing to transfer")
-    out = Path(args.out) if args.out else default_report_dir(root) / "fidelity"
-    out.mkdir(parents=True, exist_ok=True)
-    body = transfer_markdown(rows)
+    rows = merge_transfer(earlier, rows)
     where = f" --out {args.out}" if args.out else ""
-    text = (f"# Policy transfer: {args.lti} ↔ jsbsim\n\nRegenerate with `flightbench "
-            f"transfer --results {args.results} --lti {args.lti}{where}`. Greedy evaluation, "
-            "shield off, each agent's own evaluation seeds; home = the model it was trained "
-            "on.\n\n"
-            + body + "\n")
-    store.write_json(out / "transfer.json", {"rows": rows})
+    command = (f"flightbench transfer --results {args.results} --lti {args.lti}{where}"
+               + (" --update" if args.update else ""))
+    commands = [*commands, command] if args.update else [command]
+    out.mkdir(parents=True, exist_ok=True)
+    written = "; then ".join(f"`{c}`" for c in commands)
+    text = (f"# Policy transfer: {args.lti} ↔ jsbsim\n\nWritten by {written}. Greedy "
+            "evaluation, shield off, each agent's own evaluation seeds; home = the model it "
+            "was trained on. Episodes name the protocol (a preset other than the default and "
+            "a JSBSim rate other than 120 Hz are named beside them); a policy trained on the "
+            "linear model is flown on JSBSim at the rate of the runs trained there.\n\n"
+            + transfer_markdown(rows) + "\n")
+    store.write_json(out / "transfer.json", {"rows": rows, "commands": commands})
 
     def write_report(fh: IO[bytes]) -> None:
         fh.write(text.encode())
@@ -349,4 +458,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="folder for transfer.md/.json (default: reports/fidelity beside the "
                     "store, e.g. results/reports/fidelity; the committed study: --out "
                     "results/fidelity)")
+    tr.add_argument("--update", action="store_true",
+                    help="keep the rows of the study in --out that this store does not make "
+                    "again (add a store's new runs to the committed study)")
     tr.set_defaults(handler=cmd_transfer)

@@ -18,7 +18,7 @@ from scenarios.report.leaderboard.model import TABLE_COLUMNS, TRAINING_COLUMNS
 from scenarios.report.leaderboard.render import build_leaderboard
 from scenarios.results import store
 from scenarios.run.runner import run_scenarios
-from scenarios.studies.baselines import baseline_scenario, transfer_study
+from scenarios.studies.baselines import baseline_scenario, merge_transfer, transfer_study
 
 NOMINAL = TrimCondition(900.0, 20000.0)
 REPO = Path(__file__).resolve().parents[2]
@@ -220,3 +220,105 @@ def test_transfer_skips_a_run_whose_agent_file_is_missing(two_model_store, tmp_p
     assert caplog.messages[0].startswith(f"warning: {lti}: ")
     assert caplog.messages[0].endswith(": skipped") and "agent.npz" in caplog.messages[0]
     assert {(r["trained_on"], r["seeds"]) for r in rows} == {("lti-thesis", 1), ("jsbsim", 1)}
+
+
+TINY = {
+    "name": "tiny", "backends": ["lti-thesis", "jsbsim"], "task": {"duration_s": 2.0},
+    "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]}],
+    "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                 "train_seeds": [0], "eval_seeds": [7, 8], "checkpoint_every": 0},
+    "log": {"telemetry": "none"},
+}
+
+
+@pytest.fixture(scope="module")
+def two_rate_store(tmp_path_factory, two_model_store):
+    """The two-model store, plus the same scenario on JSBSim at 60 Hz and on the thesis
+    model under the other preset."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("rates") / "runs"
+    shutil.copytree(two_model_store, root)
+    at_60 = validate({**TINY, "name": "tiny-60hz", "backends": ["jsbsim"],
+                      "env": {"rate_hz": 60.0}})
+    thesis = validate({**TINY, "name": "tiny-thesis", "backends": ["lti-thesis"],
+                       "preset": "thesis"})
+    status, _ = run_scenarios([at_60, thesis], root, 1, quiet())
+    assert status == 0
+    return root
+
+
+def test_transfer_pairs_like_protocols_and_flies_each_jsbsim_rate_apart(two_rate_store):
+    rows = transfer_study(two_rate_store)
+    assert {(r["trained_on"], r["rate_hz"], r["preset"]) for r in rows} == {
+        ("lti-thesis", None, "benchmark"), ("jsbsim", None, "benchmark"),
+        ("lti-thesis", 60.0, "benchmark"), ("jsbsim", 60.0, "benchmark")}  # no thesis preset
+    by = {(r["trained_on"], r["rate_hz"]): r for r in rows}
+    for rate, prefix in ((None, "tiny__"), (60.0, "tiny-60hz__")):
+        run = next(p for p in two_rate_store.iterdir()
+                   if p.name.startswith(prefix + "jsbsim__"))
+        own = store.read_json(run / "summary.json")["eval"]["none"]
+        assert by["jsbsim", rate]["q_rmse_home_deg_s"] == pytest.approx(
+            own["mean_q_rmse_deg_s"])
+    # the same thesis-model policy, home alike, flown on JSBSim at each rate
+    assert by["lti-thesis", None]["q_rmse_home_deg_s"] == by["lti-thesis", 60.0][
+        "q_rmse_home_deg_s"]
+    assert by["lti-thesis", None]["q_rmse_away_deg_s"] != by["lti-thesis", 60.0][
+        "q_rmse_away_deg_s"]
+
+
+def transfer_row(trained_on: str, q_home: float, rate_hz=None, **extra) -> dict:
+    scored_on = "jsbsim" if trained_on != "jsbsim" else "lti-thesis"
+    return {"vt_fps": 900.0, "h_ft": 20000.0, "agent": "q", "safety": "pure", "episodes": 3,
+            "trained_on": trained_on, "scored_on": scored_on, "seeds": 1,
+            "q_rmse_home_deg_s": q_home, "q_rmse_away_deg_s": q_home + 1.0,
+            "h_rmse_home_ft": 10.0, "h_rmse_away_ft": 20.0, "cost_home_per_episode": 1.0,
+            "cost_away_per_episode": 2.0, "failure_rate_home": 0.1, "failure_rate_away": 0.2,
+            "rate_hz": rate_hz, **extra}
+
+
+def test_merging_a_transfer_study_replaces_only_the_rows_made_again():
+    earlier = [transfer_row("lti-thesis", 0.5), transfer_row("jsbsim", 0.6)]
+    del earlier[0]["rate_hz"]  # a row of an earlier study: the default preset and rate
+    new = [transfer_row("lti-thesis", 0.7), transfer_row("jsbsim", 0.8, 60.0, preset="benchmark")]
+    merged = merge_transfer(earlier, new)
+    assert [(r["trained_on"], r["rate_hz"], r["q_rmse_home_deg_s"]) for r in merged] == [
+        ("lti-thesis", None, 0.7), ("jsbsim", None, 0.6), ("jsbsim", 60.0, 0.8)]
+    assert all(r["preset"] == "benchmark" for r in merged)
+
+
+def test_transfer_update_adds_a_stores_rows_to_the_study_and_keeps_its_commands(
+        two_model_store, tmp_path):
+    out = tmp_path / "fidelity"
+    out.mkdir()
+    kept = transfer_row("lti-thesis", 0.5, episodes=3000)
+    store.write_json(out / "transfer.json", {"rows": [kept], "commands": ["first"]})
+    proc = cli("transfer", "--results", str(two_model_store), "--out", str(out), "--update",
+               cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    study = store.read_json(out / "transfer.json")
+    assert study["commands"][0] == "first" and study["commands"][1].endswith("--update")
+    assert [r["episodes"] for r in study["rows"]] == [3, 3, 3000]
+    assert "`first`; then `flightbench transfer" in (out / "transfer.md").read_text()
+
+
+@pytest.mark.parametrize(("planted", "named"), [
+    (None, "does not exist"),
+    ({"rows": [transfer_row("lti-jsbsim", 0.5)]}, "pairs jsbsim with lti-jsbsim"),
+    ({"rows": [{**transfer_row("lti-thesis", 0.5), "rate_hz": "60"}]},
+     "rows[0].rate_hz is '60', expected a number or null"),
+    ({"rows": [{**transfer_row("lti-thesis", 0.5), "cost_away_per_episode": None}]},
+     "rows[0].cost_away_per_episode is None, expected a number")])
+def test_a_transfer_update_it_cannot_make_is_one_line_exit_2_and_nothing_written(
+        two_model_store, tmp_path, planted, named):
+    out = tmp_path / "fidelity"
+    if planted is not None:
+        out.mkdir()
+        store.write_json(out / "transfer.json", planted)
+    before = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    proc = cli("transfer", "--results", str(two_model_store), "--out", str(out), "--update",
+               cwd=tmp_path)
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1 and named in err[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (sorted(p.name for p in out.iterdir()) if out.exists() else []) == before

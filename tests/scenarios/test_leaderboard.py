@@ -162,6 +162,34 @@ def test_the_fidelity_gap_is_the_transfer_studys_same_policy_difference(store, t
     assert "+0.25" in (out / "leaderboard.md").read_text()
 
 
+def test_a_jsbsim_rows_gap_is_its_own_rates_and_an_lti_row_names_another_rate(tmp_path):
+    root = tmp_path / "runs"
+    for seed in range(2):
+        write_run(root, "lti-thesis", "qpf", seed, 10, 0.7, episodes=3000)
+        write_run(root, "jsbsim", "qpf", seed, 12, 0.9, episodes=3000, rate_hz=60.0)
+        write_run(root, "jsbsim", "qpf", seed, 12, 0.95, episodes=3000)
+    transfer = tmp_path / "transfer.json"
+    write_transfer(transfer, [
+        {"safety": "qpf", "episodes": 3000, "trained_on": "lti-thesis", "scored_on": "jsbsim",
+         "rate_hz": 60.0, "q_rmse_home_deg_s": 0.7, "q_rmse_away_deg_s": 0.95},
+        {"safety": "qpf", "episodes": 3000, "trained_on": "jsbsim", "scored_on": "lti-thesis",
+         "rate_hz": 60.0, "q_rmse_home_deg_s": 0.9, "q_rmse_away_deg_s": 0.6}])
+    markdown = build_leaderboard(root, None, transfer=transfer)
+    assert table_rows(markdown, "lti-thesis")[0][-1].strip(" |") == "+0.25 (JSBSim at 60 Hz)"
+    gaps = {}
+    for index in range(2):
+        title = sections(markdown, "jsbsim")[index].splitlines()[0]
+        gaps["60 Hz" in title] = table_rows(markdown, "jsbsim", index)[0][-1].strip(" |")
+    assert gaps == {True: "+0.3 vs lti-thesis", False: ""}  # no transfer row at 120 Hz
+    # a row at the default rate is the one an LTI row shows when there is one
+    write_transfer(transfer, [
+        {"safety": "qpf", "episodes": 3000, "trained_on": "lti-thesis", "scored_on": "jsbsim",
+         "rate_hz": rate, "q_rmse_home_deg_s": 0.7, "q_rmse_away_deg_s": away}
+        for rate, away in ((60.0, 0.95), (None, 1.0))])
+    markdown = build_leaderboard(root, None, transfer=transfer)
+    assert table_rows(markdown, "lti-thesis")[0][-1].strip(" |") == "+0.3"
+
+
 @pytest.mark.parametrize(("document", "named"), [
     ({"rows": [{"agent": "q"}]}, "rows[0].vt_fps is None, expected a number"),
     ({"rows": 3}, "rows is 3, expected a list"),

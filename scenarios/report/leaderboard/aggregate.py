@@ -161,6 +161,11 @@ _TRANSFER_KEYS: dict[str, tuple[type, ...]] = {
     "episodes": (int,), "trained_on": (str,), "scored_on": (str,),
     "q_rmse_home_deg_s": (int, float), "q_rmse_away_deg_s": (int, float),
 }
+#: Keys a study of an earlier version lacks: absent, its rows flew the default preset at the
+#: default JSBSim rate.
+_OPTIONAL_TRANSFER_KEYS: dict[str, tuple[type, ...]] = {
+    "preset": (str,), "rate_hz": (int, float, type(None)),
+}
 
 
 def read_transfer(path: str | Path) -> list[dict[str, Any]]:
@@ -183,35 +188,59 @@ def read_transfer(path: str | Path) -> list[dict[str, Any]]:
                 expected = ("a string" if types == (str,) else "an integer"
                             if types == (int,) else "a number")
                 raise UserError(f"{source}: rows[{i}].{key} is {value!r}, expected {expected}")
+        for key, types in _OPTIONAL_TRANSFER_KEYS.items():
+            value = row.get(key)
+            if key in row and (not isinstance(value, types) or isinstance(value, bool)):
+                expected = "a string" if types == (str,) else "a number or null"
+                raise UserError(f"{source}: rows[{i}].{key} is {value!r}, expected {expected}")
     return rows
 
 
-def _transfer_gaps(rows: Sequence[Mapping[str, Any]]) -> dict[tuple, list[tuple[float, str]]]:
-    """(backend, vt, h, agent, safety, episodes) -> [(jsbsim minus LTI q RMSE, LTI backend)].
+GapKey = tuple[str, float, float, str, str, int, str]
 
-    The same policy scored on both models: for one trained on JSBSim, home minus away; for
-    one trained on an LTI model, away minus home.
+
+def _transfer_gaps(rows: Sequence[Mapping[str, Any]]
+                   ) -> dict[GapKey, list[tuple[float, str, float | None]]]:
+    """The fidelity gaps of a transfer study, by the leaderboard row they belong to.
+
+    (trained on, vt, h, agent, safety, episodes, preset) -> [(jsbsim minus LTI q RMSE,
+    LTI backend, JSBSim rate)]. The same policy scored on both models: for one trained on
+    JSBSim, home minus away; for one trained on an LTI model, away minus home. The rate is
+    the transfer row's (``None``: the default rate).
     """
-    gaps: dict[tuple, list[tuple[float, str]]] = defaultdict(list)
+    gaps: dict[GapKey, list[tuple[float, str, float | None]]] = defaultdict(list)
     for r in rows:
         home, away = float(r["q_rmse_home_deg_s"]), float(r["q_rmse_away_deg_s"])
         on_jsbsim = r["trained_on"] == "jsbsim"
         gap, lti = (home - away, r["scored_on"]) if on_jsbsim else (away - home, r["trained_on"])
+        rate = r.get("rate_hz")
         key = (r["trained_on"], float(r["vt_fps"]), float(r["h_ft"]), r["agent"], r["safety"],
-               int(r["episodes"]))
-        gaps[key].append((gap, lti))
+               int(r["episodes"]), str(r.get("preset") or DEFAULT_PRESET))
+        gaps[key].append((gap, lti, None if rate is None else float(rate)))
     return gaps
 
 
-def _gap(group: _Group, gaps: Mapping[tuple, list[tuple[float, str]]]) -> tuple[Cell, str]:
-    if group.reference or group.preset != DEFAULT_PRESET or group.rate_hz is not None:
-        return Cell(None), ""  # the transfer study flies the default preset and rate
+def _gap(group: _Group, gaps: Mapping[GapKey, list[tuple[float, str, float | None]]]
+         ) -> tuple[Cell, str]:
+    """A row's fidelity gap: its own policies scored on the other model.
+
+    A JSBSim row takes the transfer rows of its own rate. An LTI row takes those at the
+    default JSBSim rate where there are any, else those of another rate, named.
+    """
+    if group.reference:
+        return Cell(None), ""
     found = gaps.get((group.backend, group.vt_fps, group.h_ft, group.agent, group.safety,
-                      group.episodes), [])
+                      int(group.episodes or 0), str(group.preset)), [])
+    if group.backend == "jsbsim":
+        found = [entry for entry in found if entry[2] == group.rate_hz]
+    elif any(rate is None for _, _, rate in found):
+        found = [entry for entry in found if entry[2] is None]
     if not found:
         return Cell(None), ""
     text = "; ".join(f"{gap:+.3g}" + (f" vs {lti}" if group.backend == "jsbsim" else "")
-                     for gap, lti in found)
+                     + ("" if rate is None or group.backend == "jsbsim"
+                        else f" (JSBSim at {rate:g} Hz)")
+                     for gap, lti, rate in found)
     return Cell(found[0][0] if len(found) == 1 else None, n=len(group.summaries)), text
 
 
