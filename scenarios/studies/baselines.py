@@ -36,6 +36,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import zipfile
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -369,6 +370,19 @@ _REPORTED = ("seeds", "h_rmse_home_ft", "h_rmse_away_ft", "cost_home_per_episode
              "cost_away_per_episode", "failure_rate_home", "failure_rate_away")
 
 
+def _earlier_command(report: Path) -> list[str]:
+    """The command a study of an earlier version names in its ``transfer.md``, if any.
+
+    Those studies kept no command list in ``transfer.json``; their report said how to
+    regenerate them.
+    """
+    try:
+        found = re.search(r"Regenerate with `([^`]+)`", report.read_text())
+    except OSError:
+        return []
+    return [found.group(1)] if found else []
+
+
 def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
     """Run the transfer study over the store and write its report.
 
@@ -400,7 +414,8 @@ def cmd_transfer(args: argparse.Namespace, console: Console) -> int:
         if other:
             raise UserError(f"--update: {str(out / 'transfer.json')!r} pairs jsbsim with "
                             f"{', '.join(sorted(other))}, expected --lti {args.lti}'s study")
-        commands = list(store.read_json(out / "transfer.json").get("commands") or [])
+        commands = list(store.read_json(out / "transfer.json").get("commands") or
+                        _earlier_command(out / "transfer.md"))
     rows = transfer_study(root, args.lti, args.seeds)
     if not rows:
         raise UserError(f"no agent x safety in {str(root)!r} was trained on both {args.lti} "

@@ -300,6 +300,13 @@ def test_transfer_update_adds_a_stores_rows_to_the_study_and_keeps_its_commands(
     assert study["commands"][0] == "first" and study["commands"][1].endswith("--update")
     assert [r["episodes"] for r in study["rows"]] == [3, 3, 3000]
     assert "`first`; then `flightbench transfer" in (out / "transfer.md").read_text()
+    # a study of an earlier version: no command list, its report names its command
+    store.write_json(out / "transfer.json", {"rows": [kept]})
+    (out / "transfer.md").write_text("# Policy transfer\n\nRegenerate with `earlier one`.")
+    proc = cli("transfer", "--results", str(two_model_store), "--out", str(out), "--update",
+               cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert store.read_json(out / "transfer.json")["commands"][0] == "earlier one"
 
 
 @pytest.mark.parametrize(("planted", "named"), [
