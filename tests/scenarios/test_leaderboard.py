@@ -101,7 +101,7 @@ def test_runs_under_two_protocol_lengths_are_two_tables_the_canonical_first(stor
                                                          ("qpf", "100", "3")]
     tables = leaderboard_tables(store)
     assert [(t.backend, t.episodes, t.canonical) for t in tables] == [
-        ("jsbsim", 100, True), ("lti-thesis", 3000, True), ("lti-thesis", 100, False)]
+        ("jsbsim", 100, False), ("lti-thesis", 3000, True), ("lti-thesis", 100, False)]
     assert all(t.ranking_rule == RANKING_RULE for t in tables)
 
 
@@ -160,6 +160,21 @@ def test_the_fidelity_gap_is_the_transfer_studys_same_policy_difference(store, t
     out = tmp_path / "out"
     assert main(["leaderboard", "--results", str(store), "--out", str(out)]) == 0
     assert "+0.25" in (out / "leaderboard.md").read_text()
+
+
+def test_jsbsims_canonical_table_is_the_thesis_protocol_at_60_hz_and_comes_first(tmp_path):
+    root = tmp_path / "runs"
+    for episodes, rate in ((100, 120.0), (3000, 120.0), (3000, 60.0), (100, 60.0)):
+        write_run(root, "jsbsim", "qpf", 0, 10, 0.9, episodes=episodes, rate_hz=rate)
+    write_run(root, "lti-thesis", "qpf", 0, 10, 0.9, episodes=3000)
+    markdown = build_leaderboard(root, None)
+    titles = [section.splitlines()[0] for section in sections(markdown, "jsbsim")]
+    assert titles == ["900 ft/s @ 20000 ft — 3000-episode protocol, JSBSim at 60 Hz (canonical)",
+                      "900 ft/s @ 20000 ft — 3000-episode protocol",
+                      "900 ft/s @ 20000 ft — 100-episode protocol",
+                      "900 ft/s @ 20000 ft — 100-episode protocol, JSBSim at 60 Hz"]
+    assert [section.splitlines()[0] for section in sections(markdown, "lti-thesis")] == [
+        "900 ft/s @ 20000 ft — 3000-episode protocol (canonical)"]
 
 
 def test_a_jsbsim_rows_gap_is_its_own_rates_and_an_lti_row_names_another_rate(tmp_path):
@@ -428,7 +443,7 @@ def test_publishing_a_store_that_would_drop_tables_is_refused_without_update(
     assert publish(second, out) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert str(out / "leaderboard.csv") in line and "--update" in line
-    assert "jsbsim — 900 ft/s @ 20000 ft — 100-episode protocol (canonical)" in line
+    assert "jsbsim — 900 ft/s @ 20000 ft — 100-episode protocol" in line
     assert "lti-thesis — 900 ft/s @ 20000 ft — 100-episode protocol" in line
     assert files(out) == before
     # --publish: the committed folder, the same refusal
@@ -601,7 +616,7 @@ def test_a_jsbsim_rate_other_than_120_hz_is_a_protocol_of_its_own(tmp_path):
     assert publish(root, out) == 0
     markdown = (out / "leaderboard.md").read_text()
     default, slow = sections(markdown, "jsbsim")[:2]
-    assert default.startswith("900 ft/s @ 20000 ft — 100-episode protocol (canonical)\n")
+    assert default.startswith("900 ft/s @ 20000 ft — 100-episode protocol\n")
     assert slow.startswith("900 ft/s @ 20000 ft — 100-episode protocol, JSBSim at 60 Hz\n")
     rows = {title: [line.split(" | ")[1:3] for line in section.splitlines()
                     if line.startswith("| ") and line[2].isdigit()]

@@ -7,10 +7,11 @@ Tables
     rows of different protocols never share a table. Within a backend x condition the
     **canonical protocol** comes first
     (:data:`~scenarios.report.leaderboard.model.CANONICAL_EPISODES`): the 3000-episode
-    thesis protocol on the LTI backends, where a run takes seconds, and the 100-episode
-    short protocol on ``jsbsim``, the longest the benchmark runs there (a 3000-episode
-    JSBSim grid would take days on a workstation); then the others, longest first, the
-    default preset before the others.
+    thesis protocol, on ``jsbsim`` with JSBSim integrating at 60 Hz
+    (:data:`~scenarios.report.leaderboard.model.CANONICAL_RATE_HZ`; a run takes some
+    20 minutes there, seconds on the LTI backends); then the others, the default JSBSim
+    rate first, longest first, the default preset before the others. A JSBSim rate other
+    than 120 Hz is part of the protocol: its runs never share a table with 120 Hz ones.
 
 Rows
     One row per agent x safety integration, each cell the mean over seeds with a 95 %

@@ -40,6 +40,8 @@ from scenarios.report.leaderboard.model import (
     protocol_order,
     protocol_title,
     row_key,
+    table_key,
+    table_order,
 )
 from scenarios.results import store
 from scenarios.results.stats import Cell, bootstrap_ci
@@ -300,7 +302,6 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
         (corrupt if run.status == store.CORRUPT else pending)[table].append(
             f"`{run.run_id}`" + (f" ({run.reason})" if run.status == store.CORRUPT else ""))
     tables = []
-    # the default rate's tables first, as table_order puts them
     for condition in sorted(by_condition, key=lambda c: (*c[:3], c[3] is not None, c[3] or 0)):
         backend, vt, h, rate = condition
         members = by_condition[condition]
@@ -330,6 +331,7 @@ def collect(root: str | Path = DEFAULT_ROOT, transfer: str | Path | None = None,
                            {BOUND_METRIC: _bound(g)} if g is oracle and not linear else {})
                       for rank, g in enumerate(rows, start=1)),
                 tuple(notes), rate))
+    tables.sort(key=lambda t: table_order(table_key(t)))  # the canonical table first
     return Leaderboard(
         str(root), None if transfer is None else str(transfer), tuple(tables), len(complete),
         sum(1 for r in runs if r.status == store.INCOMPLETE),

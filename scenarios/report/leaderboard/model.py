@@ -26,8 +26,13 @@ from scenarios.results.stats import Cell
 #: JSBSim's default integration rate. A jsbsim run at another rate is a protocol of its own:
 #: its rows, and the reference rows flown at its rate, never share a table with 120 Hz ones.
 DEFAULT_RATE_HZ = 120.0
-#: The canonical protocol (training episodes, default preset) of each backend: shown first.
-CANONICAL_EPISODES = {"lti-thesis": 3000, "lti-jsbsim": 3000, "jsbsim": 100}
+#: The canonical protocol of each backend, shown first: the thesis's 3000 training episodes
+#: under the default preset, on ``jsbsim`` integrating at 60 Hz (the rate the fidelity report
+#: finds within about a foot of altitude of 120 Hz over 100 s, at half the cost).
+CANONICAL_EPISODES = {"lti-thesis": 3000, "lti-jsbsim": 3000, "jsbsim": 3000}
+#: The JSBSim rate of each backend's canonical table, as :func:`table_rate` names it
+#: (``None``: the default rate, or none on the linear backends).
+CANONICAL_RATE_HZ: dict[str, float | None] = {"jsbsim": 60.0}
 #: Agent kinds of the reference rows: they do not train.
 REFERENCE_KINDS = ("reference", "lqr")
 RANKING_RULE = (
@@ -253,12 +258,14 @@ def protocol_title(backend: str, vt: float, h: float, episodes: int | None,
 
 def is_canonical(backend: str, protocol: tuple[int | None, str | None],
                  rate_hz: float | None = None) -> bool:
-    """Whether a protocol is the backend's canonical one (:data:`CANONICAL_EPISODES`).
+    """Whether a protocol is the backend's canonical one.
 
-    Only at the default JSBSim rate: the canonical tables are the ones every backend has.
+    Its episodes (:data:`CANONICAL_EPISODES`) under the default preset, at the backend's
+    canonical JSBSim rate (:data:`CANONICAL_RATE_HZ`).
     """
     episodes, preset = protocol
-    return (episodes is not None and preset == DEFAULT_PRESET and rate_hz is None
+    return (episodes is not None and preset == DEFAULT_PRESET
+            and rate_hz == CANONICAL_RATE_HZ.get(backend)
             and episodes == CANONICAL_EPISODES.get(backend))
 
 

@@ -113,6 +113,10 @@ def check_drops(board: Leaderboard, earlier: dict[TableKey, list[CsvRow]],
             "publish the store alone")
 
 
+def _unmarked(title: str) -> str:
+    return title.removesuffix(" (canonical)")
+
+
 def read_leaderboard(csv_path: str | Path, md_path: str | Path) -> Leaderboard:
     """A published leaderboard read back: every table of its csv, checked against its md.
 
@@ -121,8 +125,9 @@ def read_leaderboard(csv_path: str | Path, md_path: str | Path) -> Leaderboard:
     csv does not hold: the notes under a table (the oracle's bound, the runs not averaged),
     an evaluated-only agent's cell, the gap's LTI backend, and the provenance lines at the
     top (:attr:`Leaderboard.history`). :func:`markdown` and :func:`write` of the result give
-    the two files back byte for byte. A pair that is not one leaderboard is a
-    :class:`UserError` naming the file.
+    the two files back byte for byte, but for the "(canonical)" marks of the tables, which
+    this version sets (:func:`~scenarios.report.leaderboard.model.is_canonical`). A pair
+    that is not one leaderboard is a :class:`UserError` naming the file.
     """
     csv_path, md_path = Path(csv_path), Path(md_path)
     earlier = read_csv(csv_path)
@@ -131,12 +136,14 @@ def read_leaderboard(csv_path: str | Path, md_path: str | Path) -> Leaderboard:
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{md_path}: unreadable ({exc}): expected the leaderboard.md written "
                         f"with {csv_path}") from exc
-    sections = _md_sections(text)
-    extra = sorted(set(sections) - {table_title(k) for k in earlier} - {UNPLACED})
+    # A heading is matched without its "(canonical)" mark: which protocol is canonical is
+    # this version's to say, and an earlier leaderboard read back takes its marks.
+    sections = {_unmarked(title): lines for title, lines in _md_sections(text).items()}
+    extra = sorted(set(sections) - {_unmarked(table_title(k)) for k in earlier} - {UNPLACED})
     if extra:
         raise UserError(f"{md_path}: table {extra[0]!r} is not in {csv_path}: the two are not "
                         "one leaderboard; publish the whole store (--replace-all)")
-    tables = tuple(_kept_table(key, rows, sections.get(table_title(key)), md_path)
+    tables = tuple(_kept_table(key, rows, sections.get(_unmarked(table_title(key))), md_path)
                    for key, rows in earlier.items())
     history = tuple(x for x in text.split("\n## ")[0].splitlines()
                     if x.startswith(("Aggregated from ", "Updated from ")))
