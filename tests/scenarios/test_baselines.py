@@ -174,16 +174,19 @@ def test_flightbench_baseline_refuses_unpaired_conditions(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+TINY_TABULAR = {
+    "name": "tiny", "backends": ["lti-thesis", "jsbsim"], "task": {"duration_s": 2.0},
+    "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]}],
+    "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
+                 "train_seeds": [0], "eval_seeds": [7, 8], "checkpoint_every": 0},
+    "log": {"telemetry": "none"},
+}
+
+
 @pytest.fixture(scope="module")
 def two_model_store(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    scenario = validate({
-        "name": "tiny", "backends": ["lti-thesis", "jsbsim"], "task": {"duration_s": 2.0},
-        "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]}],
-        "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
-                     "train_seeds": [0], "eval_seeds": [7, 8], "checkpoint_every": 0},
-        "log": {"telemetry": "none"},
-    })
+    scenario = validate(TINY_TABULAR)
     status, _ = run_scenarios([scenario], root, 1, Console(file=open("/dev/null", "w")))  # noqa: SIM115
     assert status == 0
     return root
@@ -222,14 +225,6 @@ def test_transfer_skips_a_run_whose_agent_file_is_missing(two_model_store, tmp_p
     assert {(r["trained_on"], r["seeds"]) for r in rows} == {("lti-thesis", 1), ("jsbsim", 1)}
 
 
-TINY = {
-    "name": "tiny", "backends": ["lti-thesis", "jsbsim"], "task": {"duration_s": 2.0},
-    "agents": [{"name": "q", "kind": "tabular", "safety": ["pure"]}],
-    "protocol": {"episodes": 3, "greedy_every": 0, "greedy_last": 1, "decay_at": [],
-                 "train_seeds": [0], "eval_seeds": [7, 8], "checkpoint_every": 0},
-    "log": {"telemetry": "none"},
-}
-
 
 @pytest.fixture(scope="module")
 def two_rate_store(tmp_path_factory, two_model_store):
@@ -239,9 +234,9 @@ def two_rate_store(tmp_path_factory, two_model_store):
 
     root = tmp_path_factory.mktemp("rates") / "runs"
     shutil.copytree(two_model_store, root)
-    at_60 = validate({**TINY, "name": "tiny-60hz", "backends": ["jsbsim"],
+    at_60 = validate({**TINY_TABULAR, "name": "tiny-60hz", "backends": ["jsbsim"],
                       "env": {"rate_hz": 60.0}})
-    thesis = validate({**TINY, "name": "tiny-thesis", "backends": ["lti-thesis"],
+    thesis = validate({**TINY_TABULAR, "name": "tiny-thesis", "backends": ["lti-thesis"],
                        "preset": "thesis"})
     status, _ = run_scenarios([at_60, thesis], root, 1, quiet())
     assert status == 0
