@@ -9,15 +9,24 @@ resume when the same command runs again, on this executor or another. SIGTERM is
 the main thread as :class:`Interrupted`, a ``KeyboardInterrupt``, so both stop alike.
 
 Neither is raised while numba compiles a kernel or loads it from its cache
-(:class:`_StopAfterCompiling`): the compiler calls back into Python through ctypes, and an
+(:class:`_StopAtSafePoint`): the compiler calls back into Python through ctypes, and an
 exception raised in such a callback is printed and dropped ("Exception ignored on calling
 ctypes callback function"), leaving the half-built kernel behind: the run then failed with a
 traceback instead of stopping, or the process died of SIGSEGV. A signal that arrives then
 stops the command the moment the compiler lets go.
+
+Nor is one raised inside ``ctypes.cast`` (:data:`_UNCHECKED_CALLEES`): numba's unboxing of a
+numpy ``Generator``, on every call of a compiled function that takes one (the shield's
+random override, each episode's start), calls it from compiled code and uses the result
+without checking for an exception; an interrupt raised there killed the process with
+SIGSEGV. Such a signal is sent again :data:`REDELIVER_S` later, out of that call.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
+import queue
 import signal
 import threading
 import time
@@ -39,10 +48,20 @@ from rich.text import Text
 
 from scenarios.run.executors import Executor, Job
 
-__all__ = ["PLAIN_INTERVAL_S", "Interrupted", "PlainProgress", "progress_bar", "run_jobs"]
+__all__ = ["PLAIN_INTERVAL_S", "REDELIVER_S", "Interrupted", "PlainProgress", "progress_bar",
+           "run_jobs"]
 
 #: Longest gap between two lines of :class:`PlainProgress` while nothing finishes.
 PLAIN_INTERVAL_S = 10.0
+
+#: Python functions that compiled code calls without checking for an exception, so a stop
+#: must not be raised in them: ``ctypes.cast``, which numba's unboxing of a numpy
+#: ``Generator`` calls three times and whose result it dereferences unchecked.
+_UNCHECKED_CALLEES = frozenset({ctypes.cast.__code__})
+
+#: How long a stop that arrived inside one of :data:`_UNCHECKED_CALLEES` waits before it is
+#: delivered again (by then the compiled call has moved on).
+REDELIVER_S = 0.001
 
 
 class _RateColumn(ProgressColumn):
@@ -68,12 +87,20 @@ def _interrupt(signum: int) -> KeyboardInterrupt:
     return Interrupted(signal.Signals(signum).name)
 
 
-class _StopAfterCompiling:
-    """Holds a stop signal back while numba holds its compiler lock (see the module docstring).
+class _StopAtSafePoint:
+    """Raises a stop signal only where the code it lands in can take an exception.
 
-    A numba event listener on ``numba:compiler_lock``: it counts the nested acquisitions of
-    the lock (compiling a kernel, or loading it from the cache), and when the outermost one
-    is released it raises the stop that arrived meanwhile, in ordinary Python code again.
+    Two places cannot (see the module docstring):
+
+    - while numba holds its compiler lock. A numba event listener on ``numba:compiler_lock``
+      counts the nested acquisitions of the lock (compiling a kernel, or loading it from the
+      cache); when the outermost one is released it raises the stop that arrived meanwhile,
+      in ordinary Python code again.
+    - inside one of :data:`_UNCHECKED_CALLEES`. The signal is sent again
+      :data:`REDELIVER_S` later by a helper thread, by when the compiled call has moved on;
+      a handler cannot send it itself (``os.kill`` runs the handler again at once, in the
+      same callee) nor start a thread (it waits for the thread, and the signal can come back
+      while it waits).
     """
 
     def __init__(self) -> None:
@@ -93,14 +120,46 @@ class _StopAfterCompiling:
         self.pending: int | None = None
         self._listener = Listener()
         self._event = event
+        # SimpleQueue.put is reentrant: a signal handler may call it (queue module docs)
+        self._resend: queue.SimpleQueue[int | None] = queue.SimpleQueue()
+        self._open = False
+        self._resender: threading.Thread | None = None
 
-    def __enter__(self) -> _StopAfterCompiling:
+    def __enter__(self) -> _StopAtSafePoint:
         self.pending = None
+        self._open = True
+        self._resender = threading.Thread(target=self._resend_loop, daemon=True,
+                                          name="flightbench-stop-resend")
+        self._resender.start()
         self._event.register("numba:compiler_lock", self._listener)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._event.unregister("numba:compiler_lock", self._listener)
+        self._open = False  # the command is over: a stop still on its way has nothing to stop
+        self._resend.put(None)
+        if self._resender is not None:
+            self._resender.join()
+
+    def _resend_loop(self) -> None:
+        while (signum := self._resend.get()) is not None:
+            time.sleep(REDELIVER_S)
+            if self._open:
+                os.kill(os.getpid(), signum)
+
+    def deferred(self, signum: int, frame: Any) -> bool:
+        """Whether the signal landed in an unchecked callee (then this delivery is ignored).
+
+        If so it is sent again shortly. The callee is looked for in every frame under
+        ``frame``, not only the innermost: a signal that comes while this handler runs for
+        an earlier one, inside the callee, must not raise either.
+        """
+        while frame is not None:
+            if frame.f_code in _UNCHECKED_CALLEES:
+                self._resend.put(signum)
+                return True
+            frame = frame.f_back
+        return False
 
     def stop(self, signum: int) -> None:
         """Raise the stop now, or once the compiler is done if it is at work."""
@@ -204,11 +263,13 @@ def run_jobs(
     total = skipped + len(jobs)
     received: list[str] = []  # what stopped the command: Ray re-raises a plain Ctrl-C
 
-    compiling = _StopAfterCompiling()
+    safe_stop = _StopAtSafePoint()
 
     def on_stop(signum: int, frame: Any) -> None:
+        if safe_stop.deferred(signum, frame):
+            return
         received.append(signal.Signals(signum).name)
-        compiling.stop(signum)
+        safe_stop.stop(signum)
 
     # Ctrl-C is left ignored where the command was started with it ignored (in the background).
     handled = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT)
@@ -216,7 +277,7 @@ def run_jobs(
     previous = {signum: signal.signal(signum, on_stop) for signum in handled}
     status = 0
     try:
-        with compiling, progress_bar(console) as progress:
+        with safe_stop, progress_bar(console) as progress:
             task = progress.add_task("episodes", total=max(sum(j.weight for j in jobs), 1),
                                      unit=unit, runs=f"{skipped}/{total}")
             done = [skipped]

@@ -328,3 +328,47 @@ def test_a_stop_during_a_numba_compilation_waits_for_it_then_stops_the_command(s
     assert status == 130 and failures == []
     assert kernels[0].signatures, "the compilation was cut short"
     assert time.monotonic() - began < 5.0
+
+
+#: Stops a job that calls a compiled function taking a numpy Generator (the shield's random
+#: override does, on every alarm), at random moments, many times over; prints the count.
+STOP_IN_GENERATOR_CALLS = """
+import os, random, signal, sys, threading
+import numpy as np
+from rich.console import Console
+from envs import fused
+from scenarios.run.executors import Job, LocalExecutor
+from scenarios.run.progress import run_jobs
+
+def draw_forever(report):
+    rng = np.random.default_rng(0)
+    delay = random.uniform(0.001, 0.01)
+    threading.Timer(delay, os.kill, (os.getpid(), int(sys.argv[1]))).start()
+    while True:
+        fused.bounded_value(rng, 5)
+
+random.seed(0)
+console = Console(file=open(os.devnull, "w"))
+stopped = 0
+for _ in range(int(sys.argv[2])):
+    status, failures = run_jobs([Job("draw", draw_forever)], LocalExecutor(1), console, 0)
+    stopped += status == 130 and not failures
+print(stopped)
+"""
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_during_a_compiled_call_with_a_generator_stops_the_command(signum):
+    """Regression: the process died of SIGSEGV when a stop came while numba unboxed a numpy
+    Generator for a compiled call. The unboxing calls ``ctypes.cast`` (Python code, where a
+    handler can run) and uses its result unchecked, so the interrupt raised there crashed
+    it; this failed the in-process SIGINT test above now and then.
+
+    200 stops at random moments: before the fix the first crash came within a few dozen.
+    """
+    trials = 200
+    proc = subprocess.run([sys.executable, "-c", STOP_IN_GENERATOR_CALLS, str(int(signum)),
+                           str(trials)], capture_output=True, text=True, env=CHILD_ENV,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.split() == [str(trials)], proc.stdout + proc.stderr
