@@ -141,7 +141,7 @@ stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the commi
   flightbench plot --what pareto --out results/figures
 }
 
-stage_trimgrid() {  # ~3 h: the reduced trim grid's learners (90 runs) and reference rows, 60 Hz
+stage_trimgrid() {  # ~2 h: the reduced trim grid's learners (90 runs) and reference rows, 60 Hz
   flightbench run scenarios/jsbsim-trim-sweep.yaml
   flightbench baseline --backends jsbsim --rate-hz 60 \
     --vt 500 700 900 500 700 900 500 700 900 \

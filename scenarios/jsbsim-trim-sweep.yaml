@@ -4,8 +4,10 @@
 # over 100 s (results/fidelity/*/report.md, section 5), at half the cost of 120 Hz.
 # The modes of each point (M_alpha > 0 and a short period split into two real roots at
 # 700 ft/s, for instance): flightbench modes --rate-hz 60 --out DIR (results/trim-grid).
-# Cost: about 4 CPU-minutes a run on a 2-core machine, some 3 hours with --workers 2.
+# Cost: about 3 CPU-minutes a run on a 2-core machine, some 2 hours with --workers 2.
 #   flightbench run scenarios/jsbsim-trim-sweep.yaml --results STORE --workers 2
+# The committed trim-grid tables hold its first three seeds (results/trim-grid/README.md):
+#   add --set 'protocol.train_seeds=[0,1,2]'
 name: jsbsim-trim-sweep
 description: >-
   How the tabular agent and the backtracking shield fare away from the thesis conditions:
