@@ -6,8 +6,6 @@
 # 700 ft/s, for instance): flightbench modes --rate-hz 60 --out DIR (results/trim-grid).
 # Cost: about 3 CPU-minutes a run on a 2-core machine, some 2 hours with --workers 2.
 #   flightbench run scenarios/jsbsim-trim-sweep.yaml --results STORE --workers 2
-# The committed trim-grid tables hold its first three seeds (results/trim-grid/README.md):
-#   add --set 'protocol.train_seeds=[0,1,2]'
 name: jsbsim-trim-sweep
 description: >-
   How the tabular agent and the backtracking shield fare away from the thesis conditions:
