@@ -118,16 +118,17 @@ stage_safety() {  # ~45 min: flightbench safety-check on JSBSim, every mechanism
   done
 }
 
-stage_robustness() {  # ~25 min + ~2 h: each stored policy flown on its eval seeds in none,
-  # light, moderate and severe turbulence (resumes): the filter-500 runs and the 500 ft/s
-  # reference rows on JSBSim; the JSBSim 60 Hz DQN and tabular runs and the 60 Hz reference
-  # rows; the tabular thesis protocol on both linear backends and their reference rows
+stage_robustness() {  # ~25 min + ~2 h + ~1.5 h: each stored policy flown on its eval seeds
+  # in none, light, moderate and severe turbulence (resumes): the filter-500 runs and the
+  # 500 ft/s reference rows on JSBSim; the JSBSim 60 Hz DQN and tabular runs and the 60 Hz
+  # reference rows (both thesis conditions and the trim grid's nine points); the tabular
+  # thesis protocol on both linear backends and their reference rows; the trim grid's learners
   flightbench robustness --results results/runs --out results/robustness \
     --levels none light moderate severe --workers 2 \
     --runs 'safety-filter-500__jsbsim__*' 'classical__jsbsim__vt500-h10000__*' \
     'thesis-*-dqn-short-60hz__jsbsim__*' 'thesis-*-tabular-60hz__jsbsim__*' \
-    'classical-60hz__jsbsim__vt900-h20000__*' 'classical-60hz__jsbsim__vt500-h10000__*' \
-    'thesis-*-tabular__lti-*' 'classical__lti-*'
+    'classical-60hz__jsbsim__*' 'thesis-*-tabular__lti-*' 'classical__lti-*' \
+    'jsbsim-trim-sweep__jsbsim__*'
 }
 
 stage_reports() {  # ~5 min: transfer, fidelity, leaderboard, figures (the committed ones)
@@ -163,7 +164,7 @@ stage_site() {  # ~10 s: the static site, and the screenshot of its index (Debia
 stages=("$@")
 if [ ${#stages[@]} -eq 0 ]; then
   stages=(calibration lti references sensitivity gridworld jsbsim jsbsim60 dqn dqn200 filter safety
-          robustness reports trimgrid modes site)
+          trimgrid robustness reports modes site)
 fi
 for stage in "${stages[@]}"; do
   echo "== $(date -u +%H:%M:%S) stage $stage"
