@@ -70,6 +70,8 @@ Modules
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -91,6 +93,23 @@ from aircraft.jsbsim_trim import trimmed
 from aircraft.state import StateIndex, TrimCondition, TrimPoint
 
 __all__ = ["JSBSimF16"]
+
+
+class _HotLoop(NamedTuple):
+    """What :meth:`JSBSimF16.step` uses of the episode's model, bound once when it is placed.
+
+    One attribute lookup each per step instead of a chain through the model, its nodes and
+    the trim.
+    """
+
+    run: Callable[[], bool]
+    frames: range  # one per integration step of an agent step
+    set_elevator_cmd: Callable[[float], bool]
+    state_readers: tuple[Callable[[], float], ...]  # Vt, alpha, theta, q, h (StateIndex)
+    read_agl: Callable[[], float]
+    read_gear_force: Callable[[], float]
+    trim_stick: float
+    trim_readings: tuple[float, ...]
 
 
 class JSBSimF16:
@@ -156,7 +175,9 @@ class JSBSimF16:
         #: Time at which the armed gust starts (None: none armed).
         self._gust_at: float | None = None
         self._controls: TrimControls | None = None
-        self._x = np.zeros((1, 5))
+        #: The deviation state reached by the last step (or the reset), as plain floats:
+        #: each step returns a new array of it, and after a divergence it stays frozen.
+        self._row = [0.0] * 5
         self._t = 0.0
         self._divergence: Divergence | None = None
         self.elevator_cmd_deg = 0.0
@@ -206,15 +227,23 @@ class JSBSimF16:
         self._set_disturbances()
         self._t = 0.0
         self.elevator_cmd_deg = 0.0
-        self._x = self._read_state()
+        self._row = self._deviation([read() for read in self._nodes.state_readers])
         self._divergence = self._check_start()
-        return self._x.copy()
+        return np.array([self._row])
 
     def _place(
         self, controls: TrimControls, deviation: np.ndarray, seed: int | None = None,
     ) -> None:
         """Load a new model and put it at ``controls`` and ``trim + deviation``, not flown."""
         self.fdm, self._nodes = self._settings.place(controls, deviation, seed)
+        nodes = self._nodes
+        self._hot = _HotLoop(
+            run=self.fdm.run, frames=range(self.substeps),
+            set_elevator_cmd=nodes.elevator_cmd.set_double_value,
+            state_readers=nodes.state_readers, read_agl=nodes.agl.get_double_value,
+            read_gear_force=nodes.gear_force.get_double_value,
+            trim_stick=controls.pitch_trim_norm, trim_readings=controls.trim_readings,
+        )
 
     def _set_disturbances(self) -> None:
         """Switch the episode's turbulence on and arm its gust, on the model just placed."""
@@ -258,27 +287,45 @@ class JSBSimF16:
         return None
 
     def step(self, elevator_deg: np.ndarray | float) -> StepResult:
-        """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface)."""
+        """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface).
+
+        Every line here runs between two agent steps' frames, and JSBSim's next frames run
+        slower the more Python ran before them (``flightbench bench``): the model's nodes
+        come bound (:class:`_HotLoop`), the state stays in plain floats until the one array
+        returned, and a valid state is recognised by one conservative test before the full
+        checks, which only a state failing it reaches.
+        """
         if self._divergence is not None:
-            return StepResult(self._x.copy(), self._divergence)
-        self._start_gust_if_due()
-        assert self._controls is not None
-        trim_stick = self._controls.pitch_trim_norm
-        if not isinstance(elevator_deg, float):  # plain floats skip the array round trip
+            return StepResult(np.array([self._row]), self._divergence)
+        if self._gust_at is not None:
+            self._start_gust_if_due()
+        if type(elevator_deg) is not float:  # plain floats skip the array round trip
             elevator_deg = float(np.reshape(elevator_deg, -1)[0])
-        stick = trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
-        stick = min(max(stick, STICK_LIMITS[0]), STICK_LIMITS[1])
-        self.elevator_cmd_deg = (stick - trim_stick) * ELEVATOR_FULL_SCALE_DEG
-        self._nodes.elevator_cmd.set_double_value(stick - trim_stick)
-        run = self.fdm.run
-        for _ in range(self.substeps):  # the lateral hold runs inside JSBSim
+        hot = self._hot
+        stick = hot.trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
+        if stick < STICK_LIMITS[0]:
+            stick = STICK_LIMITS[0]
+        elif stick > STICK_LIMITS[1]:
+            stick = STICK_LIMITS[1]
+        command = stick - hot.trim_stick
+        self.elevator_cmd_deg = command * ELEVATOR_FULL_SCALE_DEG
+        hot.set_elevator_cmd(command)
+        run = hot.run
+        for _ in hot.frames:  # the lateral hold runs inside JSBSim
             run()
         self._t += self.dt
-        absolute = [read() for read in self._nodes.state_readers]
-        self._divergence = self._check(absolute)
-        if self._divergence is None:
-            self._x = self._deviation(absolute)
-        return StepResult(self._x.copy(), self._divergence)
+        vt, alpha, theta, q, h = absolute = [read() for read in hot.state_readers]
+        if not (hot.read_agl() > 0.0 and hot.read_gear_force() == 0.0
+                and h <= ALTITUDE_RANGE_FT[1] and math.isfinite(vt + theta + q + h)
+                and ALPHA_TABLE_DEG[0] <= math.degrees(alpha) <= ALPHA_TABLE_DEG[1]):
+            # not certainly valid (a NaN fails every comparison; a finite state whose sum
+            # overflows is cleared by the full checks)
+            self._divergence = self._check(absolute)
+            if self._divergence is not None:
+                return StepResult(np.array([self._row]), self._divergence)
+        vt0, alpha0, theta0, q0, h0 = hot.trim_readings
+        self._row = row = [vt - vt0, alpha - alpha0, theta - theta0, q - q0, h - h0]
+        return StepResult(np.array([row]), None)
 
     @property
     def elevator_command_property(self) -> str:
@@ -290,13 +337,11 @@ class JSBSimF16:
         """Current bank angle, for checking the lateral hold."""
         return math.degrees(self._nodes.phi.get_double_value())
 
-    def _read_state(self) -> np.ndarray:
-        return self._deviation([read() for read in self._nodes.state_readers])
-
-    def _deviation(self, absolute: list[float]) -> np.ndarray:
+    def _deviation(self, absolute: list[float]) -> list[float]:
+        """The deviation from trim of ``absolute`` (JSBSim's readings), in plain floats."""
         assert self._controls is not None
-        return np.array([[value - trim for value, trim in zip(
-            absolute, self._controls.trim_readings, strict=True)]])
+        return [value - trim for value, trim in zip(
+            absolute, self._controls.trim_readings, strict=True)]
 
     def _check(self, absolute: list[float]) -> Divergence | None:
         """Plain-float checks: this runs every agent step.

@@ -264,6 +264,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._predictor: AltitudePredictor | None = None
         self._linear_model: LTIModel | None = None
         self.action_levels_deg = np.array(self.task.action_levels_deg)
+        self._levels_deg: list[float] = self.action_levels_deg.tolist()  # read every step
         self.observation_space = observation_space()
         self.action_space = single_action_space(self.task, self.continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
@@ -333,7 +334,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             reward, cost = self._charge_divergence(signals, reward, cost)
         else:
             self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
-        info = self._info(signals, executed, termination, cost=cost)
+        info = self._info(signals, executed, termination, cost)
         if result.divergence is not None:
             info["divergence"] = str(result.divergence)
         if self._renderer is not None:
@@ -432,7 +433,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         if index != action or not 0 <= index < self.task.n_levels:
             raise ValueError(f"action={action!r}: expected an integer level index in "
                              f"[0, {self.task.n_levels})")
-        return float(self.action_levels_deg[index])
+        return self._levels_deg[index]
 
     def _info(self, signals: task_math.StepSignals, elevator_deg: float,
               termination: str | None, cost: float) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from scenarios.config.names import BACKENDS, NOMINAL
 from scenarios.results.provenance import machine_description
 
 __all__ = [
-    "FULL_STACK", "BenchResult", "machine_description", "run_aircraft_benchmarks",
+    "FULL_STACK", "BenchResult", "machine_description", "median_ratio", "run_aircraft_benchmarks",
     "run_env_benchmarks", "run_jsbsim_env_benchmarks", "run_safety_benchmarks",
 ]
 
@@ -60,6 +60,17 @@ def median_rate(loop: Callable[[], int], repeats: int) -> float:
     return statistics.median(rates)
 
 
+def median_ratio(rates: Sequence[float], references: Sequence[float]) -> float:
+    """Median over the repeats of each repeat's ratio to the reference timed in it.
+
+    A ratio of the two medians would set a fast moment of one loop against a slow one of the
+    other; within a repeat the two run a fraction of a second apart, so the drift of a noisy
+    machine falls on both.
+    """
+    return statistics.median(rate / reference
+                             for rate, reference in zip(rates, references, strict=True))
+
+
 def _interleaved_episode_rates(
     envs: Sequence[Any], actions: np.ndarray, repeats: int, plain_reset: bool
 ) -> list[float]:
@@ -93,9 +104,9 @@ def run_aircraft_benchmarks(
 ) -> list[BenchResult]:
     """Raw ``fdm.run()``, the jsbsim backend, and the batched LTI backend.
 
-    The jsbsim ratio is ``agent_steps/s * substeps / raw iterations/s``: 1.0 means the
-    backend (elevator mapping, lateral hold, state read-back, validity checks) costs nothing
-    over JSBSim's own integration loop.
+    The jsbsim ratio is ``agent_steps/s * substeps / raw iterations/s``, the median of each
+    repeat's own (:func:`median_ratio`): 1.0 means the backend (elevator mapping, lateral
+    hold, state read-back, validity checks) costs nothing over JSBSim's own integration loop.
     """
     plane = JSBSimF16(condition)
     # One 100 s episode per repeat: longer raw runs would spiral into NaN territory.
@@ -120,13 +131,12 @@ def run_aircraft_benchmarks(
     for _ in range(repeats):  # interleaved, so drifts in machine load hit both alike
         raw.append(median_rate(raw_loop, 1))
         backend.append(median_rate(backend_loop, 1))
-    raw_rate, backend_rate = statistics.median(raw), statistics.median(backend)
     results = [
-        BenchResult("jsbsim raw fdm.run() at 120 Hz", raw_rate, "iterations/s"),
+        BenchResult("jsbsim raw fdm.run() at 120 Hz", statistics.median(raw), "iterations/s"),
         BenchResult(
             f"jsbsim backend, dt={plane.dt:g} s ({plane.substeps} substeps)",
-            backend_rate, "agent steps/s",
-            ratio=backend_rate * plane.substeps / raw_rate,
+            statistics.median(backend), "agent steps/s",
+            ratio=median_ratio([rate * plane.substeps for rate in backend], raw),
             reference="jsbsim raw fdm.run() at 120 Hz",
         ),
     ]
@@ -174,8 +184,9 @@ def run_jsbsim_env_benchmarks(
     env steps (100 s at the default, a fixed pseudo-random action sequence) and the same
     number of frames as a bare loop of ``fdm.run()`` (``episode_steps * substeps``). The
     resets are outside the timed loops: they load a new model on both sides alike, with the
-    same turbulence. The ratio is ``env steps/s * substeps / raw frames/s``: 1.0 means that
-    the env, the backend and the lateral hold cost nothing over JSBSim's own frames.
+    same turbulence. The ratio is ``env steps/s * substeps / raw frames/s``, the median of
+    each repeat's own (:func:`median_ratio`): 1.0 means that the env, the backend and the
+    lateral hold cost nothing over JSBSim's own frames.
     """
     actions = np.random.default_rng(0).integers(0, 11, size=episode_steps)
     results: list[BenchResult] = []
@@ -248,19 +259,21 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
         raw.append(raw_loop())
         commanded.append(commanded_loop())
         backend.append(backend_loop())
-        bare.append(env_loop())
-    raw_rate, bare_rate = statistics.median(raw), statistics.median(bare)
-    commanded_rate, backend_rate = statistics.median(commanded), statistics.median(backend)
+        bare.append(env_loop() * substeps)  # frames/s, as the other three
+
+    def against_raw(rates: list[float]) -> float:
+        return median_ratio(rates, raw)
+
     raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
-    return [BenchResult(raw_name, raw_rate, "iterations/s"),
+    return [BenchResult(raw_name, statistics.median(raw), "iterations/s"),
             BenchResult(f"jsbsim raw fdm.run() at {label}, elevator command set each step",
-                        commanded_rate, "iterations/s", ratio=commanded_rate / raw_rate,
-                        reference=raw_name),
-            BenchResult(f"jsbsim backend step alone at {label}", backend_rate, "iterations/s",
-                        ratio=backend_rate / raw_rate, reference=raw_name),
-            BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)", bare_rate,
-                        "env steps/s", ratio=bare_rate * substeps / raw_rate,
-                        reference=raw_name)]
+                        statistics.median(commanded), "iterations/s",
+                        ratio=against_raw(commanded), reference=raw_name),
+            BenchResult(f"jsbsim backend step alone at {label}", statistics.median(backend),
+                        "iterations/s", ratio=against_raw(backend), reference=raw_name),
+            BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)",
+                        statistics.median(bare) / substeps, "env steps/s",
+                        ratio=against_raw(bare), reference=raw_name)]
 
 
 def run_env_benchmarks(

@@ -16,6 +16,7 @@ from aircraft import (
     make_aircraft,
 )
 from aircraft.jsbsim_model import (
+    ALPHA_TABLE_DEG,
     ALTITUDE_RANGE_FT,
     ELEVATOR_ACTUATOR_LAG_RAD_S,
     ELEVATOR_ACTUATOR_RATE_DEG_S,
@@ -404,3 +405,63 @@ def test_altitude_above_the_standard_atmosphere_is_refused_or_a_divergence():
     assert divergence is not None
     assert divergence.reason is DivergenceReason.ALTITUDE_OUT_OF_ATMOSPHERE
     assert divergence.time_s > 0.0 and np.all(np.isfinite(state))
+
+
+def _readings_on_the_edges():
+    """JSBSim readings ``(vt, alpha, theta, q, h, agl, gear_force)`` around every check."""
+    alpha_low, alpha_high = (math.radians(v) for v in ALPHA_TABLE_DEG)
+    top = ALTITUDE_RANGE_FT[1]
+    valid = (900.0, 0.05, 0.05, 0.0, 20000.0, 20000.0, 0.0)
+    odd = {
+        0: [math.nan, math.inf, -math.inf, 1e308],
+        1: [math.nan, math.inf, alpha_low, alpha_high, math.nextafter(alpha_low, -1.0),
+            math.nextafter(alpha_high, 1.0), math.nextafter(alpha_high, 0.0)],
+        2: [math.nan, -math.inf, 1e308],
+        3: [math.nan, math.inf, -1e308],
+        4: [math.nan, math.inf, -math.inf, top, math.nextafter(top, math.inf), -1e308],
+        5: [0.0, -1.0, math.nan, 1e-300],
+        6: [1.0, -1e-300, math.nan],
+    }
+    yield valid
+    for index, values in odd.items():
+        for value in values:
+            yield valid[:index] + (value,) + valid[index + 1:]
+    yield (1e308, 0.05, 1e308, 1e308, 20000.0, 20000.0, 0.0)  # finite, but the sum overflows
+
+
+def test_the_steps_quick_validity_test_agrees_with_the_full_checks():
+    """The step clears a valid state with one conservative test and sends every other one
+    through ``_check``; on readings at and around each limit (NaN, infinities, the alpha
+    table's ends, the atmosphere's top, ground contact, an overflowing sum) the step must
+    report exactly what the full checks report, and the last valid state after a divergence.
+    """
+    plane = JSBSimF16(NOMINAL)
+    for readings in _readings_on_the_edges():
+        plane.reset()
+        before = plane.step(0.0).state
+        state, agl, gear_force = readings[:5], readings[5], readings[6]
+        plane._hot = plane._hot._replace(
+            run=lambda: True, state_readers=tuple((lambda v=v: v) for v in state),
+            read_agl=lambda agl=agl: agl, read_gear_force=lambda g=gear_force: g)
+        plane._nodes = plane._nodes._replace(agl=_Reading(agl), gear_force=_Reading(gear_force))
+        expected = plane._check(list(state))
+        result = plane.step(0.0)
+        if expected is None:
+            assert result.divergence is None, readings
+            trim = plane._controls.trim_readings
+            np.testing.assert_array_equal(
+                result.state[0], [value - t for value, t in zip(state, trim, strict=True)])
+        else:
+            assert result.divergence is not None, readings
+            assert result.divergence.reason is expected.reason, readings
+            np.testing.assert_array_equal(result.state, before)
+
+
+class _Reading:
+    """A stand-in property node that always reads ``value``."""
+
+    def __init__(self, value: float) -> None:
+        self.value = value
+
+    def get_double_value(self) -> float:
+        return self.value

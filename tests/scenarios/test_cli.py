@@ -1,3 +1,4 @@
+import statistics
 import subprocess
 import sys
 
@@ -68,6 +69,21 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
         assert backend.ratio == pytest.approx(backend.rate / raw.rate)
         assert env.reference == raw.name and env.unit == "env steps/s"
         assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
+
+
+def test_a_ratio_is_taken_within_each_repeat_so_a_slow_moment_falls_on_both_loops():
+    """The machine runs at half speed from the fourth repeat on, and in two repeats before
+    that the env loop met a slow moment its raw loop did not. Three repeats' own ratios are
+    0.9; the ratio of the two medians sets slow env loops against fast raw ones.
+    """
+    from scenarios.bench.timing import median_ratio
+
+    raw = [100.0, 100.0, 100.0, 50.0, 50.0]
+    env = [90.0, 45.0, 45.0, 45.0, 45.0]
+    assert median_ratio(env, raw) == pytest.approx(0.9)
+    assert statistics.median(env) / statistics.median(raw) == pytest.approx(0.45)
+    with pytest.raises(ValueError):
+        median_ratio([1.0], [1.0, 2.0])
 
 
 def test_env_bench_compares_the_full_stack_with_the_bare_env():
