@@ -259,21 +259,18 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
         raw.append(raw_loop())
         commanded.append(commanded_loop())
         backend.append(backend_loop())
-        bare.append(env_loop() * substeps)  # frames/s, as the other three
-
-    def against_raw(rates: list[float]) -> float:
-        return median_ratio(rates, raw)
-
+        bare.append(env_loop())
     raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
     return [BenchResult(raw_name, statistics.median(raw), "iterations/s"),
             BenchResult(f"jsbsim raw fdm.run() at {label}, elevator command set each step",
                         statistics.median(commanded), "iterations/s",
-                        ratio=against_raw(commanded), reference=raw_name),
+                        ratio=median_ratio(commanded, raw), reference=raw_name),
             BenchResult(f"jsbsim backend step alone at {label}", statistics.median(backend),
-                        "iterations/s", ratio=against_raw(backend), reference=raw_name),
+                        "iterations/s", ratio=median_ratio(backend, raw), reference=raw_name),
             BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)",
-                        statistics.median(bare) / substeps, "env steps/s",
-                        ratio=against_raw(bare), reference=raw_name)]
+                        statistics.median(bare), "env steps/s",
+                        ratio=median_ratio([rate * substeps for rate in bare], raw),
+                        reference=raw_name)]
 
 
 def run_env_benchmarks(
