@@ -78,6 +78,7 @@ import numpy as np
 from aircraft.base import StepResult
 from aircraft.disturbances import Disturbances
 from aircraft.errors import Divergence, DivergenceReason
+from aircraft.jsbsim_frames import CompiledFrames, bind, certainly_valid
 from aircraft.jsbsim_model import (
     ALPHA_TABLE_DEG,
     ALTITUDE_RANGE_FT,
@@ -110,6 +111,9 @@ class _HotLoop(NamedTuple):
     read_gear_force: Callable[[], float]
     trim_stick: float
     trim_readings: tuple[float, ...]
+    #: The whole step in one compiled call (:mod:`aircraft.jsbsim_frames`); ``None``: the
+    #: Python loop above flies it.
+    compiled: CompiledFrames | None
 
 
 class JSBSimF16:
@@ -177,6 +181,8 @@ class JSBSimF16:
         self._controls: TrimControls | None = None
         #: The deviation state reached by the last step (or the reset), as plain floats:
         #: each step returns a new array of it, and after a divergence it stays frozen.
+        #: The compiled frames keep it in their ``last_valid`` instead, and set it here
+        #: only where a step fails their test.
         self._row = [0.0] * 5
         self._t = 0.0
         self._divergence: Divergence | None = None
@@ -228,6 +234,8 @@ class JSBSimF16:
         self._t = 0.0
         self.elevator_cmd_deg = 0.0
         self._row = self._deviation([read() for read in self._nodes.state_readers])
+        if self._hot.compiled is not None:
+            self._hot.compiled.last_valid[:] = self._row
         self._divergence = self._check_start()
         return np.array([self._row])
 
@@ -243,6 +251,7 @@ class JSBSimF16:
             state_readers=nodes.state_readers, read_agl=nodes.agl.get_double_value,
             read_gear_force=nodes.gear_force.get_double_value,
             trim_stick=controls.pitch_trim_norm, trim_readings=controls.trim_readings,
+            compiled=bind(self.fdm, nodes, controls.trim_readings, self.substeps),
         )
 
     def _set_disturbances(self) -> None:
@@ -290,10 +299,12 @@ class JSBSimF16:
         """Fly ``dt`` seconds with the stick at trim + ``elevator_deg`` (degrees of surface).
 
         Every line here runs between two agent steps' frames, and JSBSim's next frames run
-        slower the more Python ran before them (``flightbench bench``): the model's nodes
-        come bound (:class:`_HotLoop`), the state stays in plain floats until the one array
-        returned, and a valid state is recognised by one conservative test before the full
-        checks, which only a state failing it reaches.
+        slower the more Python ran before them (``flightbench bench``): the command, the
+        frames, the readings and a conservative validity test are one compiled call
+        (:mod:`aircraft.jsbsim_frames`) where the wheel allows it, and only a state failing
+        the test reaches the full checks. The Python loop that flies the same frames
+        otherwise keeps the model's nodes bound (:class:`_HotLoop`) and the state in plain
+        floats until the one array returned.
         """
         if self._divergence is not None:
             return StepResult(np.array([self._row]), self._divergence)
@@ -309,23 +320,42 @@ class JSBSimF16:
             stick = STICK_LIMITS[1]
         command = stick - hot.trim_stick
         self.elevator_cmd_deg = command * ELEVATOR_FULL_SCALE_DEG
+        self._t += self.dt
+        compiled = hot.compiled
+        if compiled is not None:
+            state = np.empty((1, 5))
+            if compiled.fly(compiled.addresses, command, compiled.frames,
+                            compiled.trim_readings, state, compiled.readings,
+                            compiled.last_valid):
+                return StepResult(state, None)
+            return self._fail_or_accept(compiled.readings[:5].tolist(),
+                                        compiled.last_valid.tolist())
         hot.set_elevator_cmd(command)
         run = hot.run
         for _ in hot.frames:  # the lateral hold runs inside JSBSim
             run()
-        self._t += self.dt
         vt, alpha, theta, q, h = absolute = [read() for read in hot.state_readers]
-        if not (hot.read_agl() > 0.0 and hot.read_gear_force() == 0.0
-                and h <= ALTITUDE_RANGE_FT[1] and math.isfinite(vt + theta + q + h)
-                and ALPHA_TABLE_DEG[0] <= math.degrees(alpha) <= ALPHA_TABLE_DEG[1]):
-            # not certainly valid (a NaN fails every comparison; a finite state whose sum
-            # overflows is cleared by the full checks)
-            self._divergence = self._check(absolute)
-            if self._divergence is not None:
-                return StepResult(np.array([self._row]), self._divergence)
+        if not certainly_valid(vt, alpha, theta, q, h, hot.read_agl(), hot.read_gear_force()):
+            return self._fail_or_accept(absolute, self._row)
         vt0, alpha0, theta0, q0, h0 = hot.trim_readings
         self._row = row = [vt - vt0, alpha - alpha0, theta - theta0, q - q0, h - h0]
         return StepResult(np.array([row]), None)
+
+    def _fail_or_accept(self, absolute: list[float], last_valid: list[float]) -> StepResult:
+        """The step whose readings ``absolute`` failed the quick test: the full checks.
+
+        A divergence freezes the state at ``last_valid``, the last one that passed (the
+        step's own readings may not be finite); a state the full checks clear is returned.
+        """
+        self._divergence = self._check(absolute)
+        if self._divergence is not None:
+            self._row = list(last_valid)
+            return StepResult(np.array([self._row]), self._divergence)
+        self._row = self._deviation(absolute)
+        compiled = self._hot.compiled
+        if compiled is not None:
+            compiled.last_valid[:] = self._row
+        return StepResult(np.array([self._row]), None)
 
     @property
     def elevator_command_property(self) -> str:

@@ -191,7 +191,8 @@ class TrimControls:
 class Nodes(NamedTuple):
     """The property nodes of one loaded FGFDMExec that the hot loop reads and writes."""
 
-    state_readers: tuple[Callable[[], float], ...]  # Vt, alpha, theta, q, h (StateIndex)
+    state_nodes: tuple[jsbsim.FGPropertyNode, ...]  # Vt, alpha, theta, q, h (StateIndex)
+    state_readers: tuple[Callable[[], float], ...]  # their get_double_value, bound
     agl: jsbsim.FGPropertyNode
     gear_force: jsbsim.FGPropertyNode
     fcs_outputs: tuple[jsbsim.FGPropertyNode, ...]
@@ -273,11 +274,13 @@ def load_fdm(
             raise RuntimeError(f"the bundled 'f16' model has no property {name!r}")
         return found
 
+    state_nodes = tuple(node(name) for name in (
+        "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
+        "velocities/q-rad_sec", "position/h-sl-ft",
+    ))
     nodes = Nodes(
-        state_readers=tuple(node(name).get_double_value for name in (
-            "velocities/vt-fps", "aero/alpha-rad", "attitude/theta-rad",
-            "velocities/q-rad_sec", "position/h-sl-ft",
-        )),
+        state_nodes=state_nodes,
+        state_readers=tuple(state.get_double_value for state in state_nodes),
         agl=node("position/h-agl-ft"),
         gear_force=node("forces/fbz-gear-lbs"),
         fcs_outputs=tuple(node(name) for name in _SETTLE_PROPERTIES),

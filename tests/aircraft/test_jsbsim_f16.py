@@ -438,6 +438,7 @@ def test_the_steps_quick_validity_test_agrees_with_the_full_checks():
     plane = JSBSimF16(NOMINAL)
     for readings in _readings_on_the_edges():
         plane.reset()
+        plane._hot = plane._hot._replace(compiled=None)  # the Python loop (test_jsbsim_frames)
         before = plane.step(0.0).state
         state, agl, gear_force = readings[:5], readings[5], readings[6]
         plane._hot = plane._hot._replace(

@@ -1,0 +1,211 @@
+"""An agent step's JSBSim frames flown by one compiled call instead of a Python loop.
+
+Why
+    Every Python-level call made between two agent steps' frames (into numpy, numba or the
+    ``jsbsim`` binding) costs JSBSim's next frames more time than the call itself takes:
+    the interpreter's and the libraries' code and data displace the model's in the caches
+    (``flightbench bench`` times the effect). A Python loop of ``fdm.run()`` and a property
+    read per state variable made the backend's ``step`` the slowest part of the bare env at
+    60 Hz. :func:`fly` does the whole agent step, the elevator command, the frames, the
+    seven readings and the validity test, in one call.
+
+How
+    The ``jsbsim`` wheel's extension exports JSBSim's C++ entry points
+    (``JSBSim::FGFDMExec::Run``, ``SGPropertyNode::getDoubleValue`` and
+    ``setDoubleValue``). :func:`fly` is a numba function that calls them through ctypes
+    function pointers, on the C++ objects behind the episode's Python ``FGFDMExec`` and
+    ``FGPropertyNode`` s. Their addresses are read from those Python objects at the offsets
+    of the wheel's Cython layout, which :func:`bind` checks before the path is used: the
+    wheel version is one the layout was read from (:data:`VERIFIED_JSBSIM_VERSIONS`), the
+    objects have the layout's sizes, the executive's two copies of its pointer agree, and
+    every node reads the same value both ways. Where any check fails, :func:`bind`
+    answers ``None`` and the backend flies its Python loop. The same C++ functions run
+    either way, so the flight is bit for bit the same (the tests compare whole episodes).
+
+    The Python objects keep the C++ ones alive (``JSBSimF16`` holds the model and its nodes
+    for the episode), so an address is never used past its object.
+
+Errors
+    JSBSim raises C++ exceptions from ``Run`` only on a model misconfigured at load (which
+    loading the bundled F-16 has already passed) and in its sanity checks of debug level
+    16, which the backend never sets. Through the compiled frames such an exception would
+    end the process rather than raise; ``FLIGHTBENCH_PYTHON_FRAMES=1`` flies the Python
+    loop, which turns it into a Python exception, to find out.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib
+import math
+import os
+from typing import Any, NamedTuple
+
+import numba
+import numpy as np
+
+from aircraft.jsbsim_model import ALPHA_TABLE_DEG, ALTITUDE_RANGE_FT, Nodes
+
+__all__ = ["VERIFIED_JSBSIM_VERSIONS", "CompiledFrames", "bind", "certainly_valid",
+           "compiled_frames_enabled"]
+
+#: Wheels whose Cython object layout the offsets below were read from (jsbsim's
+#: ``python/jsbsim.pyx.in``): ``FGFDMExec`` is ``PyObject_HEAD``, ``FGJSBBase.baseptr``,
+#: its own ``thisptr`` and a dict; ``FGPropertyNode`` is ``PyObject_HEAD``, a vtable
+#: pointer and its ``SGSharedPtr``, whose one member is the node's address.
+VERIFIED_JSBSIM_VERSIONS = ("1.3.3",)
+_EXECUTIVE_SIZE, _EXECUTIVE_BASE_OFFSET, _EXECUTIVE_OFFSET = 40, 16, 24
+_NODE_SIZE, _NODE_OFFSET = 32, 24
+
+#: Itanium-ABI names of the three entry points; a member function takes ``this`` first.
+_RUN_SYMBOL = "_ZN6JSBSim9FGFDMExec3RunEv"
+_GET_SYMBOL = "_ZNK14SGPropertyNode14getDoubleValueEv"
+_SET_SYMBOL = "_ZN14SGPropertyNode14setDoubleValueEd"
+
+#: Order of :attr:`CompiledFrames.addresses` (and of the first entries of ``readings``).
+_COMMAND, _EXECUTIVE, _READINGS = 0, 1, 2
+N_READINGS = 7  # Vt, alpha, theta, q, h (StateIndex), height above ground, gear force
+
+
+class CompiledFrames(NamedTuple):
+    """One loaded model's addresses and buffers, for :func:`fly` (made by :func:`bind`)."""
+
+    fly: Any  # the compiled function, bound once the entry points are resolved
+    addresses: np.ndarray  # uint64: the command node, the executive, the reading nodes
+    frames: int  # integration steps per agent step
+    trim_readings: np.ndarray  # (5,) what a deviation is taken from
+    readings: np.ndarray  # (7,) the last step's absolute readings, in reading order
+    last_valid: np.ndarray  # (5,) the deviation of the last step that passed the test
+
+
+_ALPHA_LOW_DEG, _ALPHA_HIGH_DEG = ALPHA_TABLE_DEG
+_TOP_FT = ALTITUDE_RANGE_FT[1]
+
+
+@numba.njit(cache=True)
+def certainly_valid(vt: float, alpha: float, theta: float, q: float, h: float,
+                    height_agl: float, gear_force: float) -> bool:
+    """True only for readings every check of ``JSBSimF16._check`` passes.
+
+    The one test a step's state meets when nothing happened: clear of the ground, finite,
+    inside the atmosphere and the alpha tables. A NaN fails every comparison; a finite state
+    whose sum overflows fails too and is cleared by the full checks. Both of the backend's
+    frame loops call it.
+    """
+    return (height_agl > 0.0 and gear_force == 0.0 and h <= _TOP_FT
+            and math.isfinite(vt + theta + q + h)
+            and _ALPHA_LOW_DEG <= math.degrees(alpha) <= _ALPHA_HIGH_DEG)
+
+
+def compiled_frames_enabled() -> bool:
+    """False where ``FLIGHTBENCH_PYTHON_FRAMES`` asks for the Python loop."""
+    return os.environ.get("FLIGHTBENCH_PYTHON_FRAMES", "") in ("", "0")
+
+
+def bind(fdm: Any, nodes: Nodes, trim_readings: tuple[float, ...],
+         frames: int) -> CompiledFrames | None:
+    """The compiled frames of model ``fdm``, or ``None`` where they cannot be trusted.
+
+    ``None`` where they are switched off, the wheel is not a verified one, its entry points
+    are missing or any layout check fails (module docstring); the caller then flies the
+    Python loop.
+    """
+    if not compiled_frames_enabled():
+        return None
+    fly = _compiled_fly()
+    if fly is None or type(fdm).__basicsize__ != _EXECUTIVE_SIZE:
+        return None
+    executive = _field(fdm, _EXECUTIVE_OFFSET)
+    if executive == 0 or executive != _field(fdm, _EXECUTIVE_BASE_OFFSET):
+        return None
+    property_nodes = (nodes.elevator_cmd, *nodes.state_nodes, nodes.agl, nodes.gear_force)
+    if any(type(node).__basicsize__ != _NODE_SIZE for node in property_nodes):
+        return None
+    node_addresses = [_field(node, _NODE_OFFSET) for node in property_nodes]
+    if 0 in node_addresses or any(
+            _read(address) != node.get_double_value()
+            for address, node in zip(node_addresses, property_nodes, strict=True)):
+        return None
+    addresses = np.array([node_addresses[0], executive, *node_addresses[1:]], np.uint64)
+    return CompiledFrames(fly, addresses, int(frames), np.array(trim_readings, float),
+                          np.zeros(N_READINGS), np.zeros(5))
+
+
+def _field(obj: Any, offset: int) -> int:
+    """The pointer-sized field at ``offset`` bytes into ``obj`` (inside its basic size)."""
+    return int(ctypes.c_uint64.from_address(id(obj) + offset).value)
+
+
+_entry_points: tuple[Any, Any, Any] | None = None
+_fly: Any = None
+_resolved = False
+
+
+def _resolve() -> tuple[Any, Any, Any] | None:
+    """``(run, get, set)`` of the loaded wheel, or ``None`` where it is not a verified one."""
+    global _entry_points, _resolved
+    if not _resolved:
+        _resolved = True
+        import jsbsim
+
+        if jsbsim.__version__ in VERIFIED_JSBSIM_VERSIONS:
+            # The extension is loaded already: dlopen answers its handle, loading nothing.
+            extension = importlib.import_module("jsbsim._jsbsim")
+            library = ctypes.CDLL(extension.__file__)
+            try:
+                _entry_points = (
+                    ctypes.CFUNCTYPE(ctypes.c_bool, ctypes.c_uint64)((_RUN_SYMBOL, library)),
+                    ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_uint64)((_GET_SYMBOL, library)),
+                    ctypes.CFUNCTYPE(ctypes.c_bool, ctypes.c_uint64, ctypes.c_double)(
+                        (_SET_SYMBOL, library)),
+                )
+            except AttributeError:  # a symbol is not exported
+                _entry_points = None
+    return _entry_points
+
+
+def _read(address: int) -> float:
+    """A node's value through the compiled path's getter (for :func:`bind`'s check)."""
+    entry_points = _resolve()
+    assert entry_points is not None
+    return float(entry_points[1](address))
+
+
+def _compiled_fly() -> Any:
+    """:func:`fly`, compiled on first use (``None`` where the entry points are missing).
+
+    Not cached on disk: the entry points' addresses are this process's.
+    """
+    global _fly
+    if _fly is None:
+        entry_points = _resolve()
+        if entry_points is None:
+            return None
+        _fly = _make_fly(*entry_points)
+    return _fly
+
+
+def _make_fly(run: Any, get: Any, set_value: Any) -> Any:
+    @numba.njit(cache=False)
+    def fly(addresses: np.ndarray, command: float, frames: int, trim_readings: np.ndarray,
+            state: np.ndarray, readings: np.ndarray, last_valid: np.ndarray) -> bool:
+        """One agent step: command, frames, readings, and the deviation into ``state[0]``.
+
+        The result of :func:`certainly_valid`; where it is True, ``last_valid`` holds the
+        state too, and otherwise the caller runs the full checks on ``readings``.
+        """
+        set_value(addresses[_COMMAND], command)
+        for _ in range(frames):
+            run(addresses[_EXECUTIVE])
+        for i in range(N_READINGS):
+            readings[i] = get(addresses[_READINGS + i])
+        for i in range(5):
+            state[0, i] = readings[i] - trim_readings[i]
+        valid = certainly_valid(readings[0], readings[1], readings[2], readings[3],
+                                readings[4], readings[5], readings[6])
+        if valid:
+            for i in range(5):
+                last_valid[i] = state[0, i]
+        return valid
+
+    return fly
