@@ -303,7 +303,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._noise.reset(backend_seed)
         self._steps = 0
-        signals = self._scorer(self._deviation[0], 0)
+        signals = self._scorer(self._deviation, 0)
         self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
         info = self._info(signals, 0.0, None, cost=0.0)
         self._record_frame(info, new_episode=True)
@@ -318,7 +318,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = result.state
         self._steps = steps = self._steps + 1
         max_steps = self._max_steps
-        signals = self._scorer(self._deviation[0], steps, max_steps - steps)
+        signals = self._scorer(self._deviation, steps, max_steps - steps)
         executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
         termination = None
         if result.divergence is not None:
@@ -445,7 +445,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             "elevator_deg": elevator_deg,
             "time_s": self._steps * self.task.dt,
             "termination": termination,
-            "state": self._deviation[0].copy(),
+            "state": signals.state,
         }
 
 

@@ -70,6 +70,7 @@ __all__ = [
     "draw_start_values",
     "encode",
     "encode_rows",
+    "evaluate_row",
     "evaluate_rows",
     "field",
     "field_at",
@@ -91,6 +92,7 @@ __all__ = [
     "score",
     "shaping_term",
     "shield_alarm",
+    "task_scalars",
 ]
 
 RAD2DEG = 180.0 / math.pi
@@ -293,22 +295,30 @@ def remainder_values(q_err: float, h_err: float, steps_left: int,
 
 
 @numba.njit(cache=True)
-def evaluate_row(x: np.ndarray, q_ref: float, sin_phase: float, cos_phase: float,
-                 steps_left: int, obs: np.ndarray, out: np.ndarray, *task_fields: Any) -> bool:
-    """:func:`observe` and :func:`score` of one state ``x`` (``(5,)``), for the single env.
+def evaluate_row(states: np.ndarray, q_ref: float, sin_phase: float, cos_phase: float,
+                 steps_left: int, obs: np.ndarray, state: np.ndarray, scalars: np.ndarray,
+                 obs_high: np.ndarray) -> tuple[float, float, float, float, bool]:
+    """:func:`observe` and :func:`score` of the one state ``states[0]``, for the single env.
 
-    Writes the observation into ``obs`` (``(6,)``) and ``(q_err, h_err, reward, cost)`` into
-    ``out`` (``(4,)``) and returns the envelope flag: one call and no array built, where
-    :func:`evaluate_rows` on a batch of one costs several allocations around it.
+    Writes the observation into ``obs`` (``(6,)``) and a copy of the state into ``state``
+    (``(5,)``), and returns ``(q_err, h_err, reward, cost, outside_envelope)``. The task
+    comes as :func:`task_scalars` and its ``obs_high``: this runs between two agent steps
+    of JSBSim, whose frames slow down with every argument numba types and every array
+    built around the call (``flightbench bench``).
     """
-    task = TaskParams(*task_fields)
+    task = TaskParams(scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5],
+                      scalars[6], scalars[7], scalars[8], scalars[9], obs_high)
+    x = states[0]
+    for j in range(x.shape[0]):
+        state[j] = x[j]
     q_err, h_err = observe(x, q_ref, sin_phase, cos_phase, task, obs)
     r, c, outside = score(x, q_err, h_err, steps_left, task)
-    out[0] = q_err
-    out[1] = h_err
-    out[2] = r
-    out[3] = c
-    return outside
+    return q_err, h_err, r, c, outside
+
+
+def task_scalars(task: TaskParams) -> np.ndarray:
+    """The float fields of ``task`` in order, all but ``obs_high`` (:func:`evaluate_row`)."""
+    return np.array(task[:-1], float)
 
 
 @numba.njit(cache=True)

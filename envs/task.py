@@ -432,6 +432,8 @@ class StepSignals(NamedTuple):
     reward: float
     cost: float
     outside_envelope: bool
+    state: np.ndarray
+    """A copy of the deviation state scored, ``(5,)`` (the env's ``info["state"]``)."""
 
 
 class StepScorer:
@@ -440,8 +442,8 @@ class StepScorer:
     The single env's per-step scoring. The reference at every step of an episode is
     computed once, by :func:`reference_phase` on the whole time grid as the lock-step
     learners' tables are, and a step is one call of :func:`envs.fused.evaluate_row`. The
-    same formulas as :func:`evaluate`, on the same bits, without the allocations that made
-    it most of what a JSBSim env spent around the model's own frames.
+    same formulas as :func:`evaluate`, on the same bits, without the allocations and the
+    arguments that made it most of what a JSBSim env spent around the model's own frames.
     """
 
     def __init__(self, task: TaskConfig) -> None:
@@ -451,21 +453,23 @@ class StepScorer:
         self._q_ref: list[float] = q_ref.tolist()
         self._sin: list[float] = sin_phase.tolist()
         self._cos: list[float] = cos_phase.tolist()
-        self._params = task.params
-        self._out = np.empty(4)
+        params = task.params
+        self._scalars = fused.task_scalars(params)
+        self._obs_high = params.obs_high
 
-    def __call__(self, deviation: np.ndarray, step: int, steps_left: int = 0) -> StepSignals:
-        """The signals of deviation state ``deviation`` (``(5,)``) reached at step ``step``.
+    def __call__(self, states: np.ndarray, step: int, steps_left: int = 0) -> StepSignals:
+        """The signals of the deviation state ``states[0]`` (``(1, 5)``) reached at ``step``.
 
         ``steps_left``: the steps of the episode after this one, charged where the state is
         outside the envelope (module docstring).
         """
         obs = np.empty(6, np.float32)
+        state = np.empty(5)
         q_ref = self._q_ref[step]
-        outside = fused.evaluate_row(deviation, q_ref, self._sin[step], self._cos[step],
-                                     steps_left, obs, self._out, *self._params)
-        q_err, h_err, reward_value, cost_value = self._out.tolist()
-        return StepSignals(obs, q_ref, q_err, h_err, reward_value, cost_value, bool(outside))
+        q_err, h_err, reward_value, cost_value, outside = fused.evaluate_row(
+            states, q_ref, self._sin[step], self._cos[step], steps_left, obs, state,
+            self._scalars, self._obs_high)
+        return StepSignals(obs, q_ref, q_err, h_err, reward_value, cost_value, outside, state)
 
 
 def _rows(values: np.ndarray | float | int, n: int, dtype: type) -> np.ndarray:

@@ -142,8 +142,9 @@ def test_the_single_env_scorer_gives_the_batch_evaluation_bit_for_bit():
     batch = task_math.evaluate(task, x, steps * task.dt, steps_left=left)
     assert batch.outside_envelope.any() and not batch.outside_envelope.all()
     for k in steps:
-        one = scorer(np.ascontiguousarray(x[k]), int(k), int(left[k]))
+        one = scorer(np.ascontiguousarray(x[k : k + 1]), int(k), int(left[k]))
         assert one.obs.tobytes() == batch.obs[k].tobytes()
+        assert one.state.tobytes() == x[k].tobytes()
         assert (one.q_ref_deg_s, one.q_err_deg_s, one.h_err_ft, one.reward, one.cost,
                 one.outside_envelope) == (batch.q_ref_deg_s[k], batch.q_err_deg_s[k],
                                           batch.h_err_ft[k], batch.reward[k], batch.cost[k],
