@@ -64,7 +64,10 @@ Disturbances
 Modules
     The model's loading, its systems and the placement of a new model at the start of an
     episode are in :mod:`aircraft.jsbsim_model` (lateral hold, JSBSim systems, integration
-    rate, reset); the trim in :mod:`aircraft.jsbsim_trim` (trim, round Earth).
+    rate, reset); the trim in :mod:`aircraft.jsbsim_trim` (trim, round Earth); the compiled
+    call that flies an agent step's frames in :mod:`aircraft.jsbsim_frames`
+    (``FLIGHTBENCH_PYTHON_FRAMES=1`` flies them from a Python loop instead, bit for bit the
+    same).
 """
 
 from __future__ import annotations
