@@ -107,19 +107,24 @@ def bind(fdm: Any, nodes: Nodes, trim_readings: tuple[float, ...],
     """The compiled frames of model ``fdm``, or ``None`` where they cannot be trusted.
 
     ``None`` where they are switched off, the wheel is not a verified one, its entry points
-    are missing or any layout check fails (module docstring); the caller then flies the
-    Python loop.
+    are missing, an object is not exactly the binding's type, or any layout check fails
+    (module docstring); the caller then flies the Python loop.
     """
     if not compiled_frames_enabled():
         return None
     fly = _compiled_fly()
-    if fly is None or type(fdm).__basicsize__ != _EXECUTIVE_SIZE:
+    if fly is None:
+        return None
+    import jsbsim
+
+    if type(fdm) is not jsbsim.FGFDMExec or type(fdm).__basicsize__ != _EXECUTIVE_SIZE:
         return None
     executive = _field(fdm, _EXECUTIVE_OFFSET)
     if executive == 0 or executive != _field(fdm, _EXECUTIVE_BASE_OFFSET):
         return None
     property_nodes = (nodes.elevator_cmd, *nodes.state_nodes, nodes.agl, nodes.gear_force)
-    if any(type(node).__basicsize__ != _NODE_SIZE for node in property_nodes):
+    if any(type(node) is not jsbsim.FGPropertyNode or type(node).__basicsize__ != _NODE_SIZE
+           for node in property_nodes):
         return None
     node_addresses = [_field(node, _NODE_OFFSET) for node in property_nodes]
     if 0 in node_addresses or any(
