@@ -41,6 +41,7 @@ import math
 import os
 from typing import Any, NamedTuple
 
+import jsbsim
 import numba
 import numpy as np
 
@@ -115,8 +116,6 @@ def bind(fdm: Any, nodes: Nodes, trim_readings: tuple[float, ...],
     fly = _compiled_fly()
     if fly is None:
         return None
-    import jsbsim
-
     if type(fdm) is not jsbsim.FGFDMExec or type(fdm).__basicsize__ != _EXECUTIVE_SIZE:
         return None
     executive = _field(fdm, _EXECUTIVE_OFFSET)
@@ -151,8 +150,6 @@ def _resolve() -> tuple[Any, Any, Any] | None:
     global _entry_points, _resolved
     if not _resolved:
         _resolved = True
-        import jsbsim
-
         if jsbsim.__version__ in VERIFIED_JSBSIM_VERSIONS:
             # The extension is loaded already: dlopen answers its handle, loading nothing.
             extension = importlib.import_module("jsbsim._jsbsim")
