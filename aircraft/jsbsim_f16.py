@@ -81,12 +81,10 @@ import numpy as np
 from aircraft.base import StepResult
 from aircraft.disturbances import Disturbances
 from aircraft.errors import Divergence, DivergenceReason
-from aircraft.jsbsim_frames import CompiledFrames, bind, certainly_valid
+from aircraft.jsbsim_frames import CompiledFrames, bind, certainly_valid, stick_command
 from aircraft.jsbsim_model import (
     ALPHA_TABLE_DEG,
     ALTITUDE_RANGE_FT,
-    ELEVATOR_FULL_SCALE_DEG,
-    STICK_LIMITS,
     LateralHold,
     ModelSettings,
     PitchMode,
@@ -254,7 +252,8 @@ class JSBSimF16:
             state_readers=nodes.state_readers, read_agl=nodes.agl.get_double_value,
             read_gear_force=nodes.gear_force.get_double_value,
             trim_stick=controls.pitch_trim_norm, trim_readings=controls.trim_readings,
-            compiled=bind(self.fdm, nodes, controls.trim_readings, self.substeps),
+            compiled=bind(self.fdm, nodes, controls.pitch_trim_norm, controls.trim_readings,
+                          self.substeps),
         )
 
     def _set_disturbances(self) -> None:
@@ -316,13 +315,7 @@ class JSBSimF16:
         if type(elevator_deg) is not float:  # plain floats skip the array round trip
             elevator_deg = float(np.reshape(elevator_deg, -1)[0])
         hot = self._hot
-        stick = hot.trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
-        if stick < STICK_LIMITS[0]:
-            stick = STICK_LIMITS[0]
-        elif stick > STICK_LIMITS[1]:
-            stick = STICK_LIMITS[1]
-        command = stick - hot.trim_stick
-        self.elevator_cmd_deg = command * ELEVATOR_FULL_SCALE_DEG
+        command, self.elevator_cmd_deg = stick_command(hot.trim_stick, elevator_deg)
         self._t += self.dt
         compiled = hot.compiled
         if compiled is not None:
@@ -331,8 +324,7 @@ class JSBSimF16:
                             compiled.trim_readings, state, compiled.readings,
                             compiled.last_valid):
                 return StepResult(state, None)
-            return self._fail_or_accept(compiled.readings[:5].tolist(),
-                                        compiled.last_valid.tolist())
+            return self.conclude_compiled_step(False, state)
         hot.set_elevator_cmd(command)
         run = hot.run
         for _ in hot.frames:  # the lateral hold runs inside JSBSim
@@ -343,6 +335,36 @@ class JSBSimF16:
         vt0, alpha0, theta0, q0, h0 = hot.trim_readings
         self._row = row = [vt - vt0, alpha - alpha0, theta - theta0, q - q0, h - h0]
         return StepResult(np.array([row]), None)
+
+    @property
+    def compiled_frames(self) -> CompiledFrames | None:
+        """The episode's compiled frames, or ``None`` where :meth:`step` flies its Python loop.
+
+        For the env's own compiled step (:mod:`envs.compiled_step`), which flies a step with
+        :func:`~aircraft.jsbsim_frames.stick_command` and :attr:`CompiledFrames.fly` on these
+        buffers inside the call that also scores it. That call does what :meth:`step` does
+        around them: it sets :attr:`elevator_cmd_deg` and advances the clock ``_t`` by
+        ``dt``, and it hands a state that failed the quick test to
+        :meth:`conclude_compiled_step`. It flies a step only while the state has not
+        diverged and no gust is armed (``_divergence`` and ``_gust_at`` are ``None``), and
+        while these frames are still the model's (``_hot.compiled`` is this object: a reset
+        or a new condition places a new model, with new buffers); any other step goes
+        through :meth:`step`.
+        """
+        return self._hot.compiled
+
+    def conclude_compiled_step(self, passed: bool, state: np.ndarray) -> StepResult:
+        """The result of a step flown by a caller's compiled call (:attr:`compiled_frames`).
+
+        ``passed``: whether the step's readings passed the quick test, in which case the
+        deviation is in ``state`` (the caller's ``(1, 5)`` array, returned as the result's
+        state). Otherwise the full checks run on the readings, as in :meth:`step`.
+        """
+        if passed:
+            return StepResult(state, None)
+        compiled = self._hot.compiled
+        assert compiled is not None
+        return self._fail_or_accept(compiled.readings[:5].tolist(), compiled.last_valid.tolist())
 
     def _fail_or_accept(self, absolute: list[float], last_valid: list[float]) -> StepResult:
         """The step whose readings ``absolute`` failed the quick test: the full checks.

@@ -22,6 +22,10 @@ How
     answers ``None`` and the backend flies its Python loop. The same C++ functions run
     either way, so the flight is bit for bit the same (the tests compare whole episodes).
 
+    The single env flies the same :func:`fly` inside its own compiled step
+    (:mod:`envs.compiled_step`), with :func:`stick_command`, the one home of the elevator
+    command that every path sets.
+
     The Python objects keep the C++ ones alive (``JSBSimF16`` holds the model and its nodes
     for the episode), so an address is never used past its object.
 
@@ -45,10 +49,16 @@ import jsbsim
 import numba
 import numpy as np
 
-from aircraft.jsbsim_model import ALPHA_TABLE_DEG, ALTITUDE_RANGE_FT, Nodes
+from aircraft.jsbsim_model import (
+    ALPHA_TABLE_DEG,
+    ALTITUDE_RANGE_FT,
+    ELEVATOR_FULL_SCALE_DEG,
+    STICK_LIMITS,
+    Nodes,
+)
 
-__all__ = ["VERIFIED_JSBSIM_VERSIONS", "CompiledFrames", "bind", "certainly_valid",
-           "compiled_frames_enabled"]
+__all__ = ["N_READINGS", "VERIFIED_JSBSIM_VERSIONS", "CompiledFrames", "bind",
+           "certainly_valid", "compiled_frames_enabled", "stick_command"]
 
 #: Wheels whose Cython object layout the offsets below were read from (jsbsim's
 #: ``python/jsbsim.pyx.in``): ``FGFDMExec`` is ``PyObject_HEAD``, ``FGJSBBase.baseptr``,
@@ -74,6 +84,7 @@ class CompiledFrames(NamedTuple):
     fly: Any  # the compiled function, bound once the entry points are resolved
     addresses: np.ndarray  # uint64: the command node, the executive, the reading nodes
     frames: int  # integration steps per agent step
+    trim_stick: float  # the trimmed stick, what an elevator deviation is taken from
     trim_readings: np.ndarray  # (5,) what a deviation is taken from
     readings: np.ndarray  # (7,) the last step's absolute readings, in reading order
     last_valid: np.ndarray  # (5,) the deviation of the last step that passed the test
@@ -81,6 +92,26 @@ class CompiledFrames(NamedTuple):
 
 _ALPHA_LOW_DEG, _ALPHA_HIGH_DEG = ALPHA_TABLE_DEG
 _TOP_FT = ALTITUDE_RANGE_FT[1]
+_STICK_LOW, _STICK_HIGH = STICK_LIMITS
+
+
+@numba.njit(cache=True)
+def stick_command(trim_stick: float, elevator_deg: float) -> tuple[float, float]:
+    """``(command, command_deg)`` of an elevator deviation ``elevator_deg`` from trim.
+
+    The stick, ``trim_stick + elevator_deg`` at :data:`ELEVATOR_FULL_SCALE_DEG` per unit,
+    is held within :data:`STICK_LIMITS`; ``command`` is its deviation from trim (what the
+    model's command property is set to) and ``command_deg`` the surface deviation that
+    commands. Compiled, for the one compiled call that flies an env step
+    (:mod:`envs.compiled_step`) to share it with the backend's own steps.
+    """
+    stick = trim_stick + elevator_deg / ELEVATOR_FULL_SCALE_DEG
+    if stick < _STICK_LOW:
+        stick = _STICK_LOW
+    elif stick > _STICK_HIGH:
+        stick = _STICK_HIGH
+    command = stick - trim_stick
+    return command, command * ELEVATOR_FULL_SCALE_DEG
 
 
 @numba.njit(cache=True)
@@ -103,7 +134,7 @@ def compiled_frames_enabled() -> bool:
     return os.environ.get("FLIGHTBENCH_PYTHON_FRAMES", "") in ("", "0")
 
 
-def bind(fdm: Any, nodes: Nodes, trim_readings: tuple[float, ...],
+def bind(fdm: Any, nodes: Nodes, trim_stick: float, trim_readings: tuple[float, ...],
          frames: int) -> CompiledFrames | None:
     """The compiled frames of model ``fdm``, or ``None`` where they cannot be trusted.
 
@@ -131,8 +162,8 @@ def bind(fdm: Any, nodes: Nodes, trim_readings: tuple[float, ...],
             for address, node in zip(node_addresses, property_nodes, strict=True)):
         return None
     addresses = np.array([node_addresses[0], executive, *node_addresses[1:]], np.uint64)
-    return CompiledFrames(fly, addresses, int(frames), np.array(trim_readings, float),
-                          np.zeros(N_READINGS), np.zeros(5))
+    return CompiledFrames(fly, addresses, int(frames), float(trim_stick),
+                          np.array(trim_readings, float), np.zeros(N_READINGS), np.zeros(5))
 
 
 def _field(obj: Any, offset: int) -> int:

@@ -67,7 +67,8 @@ def test_the_compiled_frames_fly_the_python_loops_episode_bit_for_bit(monkeypatc
 def test_the_compiled_frames_are_bound_exactly_on_a_verified_wheel(monkeypatch):
     plane = JSBSimF16(NOMINAL)
     plane.reset()
-    bound = bind(plane.fdm, plane._nodes, plane._controls.trim_readings, plane.substeps)
+    bound = bind(plane.fdm, plane._nodes, plane._controls.pitch_trim_norm,
+                 plane._controls.trim_readings, plane.substeps)
     assert (bound is not None) == (jsbsim.__version__ in VERIFIED_JSBSIM_VERSIONS)
     if bound is not None:
         assert bound.frames == plane.substeps
@@ -77,7 +78,7 @@ def test_the_compiled_frames_are_bound_exactly_on_a_verified_wheel(monkeypatch):
 def test_an_object_of_another_layout_or_the_switch_keeps_the_python_loop(monkeypatch):
     plane = JSBSimF16(NOMINAL)
     plane.reset()
-    args = (plane._controls.trim_readings, plane.substeps)
+    args = (plane._controls.pitch_trim_norm, plane._controls.trim_readings, plane.substeps)
     assert bind(object(), plane._nodes, *args) is None  # not an FGFDMExec's size
     fake_node = plane._nodes._replace(agl=object())
     assert bind(plane.fdm, fake_node, *args) is None  # not an FGPropertyNode's size
