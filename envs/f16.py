@@ -53,11 +53,13 @@ import gymnasium as gym
 import numpy as np
 
 from aircraft import BACKENDS, LTIAircraft, make_aircraft
+from aircraft.base import StepResult
 from aircraft.disturbances import Disturbances, Gust
 from aircraft.jsbsim_model import LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
+from envs.compiled_step import compiled_step_for
 from envs.noise import SensorNoise
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
@@ -269,6 +271,9 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self.action_space = single_action_space(self.task, self.continuous)
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.task.dt}
         self._scorer = task_math.StepScorer(self.task)
+        #: The episode's compiled step (:mod:`envs.compiled_step`), made at each reset;
+        #: ``None``: every step runs in Python.
+        self._compiled_step: Any = None
         self._max_steps = self.task.max_steps  # read every step
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
@@ -303,6 +308,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._noise.reset(backend_seed)
         self._steps = 0
+        self._compiled_step = compiled_step_for(self)
         signals = self._scorer(self._deviation, 0)
         self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
         info = self._info(signals, 0.0, None, cost=0.0)
@@ -312,20 +318,38 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
     def step(
         self, action: np.ndarray | int
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Hold the elevator for ``dt`` seconds and score the state reached."""
+        """Hold the elevator for ``dt`` seconds and score the state reached.
+
+        A jsbsim episode's step that ends nothing is one compiled call where the extension
+        is built (:mod:`envs.compiled_step`); every other step runs here. Both give the same
+        step, bit for bit.
+        """
+        compiled = self._compiled_step
+        if compiled is not None:
+            done = compiled.step(action)
+            if done is not None:
+                return done
         elevator = self._elevator_deg(action)
         result = self.aircraft.step(elevator)
         self._deviation = result.state
         self._steps = steps = self._steps + 1
-        max_steps = self._max_steps
-        signals = self._scorer(self._deviation, steps, max_steps - steps)
-        executed = float(getattr(self.aircraft, "elevator_cmd_deg", elevator))
+        signals = self._scorer(self._deviation, steps, self._max_steps - steps)
+        return self._conclude(result, signals,
+                              float(getattr(self.aircraft, "elevator_cmd_deg", elevator)))
+
+    def _conclude(self, result: StepResult, signals: task_math.StepSignals,
+                  executed: float) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """The step tuple of the step just flown to ``result`` and scored as ``signals``.
+
+        ``executed``: the elevator deviation the backend flew (deg).
+        """
+        steps = self._steps
         termination = None
         if result.divergence is not None:
             termination = "divergence"
         elif signals.outside_envelope:
             termination = "envelope"
-        elif steps >= max_steps:
+        elif steps >= self._max_steps:
             termination = "time"
         terminated = termination == "divergence" or termination == "envelope"
         truncated = termination == "time"
@@ -340,6 +364,28 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         if self._renderer is not None:
             self._record_frame(info)
         return self._noise.apply(signals.obs), reward, terminated, truncated, info
+
+    def _conclude_compiled_step(
+        self, steps: int, passed: bool, obs: np.ndarray, state: np.ndarray, q_ref: float,
+        q_err: float, h_err: float, reward: float, cost: float, outside: bool,
+        executed: float,
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Conclude step ``steps``, which the compiled step flew (:mod:`envs.compiled_step`).
+
+        Where its state ``passed`` the quick test the compiled score stands; otherwise the
+        backend's full checks decide the state (:meth:`JSBSimF16.conclude_compiled_step`)
+        and it is scored here.
+        """
+        assert self._compiled_step is not None
+        result = self.aircraft.conclude_compiled_step(passed, self._compiled_step.states)
+        self._deviation = result.state
+        self._steps = steps
+        if passed:
+            signals = task_math.StepSignals(obs, q_ref, q_err, h_err, reward, cost, outside,
+                                            state)
+        else:
+            signals = self._scorer(result.state, steps, self._max_steps - steps)
+        return self._conclude(result, signals, executed)
 
     def render(self) -> np.ndarray | None:
         """The current frame (``"rgb_array"``), or draw it in a window (``"human"``).
@@ -375,6 +421,16 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
             (q_err, h_err), steps_left, reward, cost = self._last_errors, steps_left + 1, 0.0, 0.0
         reward_left, cost_left = task_math.charge_remaining(self.task, q_err, h_err, steps_left)
         return reward + reward_left, cost + cost_left
+
+    @property
+    def step_scorer(self) -> task_math.StepScorer:
+        """What scores each step (:class:`~envs.task.StepScorer`)."""
+        return self._scorer
+
+    @property
+    def sensor_noise_active(self) -> bool:
+        """Whether sensor noise is added to the observations."""
+        return self._noise.active
 
     # ------------------------------------------------------- wrapper contract
     @property

@@ -454,8 +454,9 @@ class StepScorer:
         self._sin: list[float] = sin_phase.tolist()
         self._cos: list[float] = cos_phase.tolist()
         params = task.params
-        self._scalars = fused.task_scalars(params)
-        self._obs_high = params.obs_high
+        #: The task as :func:`envs.fused.evaluate_row` takes it.
+        self.scalars = fused.task_scalars(params)
+        self.obs_high = params.obs_high
 
     def __call__(self, states: np.ndarray, step: int, steps_left: int = 0) -> StepSignals:
         """The signals of the deviation state ``states[0]`` (``(1, 5)``) reached at ``step``.
@@ -468,8 +469,16 @@ class StepScorer:
         q_ref = self._q_ref[step]
         q_err, h_err, reward_value, cost_value, outside = fused.evaluate_row(
             states, q_ref, self._sin[step], self._cos[step], steps_left, obs, state,
-            self._scalars, self._obs_high)
+            self.scalars, self.obs_high)
         return StepSignals(obs, q_ref, q_err, h_err, reward_value, cost_value, outside, state)
+
+    def reference_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q_ref, sin, cos)`` at every step of the episode, ``(max_steps + 1,)`` each.
+
+        The values :meth:`__call__` scores step ``k`` with, for a compiled step
+        (:mod:`envs.compiled_step`) to read by index.
+        """
+        return np.array(self._q_ref), np.array(self._sin), np.array(self._cos)
 
 
 def _rows(values: np.ndarray | float | int, n: int, dtype: type) -> np.ndarray:
