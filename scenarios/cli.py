@@ -105,6 +105,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         results += bench.run_aircraft_benchmarks(repeats=args.repeats)
     if not (args.aircraft_only or args.learners_only):
         results += bench.run_jsbsim_env_benchmarks(repeats=args.repeats)
+        results += bench.run_jsbgym_benchmarks(repeats=args.repeats)
         results += bench.run_env_benchmarks(repeats=args.repeats)
         results += bench.run_safety_benchmarks(repeats=args.repeats)
     if args.learners or args.learners_only:

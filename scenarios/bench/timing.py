@@ -7,6 +7,7 @@ back to back on the same machine, so that machine noise affects both sides alike
 from __future__ import annotations
 
 import functools
+import importlib.util
 import math
 import statistics
 import time
@@ -23,8 +24,9 @@ from scenarios.config.names import BACKENDS, NOMINAL
 from scenarios.results.provenance import machine_description
 
 __all__ = [
-    "FULL_STACK", "BenchResult", "machine_description", "median_ratio", "run_aircraft_benchmarks",
-    "run_env_benchmarks", "run_jsbsim_env_benchmarks", "run_safety_benchmarks",
+    "FULL_STACK", "JSBGYM_F16_ENV", "BenchResult", "machine_description", "median_ratio",
+    "run_aircraft_benchmarks", "run_env_benchmarks", "run_jsbgym_benchmarks",
+    "run_jsbsim_env_benchmarks", "run_safety_benchmarks",
 ]
 
 #: Every safety wrapper at once, at its defaults, as the heaviest scenario stacks them.
@@ -270,6 +272,57 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
             BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)",
                         statistics.median(bare), "env steps/s",
                         ratio=median_ratio([rate * substeps for rate in bare], raw),
+                        reference=raw_name)]
+
+
+#: jsbgym's F-16 env without FlightGear: JSBSim at 60 Hz, 12 frames an agent step.
+JSBGYM_F16_ENV = "F16-HeadingControlTask-Shaping.STANDARD-NoFG-v0"
+
+
+def run_jsbgym_benchmarks(repeats: int = 7, episode_steps: int = 80) -> list[BenchResult]:
+    """The F-16 env of jsbgym against the raw ``fdm.run()`` loop on its model, where installed.
+
+    The same ratio as the bare env's in :func:`run_jsbsim_env_benchmarks`, for another
+    JSBSim benchmark timed in the same run. jsbgym is not a dependency: without it the list
+    is empty. Each repeat flies ``episode_steps`` agent steps with the controls centred
+    (its episodes end near 87 steps so) and, after its own reset, the same frames as a bare
+    loop of ``fdm.run()``.
+    """
+    if importlib.util.find_spec("jsbgym") is None:
+        return []
+    import gymnasium as gym
+    import jsbgym  # type: ignore[import-not-found]  # noqa: F401  (registers its envs)
+
+    env: Any = gym.make(JSBGYM_F16_ENV).unwrapped
+    substeps = int(env.sim_steps_per_agent_step)
+    frames = episode_steps * substeps
+    centred = np.zeros(env.action_space.shape)
+
+    def raw_loop() -> float:
+        env.reset(seed=0)
+        run = env.sim.jsbsim.run
+        start = time.perf_counter()
+        for _ in range(frames):
+            run()
+        return frames / (time.perf_counter() - start)
+
+    def env_loop() -> float:
+        env.reset(seed=0)
+        step = env.step
+        start = time.perf_counter()
+        for _ in range(episode_steps):
+            step(centred)
+        return episode_steps / (time.perf_counter() - start)
+
+    raw, stepped = [], []
+    for _ in range(repeats):
+        raw.append(raw_loop())
+        stepped.append(env_loop())
+    raw_name = f"jsbgym raw fdm.run() at {env.JSBSIM_DT_HZ} Hz (its env's model)"
+    return [BenchResult(raw_name, statistics.median(raw), "iterations/s"),
+            BenchResult(f"jsbgym F-16 env ({substeps} frames a step)",
+                        statistics.median(stepped), "env steps/s",
+                        ratio=median_ratio([rate * substeps for rate in stepped], raw),
                         reference=raw_name)]
 
 

@@ -71,6 +71,25 @@ def test_jsbsim_env_bench_measures_the_bare_env_against_raw_jsbsim_at_each_rate(
         assert env.ratio == pytest.approx(env.rate * substeps / raw.rate) and env.ratio > 0
 
 
+def test_the_jsbgym_rows_are_left_out_without_jsbgym_and_timed_with_it(monkeypatch):
+    """jsbgym is no dependency: without it ``bench`` has no rows for it, and with it (where
+    installed) the same ratio as the bare env's, against its own raw loop."""
+    import importlib.util
+
+    from scenarios.bench import timing
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(timing.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "jsbgym" else find_spec(name, *a))
+    assert timing.run_jsbgym_benchmarks(repeats=1, episode_steps=5) == []
+    monkeypatch.undo()
+    if find_spec("jsbgym") is None:
+        return
+    raw, env = timing.run_jsbgym_benchmarks(repeats=1, episode_steps=5)
+    assert env.reference == raw.name and env.unit == "env steps/s"
+    assert env.ratio == pytest.approx(env.rate * 12 / raw.rate) and env.ratio > 0
+
+
 def test_a_ratio_is_taken_within_each_repeat_so_a_slow_moment_falls_on_both_loops():
     """The machine runs at half speed from the fourth repeat on, and in two repeats before
     that the env loop met a slow moment its raw loop did not. Three repeats' own ratios are
