@@ -275,6 +275,7 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         #: ``None``: every step runs in Python.
         self._compiled_step: Any = None
         self._max_steps = self.task.max_steps  # read every step
+        # The compiled step (envs/_step.pyx) sets these three as step() does.
         self._deviation = np.zeros((1, N_STATES))
         self._steps = 0
         #: (q_err, h_err) of the last finite state: what a non-finite divergence is charged at.
