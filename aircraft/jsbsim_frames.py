@@ -12,15 +12,18 @@ Why
 How
     The ``jsbsim`` wheel's extension exports JSBSim's C++ entry points
     (``JSBSim::FGFDMExec::Run``, ``SGPropertyNode::getDoubleValue`` and
-    ``setDoubleValue``). :func:`fly` is a numba function that calls them through ctypes
-    function pointers, on the C++ objects behind the episode's Python ``FGFDMExec`` and
-    ``FGPropertyNode`` s. Their addresses are read from those Python objects at the offsets
-    of the wheel's Cython layout, which :func:`bind` checks before the path is used: the
-    wheel version is one the layout was read from (:data:`VERIFIED_JSBSIM_VERSIONS`), the
-    objects have the layout's sizes, the executive's two copies of its pointer agree, and
-    every node reads the same value both ways. Where any check fails, :func:`bind`
-    answers ``None`` and the backend flies its Python loop. The same C++ functions run
-    either way, so the flight is bit for bit the same (the tests compare whole episodes).
+    ``setDoubleValue``). :func:`fly` is a numba function that calls them by address, on the
+    C++ objects behind the episode's Python ``FGFDMExec`` and ``FGPropertyNode`` s: three
+    small numba intrinsics call a C function pointer held in a ``uint64``. The entry
+    points' addresses are looked up with ctypes, and the objects' addresses are read from
+    the Python objects at the offsets of the wheel's Cython layout, which :func:`bind`
+    checks before the path is used: the wheel version is one the layout was read from
+    (:data:`VERIFIED_JSBSIM_VERSIONS`), the objects have the layout's sizes, the executive's
+    two copies of its pointer agree, and every node reads the same value both ways. Where
+    any check fails, :func:`bind` answers ``None`` and the backend flies its Python loop.
+    The same C++ functions run either way, so the flight is bit for bit the same (the tests
+    compare whole episodes). Every address is an argument, never a constant of the compiled
+    code, so :func:`fly` and what inlines it are cached on disk like the other kernels.
 
     The single env flies the same :func:`fly` inside its own compiled step
     (:mod:`envs.compiled_step`), with :func:`stick_command`, the one home of the elevator
@@ -48,6 +51,9 @@ from typing import Any, NamedTuple
 import jsbsim
 import numba
 import numpy as np
+from llvmlite import ir  # type: ignore[import-untyped]
+from numba import types
+from numba.extending import intrinsic
 
 from aircraft.jsbsim_model import (
     ALPHA_TABLE_DEG,
@@ -57,8 +63,8 @@ from aircraft.jsbsim_model import (
     Nodes,
 )
 
-__all__ = ["N_READINGS", "VERIFIED_JSBSIM_VERSIONS", "CompiledFrames", "bind",
-           "certainly_valid", "compiled_frames_enabled", "stick_command"]
+__all__ = ["N_ADDRESSES", "N_READINGS", "VERIFIED_JSBSIM_VERSIONS", "CompiledFrames", "bind",
+           "certainly_valid", "compiled_frames_enabled", "fly", "stick_command"]
 
 #: Wheels whose Cython object layout the offsets below were read from (jsbsim's
 #: ``python/jsbsim.pyx.in``): ``FGFDMExec`` is ``PyObject_HEAD``, ``FGJSBBase.baseptr``,
@@ -73,16 +79,18 @@ _RUN_SYMBOL = "_ZN6JSBSim9FGFDMExec3RunEv"
 _GET_SYMBOL = "_ZNK14SGPropertyNode14getDoubleValueEv"
 _SET_SYMBOL = "_ZN14SGPropertyNode14setDoubleValueEd"
 
-#: Order of :attr:`CompiledFrames.addresses` (and of the first entries of ``readings``).
-_COMMAND, _EXECUTIVE, _READINGS = 0, 1, 2
+#: Order of :attr:`CompiledFrames.addresses`: the three entry points, then the objects
+#: (the readings' nodes in the order of ``readings``).
+_RUN, _GET, _SET, _COMMAND, _EXECUTIVE, _READINGS = 0, 1, 2, 3, 4, 5
 N_READINGS = 7  # Vt, alpha, theta, q, h (StateIndex), height above ground, gear force
+N_ADDRESSES = _READINGS + N_READINGS  # the length of CompiledFrames.addresses
 
 
 class CompiledFrames(NamedTuple):
     """One loaded model's addresses and buffers, for :func:`fly` (made by :func:`bind`)."""
 
-    fly: Any  # the compiled function, bound once the entry points are resolved
-    addresses: np.ndarray  # uint64: the command node, the executive, the reading nodes
+    fly: Any  # :func:`fly`
+    addresses: np.ndarray  # uint64: the entry points, command node, executive, reading nodes
     frames: int  # integration steps per agent step
     trim_stick: float  # the trimmed stick, what an elevator deviation is taken from
     trim_readings: np.ndarray  # (5,) what a deviation is taken from
@@ -144,8 +152,8 @@ def bind(fdm: Any, nodes: Nodes, trim_stick: float, trim_readings: tuple[float, 
     """
     if not compiled_frames_enabled():
         return None
-    fly = _compiled_fly()
-    if fly is None:
+    entry_points = _resolve()
+    if entry_points is None:
         return None
     if type(fdm) is not jsbsim.FGFDMExec or type(fdm).__basicsize__ != _EXECUTIVE_SIZE:
         return None
@@ -161,9 +169,18 @@ def bind(fdm: Any, nodes: Nodes, trim_stick: float, trim_readings: tuple[float, 
             _read(address) != node.get_double_value()
             for address, node in zip(node_addresses, property_nodes, strict=True)):
         return None
-    addresses = np.array([node_addresses[0], executive, *node_addresses[1:]], np.uint64)
+    entry_addresses = [_address(point) for point in entry_points]
+    if 0 in entry_addresses:
+        return None
+    addresses = np.array([*entry_addresses, node_addresses[0], executive, *node_addresses[1:]],
+                         np.uint64)
     return CompiledFrames(fly, addresses, int(frames), float(trim_stick),
                           np.array(trim_readings, float), np.zeros(N_READINGS), np.zeros(5))
+
+
+def _address(function: Any) -> int:
+    """The address of a ctypes function pointer."""
+    return int(ctypes.cast(function, ctypes.c_void_p).value or 0)
 
 
 def _field(obj: Any, offset: int) -> int:
@@ -172,7 +189,6 @@ def _field(obj: Any, offset: int) -> int:
 
 
 _entry_points: tuple[Any, Any, Any] | None = None
-_fly: Any = None
 _resolved = False
 
 
@@ -204,41 +220,63 @@ def _read(address: int) -> float:
     return float(entry_points[1](address))
 
 
-def _compiled_fly() -> Any:
-    """:func:`fly`, compiled on first use (``None`` where the entry points are missing).
+def _run_at_typing(typingctx: Any, function: Any, executive: Any) -> Any:
+    """``bool FGFDMExec::Run(this)`` at address ``function``, on the executive at ``executive``."""
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        callee = builder.inttoptr(args[0], ir.FunctionType(ir.IntType(8), [ir.IntType(64)])
+                                  .as_pointer())
+        return builder.icmp_unsigned("!=", builder.call(callee, [args[1]]),
+                                     ir.Constant(ir.IntType(8), 0))
 
-    Not cached on disk: the entry points' addresses are this process's.
+    return types.boolean(types.uint64, types.uint64), codegen
+
+
+def _get_at_typing(typingctx: Any, function: Any, node: Any) -> Any:
+    """``double SGPropertyNode::getDoubleValue(this)`` at address ``function``."""
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        callee = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [ir.IntType(64)])
+                                  .as_pointer())
+        return builder.call(callee, [args[1]])
+
+    return types.float64(types.uint64, types.uint64), codegen
+
+
+def _set_at_typing(typingctx: Any, function: Any, node: Any, value: Any) -> Any:
+    """``bool SGPropertyNode::setDoubleValue(this, value)`` at address ``function``."""
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        callee = builder.inttoptr(args[0], ir.FunctionType(
+            ir.IntType(8), [ir.IntType(64), ir.DoubleType()]).as_pointer())
+        return builder.icmp_unsigned("!=", builder.call(callee, [args[1], args[2]]),
+                                     ir.Constant(ir.IntType(8), 0))
+
+    return types.boolean(types.uint64, types.uint64, types.float64), codegen
+
+
+# numba intrinsics: typed and generated where a compiled function calls them
+_run_at: Any = intrinsic(_run_at_typing)
+_get_at: Any = intrinsic(_get_at_typing)
+_set_at: Any = intrinsic(_set_at_typing)
+
+
+@numba.njit(cache=True)
+def fly(addresses: np.ndarray, command: float, frames: int, trim_readings: np.ndarray,
+        state: np.ndarray, readings: np.ndarray, last_valid: np.ndarray) -> bool:
+    """One agent step: command, frames, readings, and the deviation into ``state[0]``.
+
+    ``addresses`` are :attr:`CompiledFrames.addresses` (made by :func:`bind`). The result of
+    :func:`certainly_valid`; where it is True, ``last_valid`` holds the state too, and
+    otherwise the caller runs the full checks on ``readings``.
     """
-    global _fly
-    if _fly is None:
-        entry_points = _resolve()
-        if entry_points is None:
-            return None
-        _fly = _make_fly(*entry_points)
-    return _fly
-
-
-def _make_fly(run: Any, get: Any, set_value: Any) -> Any:
-    @numba.njit(cache=False)
-    def fly(addresses: np.ndarray, command: float, frames: int, trim_readings: np.ndarray,
-            state: np.ndarray, readings: np.ndarray, last_valid: np.ndarray) -> bool:
-        """One agent step: command, frames, readings, and the deviation into ``state[0]``.
-
-        The result of :func:`certainly_valid`; where it is True, ``last_valid`` holds the
-        state too, and otherwise the caller runs the full checks on ``readings``.
-        """
-        set_value(addresses[_COMMAND], command)
-        for _ in range(frames):
-            run(addresses[_EXECUTIVE])
-        for i in range(N_READINGS):
-            readings[i] = get(addresses[_READINGS + i])
+    _set_at(addresses[_SET], addresses[_COMMAND], command)
+    for _ in range(frames):
+        _run_at(addresses[_RUN], addresses[_EXECUTIVE])
+    for i in range(N_READINGS):
+        readings[i] = _get_at(addresses[_GET], addresses[_READINGS + i])
+    for i in range(5):
+        state[0, i] = readings[i] - trim_readings[i]
+    valid = certainly_valid(readings[0], readings[1], readings[2], readings[3], readings[4],
+                            readings[5], readings[6])
+    if valid:
         for i in range(5):
-            state[0, i] = readings[i] - trim_readings[i]
-        valid = certainly_valid(readings[0], readings[1], readings[2], readings[3],
-                                readings[4], readings[5], readings[6])
-        if valid:
-            for i in range(5):
-                last_valid[i] = state[0, i]
-        return valid
-
-    return fly
+            last_valid[i] = state[0, i]
+    return valid

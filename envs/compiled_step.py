@@ -42,7 +42,7 @@ import numba
 import numpy as np
 from numba import types
 
-from aircraft.jsbsim_frames import N_READINGS, stick_command
+from aircraft.jsbsim_frames import N_ADDRESSES, N_READINGS, fly, stick_command
 from envs import fused
 
 if TYPE_CHECKING:
@@ -71,51 +71,48 @@ _KERNEL_SIGNATURE = types.void(
     _float64_array,  # outputs
 )
 
-_kernels: dict[Any, Any] = {}
+@numba.cfunc(_KERNEL_SIGNATURE, cache=True)
+def _env_step(address_data: Any, elevator_deg: float, trim_stick: float, frames: int,
+              trim_data: Any, states_data: Any, readings_data: Any, last_valid_data: Any,
+              q_ref: float, sin_phase: float, cos_phase: float, steps_left: int,
+              obs_data: Any, state_data: Any, scalars_data: Any, obs_high_data: Any,
+              outputs_data: Any) -> None:
+    outputs = numba.carray(outputs_data, N_OUTPUTS)
+    states = numba.carray(states_data, (1, 5))
+    command, command_deg = stick_command(trim_stick, elevator_deg)
+    passed = fly(numba.carray(address_data, N_ADDRESSES), command, frames,
+                 numba.carray(trim_data, 5), states, numba.carray(readings_data, N_READINGS),
+                 numba.carray(last_valid_data, 5))
+    q_err, h_err, reward, cost, outside = fused.evaluate_row(
+        states, q_ref, sin_phase, cos_phase, steps_left, numba.carray(obs_data, 6),
+        numba.carray(state_data, 5), numba.carray(scalars_data, _N_SCALARS),
+        numba.carray(obs_high_data, 6))
+    outputs[0] = 1.0 if passed else 0.0
+    outputs[1] = q_err
+    outputs[2] = h_err
+    outputs[3] = reward
+    outputs[4] = cost
+    outputs[5] = 1.0 if outside else 0.0
+    outputs[6] = command_deg
 
 
-def step_kernel(fly: Any) -> Any:
-    """The numba C function of one env step over the episode's buffers (made once per ``fly``).
+def step_kernel() -> int:
+    """The address of the numba C function of one env step over an episode's buffers.
 
-    ``fly`` is the backend's :attr:`~aircraft.jsbsim_frames.CompiledFrames.fly`. The C
-    function takes, in order: the frames' ``addresses``, the elevator deviation (deg) and
-    the trimmed stick, the frames per step, ``trim_readings``, the ``(1, 5)`` state buffer,
-    ``readings`` and ``last_valid`` (:class:`~aircraft.jsbsim_frames.CompiledFrames`); then
-    the step's reference ``q_ref``, its phase ``sin`` and ``cos`` and ``steps_left``, and
-    the ``obs`` (6, float32) and state copy (5) it writes, the task's
-    :func:`~envs.fused.task_scalars` and ``obs_high``, and the ``outputs`` of
-    :data:`N_OUTPUTS`. Not cached on disk: ``fly`` holds this process's addresses of
-    JSBSim's entry points.
+    The C function takes, in order: the frames' ``addresses``, the elevator deviation (deg)
+    and the trimmed stick, the frames per step, ``trim_readings``, the ``(1, 5)`` state
+    buffer, ``readings`` and ``last_valid``
+    (:class:`~aircraft.jsbsim_frames.CompiledFrames`); then the step's reference ``q_ref``,
+    its phase ``sin`` and ``cos`` and ``steps_left``, and the ``obs`` (6, float32) and state
+    copy (5) it writes, the task's :func:`~envs.fused.task_scalars` and ``obs_high``, and
+    the ``outputs`` of :data:`N_OUTPUTS`. It is cached on disk; as for the kernels that
+    inline :mod:`envs.fused`, numba checks the cache against this file only, so after
+    editing :mod:`aircraft.jsbsim_frames` or :mod:`envs.fused` delete
+    ``envs/__pycache__/compiled_step*.nb[ic]``.
     """
-    kernel = _kernels.get(fly)
-    if kernel is None:
-        n_addresses = 2 + N_READINGS
-
-        @numba.cfunc(_KERNEL_SIGNATURE, cache=False)
-        def env_step(address_data, elevator_deg, trim_stick, frames, trim_data, states_data,
-                     readings_data, last_valid_data, q_ref, sin_phase, cos_phase, steps_left,
-                     obs_data, state_data, scalars_data, obs_high_data, outputs_data):
-            outputs = numba.carray(outputs_data, N_OUTPUTS)
-            states = numba.carray(states_data, (1, 5))
-            command, command_deg = stick_command(trim_stick, elevator_deg)
-            passed = fly(numba.carray(address_data, n_addresses), command, frames,
-                         numba.carray(trim_data, 5), states,
-                         numba.carray(readings_data, N_READINGS),
-                         numba.carray(last_valid_data, 5))
-            q_err, h_err, reward, cost, outside = fused.evaluate_row(
-                states, q_ref, sin_phase, cos_phase, steps_left, numba.carray(obs_data, 6),
-                numba.carray(state_data, 5), numba.carray(scalars_data, _N_SCALARS),
-                numba.carray(obs_high_data, 6))
-            outputs[0] = 1.0 if passed else 0.0
-            outputs[1] = q_err
-            outputs[2] = h_err
-            outputs[3] = reward
-            outputs[4] = cost
-            outputs[5] = 1.0 if outside else 0.0
-            outputs[6] = command_deg
-
-        kernel = _kernels[fly] = env_step
-    return kernel
+    address = _env_step.address
+    assert address is not None
+    return int(address)
 
 
 def compiled_step_available() -> bool:
@@ -141,7 +138,7 @@ def compiled_step_for(env: F16PitchTrackEnv) -> Any:
     q_ref, sin_phase, cos_phase = scorer.reference_tables()
     max_steps = env.task.max_steps
     return _compiled_step_type(
-        env, env.aircraft, frames, step_kernel(frames.fly).address, frames.addresses,
+        env, env.aircraft, frames, step_kernel(), frames.addresses,
         frames.trim_stick, frames.frames, frames.trim_readings, frames.readings,
         frames.last_valid, q_ref, sin_phase, cos_phase, np.array(scorer.scalars, float),
         np.array(scorer.obs_high, float),  # writable copies: the buffers are passed by address

@@ -59,7 +59,6 @@ from aircraft.jsbsim_model import LateralHold, PitchMode
 from aircraft.lti import LTIModel
 from aircraft.state import N_STATES, StateIndex, TrimCondition
 from envs import task as task_math
-from envs.compiled_step import compiled_step_for
 from envs.noise import SensorNoise
 from envs.task import OBS_HIGH, AltitudePredictor, TaskConfig
 
@@ -309,6 +308,8 @@ class F16PitchTrackEnv(gym.Env[np.ndarray, np.ndarray | int]):
         self._deviation = self.aircraft.reset(deviation, seed=backend_seed)
         self._noise.reset(backend_seed)
         self._steps = 0
+        from envs.compiled_step import compiled_step_for  # its C kernel loads on first use
+
         self._compiled_step = compiled_step_for(self)
         signals = self._scorer(self._deviation, 0)
         self._last_errors = (signals.q_err_deg_s, signals.h_err_ft)
