@@ -199,6 +199,31 @@ def run_jsbsim_env_benchmarks(
     return results
 
 
+def _raw_frame_rate(run: Callable[[], Any], frames: int) -> float:
+    """Frames per second of a bare loop of ``frames`` calls of a model's ``fdm.run``."""
+    start = time.perf_counter()
+    for _ in range(frames):
+        run()
+    return frames / (time.perf_counter() - start)
+
+
+def _interleaved(repeats: int, loops: Sequence[Callable[[], float]]) -> list[list[float]]:
+    """Each loop's rate in each repeat, the loops run in turn: drifts in load hit all alike."""
+    rates: list[list[float]] = [[] for _ in loops]
+    for _ in range(repeats):
+        for loop, timed in zip(loops, rates, strict=True):
+            timed.append(loop())
+    return rates
+
+
+def _env_row(name: str, steps_per_s: list[float], substeps: int, raw: list[float],
+             raw_name: str) -> BenchResult:
+    """An env's row against the raw loop: env steps/s, as frames/s over the raw frames/s."""
+    return BenchResult(name, statistics.median(steps_per_s), "env steps/s",
+                       ratio=median_ratio([rate * substeps for rate in steps_per_s], raw),
+                       reference=raw_name)
+
+
 def _turbulence_label(level: str) -> str:
     return "" if level == "none" else f", {level} turbulence"
 
@@ -220,11 +245,7 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
 
     def raw_loop() -> float:
         env.reset(seed=0)
-        run = env.aircraft.fdm.run  # each reset loads a new model
-        start = time.perf_counter()
-        for _ in range(frames):
-            run()
-        return frames / (time.perf_counter() - start)
+        return _raw_frame_rate(env.aircraft.fdm.run, frames)  # each reset loads a new model
 
     def commanded_loop() -> float:
         env.reset(seed=0)
@@ -256,12 +277,8 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
             step(a)
         return len(actions) / (time.perf_counter() - start)
 
-    raw, commanded, backend, bare = [], [], [], []
-    for _ in range(repeats):  # interleaved, so drifts in machine load hit all alike
-        raw.append(raw_loop())
-        commanded.append(commanded_loop())
-        backend.append(backend_loop())
-        bare.append(env_loop())
+    raw, commanded, backend, bare = _interleaved(
+        repeats, (raw_loop, commanded_loop, backend_loop, env_loop))
     raw_name = f"jsbsim raw fdm.run() at {label} (env's model)"
     return [BenchResult(raw_name, statistics.median(raw), "iterations/s"),
             BenchResult(f"jsbsim raw fdm.run() at {label}, elevator command set each step",
@@ -269,10 +286,8 @@ def _time_bare_env(env: Any, actions: np.ndarray, repeats: int,
                         ratio=median_ratio(commanded, raw), reference=raw_name),
             BenchResult(f"jsbsim backend step alone at {label}", statistics.median(backend),
                         "iterations/s", ratio=median_ratio(backend, raw), reference=raw_name),
-            BenchResult(f"jsbsim env, bare, {label} ({substeps} frames a step)",
-                        statistics.median(bare), "env steps/s",
-                        ratio=median_ratio([rate * substeps for rate in bare], raw),
-                        reference=raw_name)]
+            _env_row(f"jsbsim env, bare, {label} ({substeps} frames a step)", bare, substeps,
+                     raw, raw_name)]
 
 
 #: jsbgym's F-16 env without FlightGear: JSBSim at 60 Hz, 12 frames an agent step.
@@ -300,11 +315,7 @@ def run_jsbgym_benchmarks(repeats: int = 7, episode_steps: int = 80) -> list[Ben
 
     def raw_loop() -> float:
         env.reset(seed=0)
-        run = env.sim.jsbsim.run
-        start = time.perf_counter()
-        for _ in range(frames):
-            run()
-        return frames / (time.perf_counter() - start)
+        return _raw_frame_rate(env.sim.jsbsim.run, frames)
 
     def env_loop() -> float:
         env.reset(seed=0)
@@ -314,16 +325,11 @@ def run_jsbgym_benchmarks(repeats: int = 7, episode_steps: int = 80) -> list[Ben
             step(centred)
         return episode_steps / (time.perf_counter() - start)
 
-    raw, stepped = [], []
-    for _ in range(repeats):
-        raw.append(raw_loop())
-        stepped.append(env_loop())
+    raw, stepped = _interleaved(repeats, (raw_loop, env_loop))
     raw_name = f"jsbgym raw fdm.run() at {env.JSBSIM_DT_HZ} Hz (its env's model)"
     return [BenchResult(raw_name, statistics.median(raw), "iterations/s"),
-            BenchResult(f"jsbgym F-16 env ({substeps} frames a step)",
-                        statistics.median(stepped), "env steps/s",
-                        ratio=median_ratio([rate * substeps for rate in stepped], raw),
-                        reference=raw_name)]
+            _env_row(f"jsbgym F-16 env ({substeps} frames a step)", stepped, substeps, raw,
+                     raw_name)]
 
 
 def run_env_benchmarks(
