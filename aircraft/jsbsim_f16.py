@@ -81,7 +81,7 @@ import numpy as np
 from aircraft.base import StepResult
 from aircraft.disturbances import Disturbances
 from aircraft.errors import Divergence, DivergenceReason
-from aircraft.jsbsim_frames import CompiledFrames, bind, certainly_valid, stick_command
+from aircraft.jsbsim_frames import CompiledFrames, bind, certainly_valid, fly, stick_command
 from aircraft.jsbsim_model import (
     ALPHA_TABLE_DEG,
     ALTITUDE_RANGE_FT,
@@ -320,9 +320,8 @@ class JSBSimF16:
         compiled = hot.compiled
         if compiled is not None:
             state = np.empty((1, 5))
-            if compiled.fly(compiled.addresses, command, compiled.frames,
-                            compiled.trim_readings, state, compiled.readings,
-                            compiled.last_valid):
+            if fly(compiled.addresses, command, compiled.frames, compiled.trim_readings, state,
+                   compiled.readings, compiled.last_valid):
                 return StepResult(state, None)
             return self.conclude_compiled_step(False, state)
         hot.set_elevator_cmd(command)
@@ -341,8 +340,9 @@ class JSBSimF16:
         """The episode's compiled frames, or ``None`` where :meth:`step` flies its Python loop.
 
         For the env's own compiled step (:mod:`envs.compiled_step`), which flies a step with
-        :func:`~aircraft.jsbsim_frames.stick_command` and :attr:`CompiledFrames.fly` on these
-        buffers inside the call that also scores it. That call does what :meth:`step` does
+        :func:`~aircraft.jsbsim_frames.stick_command` and
+        :func:`~aircraft.jsbsim_frames.fly` on these buffers inside the call that also
+        scores it. That call does what :meth:`step` does
         around them: it sets :attr:`elevator_cmd_deg` and advances the clock ``_t`` by
         ``dt``, and it hands a state that failed the quick test to
         :meth:`conclude_compiled_step`. It flies a step only while the state has not

@@ -89,7 +89,6 @@ N_ADDRESSES = _READINGS + N_READINGS  # the length of CompiledFrames.addresses
 class CompiledFrames(NamedTuple):
     """One loaded model's addresses and buffers, for :func:`fly` (made by :func:`bind`)."""
 
-    fly: Any  # :func:`fly`
     addresses: np.ndarray  # uint64: the entry points, command node, executive, reading nodes
     frames: int  # integration steps per agent step
     trim_stick: float  # the trimmed stick, what an elevator deviation is taken from
@@ -174,7 +173,7 @@ def bind(fdm: Any, nodes: Nodes, trim_stick: float, trim_readings: tuple[float, 
         return None
     addresses = np.array([*entry_addresses, node_addresses[0], executive, *node_addresses[1:]],
                          np.uint64)
-    return CompiledFrames(fly, addresses, int(frames), float(trim_stick),
+    return CompiledFrames(addresses, int(frames), float(trim_stick),
                           np.array(trim_readings, float), np.zeros(N_READINGS), np.zeros(5))
 
 

@@ -13,7 +13,7 @@ Why
 How
     :func:`step_kernel` is a numba C function: the backend's elevator command
     (:func:`~aircraft.jsbsim_frames.stick_command`), its compiled frames and quick validity
-    test (:attr:`~aircraft.jsbsim_frames.CompiledFrames.fly`), and the task's score
+    test (:func:`~aircraft.jsbsim_frames.fly`), and the task's score
     (:func:`envs.fused.evaluate_row`), each from its one home. The extension type
     ``envs._step.CompiledStep`` (Cython, built when the package is installed) holds an
     episode's buffers and calls the kernel, and returns the step tuple itself where the

@@ -450,6 +450,7 @@ class StepScorer:
         self.task = task
         times = np.arange(task.max_steps + 1) * task.dt
         q_ref, sin_phase, cos_phase = reference_phase(task, times)
+        self._tables = (q_ref, sin_phase, cos_phase)
         self._q_ref: list[float] = q_ref.tolist()
         self._sin: list[float] = sin_phase.tolist()
         self._cos: list[float] = cos_phase.tolist()
@@ -475,10 +476,10 @@ class StepScorer:
     def reference_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_ref, sin, cos)`` at every step of the episode, ``(max_steps + 1,)`` each.
 
-        The values :meth:`__call__` scores step ``k`` with, for a compiled step
-        (:mod:`envs.compiled_step`) to read by index.
+        The values :meth:`__call__` scores step ``k`` with (its lists are these arrays'
+        values), for a compiled step (:mod:`envs.compiled_step`) to read by index; only read.
         """
-        return np.array(self._q_ref), np.array(self._sin), np.array(self._cos)
+        return self._tables
 
 
 def _rows(values: np.ndarray | float | int, n: int, dtype: type) -> np.ndarray:
