@@ -46,8 +46,11 @@ def test_bench_measures_every_row_against_raw_jsbsim():
     results = run_aircraft_benchmarks(repeats=1, batch_sizes=(1, 8))
     names = [r.name for r in results]
     assert names[0].startswith("jsbsim raw") and len(results) == 4
-    backend = results[1]
-    assert backend.reference == names[0] and 0 < backend.ratio < 1.5
+    raw, backend = results[0], results[1]
+    # No bound on the ratio itself: it is a timing, and the compiled frames can outrun the
+    # raw loop's Python ``for``. One repeat makes the median ratio the plain quotient.
+    assert backend.reference == raw.name and backend.ratio > 0
+    assert backend.ratio == pytest.approx(backend.rate * 24 / raw.rate)
     assert all(r.rate > 0 for r in results)
 
 
