@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib
+import inspect
 import math
 import os
 from typing import Any, NamedTuple
@@ -219,42 +220,55 @@ def _read(address: int) -> float:
     return float(entry_points[1](address))
 
 
-def _run_at_typing(typingctx: Any, function: Any, executive: Any) -> Any:
-    """``bool FGFDMExec::Run(this)`` at address ``function``, on the executive at ``executive``."""
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        callee = builder.inttoptr(args[0], ir.FunctionType(ir.IntType(8), [ir.IntType(64)])
-                                  .as_pointer())
-        return builder.icmp_unsigned("!=", builder.call(callee, [args[1]]),
-                                     ir.Constant(ir.IntType(8), 0))
-
-    return types.boolean(types.uint64, types.uint64), codegen
+#: The C types the entry points take and answer, as LLVM and as numba types. An address
+#: (``this``) is a 64-bit integer; a C++ ``bool`` is one byte.
+_C_TYPES = {
+    "address": (ir.IntType(64), types.uint64),
+    "double": (ir.DoubleType(), types.float64),
+    "bool": (ir.IntType(8), types.boolean),
+}
 
 
-def _get_at_typing(typingctx: Any, function: Any, node: Any) -> Any:
-    """``double SGPropertyNode::getDoubleValue(this)`` at address ``function``."""
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        callee = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [ir.IntType(64)])
-                                  .as_pointer())
-        return builder.call(callee, [args[1]])
+def _call_at(name: str, result: str, *parameters: str) -> Any:
+    """A numba intrinsic that calls the C function at the address it is first given.
 
-    return types.float64(types.uint64, types.uint64), codegen
+    The intrinsic ``name(function, *arguments)`` passes ``arguments`` (of the C types
+    ``parameters``) to the function at address ``function`` (a ``uint64``) and answers its
+    ``result``.
+
+    Written once for the three entry points, so each differs only in its C signature. A
+    ``bool`` result is compared with zero, since C++ promises nothing of its other bits.
+    """
+    llvm_signature = ir.FunctionType(_C_TYPES[result][0],
+                                     [_C_TYPES[parameter][0] for parameter in parameters])
+    numba_signature = _C_TYPES[result][1](
+        types.uint64, *(_C_TYPES[parameter][1] for parameter in parameters))
+
+    def typing(typingctx: Any, function: Any, *arguments: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            callee = builder.inttoptr(args[0], llvm_signature.as_pointer())
+            answer = builder.call(callee, list(args[1:]))
+            if result == "bool":
+                return builder.icmp_unsigned("!=", answer, ir.Constant(ir.IntType(8), 0))
+            return answer
+
+        return numba_signature, codegen
+
+    # numba folds a call's arguments by the typing function's signature; a fixed one keeps
+    # them separate arguments instead of a ``*arguments`` tuple.
+    typing.__signature__ = inspect.Signature([  # type: ignore[attr-defined]
+        inspect.Parameter(parameter, inspect.Parameter.POSITIONAL_ONLY)
+        for parameter in ("typingctx", "function", *(f"argument_{i}" for i in
+                                                     range(len(parameters))))])
+    typing.__name__ = typing.__qualname__ = name
+    return intrinsic(typing)
 
 
-def _set_at_typing(typingctx: Any, function: Any, node: Any, value: Any) -> Any:
-    """``bool SGPropertyNode::setDoubleValue(this, value)`` at address ``function``."""
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        callee = builder.inttoptr(args[0], ir.FunctionType(
-            ir.IntType(8), [ir.IntType(64), ir.DoubleType()]).as_pointer())
-        return builder.icmp_unsigned("!=", builder.call(callee, [args[1], args[2]]),
-                                     ir.Constant(ir.IntType(8), 0))
-
-    return types.boolean(types.uint64, types.uint64, types.float64), codegen
-
-
-# numba intrinsics: typed and generated where a compiled function calls them
-_run_at: Any = intrinsic(_run_at_typing)
-_get_at: Any = intrinsic(_get_at_typing)
-_set_at: Any = intrinsic(_set_at_typing)
+# ``bool FGFDMExec::Run(this)``, ``double SGPropertyNode::getDoubleValue(this)`` and
+# ``bool SGPropertyNode::setDoubleValue(this, value)``, each at the address it is given.
+_run_at = _call_at("_run_at", "bool", "address")
+_get_at = _call_at("_get_at", "double", "address")
+_set_at = _call_at("_set_at", "bool", "address", "double")
 
 
 @numba.njit(cache=True)
