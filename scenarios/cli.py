@@ -17,32 +17,33 @@ from rich.table import Table
 
 from aircraft import AircraftError, TrimCondition, thesis_model_for
 from aircraft.errors import UnknownConditionError
-from scenarios.bench import timing as bench
-from scenarios.bench.learners import run_learner_benchmarks
 from scenarios.errors import USER_ERROR, UserError
 from scenarios.results.jsonio import write_json
 from scenarios.results.provenance import machine_description
 
 __all__ = ["main"]
 
-#: Modules that add sub-commands: each defines ``register(subparsers)``, whose parsers set
-#: ``handler(args, console) -> int`` as a default.
-COMMAND_MODULES = (
-    "scenarios.run.runner",
-    "scenarios.run.evaluation",
-    "scenarios.report.replay",
-    "scenarios.report.leaderboard.command",
-    "scenarios.report.plots",
-    "scenarios.report.site",
-    "scenarios.studies.fidelity_report",
-    "scenarios.studies.baselines",
-    "scenarios.studies.gridworld",
-    "scenarios.studies.sweeps",
-    "scenarios.studies.calibration",
-    "scenarios.studies.safety_check",
-    "scenarios.studies.robustness",
-    "scenarios.studies.trim_modes",
-)
+#: The module that adds each sub-command: it defines ``register(subparsers)``, whose parsers
+#: set ``handler(args, console) -> int`` as a default. A command imports only its own module
+#: (:func:`build_parser`), so that ``flightbench run bad.yaml`` answers without loading every
+#: other command's libraries; a test holds this table equal to what the modules register.
+COMMAND_MODULES: dict[str, str] = {
+    "run": "scenarios.run.runner",
+    "evaluate": "scenarios.run.evaluation",
+    "replay": "scenarios.report.replay",
+    "leaderboard": "scenarios.report.leaderboard.command",
+    "plot": "scenarios.report.plots",
+    "site": "scenarios.report.site",
+    "fidelity": "scenarios.studies.fidelity_report",
+    "baseline": "scenarios.studies.baselines",
+    "transfer": "scenarios.studies.baselines",
+    "gridworld": "scenarios.studies.gridworld",
+    "sweep": "scenarios.studies.sweeps",
+    "calibration": "scenarios.studies.calibration",
+    "safety-check": "scenarios.studies.safety_check",
+    "robustness": "scenarios.studies.robustness",
+    "modes": "scenarios.studies.trim_modes",
+}
 
 
 def _condition(args: argparse.Namespace) -> TrimCondition:
@@ -100,6 +101,9 @@ def cmd_linearize(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Measure throughput against raw JSBSim and print (or save) the table."""
+    from scenarios.bench import timing as bench
+    from scenarios.bench.learners import run_learner_benchmarks
+
     results = []
     if not args.learners_only:
         results += bench.run_aircraft_benchmarks(repeats=args.repeats)
@@ -151,8 +155,28 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with one sub-command per job."""
+def _modules_to_register(argv: Sequence[str] | None) -> list[str]:
+    """The command modules :func:`build_parser` imports for ``argv``.
+
+    The named command's module alone (none for the commands defined here), or every module
+    where no known command is named (``argv`` None, ``--help``, a bare ``flightbench``, an
+    unknown command, whose error lists every command).
+    """
+    # The top-level parser has options without values only, so its first other word is the
+    # command.
+    command = next((word for word in argv or () if not word.startswith("-")), None)
+    if command in ("trim", "linearize", "bench"):
+        return []
+    if command in COMMAND_MODULES:
+        return [COMMAND_MODULES[command]]
+    return list(dict.fromkeys(COMMAND_MODULES.values()))
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser with one sub-command per job.
+
+    Every job's, or only the one ``argv`` names (see :func:`_modules_to_register`).
+    """
     parser = argparse.ArgumentParser(
         prog="flightbench",
         description="Safe-RL benchmark: F-16 pitch-rate tracking in JSBSim and LTI models.",
@@ -189,14 +213,15 @@ def build_parser() -> argparse.ArgumentParser:
                        help="with --learners: learners of each whole-protocol run")
     bench.set_defaults(handler=cmd_bench)
 
-    for name in COMMAND_MODULES:
+    for name in _modules_to_register(argv):
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flightbench`` console script."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:  # a bare `flightbench`: say what it can do
         parser.print_help()

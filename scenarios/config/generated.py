@@ -10,13 +10,11 @@ the types.
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import functools
 import inspect
 import operator
 import re
-import textwrap
 import types
 import typing
 from collections.abc import Callable
@@ -29,6 +27,7 @@ from agents.reference import ReferenceConfig
 from agents.tabular import TabularConfig
 from envs.task import TaskConfig
 from envs.wrappers.potential import PotentialField
+from scenarios.config.docstrings import attribute_docstrings
 from scenarios.config.limits import DT_RANGE_S, MAX_EPISODE_STEPS, STRICT
 
 
@@ -51,13 +50,7 @@ def _field_docs(cls: type) -> dict[str, str]:
             elif current and line.strip():
                 for name in current:
                     docs[name] += " " + line.strip()
-    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0]
-    assert isinstance(body, ast.ClassDef)
-    for node, after in zip(body.body, body.body[1:], strict=False):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)):
-            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    docs.update(attribute_docstrings(cls))
     return docs
 
 

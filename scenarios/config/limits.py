@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pydantic import ConfigDict
 
+from scenarios.config.docstrings import describe_fields
+
 #: Largest scenario or study file read (a YAML file of a few kilobytes is typical).
 MAX_FILE_BYTES = 1 << 20
 #: Deepest nesting of mappings and lists in a file or a --set value (a scenario needs 4).
@@ -32,6 +34,7 @@ MAX_RUNS = 20_000
 
 SLUG = r"^[a-z0-9][a-z0-9._-]*$"
 # allow_inf_nan=False: no float field of a scenario has a meaning for NaN or an infinity (a
-# NaN airspeed would otherwise fail a range check with a message about the range).
-STRICT = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True,
-                     allow_inf_nan=False)
+# NaN airspeed would otherwise fail a range check with a message about the range). The
+# fields' docstrings become the schema's descriptions when a schema is made.
+STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
+                     json_schema_extra=describe_fields)

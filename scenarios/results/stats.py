@@ -7,7 +7,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
 
 __all__ = ["Cell", "bootstrap_ci", "rolling_mean"]
 
@@ -47,6 +46,8 @@ def bootstrap_ci(values: Sequence[float | None]) -> Cell:
     mean = float(data.mean())
     if data.size == 1 or np.ptp(data) == 0.0:
         return Cell(mean, mean, mean, int(data.size))
+    import scipy.stats  # here, not at import: it costs half a second at every command's start
+
     result = scipy.stats.bootstrap(
         (data,), np.mean, confidence_level=0.95, n_resamples=10_000, method="percentile",
         random_state=np.random.default_rng(0),

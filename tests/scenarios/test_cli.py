@@ -167,3 +167,41 @@ def test_no_command_writes_into_the_committed_results_by_default(command, defaul
         assert default is None
         return
     assert default is None or Path(default).is_relative_to("results/reports"), default
+
+
+def test_each_command_is_routed_to_the_module_that_registers_it():
+    import argparse
+    import importlib
+
+    from scenarios.cli import COMMAND_MODULES
+
+    registered = {}
+    for module in set(COMMAND_MODULES.values()):
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        registered.update(dict.fromkeys(sub.choices, module))
+    assert registered == COMMAND_MODULES
+
+
+@pytest.mark.parametrize(("argv", "loaded", "not_loaded"), [
+    (["run", "missing.yaml"], "scenarios.run.runner", "scenarios.report.site"),
+    (["trim", "--vt", "-3"], None, "scenarios.run.runner"),
+])
+def test_a_command_loads_its_own_module_and_no_other_command(argv, loaded, not_loaded, tmp_path):
+    """``flightbench run bad.yaml`` answers without importing every command's libraries; the
+    check runs in a fresh interpreter, where nothing is imported yet."""
+    script = (f"import sys\nfrom scenarios.cli import main\nstatus = main({argv!r})\n"
+              f"print(status, {loaded!r} in sys.modules if {loaded!r} else True, "
+              f"{not_loaded!r} in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          cwd=tmp_path, check=False)
+    assert proc.stdout.split() == ["2", "True", "False"], proc.stderr
+
+
+def test_help_and_an_unknown_command_list_every_command(capsys):
+    from scenarios.cli import COMMAND_MODULES
+
+    with pytest.raises(SystemExit):
+        main(["no-such-command"])
+    err = capsys.readouterr().err
+    assert all(command in err for command in [*COMMAND_MODULES, "trim", "bench"])
