@@ -303,7 +303,7 @@ def test_a_stop_during_a_numba_compilation_waits_for_it_then_stops_the_command(s
 
     from scenarios.run.progress import run_jobs
 
-    kernels = []
+    kernels, reached_after_the_compilation = [], []
 
     class SignalOnCompile(event.Listener):
         def on_start(self, evt):
@@ -320,14 +320,13 @@ def test_a_stop_during_a_numba_compilation_waits_for_it_then_stops_the_command(s
         kernels.append(kernel)
         with event.install_listener("numba:compile", SignalOnCompile()):
             kernel(1)
-        time.sleep(5.0)  # not reached when the stop is raised once the lock is released
+        reached_after_the_compilation.append(True)  # not reached: the stop comes first
 
-    began = time.monotonic()
     status, failures = run_jobs([Job("k", compile_a_kernel)], LocalExecutor(1), quiet(),
                                 skipped=0)
     assert status == 130 and failures == []
     assert kernels[0].signatures, "the compilation was cut short"
-    assert time.monotonic() - began < 5.0
+    assert reached_after_the_compilation == [], "the stop was not raised at the lock's release"
 
 
 #: Stops a job that calls a compiled function taking a numpy Generator (the shield's random
