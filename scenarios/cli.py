@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Sequence
 
 import numpy as np
 from rich.console import Console
@@ -155,17 +155,17 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
-def _modules_to_register(argv: Sequence[str] | None) -> list[str]:
+def _modules_to_register(argv: Sequence[str] | None, defined_here: Container[str]) -> list[str]:
     """The command modules :func:`build_parser` imports for ``argv``.
 
-    The named command's module alone (none for the commands defined here), or every module
-    where no known command is named (``argv`` None, ``--help``, a bare ``flightbench``, an
-    unknown command, whose error lists every command).
+    The named command's module alone (none for a command in ``defined_here``), or every
+    module where no known command is named (``argv`` None, ``--help``, a bare
+    ``flightbench``, an unknown command, whose error lists every command).
     """
     # The top-level parser has options without values only, so its first other word is the
     # command.
     command = next((word for word in argv or () if not word.startswith("-")), None)
-    if command in ("trim", "linearize", "bench"):
+    if command in defined_here:
         return []
     if command in COMMAND_MODULES:
         return [COMMAND_MODULES[command]]
@@ -213,7 +213,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                        help="with --learners: learners of each whole-protocol run")
     bench.set_defaults(handler=cmd_bench)
 
-    for name in _modules_to_register(argv):
+    for name in _modules_to_register(argv, sub.choices):
         importlib.import_module(name).register(sub)
     return parser
 

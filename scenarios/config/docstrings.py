@@ -4,8 +4,8 @@ The config models and the dataclasses they mirror document each field with a str
 after it. Those strings become the descriptions of the scenario's JSON schema
 (:func:`describe_fields`), read when a schema is made rather than when a model class is
 created: pydantic's own ``use_attribute_docstrings`` looks each model's source up through
-the call stack as the class is built, which cost about half a second at the start of every
-``flightbench`` command.
+the call stack as the class is built, which cost about 0.7 s at the start of every
+``flightbench`` command that reads a scenario or a store.
 """
 
 from __future__ import annotations

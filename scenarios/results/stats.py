@@ -46,7 +46,7 @@ def bootstrap_ci(values: Sequence[float | None]) -> Cell:
     mean = float(data.mean())
     if data.size == 1 or np.ptp(data) == 0.0:
         return Cell(mean, mean, mean, int(data.size))
-    import scipy.stats  # here, not at import: it costs half a second at every command's start
+    import scipy.stats  # here, not at import: it costs 0.65 s at every command's start
 
     result = scipy.stats.bootstrap(
         (data,), np.mean, confidence_level=0.95, n_resamples=10_000, method="percentile",
